@@ -1,0 +1,1 @@
+"""The graceful-degradation framework (numpy + torch only; runs on any robot's logs)."""

@@ -1,0 +1,1 @@
+"""Controllers for the leg: PID and stable-baselines3 policies."""
