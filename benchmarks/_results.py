@@ -1,0 +1,44 @@
+"""Shared by the benchmark scripts: the machine description and RESULTS.md section updates."""
+
+from __future__ import annotations
+
+import datetime
+import os
+import platform
+import re
+from pathlib import Path
+
+RESULTS = Path(__file__).with_name("RESULTS.md")
+
+
+def machine() -> str:
+    """`nproc`, CPU model and Python, as one line."""
+    model = platform.processor() or "unknown CPU"
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                model = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    return f"nproc {os.cpu_count()}, {model}, Python {platform.python_version()}"
+
+
+def today() -> str:
+    return datetime.date.today().isoformat()
+
+
+def update_section(name: str, body: str) -> None:
+    """Replace (or append) the section between `<!-- begin NAME -->` and `<!-- end NAME -->`."""
+    import sys
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+    from testbed.io import atomic_write_text
+
+    text = RESULTS.read_text() if RESULTS.exists() else "# Benchmark results\n"
+    block = f"<!-- begin {name} -->\n{body.rstrip()}\n<!-- end {name} -->"
+    pattern = re.compile(rf"<!-- begin {re.escape(name)} -->.*?<!-- end {re.escape(name)} -->", re.S)
+    text = (
+        pattern.sub(lambda _: block, text) if pattern.search(text) else text.rstrip() + "\n\n" + block + "\n"
+    )
+    atomic_write_text(RESULTS, text)

@@ -1,0 +1,82 @@
+"""Data collection: drive a leg with motor babbling and record it at 10 Hz."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+from tqdm.auto import tqdm
+
+from testbed import __version__
+from testbed.babbling import BabblingParams, babble
+from testbed.models import check_model_name
+from testbed.plant import FINE_STEPS, SAMPLE_DT, Leg
+from testbed.recording import Recording
+
+
+def record(
+    model: str,
+    seconds: float,
+    seed: int,
+    *,
+    babbling: BabblingParams | None = None,
+    leg: Leg | None = None,
+    progress: bool = False,
+) -> Recording:
+    """Babble the leg for ``seconds`` and return the 10 Hz recording (mechanical columns only).
+
+    Args:
+        model: Model name.
+        seconds: Duration; rounded down to whole 0.1 s samples.
+        seed: Seeds the babbling and the starting posture (two independent streams of one
+            ``numpy.random.SeedSequence``), so the same seed gives the same arrays bit for bit.
+        babbling: Babbling ranges (defaults of :class:`BabblingParams`).
+        leg: An existing leg of the same model to reuse (it is reset); a new one is made otherwise.
+        progress: Show a progress bar.
+    """
+    check_model_name(model)
+    if not np.isfinite(seconds) or seconds <= 0:
+        raise ValueError(f"seconds must be positive, got {seconds}")
+    babbling = babbling or BabblingParams()
+    n = int(round(seconds / SAMPLE_DT, 6))
+    posture_seq, babble_seq = np.random.SeedSequence(seed).spawn(2)
+    own = leg is None
+    leg = leg or Leg(model)
+    if leg.model != model:
+        raise ValueError(f"leg is a {leg.model} leg, asked to record {model}")
+    try:
+        leg.reset(seed=int(posture_seq.generate_state(1)[0]))
+        u = babble(leg.n_muscles, n, np.random.default_rng(babble_seq), babbling)
+        M, J = leg.n_muscles, leg.n_joints
+        angles, velocities = np.empty((n, J)), np.empty((n, J))
+        lengths, rates = np.empty((n, M)), np.empty((n, M))
+        fine = np.empty((n, FINE_STEPS, M))
+        for k in tqdm(range(n), desc=f"babbling {model}", unit="sample", disable=not progress, leave=False):
+            leg.step(u[k])
+            angles[k], velocities[k] = leg.joint_angles(), leg.joint_velocities()
+            fine[k] = leg.lengths_fine
+            lengths[k], rates[k] = leg.lengths_fine[-1], leg.muscle_velocities()
+    finally:
+        if own:
+            leg.close()
+    spec = leg.spec
+    return Recording(
+        model=model,
+        dt=SAMPLE_DT,
+        muscles=spec.muscle_names,
+        joints=spec.joint_names,
+        time=(np.arange(n) + 1) * SAMPLE_DT,
+        u=u,
+        angles=angles,
+        velocities=velocities,
+        lengths=lengths,
+        length_rates=rates,
+        lengths_fine=fine,
+        meta={
+            "seed": int(seed),
+            "softleg_version": __version__,
+            "babbling": {k: list(v) for k, v in dataclasses.asdict(babbling).items()},
+            "l_min": spec.l_min.tolist(),
+            "l_max": spec.l_max.tolist(),
+        },
+    )

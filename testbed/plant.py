@@ -1,0 +1,227 @@
+"""The musculoskeletal leg: PyBullet rigid bodies moved by Hill-type muscles acting as tendon forces.
+
+Every 1 ms physics step, each muscle's length and lengthening velocity are read off its path geometry
+(:mod:`testbed.geometry`), its tension follows the Hill model (:mod:`testbed.muscles`), and the
+tensions are applied as the joint torques ``tau_i = sum_j r_ji * F_j`` given by the path's moment arms
+(the equivalent of pulling the bodies along the path). PyBullet's default joint motors are disabled
+and the URDF joint limits are enforced by PyBullet's joint-limit constraints.
+
+One :class:`Leg` owns one PyBullet client, so several legs in one process never share a world.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pybullet as p
+
+from testbed.kernel import build_kernel, reference_kernel
+from testbed.models import ModelSpec, load_model
+from testbed.muscles import muscle_force
+
+PHYSICS_DT = 0.001
+SAMPLE_DT = 0.1
+N_SUBSTEPS = round(SAMPLE_DT / PHYSICS_DT)
+FINE_STEPS = 10  # muscle-length samples per 10 Hz interval handed to the sensors (100 Hz)
+
+
+class Leg:
+    """One musculoskeletal leg in its own PyBullet world.
+
+    Args:
+        model: Model name (``original``, ``rflb``, ``six_muscle``) or a loaded :class:`ModelSpec`.
+        gui: Open the PyBullet GUI instead of the headless DIRECT client.
+        gravity: Gravitational acceleration [m/s^2] along -z.
+        kernel: ``"compiled"`` (default) runs the model-specialised inner loop of
+            :mod:`testbed.kernel`; ``"reference"`` the plain numpy loop it is tested against.
+
+    Excitations ``u`` passed to :meth:`step` are clipped to [0, 1] (a muscle's drive saturates);
+    NaN or infinite entries and a wrong length raise ``ValueError``.
+    """
+
+    def __init__(
+        self,
+        model: str | ModelSpec = "original",
+        *,
+        gui: bool = False,
+        gravity: float = 9.81,
+        kernel: str = "compiled",
+    ):
+        if kernel not in ("compiled", "reference"):
+            raise ValueError(f"unknown kernel {kernel!r}; valid: compiled, reference")
+        self.spec = model if isinstance(model, ModelSpec) else load_model(model)
+        self._client = p.connect(p.GUI if gui else p.DIRECT)
+        if self._client < 0:
+            raise RuntimeError("could not start a PyBullet client")
+        cid = self._client
+        p.setGravity(0.0, 0.0, -gravity, physicsClientId=cid)
+        p.setTimeStep(PHYSICS_DT, physicsClientId=cid)
+        self._body = p.loadURDF(str(self.spec.urdf), useFixedBase=True, physicsClientId=cid)
+        names = [
+            p.getJointInfo(self._body, k, physicsClientId=cid)[1].decode()
+            for k in range(p.getNumJoints(self._body, physicsClientId=cid))
+        ]
+        self._joint_ids = [names.index(j.name) for j in self.spec.joints]
+        for k in range(-1, len(names)):
+            p.changeDynamics(
+                self._body, k, linearDamping=0.0, angularDamping=0.0, jointDamping=0.0, physicsClientId=cid
+            )
+        # Disable the default velocity motors so that only the muscles move the joints.
+        p.setJointMotorControlArray(
+            self._body,
+            self._joint_ids,
+            p.VELOCITY_CONTROL,
+            forces=[0.0] * len(self._joint_ids),
+            physicsClientId=cid,
+        )
+        build = reference_kernel if kernel == "reference" else build_kernel
+        self._kernel = build(self.spec, N_SUBSTEPS, N_SUBSTEPS // FINE_STEPS)
+        self._n_muscles = self.spec.muscles.n_muscles
+        self.time = 0.0
+        self._u = np.zeros(self._n_muscles)
+        self._a = [0.0] * self._n_muscles
+        self.lengths_fine = np.zeros((FINE_STEPS, self._n_muscles))
+        self.reset()
+
+    # ----------------------------------------------------------------------------------- lifecycle
+    @property
+    def model(self) -> str:
+        return self.spec.name
+
+    @property
+    def n_muscles(self) -> int:
+        return self._n_muscles
+
+    @property
+    def n_joints(self) -> int:
+        return len(self._joint_ids)
+
+    def close(self) -> None:
+        """Disconnect the PyBullet client (idempotent)."""
+        if self._client is not None and self._client >= 0:
+            try:
+                p.disconnect(physicsClientId=self._client)
+            except p.error:
+                pass
+            self._client = -1
+
+    def __enter__(self) -> Leg:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def __del__(self) -> None:
+        try:
+            self.close()
+        except Exception:  # noqa: BLE001 - interpreter shutdown
+            pass
+
+    def reset(self, seed: int | None = None, angles: np.ndarray | None = None) -> None:
+        """Put the leg at rest with all activations zero.
+
+        Args:
+            seed: Without ``angles``, a seed draws the starting posture uniformly within the middle 80 %
+                of each joint's range; with neither, the leg starts at the reference posture.
+            angles: (J,) starting joint angles [rad], within the joint limits.
+        """
+        limits = self.spec.limits
+        if angles is not None:
+            q0 = np.asarray(angles, dtype=float).reshape(-1)
+            if q0.shape != (self.n_joints,):
+                raise ValueError(f"angles must have shape ({self.n_joints},), got {np.shape(angles)}")
+            if not np.all(np.isfinite(q0)):
+                raise ValueError("angles must be finite")
+            if np.any(q0 < limits[:, 0] - 1e-9) or np.any(q0 > limits[:, 1] + 1e-9):
+                raise ValueError(f"angles {np.degrees(q0).round(2)} deg lie outside the joint limits")
+        elif seed is not None:
+            rng = np.random.default_rng(seed)
+            span = limits[:, 1] - limits[:, 0]
+            q0 = rng.uniform(limits[:, 0] + 0.1 * span, limits[:, 1] - 0.1 * span)
+        else:
+            q0 = self.spec.reference_posture.copy()
+        for jid, q in zip(self._joint_ids, q0, strict=True):
+            p.resetJointState(self._body, jid, float(q), 0.0, physicsClientId=self._client)
+        self.time = 0.0
+        self._u = np.zeros(self._n_muscles)
+        self._a = [0.0] * self._n_muscles
+        self.lengths_fine = np.repeat(self.muscle_lengths()[None], FINE_STEPS, axis=0)
+
+    # ---------------------------------------------------------------------------------------- step
+    def step(self, u: np.ndarray) -> None:
+        """Hold excitations ``u`` (M,) for one 10 Hz sample (100 physics steps of 1 ms).
+
+        Afterwards :attr:`lengths_fine` holds the muscle lengths at the 10 evenly spaced instants of the
+        interval (100 Hz; the last is the current length), which the sensors integrate.
+        """
+        u = self.check_excitation(u)
+        self._u = u
+        spec = self.spec.muscles
+        # Exact first-order activation for a held excitation: rising or falling for the whole sample.
+        alpha = [
+            math.exp(-PHYSICS_DT / (spec.tau_act if ui > ai else spec.tau_deact))
+            for ui, ai in zip(u.tolist(), self._a, strict=True)
+        ]
+        self._a = self._kernel(
+            self._body, self._client, self._joint_ids, u.tolist(), alpha, self._a, self.lengths_fine
+        )
+        self.lengths_fine[-1] = self.muscle_lengths()
+        self.time += SAMPLE_DT
+
+    def check_excitation(self, u: np.ndarray) -> np.ndarray:
+        """Validate and clip an excitation vector (see the class docstring)."""
+        arr = np.asarray(u, dtype=float)
+        if arr.shape != (self._n_muscles,):
+            raise ValueError(
+                f"u must have shape ({self._n_muscles},) for the {self.model} model's muscles "
+                f"{', '.join(self.spec.muscle_names)}; got shape {arr.shape}"
+            )
+        if not np.all(np.isfinite(arr)):
+            raise ValueError(f"u must be finite, got {arr}")
+        return np.clip(arr, 0.0, 1.0)
+
+    # ------------------------------------------------------------------------------------- getters
+    def joint_angles(self) -> np.ndarray:
+        """(J,) joint angles [rad], in the model's joint order."""
+        states = p.getJointStates(self._body, self._joint_ids, physicsClientId=self._client)
+        return np.array([s[0] for s in states])
+
+    def joint_velocities(self) -> np.ndarray:
+        """(J,) joint angular velocities [rad/s]."""
+        states = p.getJointStates(self._body, self._joint_ids, physicsClientId=self._client)
+        return np.array([s[1] for s in states])
+
+    def knee_angle(self) -> float:
+        """Knee angle [rad]: 0 straight, positive flexed."""
+        return float(self.joint_angles()[self.spec.joint_names.index("knee")])
+
+    def muscle_lengths(self) -> np.ndarray:
+        """(M,) muscle-tendon path lengths [m]."""
+        return self.spec.muscle_lengths(self.joint_angles())
+
+    def moment_arms(self) -> np.ndarray:
+        """(M, J) moment arms [m]; positive drives the joint angle up."""
+        return self.spec.moment_arms(self.joint_angles())
+
+    def muscle_velocities(self) -> np.ndarray:
+        """(M,) lengthening velocities [m/s]."""
+        return -self.moment_arms() @ self.joint_velocities()
+
+    def activations(self) -> np.ndarray:
+        """(M,) current activations in [0, 1]."""
+        return np.array(self._a)
+
+    def excitations(self) -> np.ndarray:
+        """(M,) excitations held during the last sample."""
+        return self._u.copy()
+
+    def muscle_forces(self) -> np.ndarray:
+        """(M,) tendon tensions [N] in the current state."""
+        return muscle_force(
+            self.muscle_lengths(), self.muscle_velocities(), self.activations(), self.spec.muscles
+        )
+
+    def joint_torques(self) -> np.ndarray:
+        """(J,) joint torques [N m] the muscles apply in the current state."""
+        return self.muscle_forces() @ self.moment_arms()

@@ -1,0 +1,37 @@
+import subprocess
+import sys
+
+import pytest
+
+from testbed.cli import main
+from testbed.recording import Recording
+
+
+def test_demo_writes_plot_and_reports_range(tmp_path, capsys):
+    assert main(["demo", "--seconds", "5", "--out", str(tmp_path)]) == 0
+    out = capsys.readouterr().out
+    assert "knee:" in out and "deg covered" in out
+    png = tmp_path / "plant_original.png"
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_collect_writes_a_recording(tmp_path):
+    path = tmp_path / "rec.npz"
+    assert main(["collect", "--model", "rflb", "--seconds", "2", "--seed", "3", "--out", str(path)]) == 0
+    rec = Recording.load(path)
+    assert rec.model == "rflb" and rec.n_steps == 20 and rec.meta["seed"] == 3
+
+
+def test_bad_flags_exit_2():
+    proc = subprocess.run(
+        [sys.executable, "-m", "testbed.cli", "demo", "--model", "octopus"], capture_output=True, text=True
+    )
+    assert proc.returncode == 2 and "invalid choice: 'octopus'" in proc.stderr
+
+
+def test_value_errors_are_one_line_without_traceback(tmp_path, capsys):
+    assert main(["collect", "--seconds", "-1", "--out", str(tmp_path / "x.npz")]) == 1
+    err = capsys.readouterr().err
+    assert err.strip() == "softleg collect: error: seconds must be positive, got -1.0"
+    with pytest.raises(ValueError):
+        main(["--debug", "collect", "--seconds", "-1", "--out", str(tmp_path / "x.npz")])
