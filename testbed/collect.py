@@ -30,7 +30,8 @@ def record(
         seconds: Duration; rounded down to whole 0.1 s samples.
         seed: Seeds the babbling and the starting posture (two independent streams of one
             ``numpy.random.SeedSequence``), so the same seed gives the same arrays bit for bit.
-        babbling: Babbling ranges (defaults of :class:`BabblingParams`).
+        babbling: Babbling ranges (defaults of :class:`BabblingParams`); each muscle's levels are
+            further scaled by its ``babbling_max`` from the model file.
         leg: An existing leg of the same model to reuse (it is reset); a new one is made otherwise.
         progress: Show a progress bar.
     """
@@ -46,7 +47,7 @@ def record(
         raise ValueError(f"leg is a {leg.model} leg, asked to record {model}")
     try:
         leg.reset(seed=int(posture_seq.generate_state(1)[0]))
-        u = babble(leg.n_muscles, n, np.random.default_rng(babble_seq), babbling)
+        u = babble(leg.n_muscles, n, np.random.default_rng(babble_seq), babbling) * leg.spec.babbling_max
         M, J = leg.n_muscles, leg.n_joints
         angles, velocities = np.empty((n, J)), np.empty((n, J))
         lengths, rates = np.empty((n, M)), np.empty((n, M))

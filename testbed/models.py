@@ -65,6 +65,8 @@ class ModelSpec:
         joint_stiffness: (J,) passive joint (capsule and ligament) stiffness [N m/rad].
         joint_neutral: (J,) angle the passive joint element pulls toward [rad].
         joint_damping: (J,) passive joint damping [N m s/rad].
+        babbling_max: (M,) each muscle's highest motor-babbling excitation (in (0, 1]): scales strong
+            muscles down so that babbling explores the range instead of pinning a joint at a stop.
     """
 
     name: str
@@ -80,6 +82,7 @@ class ModelSpec:
     joint_stiffness: np.ndarray
     joint_neutral: np.ndarray
     joint_damping: np.ndarray
+    babbling_max: np.ndarray
 
     @property
     def joint_names(self) -> tuple[str, ...]:
@@ -151,6 +154,7 @@ def load_model_file(data_file: str | Path) -> ModelSpec:
     if not entries:
         raise ModelFileError(f"{data_file}: field 'muscle' has no entries")
     names, columns, paths = [], {k: [] for k in ("f_max", "l_ref", "v_ref", *_HILL_KEYS)}, []
+    babbling_max = []
     limits = [(j.lower, j.upper) for j in joints]
     for k, entry in enumerate(entries):
         m = _Fields(data_file, entry, f"muscle[{k}]")
@@ -161,6 +165,10 @@ def load_model_file(data_file: str | Path) -> ModelSpec:
             columns[key].append(m.positive(key))
         for key in _HILL_KEYS:
             columns[key].append(m.number(key) if key in entry else defaults[key])
+        top = m.number("babbling_max") if "babbling_max" in entry else 1.0
+        if not 0.0 < top <= 1.0:
+            raise ModelFileError(f"{data_file}: field '{m.where}.babbling_max' must lie in (0, 1], got {top}")
+        babbling_max.append(top)
         constant, crossings = _parse_path(m, bodies, joints, joint_index)
         # A rigid tendon in series: the muscle (contractile) length is the path length minus it.
         tendon = m.number("tendon_length") if "tendon_length" in entry else 0.0
@@ -211,6 +219,7 @@ def load_model_file(data_file: str | Path) -> ModelSpec:
         joint_stiffness=stiffness,
         joint_neutral=neutral,
         joint_damping=damping,
+        babbling_max=np.array(babbling_max),
     )
 
 
