@@ -1,0 +1,833 @@
+"""Soft resistive strain sensors on the muscles (paper 2.2.2, SPEC §2).
+
+Each sensor ``k`` on muscle ``j`` turns that muscle's length into a resistance in kOhm::
+
+    muscle length l ──► sensor length L_s ──► strain ε [%] ──► 2nd-order delay ε_d ──► R = b·ε_d² + R_b
+        ──► sampled at 10 Hz ──► + Gaussian noise (std 0.4 % of R) = raw ──► causal 3 Hz low-pass = reading
+
+Decisions (SPEC §2 leaves these open):
+
+- **Mounting and strain.** A sensor is mounted taut along its muscle with a small pre-stretch at the
+  muscle's shortest length ``l_min`` over the range of motion, and follows the muscle's length change:
+  ``L_s = rest_length + prestrain + (l - l_min)`` and ``ε = 100·(L_s - rest_length)/rest_length``. So
+  ``ε >= 100·prestrain/rest_length = 5 %`` for every ``l >= l_min``: the sensor never goes slack. The
+  sensor length, not the muscle length, is what the paper's Stretch fault stretches.
+- **Delay discretization.** Eq. 5 (``ε̈_d + 2ζω_n ε̇_d + ω_n² ε_d = ω_n² ε``) is integrated exactly at the
+  fine rate (K instants per 0.1 s interval) with a *first-order hold*: the strain is taken as linear
+  between consecutive fine instants, and the 2x2 state space (plus the hold) is discretized by a matrix
+  exponential per sensor. FOH is exact for piecewise-linear strain and has no half-step lag (ZOH would
+  delay the sensor by h/2). The K fine steps of one interval are composed once into a block map
+  (``x_k = Ψ x_{k-1} + Σ_i G_i ε_i``), which is the same linear map as stepping K times and lets the
+  chain run at 10 Hz; :func:`delay_response` steps at the fine rate and is the reference for tests.
+- **Initial state.** The delay starts at rest at the first strain (``ε_d = ε``, ``ε̇_d = 0``) at time 0,
+  and the filter starts at the steady state of the first raw sample, so there is no start-up transient.
+- **Randomness.** The per-sensor parameters come from ``default_rng([seed, _PARAMS_TAG])``: the same seed
+  is the same physical leg with the same sensors across collection, training and evaluation, whatever
+  the recording length. Noise comes from a separate stream ``default_rng([seed, _NOISE_TAG(, noise_seed)])``
+  that draws one standard normal per sensor and sample, for every sensor, so which sensors are faulty
+  never changes the noise of the others.
+- **Negative delayed strain.** The delay overshoots (ζ ≈ 0.31, about 36 %), so a fast shortening can
+  briefly take ε_d below zero; eq. 6 then still gives ΔR = b·ε_d² >= 0, as in the paper's model.
+
+Faults act at their physical place in this chain (sensor length, resistance parameters, raw reading)
+through a fault state object built by :meth:`testbed.faults.FaultSchedule.start`; this module needs no
+import of :mod:`testbed.faults` (the schedule is passed in and asked to ``start``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+import scipy.linalg
+import scipy.signal
+
+from testbed.recording import Recording
+
+if TYPE_CHECKING:  # only for annotations: testbed.faults imports this module
+    from testbed.faults import FaultSchedule, FaultState
+
+# Fixed tags that separate this module's random streams from any other use of the leg's seed.
+_PARAMS_TAG = 0x53454E53  # "SENS"
+_NOISE_TAG = 0x4E4F4953  # "NOIS"
+
+#: Sensors per muscle of each model (SPEC §1 table).
+SENSORS_PER_MUSCLE = {"original": 10, "rflb": 20, "six_muscle": 10}
+
+# Rows processed at once by the batch path; bounds memory to a few MB whatever the recording length.
+_CHUNK = 2048
+
+
+class SensorError(ValueError):
+    """Input the sensor chain cannot use; the message names the argument and the expected shape."""
+
+
+# --------------------------------------------------------------------------------------- parameters
+@dataclass(frozen=True)
+class SensorParams:
+    """Every number of the sensor model, in one place (paper 2.2.2, SPEC §2).
+
+    Attributes:
+        b_quad: Nominal quadratic coefficient of eq. 6, kOhm per %².
+        zeta: Nominal damping ratio of the delay (eq. 5).
+        omega_n: Nominal natural frequency of the delay, rad/s.
+        r_baseline: Nominal baseline resistance (eq. 7), kOhm.
+        spread: Each of the four parameters above is drawn per sensor, independently, uniform within
+            ±spread (a fraction) around its nominal value.
+        noise: Gaussian noise standard deviation as a fraction of the resistance.
+        rest_length: Resting length of a sensor, m.
+        prestrain: Pre-stretch of a sensor at its muscle's shortest length, m (keeps ε > 0).
+        length_tolerance: How far (m) a muscle may come below its ``l_min`` before it is an error.
+            PyBullet joint limits are soft, so a muscle can pass its geometric shortest length by a
+            little; within this tolerance (a tenth of the prestrain) the strain stays positive.
+        sample_rate: Sensor sampling rate, Hz.
+        cutoff: Low-pass cutoff, Hz.
+        filter_order: Butterworth order of the low-pass.
+    """
+
+    b_quad: float = 1.189e-2
+    zeta: float = 0.3087
+    omega_n: float = 3.587
+    r_baseline: float = 30.00
+    spread: float = 0.20
+    noise: float = 0.004
+    rest_length: float = 0.20
+    prestrain: float = 0.01
+    length_tolerance: float = 1e-3
+    sample_rate: float = 10.0
+    cutoff: float = 3.0
+    filter_order: int = 2
+
+    def __post_init__(self) -> None:
+        positive = ("b_quad", "zeta", "omega_n", "r_baseline", "rest_length", "sample_rate", "cutoff")
+        for name in positive:
+            value = getattr(self, name)
+            if not (np.isfinite(value) and value > 0):
+                raise SensorError(f"SensorParams.{name} must be a positive number, got {value!r}")
+        for name in ("noise", "prestrain", "length_tolerance"):
+            value = getattr(self, name)
+            if not (np.isfinite(value) and value >= 0):
+                raise SensorError(f"SensorParams.{name} must be >= 0, got {value!r}")
+        if not 0 <= self.spread < 1:
+            raise SensorError(f"SensorParams.spread must be in [0, 1), got {self.spread!r}")
+        if self.cutoff >= self.sample_rate / 2:
+            raise SensorError(
+                f"SensorParams.cutoff ({self.cutoff} Hz) must be below the Nyquist frequency "
+                f"({self.sample_rate / 2} Hz)"
+            )
+        if not (isinstance(self.filter_order, int) and self.filter_order >= 1):
+            raise SensorError(f"SensorParams.filter_order must be a positive int, got {self.filter_order!r}")
+
+    @property
+    def dt(self) -> float:
+        """Sample interval, s."""
+        return 1.0 / self.sample_rate
+
+
+@dataclass(frozen=True)
+class SensorLayout:
+    """Which muscle each sensor sits on; the sensors of one muscle are contiguous, in muscle order.
+
+    Attributes:
+        muscles: Muscle names, in the order of the plant's muscle columns.
+        counts: Number of sensors on each muscle (same order).
+    """
+
+    muscles: tuple[str, ...]
+    counts: tuple[int, ...]
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "muscles", tuple(self.muscles))
+        object.__setattr__(self, "counts", tuple(self.counts))
+        if not self.muscles:
+            raise SensorError("SensorLayout needs at least one muscle")
+        if len(self.counts) != len(self.muscles):
+            raise SensorError(
+                f"SensorLayout has {len(self.counts)} counts for {len(self.muscles)} muscles "
+                f"{list(self.muscles)}; give one count per muscle"
+            )
+        if len(set(self.muscles)) != len(self.muscles) or not all(
+            isinstance(m, str) and m for m in self.muscles
+        ):
+            raise SensorError(
+                f"SensorLayout muscles must be unique non-empty names, got {list(self.muscles)}"
+            )
+        for muscle, count in zip(self.muscles, self.counts, strict=True):
+            if not (isinstance(count, (int, np.integer)) and not isinstance(count, bool) and count >= 1):
+                raise SensorError(
+                    f"SensorLayout count for muscle {muscle!r} must be an int >= 1, got {count!r}"
+                )
+        object.__setattr__(self, "counts", tuple(int(c) for c in self.counts))
+
+    @classmethod
+    def uniform(cls, muscles: Sequence[str], per_muscle: int) -> SensorLayout:
+        """The same number of sensors on every muscle."""
+        return cls(tuple(muscles), (per_muscle,) * len(muscles))
+
+    @classmethod
+    def for_model(cls, model: str, muscles: Sequence[str]) -> SensorLayout:
+        """The layout of a named model (10 sensors per muscle, 20 for ``rflb``)."""
+        if model not in SENSORS_PER_MUSCLE:
+            raise SensorError(f"unknown model {model!r}; known models: {', '.join(SENSORS_PER_MUSCLE)}")
+        return cls.uniform(muscles, SENSORS_PER_MUSCLE[model])
+
+    @classmethod
+    def from_recording(cls, recording: Recording) -> SensorLayout:
+        """The layout of a recording that has sensors."""
+        if recording.sensor_counts is None:
+            raise SensorError("recording has no sensors (sensor_counts is None); run add_sensors first")
+        return cls(recording.muscles, recording.sensor_counts)
+
+    @property
+    def n_muscles(self) -> int:
+        return len(self.muscles)
+
+    @property
+    def n_sensors(self) -> int:
+        return int(sum(self.counts))
+
+    @property
+    def muscle_of_sensor(self) -> np.ndarray:
+        """(S,) int: the muscle index of each sensor."""
+        return np.repeat(np.arange(self.n_muscles), self.counts)
+
+    def slices(self) -> tuple[slice, ...]:
+        """One slice per muscle selecting its sensors' columns."""
+        stops = np.cumsum(self.counts)
+        return tuple(slice(int(stop - n), int(stop)) for stop, n in zip(stops, self.counts, strict=True))
+
+    def slice_of(self, muscle: str) -> slice:
+        """The sensor columns of one muscle, by name."""
+        if muscle not in self.muscles:
+            raise SensorError(f"no muscle {muscle!r} in layout; muscles: {', '.join(self.muscles)}")
+        return self.slices()[self.muscles.index(muscle)]
+
+
+@dataclass(frozen=True, eq=False)
+class SensorCoefficients:
+    """The drawn parameters of every sensor, (S,) arrays (one physical set of sensors)."""
+
+    b_quad: np.ndarray
+    zeta: np.ndarray
+    omega_n: np.ndarray
+    r_baseline: np.ndarray
+
+    @property
+    def n_sensors(self) -> int:
+        return int(self.b_quad.shape[0])
+
+
+@dataclass(frozen=True, eq=False)
+class ResistanceParams:
+    """The static strain-to-resistance map at a set of instants: what parameter faults act on.
+
+    Attributes:
+        b_quad: (n, k) quadratic coefficient, kOhm per %².
+        r_baseline: (n, k) baseline resistance, kOhm.
+    """
+
+    b_quad: np.ndarray
+    r_baseline: np.ndarray
+
+
+def _check_seed(seed: Any, name: str = "seed") -> int:
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
+        raise SensorError(f"{name} must be a non-negative int, got {seed!r}")
+    return int(seed)
+
+
+def draw_coefficients(n_sensors: int, seed: int, params: SensorParams = SensorParams()) -> SensorCoefficients:
+    """Draw each sensor's b_quad, ζ, ω_n and R_baseline, independently uniform within ±spread.
+
+    Sensor ``k`` gets the same values whatever ``n_sensors`` is (draws are taken sensor by sensor).
+
+    Args:
+        n_sensors: Number of sensors S.
+        seed: The leg's seed; the same seed gives the same sensors.
+        params: Nominal values and spread.
+
+    Returns:
+        The (S,) coefficient arrays.
+    """
+    seed = _check_seed(seed)
+    rng = np.random.default_rng([seed, _PARAMS_TAG])
+    factors = 1.0 + rng.uniform(-params.spread, params.spread, size=(int(n_sensors), 4))
+    nominal = np.array([params.b_quad, params.zeta, params.omega_n, params.r_baseline])
+    values = factors * nominal
+    return SensorCoefficients(*(np.ascontiguousarray(values[:, i]) for i in range(4)))
+
+
+# ----------------------------------------------------------------------------------------- strain
+def sensor_length(
+    lengths: np.ndarray, l_min: np.ndarray, params: SensorParams = SensorParams()
+) -> np.ndarray:
+    """Length of a sensor mounted on each muscle: ``rest_length + prestrain + (l - l_min)``, in m.
+
+    Args:
+        lengths: (..., M) muscle lengths, m.
+        l_min: (M,) each muscle's shortest length over the range of motion, m.
+        params: Rest length and prestrain.
+
+    Returns:
+        (..., M) sensor lengths, m.
+    """
+    return params.rest_length + params.prestrain + (lengths - l_min)
+
+
+def strain(sensor_lengths: np.ndarray, params: SensorParams = SensorParams()) -> np.ndarray:
+    """Strain in % of a sensor of length ``L_s``: ``100·(L_s - rest_length)/rest_length``."""
+    return 100.0 * (sensor_lengths - params.rest_length) / params.rest_length
+
+
+def check_lengths(
+    lengths: np.ndarray,
+    l_min: np.ndarray,
+    params: SensorParams,
+    name: str,
+    muscles: Sequence[str] | None = None,
+) -> None:
+    """Raise :class:`SensorError` if any length is NaN/inf or more than the tolerance below ``l_min``."""
+    finite = np.isfinite(lengths)
+    if not finite.all():
+        where = np.argwhere(~finite)[0]
+        raise SensorError(f"{name} contains NaN or infinite lengths (first at index {tuple(where.tolist())})")
+    short = lengths < l_min - params.length_tolerance
+    if short.any():
+        where = tuple(np.argwhere(short)[0].tolist())
+        m = where[-1]
+        label = muscles[m] if muscles is not None else f"#{m}"
+        raise SensorError(
+            f"{name}: muscle {label} length {lengths[where]:.6f} m at index {where} is below its shortest "
+            f"length l_min = {l_min[m]:.6f} m (tolerance {params.length_tolerance} m); l_min must be the "
+            "shortest length over the range of motion"
+        )
+
+
+# ------------------------------------------------------------------------------------------ delay
+@dataclass(frozen=True, eq=False)
+class FineDelay:
+    """Exact FOH discretization of eq. 5 at step ``h``: ``x_{n+1} = phi x_n + g0 u_n + g1 u_{n+1}``.
+
+    ``x = (ε_d, ε̇_d)``; arrays are per sensor: ``phi`` (2, 2, S), ``g0`` and ``g1`` (2, S).
+    """
+
+    h: float
+    phi: np.ndarray
+    g0: np.ndarray
+    g1: np.ndarray
+
+
+@dataclass(frozen=True, eq=False)
+class BlockDelay:
+    """K fine FOH steps composed: ``x_k = psi x_{k-1} + Σ_{i=0..K} gains[i] u_i``.
+
+    ``u_0`` is the strain at the previous sample instant, ``u_1..u_K`` the K fine strains of the interval.
+    ``psi`` (2, 2, S), ``gains`` (K + 1, 2, S).
+    """
+
+    k: int
+    psi: np.ndarray
+    gains: np.ndarray
+
+
+def discretize_delay(zeta: np.ndarray, omega_n: np.ndarray, h: float) -> FineDelay:
+    """Discretize eq. 5 exactly for a strain that is linear between instants ``h`` apart (first-order hold).
+
+    The state ``x = (ε_d, ε̇_d)`` obeys ``ẋ = A x + B u`` with ``A = [[0, 1], [-ω_n², -2ζω_n]]``,
+    ``B = [0, ω_n²]`` (gain K = 1). With ``u`` linear over a step, ``(x, u, u̇)`` is an autonomous linear
+    system whose matrix exponential gives ``phi = e^{Ah}``, ``Γ1 = ∫e^{Aτ}dτ B`` and the ramp term ``Γ2``;
+    then ``g0 = Γ1 - Γ2`` and ``g1 = Γ2``.
+
+    Args:
+        zeta: (S,) damping ratios.
+        omega_n: (S,) natural frequencies, rad/s.
+        h: Step, s.
+
+    Returns:
+        The per-sensor discrete-time coefficients.
+    """
+    zeta, omega_n = np.asarray(zeta, float), np.asarray(omega_n, float)
+    n = zeta.shape[0]
+    aug = np.zeros((n, 4, 4))
+    aug[:, 0, 1] = 1.0
+    aug[:, 1, 0] = -(omega_n**2)
+    aug[:, 1, 1] = -2.0 * zeta * omega_n
+    aug[:, 1, 2] = omega_n**2
+    aug[:, 2, 3] = 1.0
+    expm = scipy.linalg.expm(aug * h)
+    phi = np.ascontiguousarray(np.moveaxis(expm[:, :2, :2], 0, -1))
+    gamma1 = expm[:, :2, 2].T
+    gamma2 = expm[:, :2, 3].T / h
+    return FineDelay(h=h, phi=phi, g0=np.ascontiguousarray(gamma1 - gamma2), g1=np.ascontiguousarray(gamma2))
+
+
+def lift_delay(fine: FineDelay, k: int) -> BlockDelay:
+    """Compose ``k`` fine steps into one sample-interval map (see :class:`BlockDelay`)."""
+    n = fine.phi.shape[-1]
+    psi = np.broadcast_to(np.eye(2)[:, :, None], (2, 2, n)).copy()
+    gains = np.zeros((k + 1, 2, n))
+    for j in range(k):
+        psi = np.einsum("ijs,jks->iks", fine.phi, psi)
+        gains = np.einsum("ijs,ujs->uis", fine.phi, gains)
+        gains[j] += fine.g0
+        gains[j + 1] += fine.g1
+    return BlockDelay(k=k, psi=psi, gains=gains)
+
+
+def delay_response(
+    eps: np.ndarray, eps0: np.ndarray, zeta: np.ndarray, omega_n: np.ndarray, h: float
+) -> np.ndarray:
+    """Delayed strain at every fine instant, stepping eq. 5 one fine step at a time (the reference path).
+
+    Args:
+        eps: (N, S) strain at instants ``h, 2h, ..., N·h``.
+        eps0: (S,) strain at time 0, where the delay starts at rest (``ε_d = eps0``, ``ε̇_d = 0``).
+        zeta: (S,) damping ratios.
+        omega_n: (S,) natural frequencies, rad/s.
+        h: Step, s.
+
+    Returns:
+        (N, S) delayed strain ε_d at the same instants.
+    """
+    eps = np.asarray(eps, float)
+    fine = discretize_delay(zeta, omega_n, h)
+    e, v, u_prev = np.array(eps0, float), np.zeros_like(eps0, dtype=float), np.array(eps0, float)
+    (p00, p01), (p10, p11) = fine.phi
+    out = np.empty_like(eps)
+    for n in range(eps.shape[0]):
+        u = eps[n]
+        e, v = (
+            p00 * e + p01 * v + fine.g0[0] * u_prev + fine.g1[0] * u,
+            p10 * e + p11 * v + fine.g0[1] * u_prev + fine.g1[1] * u,
+        )
+        out[n] = e
+        u_prev = u
+    return out
+
+
+def resistance(eps_d: np.ndarray, b_quad: np.ndarray, r_baseline: np.ndarray) -> np.ndarray:
+    """Eqs. 6–7 with the linear and constant terms 0: ``R = b_quad·ε_d² + R_baseline`` in kOhm."""
+    return b_quad * eps_d**2 + r_baseline
+
+
+# ----------------------------------------------------------------------------------------- filter
+def lowpass(params: SensorParams = SensorParams()) -> tuple[np.ndarray, np.ndarray]:
+    """Butterworth low-pass coefficients ``(b, a)`` at the sensor sample rate."""
+    b, a = scipy.signal.butter(params.filter_order, params.cutoff, btype="low", fs=params.sample_rate)
+    return b, a
+
+
+def filter_readings(raw: np.ndarray, params: SensorParams = SensorParams()) -> np.ndarray:
+    """Causal low-pass (3 Hz at 10 Hz) of raw resistance, as on the robot: never ``filtfilt``.
+
+    The filter starts at the steady state of the first sample, so a constant input gives a constant
+    output from the first sample on. A sensor zeroed over the whole recording stays exactly 0.
+
+    Args:
+        raw: (T,) or (T, S) raw resistance, time along axis 0.
+        params: Cutoff, order and sample rate.
+
+    Returns:
+        Filtered readings, same shape.
+    """
+    raw = np.asarray(raw, dtype=float)
+    if raw.ndim not in (1, 2) or raw.shape[0] == 0:
+        raise SensorError(f"raw has shape {raw.shape}, expected (T,) or (T, S) with T >= 1")
+    if not np.isfinite(raw).all():
+        raise SensorError("raw contains NaN or infinite values; a causal IIR would spread them forever")
+    b, a = lowpass(params)
+    zi = scipy.signal.lfilter_zi(b, a)
+    zi = zi[:, None] * raw[0] if raw.ndim == 2 else zi * raw[0]
+    out, _ = scipy.signal.lfilter(b, a, raw, axis=0, zi=zi)
+    return out
+
+
+# ------------------------------------------------------------------------------------------ array
+@dataclass(frozen=True, eq=False)
+class SensorOutput:
+    """What a batch run of the sensor array produced.
+
+    Attributes:
+        raw: (T, S) raw resistance after noise (and faults), kOhm.
+        readings: (T, S) causal low-pass of ``raw``, kOhm.
+        fault_mask: (T, S) bool, True where a sensor was under a fault at that sample.
+        faults: The fault state that ran (chosen sensors, per-event draws), or None.
+    """
+
+    raw: np.ndarray
+    readings: np.ndarray
+    fault_mask: np.ndarray
+    faults: FaultState | None = None
+
+
+@dataclass(eq=False)
+class _ChainState:
+    """Everything that carries over from one sample to the next."""
+
+    e: np.ndarray  # (S,) delayed strain
+    v: np.ndarray  # (S,) its rate
+    u_prev: np.ndarray  # (S,) strain at the last fine instant
+    noise_rng: np.random.Generator
+    faults: FaultState | None
+    k: int = 0  # samples done
+    zf: np.ndarray | None = None  # (order, S) filter state, set at the first sample
+    mask: np.ndarray | None = None  # (S,) fault mask of the last sample
+
+
+class SensorArray:
+    """The sensors of one leg: drawn once from the seed, run either streaming or over a whole array.
+
+    Streaming (``reset`` then ``step`` per 0.1 s interval) and batch (``simulate``) run the same code on
+    blocks of different size and give the same numbers; both build a fresh noise stream and fault state,
+    so ``reset`` followed by T steps equals ``simulate`` over those T intervals.
+
+    Args:
+        layout: Which muscle each sensor sits on.
+        l_min: (M,) each muscle's shortest length over the range of motion, m.
+        seed: The leg's seed (non-negative int); fixes the sensors' parameters and the noise stream.
+        params: The sensor model's numbers.
+    """
+
+    def __init__(
+        self,
+        layout: SensorLayout,
+        l_min: Sequence[float] | np.ndarray,
+        seed: int,
+        params: SensorParams | None = None,
+    ) -> None:
+        self.layout = layout
+        self.params = SensorParams() if params is None else params
+        self.seed = _check_seed(seed)
+        l_min = np.asarray(l_min, dtype=float)
+        if l_min.shape != (layout.n_muscles,):
+            raise SensorError(
+                f"l_min has shape {l_min.shape}, expected ({layout.n_muscles},) (one per muscle)"
+            )
+        if not np.isfinite(l_min).all():
+            raise SensorError("l_min contains NaN or infinite values")
+        self.l_min = l_min
+        self.coefficients = draw_coefficients(layout.n_sensors, self.seed, self.params)
+        self._mos = layout.muscle_of_sensor
+        self._b, self._a = lowpass(self.params)
+        self._zi = scipy.signal.lfilter_zi(self._b, self._a)
+        self._blocks: dict[int, BlockDelay] = {}
+        self._state: _ChainState | None = None
+
+    @property
+    def n_sensors(self) -> int:
+        return self.layout.n_sensors
+
+    @property
+    def faults(self) -> FaultState | None:
+        """The live fault state of the streaming run (chosen sensors, per-event draws), or None."""
+        return None if self._state is None else self._state.faults
+
+    @property
+    def fault_mask(self) -> np.ndarray:
+        """(S,) bool: which sensors were under a fault at the last ``step``."""
+        if self._state is None or self._state.mask is None:
+            raise SensorError("no step taken yet; call reset() and step() first")
+        return self._state.mask
+
+    # ----------------------------------------------------------------------------------- streaming
+    def reset(
+        self,
+        lengths0: Sequence[float] | np.ndarray,
+        schedule: FaultSchedule | None = None,
+        fault_seed: int | np.random.Generator | None = None,
+        noise_seed: int | None = None,
+    ) -> None:
+        """Start a streaming run with the delay at rest at the strain of ``lengths0`` (time 0).
+
+        Args:
+            lengths0: (M,) muscle lengths at time 0, m.
+            schedule: Faults to switch on during the run (times in s from this reset), or None.
+            fault_seed: Seed of the fault draws (which sensors, per-sensor factors); needed with a schedule.
+            noise_seed: Optional extra seed for the noise stream (for example the episode or trial), so
+                runs of the same leg get fresh noise; None gives the leg's default noise stream.
+        """
+        self._state = self._start(lengths0, schedule, fault_seed, noise_seed)
+
+    def step(self, lengths_block: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Advance one sample interval.
+
+        Args:
+            lengths_block: (K, M) muscle lengths at the K fine instants of the interval (the last one is
+                the sample instant), m.
+
+        Returns:
+            ``(raw, filtered)``, each (S,) in kOhm, at the end of the interval. The fault mask of this
+            sample is :attr:`fault_mask`.
+        """
+        state = self._state
+        if state is None:
+            raise SensorError("call reset(lengths0) before step()")
+        block = np.asarray(lengths_block, dtype=float)
+        if block.ndim != 2 or block.shape[1] != self.layout.n_muscles or block.shape[0] < 1:
+            raise SensorError(
+                f"lengths_block has shape {block.shape}, expected (K, {self.layout.n_muscles}) "
+                "(K fine instants by muscles)"
+            )
+        raw, mask = self._advance(state, block[None])
+        raw = raw[0]
+        b, a = self._b, self._a
+        if state.zf is None:
+            state.zf = self._zi[:, None] * raw
+        z = state.zf
+        out = b[0] * raw + z[0]
+        for i in range(len(z) - 1):
+            z[i] = b[i + 1] * raw + z[i + 1] - a[i + 1] * out
+        z[-1] = b[-1] * raw - a[-1] * out
+        state.mask = mask[0]
+        return raw, out
+
+    # --------------------------------------------------------------------------------------- batch
+    def simulate(
+        self,
+        lengths_fine: np.ndarray,
+        lengths0: Sequence[float] | np.ndarray | None = None,
+        schedule: FaultSchedule | None = None,
+        fault_seed: int | np.random.Generator | None = None,
+        noise_seed: int | None = None,
+    ) -> SensorOutput:
+        """Run the whole chain over a recording's fine lengths; the same numbers as streaming.
+
+        Does not touch the streaming state.
+
+        Args:
+            lengths_fine: (T, K, M) muscle lengths at K fine instants per sample interval, m.
+            lengths0: (M,) lengths at time 0; default ``lengths_fine[0, 0]`` (the first known lengths).
+            schedule: Faults, or None for healthy sensors.
+            fault_seed: Seed of the fault draws; needed with a schedule.
+            noise_seed: Optional extra noise seed (see :meth:`reset`).
+
+        Returns:
+            Raw and filtered readings, the fault mask and the fault state that ran.
+        """
+        lengths_fine = np.asarray(lengths_fine, dtype=float)
+        m = self.layout.n_muscles
+        if lengths_fine.ndim != 3 or lengths_fine.shape[2] != m or 0 in lengths_fine.shape[:2]:
+            raise SensorError(
+                f"lengths_fine has shape {lengths_fine.shape}, expected (T, K, {m}) with T, K >= 1"
+            )
+        if lengths0 is None:
+            lengths0 = lengths_fine[0, 0]
+        state = self._start(lengths0, schedule, fault_seed, noise_seed)
+        n = lengths_fine.shape[0]
+        raw = np.empty((n, self.n_sensors))
+        mask = np.empty((n, self.n_sensors), dtype=bool)
+        for lo in range(0, n, _CHUNK):
+            raw[lo : lo + _CHUNK], mask[lo : lo + _CHUNK] = self._advance(
+                state, lengths_fine[lo : lo + _CHUNK]
+            )
+        return SensorOutput(
+            raw=raw, readings=filter_readings(raw, self.params), fault_mask=mask, faults=state.faults
+        )
+
+    # ------------------------------------------------------------------------------------ internal
+    def _start(
+        self,
+        lengths0: Sequence[float] | np.ndarray,
+        schedule: FaultSchedule | None,
+        fault_seed: int | np.random.Generator | None,
+        noise_seed: int | None,
+    ) -> _ChainState:
+        lengths0 = np.asarray(lengths0, dtype=float)
+        if lengths0.shape != (self.layout.n_muscles,):
+            raise SensorError(f"lengths0 has shape {lengths0.shape}, expected ({self.layout.n_muscles},)")
+        check_lengths(lengths0, self.l_min, self.params, "lengths0", self.layout.muscles)
+        faults = None
+        if schedule is not None:
+            if fault_seed is None:
+                raise SensorError("a fault schedule needs fault_seed (which sensors fail is a random draw)")
+            faults = schedule.start(self.n_sensors, fault_seed)
+        entropy = [self.seed, _NOISE_TAG] + (
+            [] if noise_seed is None else [_check_seed(noise_seed, "noise_seed")]
+        )
+        ls0 = sensor_length(lengths0, self.l_min, self.params)[self._mos][None]
+        if faults is not None and faults.has_stage("length"):
+            faults.apply("length", ls0, np.zeros(1))
+        eps0 = strain(ls0[0], self.params)
+        return _ChainState(
+            e=eps0.copy(),
+            v=np.zeros_like(eps0),
+            u_prev=eps0,
+            noise_rng=np.random.default_rng(entropy),
+            faults=faults,
+        )
+
+    def _block(self, k: int) -> BlockDelay:
+        if k not in self._blocks:
+            h = self.params.dt / k
+            self._blocks[k] = lift_delay(
+                discretize_delay(self.coefficients.zeta, self.coefficients.omega_n, h), k
+            )
+        return self._blocks[k]
+
+    def _advance(self, state: _ChainState, lengths: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Run ``n`` sample intervals, (n, K, M) lengths → (n, S) raw and mask; updates ``state``."""
+        n, k, _ = lengths.shape
+        p, c, faults = self.params, self.coefficients, state.faults
+        check_lengths(lengths, self.l_min, p, "lengths", self.layout.muscles)
+        t = (state.k + 1 + np.arange(n)) / p.sample_rate
+
+        # Sensor length → strain at the fine instants; length faults act on the sensor length.
+        ls = sensor_length(lengths, self.l_min, p)
+        if faults is not None and faults.has_stage("length"):
+            ls = ls[..., self._mos].reshape(n * k, -1)
+            t_fine = (t[:, None] - (k - 1 - np.arange(k)) * (p.dt / k)).reshape(-1)
+            faults.apply("length", ls, t_fine)
+            eps = strain(ls, p).reshape(n, k, -1)
+        else:
+            eps = strain(ls, p)[..., self._mos]
+
+        # Second-order delay, one block map per sample interval.
+        block = self._block(k)
+        u_first = np.concatenate([state.u_prev[None], eps[:-1, -1]], axis=0)
+        w_e, w_v = block.gains[0, 0] * u_first, block.gains[0, 1] * u_first
+        for i in range(1, k + 1):
+            w_e += block.gains[i, 0] * eps[:, i - 1]
+            w_v += block.gains[i, 1] * eps[:, i - 1]
+        (p00, p01), (p10, p11) = block.psi
+        e, v = state.e, state.v
+        eps_d = np.empty((n, self.n_sensors))
+        for r in range(n):
+            e, v = p00 * e + p01 * v + w_e[r], p10 * e + p11 * v + w_v[r]
+            eps_d[r] = e
+        state.e, state.v, state.u_prev = e, v, eps[-1, -1].copy()
+
+        # Resistance; parameter faults act on b_quad and the baseline.
+        if faults is not None and faults.has_stage("params"):
+            coeffs = ResistanceParams(
+                b_quad=np.broadcast_to(c.b_quad, eps_d.shape).copy(),
+                r_baseline=np.broadcast_to(c.r_baseline, eps_d.shape).copy(),
+            )
+            faults.apply("params", coeffs, t)
+            r = resistance(eps_d, coeffs.b_quad, coeffs.r_baseline)
+        else:
+            r = resistance(eps_d, c.b_quad, c.r_baseline)
+
+        # Noise: one draw per sensor and sample for every sensor, so faults never shift others' noise.
+        z = state.noise_rng.standard_normal(r.shape)
+        raw = r + p.noise * r * z
+        if faults is not None:
+            if faults.has_stage("reading"):
+                faults.apply("reading", raw, t)
+            mask = faults.mask(t)
+        else:
+            mask = np.zeros(raw.shape, dtype=bool)
+        state.k += n
+        return raw, mask
+
+
+# ------------------------------------------------------------------------------------- recordings
+def sensor_config(
+    recording: Recording,
+    seed: int | None = None,
+    *,
+    l_min: Sequence[float] | np.ndarray | None = None,
+    counts: int | Sequence[int] | None = None,
+    params: SensorParams | None = None,
+    noise_seed: int | None = None,
+) -> dict[str, Any]:
+    """The sensor settings of a recording: explicit arguments first, then ``meta['sensors']``, then defaults.
+
+    Returns:
+        A JSON-serializable dict with ``seed``, ``noise_seed``, ``counts``, ``l_min``, ``lengths0`` and
+        ``params`` (what :func:`add_sensors` stores in ``meta['sensors']``).
+    """
+    stored = dict(recording.meta.get("sensors", {}))
+    if seed is None:
+        seed = stored.get("seed")
+    if seed is None:
+        raise SensorError("no sensor seed: pass seed (the leg's seed) or use a recording made by add_sensors")
+    if l_min is None:
+        l_min = stored.get("l_min", recording.meta.get("l_min"))
+    if l_min is None:
+        raise SensorError(
+            "no l_min: pass l_min (each muscle's shortest length over the range of motion) or store it in "
+            "recording.meta['l_min']"
+        )
+    if counts is None:
+        counts = stored.get("counts", recording.sensor_counts)
+    if counts is None:
+        counts = SensorLayout.for_model(recording.model, recording.muscles).counts
+    if isinstance(counts, (int, np.integer)):
+        counts = (int(counts),) * len(recording.muscles)
+    if params is None:
+        params = SensorParams(**stored["params"]) if "params" in stored else SensorParams()
+    if noise_seed is None:
+        noise_seed = stored.get("noise_seed")
+    lengths0 = stored.get("lengths0", recording.meta.get("lengths0"))
+    return {
+        "seed": _check_seed(seed),
+        "noise_seed": None if noise_seed is None else _check_seed(noise_seed, "noise_seed"),
+        "counts": [int(x) for x in counts],
+        "l_min": [float(x) for x in np.asarray(l_min, dtype=float).reshape(-1)],
+        "lengths0": None
+        if lengths0 is None
+        else [float(x) for x in np.asarray(lengths0, dtype=float).reshape(-1)],
+        "params": dataclasses.asdict(params),
+    }
+
+
+def run_sensors(
+    recording: Recording,
+    config: dict[str, Any],
+    schedule: FaultSchedule | None = None,
+    fault_seed: Any = None,
+) -> SensorOutput:
+    """Run the sensor array described by ``config`` (see :func:`sensor_config`) over a recording."""
+    params = SensorParams(**config["params"])
+    if abs(recording.dt - params.dt) > 1e-9:
+        raise SensorError(f"recording dt is {recording.dt} s but the sensors sample every {params.dt} s")
+    layout = SensorLayout(recording.muscles, tuple(config["counts"]))
+    array = SensorArray(layout, config["l_min"], config["seed"], params)
+    return array.simulate(
+        recording.lengths_fine,
+        config["lengths0"],
+        schedule=schedule,
+        fault_seed=fault_seed,
+        noise_seed=config["noise_seed"],
+    )
+
+
+def add_sensors(
+    recording: Recording,
+    seed: int,
+    *,
+    l_min: Sequence[float] | np.ndarray | None = None,
+    counts: int | Sequence[int] | None = None,
+    params: SensorParams | None = None,
+    noise_seed: int | None = None,
+) -> Recording:
+    """Add healthy sensor readings to a plant recording.
+
+    Args:
+        recording: A recording with ``lengths_fine`` (T, K, M).
+        seed: The leg's seed (the same seed is the same set of sensors).
+        l_min: (M,) shortest muscle lengths; default ``recording.meta['l_min']``.
+        counts: Sensors per muscle (an int for all, or one per muscle); default by model (10, 20 for rflb).
+        params: Sensor model numbers; default :class:`SensorParams`.
+        noise_seed: Optional extra noise seed (for example the trial), so trials of one leg get fresh noise.
+
+    Returns:
+        The recording with ``raw``, ``readings``, ``fault_mask`` (all False) and ``sensor_counts`` filled,
+        and ``meta['sensors']`` holding everything needed to recompute it (as
+        :func:`testbed.faults.apply_faults` does). The delay starts at rest at ``meta['lengths0']`` if
+        present, else at ``lengths_fine[0, 0]``.
+    """
+    config = sensor_config(recording, seed, l_min=l_min, counts=counts, params=params, noise_seed=noise_seed)
+    out = run_sensors(recording, config)
+    meta = {**recording.meta, "sensors": config}
+    meta.pop("faults", None)
+    return recording.replace(
+        raw=out.raw,
+        readings=out.readings,
+        fault_mask=out.fault_mask,
+        sensor_counts=tuple(config["counts"]),
+        meta=meta,
+    )
