@@ -32,6 +32,7 @@ test-full: $(STAMP)
 
 bench: $(STAMP)
 	$(PY) benchmarks/bench_plant.py
+	$(PY) benchmarks/bench_datasets.py
 
 format: $(STAMP)
 	$(VENV)/bin/ruff format .

@@ -30,9 +30,7 @@ def bare_loop(model: str, seconds: float) -> float:
         p.setGravity(0, 0, -9.81, physicsClientId=cid)
         body = p.loadURDF(str(load_model(model).urdf), useFixedBase=True, physicsClientId=cid)
         joints = list(range(p.getNumJoints(body, physicsClientId=cid)))
-        p.setJointMotorControlArray(
-            body, joints, p.VELOCITY_CONTROL, forces=[0.0] * len(joints), physicsClientId=cid
-        )
+        p.setJointMotorControlArray(body, joints, p.VELOCITY_CONTROL, forces=[0.0] * len(joints), physicsClientId=cid)
         n = int(seconds / PHYSICS_DT)
         start = time.perf_counter()
         for _ in range(n):

@@ -41,8 +41,7 @@ def _demo(args: argparse.Namespace) -> int:
     t = (np.arange(n) + 1) * SAMPLE_DT
     deg, limits = np.degrees(angles), np.degrees(spec.limits)
     print(
-        f"{args.model}: {args.seconds:.0f} s of motor babbling in {wall:.1f} s "
-        f"({args.seconds / wall:.0f}x real time)"
+        f"{args.model}: {args.seconds:.0f} s of motor babbling in {wall:.1f} s ({args.seconds / wall:.0f}x real time)"
     )
     for j, name in enumerate(spec.joint_names):
         lo, hi = limits[j]
@@ -73,11 +72,25 @@ def _demo(args: argparse.Namespace) -> int:
 
 
 def _collect(args: argparse.Namespace) -> int:
-    from testbed.collect import record
+    if args.dataset == "paper":
+        from testbed.datasets import DatasetConfig, build_datasets
 
-    rec = record(args.model, args.seconds, args.seed, progress=True)
+        config = DatasetConfig(args.model, leg_seed=args.leg_seed, seed=args.seed)
+        start = time.perf_counter()
+        ds = build_datasets(config, args.out, workers=args.workers)
+        print(
+            f"{args.model} datasets in {args.out} ({time.perf_counter() - start:.1f} s): "
+            f"{len(ds.proprioception)} proprioception, {len(ds.lstm)} lstm, {len(ds.evaluation)} evaluation runs"
+        )
+        return 0
+    from testbed.collect import record
+    from testbed.sensors import add_sensors
+
+    if args.seconds is None:
+        raise ValueError("give --seconds for one recording, or --dataset paper for the paper's datasets")
+    rec = add_sensors(record(args.model, args.seconds, args.seed, progress=True), args.leg_seed, noise_seed=args.seed)
     path = rec.save(args.out)
-    print(f"wrote {path} ({rec.n_steps} samples, {rec.duration:.0f} s of {args.model})")
+    print(f"wrote {path} ({rec.n_steps} samples, {rec.duration:.0f} s of {args.model}, {rec.n_sensors} sensors)")
     return 0
 
 
@@ -93,11 +106,17 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--out", default="runs/demo", help="output folder")
     demo.set_defaults(func=_demo)
 
-    collect = sub.add_parser("collect", help="record a motor-babbling run to a file")
+    collect = sub.add_parser(
+        "collect",
+        help="record motor babbling with sensors: one run (--seconds) or the paper's datasets (--dataset paper)",
+    )
     collect.add_argument("--model", choices=MODELS, default="original")
-    collect.add_argument("--seconds", type=float, default=400.0)
-    collect.add_argument("--seed", type=int, default=0)
-    collect.add_argument("--out", required=True, help="output .npz file")
+    collect.add_argument("--seconds", type=float, help="duration of one recording")
+    collect.add_argument("--dataset", choices=("paper",), help="build the paper's datasets into the --out folder")
+    collect.add_argument("--seed", type=int, default=0, help="babbling seed (base seed for --dataset)")
+    collect.add_argument("--leg-seed", type=int, default=0, help="the physical leg: fixes its sensors")
+    collect.add_argument("--workers", type=int, default=None, help="processes for --dataset (default: CPUs)")
+    collect.add_argument("--out", required=True, help="output .npz file, or folder with --dataset")
     collect.set_defaults(func=_collect)
     return parser
 

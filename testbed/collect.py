@@ -47,6 +47,7 @@ def record(
         raise ValueError(f"leg is a {leg.model} leg, asked to record {model}")
     try:
         leg.reset(seed=int(posture_seq.generate_state(1)[0]))
+        lengths0 = leg.muscle_lengths()
         u = babble(leg.n_muscles, n, np.random.default_rng(babble_seq), babbling) * leg.spec.babbling_max
         M, J = leg.n_muscles, leg.n_joints
         angles, velocities = np.empty((n, J)), np.empty((n, J))
@@ -79,5 +80,6 @@ def record(
             "babbling": {k: list(v) for k, v in dataclasses.asdict(babbling).items()},
             "l_min": spec.l_min.tolist(),
             "l_max": spec.l_max.tolist(),
+            "lengths0": lengths0.tolist(),
         },
     )

@@ -219,9 +219,7 @@ class Deviation(Fault):
         _check_range("deviation", "max_deviation", self.max_deviation, 0.0, 1.0)
 
     def apply(self, x: np.ndarray, ctx: FaultContext) -> np.ndarray:
-        d = ctx.once(
-            "deviation", lambda: ctx.rng.uniform(-self.max_deviation, self.max_deviation, size=ctx.n_sensors)
-        )
+        d = ctx.once("deviation", lambda: ctx.rng.uniform(-self.max_deviation, self.max_deviation, size=ctx.n_sensors))
         return x * (1.0 + d)
 
 
@@ -270,8 +268,7 @@ class NoiseBurst(Fault):
 
 #: The built-in faults by name.
 FAULTS: dict[str, type[Fault]] = {
-    cls.name: cls
-    for cls in (Lost, Stretch, Offset, Deviation, Drift, Stuck, Intermittent, GainLoss, NoiseBurst)
+    cls.name: cls for cls in (Lost, Stretch, Offset, Deviation, Drift, Stuck, Intermittent, GainLoss, NoiseBurst)
 }
 
 
@@ -289,8 +286,7 @@ def make_fault(name: str, **params: Any) -> Fault:
     unknown = sorted(set(params) - set(valid))
     if unknown:
         raise FaultError(
-            f"fault {name!r} has no parameter(s) {', '.join(unknown)}; "
-            f"its parameters: {', '.join(valid) or 'none'}"
+            f"fault {name!r} has no parameter(s) {', '.join(unknown)}; its parameters: {', '.join(valid) or 'none'}"
         )
     return cls(**params)
 
@@ -349,9 +345,7 @@ class FaultEvent:
         if self.fraction is not None and self.sensors is not None:
             raise FaultError("give an event either a fraction or explicit sensors, not both")
         if self.fraction is not None:
-            if isinstance(self.fraction, bool) or not (
-                np.isfinite(self.fraction) and 0 <= self.fraction <= 1
-            ):
+            if isinstance(self.fraction, bool) or not (np.isfinite(self.fraction) and 0 <= self.fraction <= 1):
                 raise FaultError(f"fraction of sensors must be in [0, 1], got {self.fraction!r}")
             object.__setattr__(self, "fraction", float(self.fraction))
         if self.sensors is not None:
@@ -362,9 +356,7 @@ class FaultEvent:
                 raise FaultError(f"event sensors repeat an index: {self.sensors!r}")
             object.__setattr__(self, "sensors", tuple(int(i) for i in idx))
         if self.fault is not None and self.fraction is None and self.sensors is None:
-            raise FaultError(
-                f"event with fault {fault_spec(self.fault)['name']!r} needs a fraction or sensors"
-            )
+            raise FaultError(f"event with fault {fault_spec(self.fault)['name']!r} needs a fraction or sensors")
 
     @classmethod
     def from_tuple(cls, item: Sequence[Any]) -> FaultEvent:
@@ -372,11 +364,7 @@ class FaultEvent:
         if not 2 <= len(item) <= 4:
             raise FaultError(f"an event is (start, fault, fraction or sensors[, stop]), got {item!r}")
         start, fault, which, stop = (*item, None, None)[:4]
-        if (
-            which is None
-            or isinstance(which, (float, int, np.floating, np.integer))
-            and not isinstance(which, bool)
-        ):
+        if which is None or isinstance(which, (float, int, np.floating, np.integer)) and not isinstance(which, bool):
             return cls(float(start), fault, fraction=None if which is None else float(which), stop=stop)
         return cls(float(start), fault, sensors=tuple(which), stop=stop)
 
@@ -442,9 +430,7 @@ class FaultSchedule:
         return cls(tuple(events))
 
     @classmethod
-    def sweep(
-        cls, fault: Fault | str = "offset", fractions: Sequence[float] | None = None
-    ) -> list[FaultSchedule]:
+    def sweep(cls, fault: Fault | str = "offset", fractions: Sequence[float] | None = None) -> list[FaultSchedule]:
         """One Separate schedule per fraction (paper 3.2: Offset on 0 %, 10 %, …, 90 %)."""
         fractions = _default_fractions() if fractions is None else tuple(fractions)
         return [cls.separate(fault, f) for f in fractions]
@@ -492,17 +478,13 @@ class FaultSchedule:
             if event.sensors is not None:
                 bad = [i for i in event.sensors if i >= n_sensors]
                 if bad:
-                    raise FaultError(
-                        f"event at {event.start} s names sensor(s) {bad}, but there are {n_sensors}"
-                    )
+                    raise FaultError(f"event at {event.start} s names sensor(s) {bad}, but there are {n_sensors}")
                 sensors = np.array(event.sensors, dtype=int)
             else:
                 count = _round_half_up(event.fraction * n_sensors)
                 candidates = np.array(sorted(set(range(n_sensors)) - group), dtype=int)
                 if count > candidates.size:
-                    raise FaultError(
-                        f"events starting at {event.start} s ask for more than the {n_sensors} sensors"
-                    )
+                    raise FaultError(f"events starting at {event.start} s ask for more than the {n_sensors} sensors")
                 sensors = np.sort(rng.permutation(candidates)[:count])
             group.update(sensors.tolist())
             child = np.random.default_rng([int(x) for x in rng.integers(0, 2**32, size=4)])

@@ -76,9 +76,7 @@ def build_kernel(spec: ModelSpec, n_substeps: int, fine_every: int) -> Kernel:
             f"        elif i{j} > {kmax}: i{j} = {kmax}",
             f"        f{j} = x - i{j}; n{j} = i{j} + 1",
         ]
-        stiff, neutral, damp = (
-            float(v[j]) for v in (spec.joint_stiffness, spec.joint_neutral, spec.joint_damping)
-        )
+        stiff, neutral, damp = (float(v[j]) for v in (spec.joint_stiffness, spec.joint_neutral, spec.joint_damping))
         lines.append(f"        t{j} = {-stiff!r} * (q{j} - {neutral!r}) - {damp!r} * w{j}")
     for k, path in enumerate(spec.paths):
         lines.append(f"        a{k} = u{k} + (a{k} - u{k}) * al{k}")
@@ -133,9 +131,7 @@ def reference_kernel(spec: ModelSpec, n_substeps: int, fine_every: int) -> Kerne
             arms = spec.moment_arms(q)
             force = muscle_force(lengths, -arms @ qd, a, spec.muscles)
             tau = force @ arms - spec.joint_stiffness * (q - spec.joint_neutral) - spec.joint_damping * qd
-            p.setJointMotorControlArray(
-                body, jids, p.TORQUE_CONTROL, forces=tau.tolist(), physicsClientId=cid
-            )
+            p.setJointMotorControlArray(body, jids, p.TORQUE_CONTROL, forces=tau.tolist(), physicsClientId=cid)
             p.stepSimulation(physicsClientId=cid)
         return a.tolist()
 

@@ -241,9 +241,7 @@ class _Fields:
         if kind is float and isinstance(value, int) and not isinstance(value, bool):
             value = float(value)
         if not isinstance(value, kind) or (kind is not bool and isinstance(value, bool)):
-            raise ModelFileError(
-                f"{self.file}: field '{self._name(key)}' must be {kind.__name__}, got {value!r}"
-            )
+            raise ModelFileError(f"{self.file}: field '{self._name(key)}' must be {kind.__name__}, got {value!r}")
         return value
 
     def number(self, key: str) -> float:
@@ -279,14 +277,8 @@ def _parse_urdf(urdf: Path) -> tuple[list[Joint], dict[str, str | None]]:
         try:
             parent, child = el.find("parent").get("link"), el.find("child").get("link")
             origin_el = el.find("origin")
-            xyz = [
-                float(v)
-                for v in (origin_el.get("xyz", "0 0 0") if origin_el is not None else "0 0 0").split()
-            ]
-            rpy = [
-                float(v)
-                for v in (origin_el.get("rpy", "0 0 0") if origin_el is not None else "0 0 0").split()
-            ]
+            xyz = [float(v) for v in (origin_el.get("xyz", "0 0 0") if origin_el is not None else "0 0 0").split()]
+            rpy = [float(v) for v in (origin_el.get("rpy", "0 0 0") if origin_el is not None else "0 0 0").split()]
             axis = [float(v) for v in el.find("axis").get("xyz").split()]
             limit = el.find("limit")
             lower, upper = float(limit.get("lower")), float(limit.get("upper"))
@@ -353,16 +345,13 @@ def _parse_path(
         elif bodies.get(b0) is not None and joints[joint_index[bodies[b0]]].parent == b1:
             joint, parent_pt, child_pt = joint_index[bodies[b0]], p1, p0
         else:
-            raise ModelFileError(
-                f"{m.file}: field '{m.where}.path' segment {b0} -> {b1} must cross exactly one joint"
-            )
+            raise ModelFileError(f"{m.file}: field '{m.where}.path' segment {b0} -> {b1} must cross exactly one joint")
         j = joints[joint]
         radius = side = None
         if wrap is not None:
             if wrap[0] != j.name:
                 raise ModelFileError(
-                    f"{m.file}: field '{m.where}.path' wraps around {wrap[0]!r} "
-                    f"on a segment crossing {j.name!r}"
+                    f"{m.file}: field '{m.where}.path' wraps around {wrap[0]!r} on a segment crossing {j.name!r}"
                 )
             _, radius, side = wrap
         crossings.append(JointCrossing(joint, parent_pt - j.origin, child_pt, j.axis_sign, radius, side))

@@ -75,9 +75,7 @@ def passive_force(l_hat: np.ndarray, stiffness: np.ndarray) -> np.ndarray:
     return stiffness * stretch * stretch
 
 
-def muscle_force(
-    length: np.ndarray, velocity: np.ndarray, activation: np.ndarray, p: MuscleParams
-) -> np.ndarray:
+def muscle_force(length: np.ndarray, velocity: np.ndarray, activation: np.ndarray, p: MuscleParams) -> np.ndarray:
     """Tendon tension [N] of each muscle (eq. 4), clipped at zero.
 
     Args:

@@ -163,9 +163,7 @@ class Leg:
             math.exp(-PHYSICS_DT / (spec.tau_act if ui > ai else spec.tau_deact))
             for ui, ai in zip(u.tolist(), self._a, strict=True)
         ]
-        self._a = self._kernel(
-            self._body, self._client, self._joint_ids, u.tolist(), alpha, self._a, self.lengths_fine
-        )
+        self._a = self._kernel(self._body, self._client, self._joint_ids, u.tolist(), alpha, self._a, self.lengths_fine)
         self.lengths_fine[-1] = self.muscle_lengths()
         self.time += SAMPLE_DT
 
@@ -218,9 +216,7 @@ class Leg:
 
     def muscle_forces(self) -> np.ndarray:
         """(M,) tendon tensions [N] in the current state."""
-        return muscle_force(
-            self.muscle_lengths(), self.muscle_velocities(), self.activations(), self.spec.muscles
-        )
+        return muscle_force(self.muscle_lengths(), self.muscle_velocities(), self.activations(), self.spec.muscles)
 
     def joint_torques(self) -> np.ndarray:
         """(J,) joint torques [N m] the muscles apply in the current state."""

@@ -172,9 +172,7 @@ class Recording:
             with np.load(io.BytesIO(data), allow_pickle=False) as npz:
                 contents = {name: npz[name] for name in npz.files}
         except (zipfile.BadZipFile, ValueError, OSError, EOFError) as exc:
-            raise RecordingError(
-                f"{path}: not a readable softleg recording ({exc.__class__.__name__})"
-            ) from None
+            raise RecordingError(f"{path}: not a readable softleg recording ({exc.__class__.__name__})") from None
         if "header" not in contents:
             raise RecordingError(f"{path}: not a softleg recording (no header)")
         try:

@@ -45,6 +45,7 @@ import numpy as np
 import scipy.linalg
 import scipy.signal
 
+from testbed.models import load_model
 from testbed.recording import Recording
 
 if TYPE_CHECKING:  # only for annotations: testbed.faults imports this module
@@ -53,9 +54,6 @@ if TYPE_CHECKING:  # only for annotations: testbed.faults imports this module
 # Fixed tags that separate this module's random streams from any other use of the leg's seed.
 _PARAMS_TAG = 0x53454E53  # "SENS"
 _NOISE_TAG = 0x4E4F4953  # "NOIS"
-
-#: Sensors per muscle of each model (SPEC §1 table).
-SENSORS_PER_MUSCLE = {"original": 10, "rflb": 20, "six_muscle": 10}
 
 # Rows processed at once by the batch path; bounds memory to a few MB whatever the recording length.
 _CHUNK = 2048
@@ -149,17 +147,11 @@ class SensorLayout:
                 f"SensorLayout has {len(self.counts)} counts for {len(self.muscles)} muscles "
                 f"{list(self.muscles)}; give one count per muscle"
             )
-        if len(set(self.muscles)) != len(self.muscles) or not all(
-            isinstance(m, str) and m for m in self.muscles
-        ):
-            raise SensorError(
-                f"SensorLayout muscles must be unique non-empty names, got {list(self.muscles)}"
-            )
+        if len(set(self.muscles)) != len(self.muscles) or not all(isinstance(m, str) and m for m in self.muscles):
+            raise SensorError(f"SensorLayout muscles must be unique non-empty names, got {list(self.muscles)}")
         for muscle, count in zip(self.muscles, self.counts, strict=True):
             if not (isinstance(count, (int, np.integer)) and not isinstance(count, bool) and count >= 1):
-                raise SensorError(
-                    f"SensorLayout count for muscle {muscle!r} must be an int >= 1, got {count!r}"
-                )
+                raise SensorError(f"SensorLayout count for muscle {muscle!r} must be an int >= 1, got {count!r}")
         object.__setattr__(self, "counts", tuple(int(c) for c in self.counts))
 
     @classmethod
@@ -168,11 +160,10 @@ class SensorLayout:
         return cls(tuple(muscles), (per_muscle,) * len(muscles))
 
     @classmethod
-    def for_model(cls, model: str, muscles: Sequence[str]) -> SensorLayout:
-        """The layout of a named model (10 sensors per muscle, 20 for ``rflb``)."""
-        if model not in SENSORS_PER_MUSCLE:
-            raise SensorError(f"unknown model {model!r}; known models: {', '.join(SENSORS_PER_MUSCLE)}")
-        return cls.uniform(muscles, SENSORS_PER_MUSCLE[model])
+    def for_model(cls, model: str) -> SensorLayout:
+        """The layout of a named model: its muscles, ``sensors_per_muscle`` each (from its data file)."""
+        spec = load_model(model)
+        return cls.uniform(spec.muscle_names, spec.sensors_per_muscle)
 
     @classmethod
     def from_recording(cls, recording: Recording) -> SensorLayout:
@@ -261,9 +252,7 @@ def draw_coefficients(n_sensors: int, seed: int, params: SensorParams = SensorPa
 
 
 # ----------------------------------------------------------------------------------------- strain
-def sensor_length(
-    lengths: np.ndarray, l_min: np.ndarray, params: SensorParams = SensorParams()
-) -> np.ndarray:
+def sensor_length(lengths: np.ndarray, l_min: np.ndarray, params: SensorParams = SensorParams()) -> np.ndarray:
     """Length of a sensor mounted on each muscle: ``rest_length + prestrain + (l - l_min)``, in m.
 
     Args:
@@ -377,9 +366,7 @@ def lift_delay(fine: FineDelay, k: int) -> BlockDelay:
     return BlockDelay(k=k, psi=psi, gains=gains)
 
 
-def delay_response(
-    eps: np.ndarray, eps0: np.ndarray, zeta: np.ndarray, omega_n: np.ndarray, h: float
-) -> np.ndarray:
+def delay_response(eps: np.ndarray, eps0: np.ndarray, zeta: np.ndarray, omega_n: np.ndarray, h: float) -> np.ndarray:
     """Delayed strain at every fine instant, stepping eq. 5 one fine step at a time (the reference path).
 
     Args:
@@ -503,9 +490,7 @@ class SensorArray:
         self.seed = _check_seed(seed)
         l_min = np.asarray(l_min, dtype=float)
         if l_min.shape != (layout.n_muscles,):
-            raise SensorError(
-                f"l_min has shape {l_min.shape}, expected ({layout.n_muscles},) (one per muscle)"
-            )
+            raise SensorError(f"l_min has shape {l_min.shape}, expected ({layout.n_muscles},) (one per muscle)")
         if not np.isfinite(l_min).all():
             raise SensorError("l_min contains NaN or infinite values")
         self.l_min = l_min
@@ -610,9 +595,7 @@ class SensorArray:
         lengths_fine = np.asarray(lengths_fine, dtype=float)
         m = self.layout.n_muscles
         if lengths_fine.ndim != 3 or lengths_fine.shape[2] != m or 0 in lengths_fine.shape[:2]:
-            raise SensorError(
-                f"lengths_fine has shape {lengths_fine.shape}, expected (T, K, {m}) with T, K >= 1"
-            )
+            raise SensorError(f"lengths_fine has shape {lengths_fine.shape}, expected (T, K, {m}) with T, K >= 1")
         if lengths0 is None:
             lengths0 = lengths_fine[0, 0]
         state = self._start(lengths0, schedule, fault_seed, noise_seed)
@@ -620,12 +603,8 @@ class SensorArray:
         raw = np.empty((n, self.n_sensors))
         mask = np.empty((n, self.n_sensors), dtype=bool)
         for lo in range(0, n, _CHUNK):
-            raw[lo : lo + _CHUNK], mask[lo : lo + _CHUNK] = self._advance(
-                state, lengths_fine[lo : lo + _CHUNK]
-            )
-        return SensorOutput(
-            raw=raw, readings=filter_readings(raw, self.params), fault_mask=mask, faults=state.faults
-        )
+            raw[lo : lo + _CHUNK], mask[lo : lo + _CHUNK] = self._advance(state, lengths_fine[lo : lo + _CHUNK])
+        return SensorOutput(raw=raw, readings=filter_readings(raw, self.params), fault_mask=mask, faults=state.faults)
 
     # ------------------------------------------------------------------------------------ internal
     def _start(
@@ -644,9 +623,7 @@ class SensorArray:
             if fault_seed is None:
                 raise SensorError("a fault schedule needs fault_seed (which sensors fail is a random draw)")
             faults = schedule.start(self.n_sensors, fault_seed)
-        entropy = [self.seed, _NOISE_TAG] + (
-            [] if noise_seed is None else [_check_seed(noise_seed, "noise_seed")]
-        )
+        entropy = [self.seed, _NOISE_TAG] + ([] if noise_seed is None else [_check_seed(noise_seed, "noise_seed")])
         ls0 = sensor_length(lengths0, self.l_min, self.params)[self._mos][None]
         if faults is not None and faults.has_stage("length"):
             faults.apply("length", ls0, np.zeros(1))
@@ -662,9 +639,7 @@ class SensorArray:
     def _block(self, k: int) -> BlockDelay:
         if k not in self._blocks:
             h = self.params.dt / k
-            self._blocks[k] = lift_delay(
-                discretize_delay(self.coefficients.zeta, self.coefficients.omega_n, h), k
-            )
+            self._blocks[k] = lift_delay(discretize_delay(self.coefficients.zeta, self.coefficients.omega_n, h), k)
         return self._blocks[k]
 
     def _advance(self, state: _ChainState, lengths: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -754,7 +729,7 @@ def sensor_config(
     if counts is None:
         counts = stored.get("counts", recording.sensor_counts)
     if counts is None:
-        counts = SensorLayout.for_model(recording.model, recording.muscles).counts
+        counts = SensorLayout.for_model(recording.model).counts
     if isinstance(counts, (int, np.integer)):
         counts = (int(counts),) * len(recording.muscles)
     if params is None:
@@ -767,9 +742,7 @@ def sensor_config(
         "noise_seed": None if noise_seed is None else _check_seed(noise_seed, "noise_seed"),
         "counts": [int(x) for x in counts],
         "l_min": [float(x) for x in np.asarray(l_min, dtype=float).reshape(-1)],
-        "lengths0": None
-        if lengths0 is None
-        else [float(x) for x in np.asarray(lengths0, dtype=float).reshape(-1)],
+        "lengths0": None if lengths0 is None else [float(x) for x in np.asarray(lengths0, dtype=float).reshape(-1)],
         "params": dataclasses.asdict(params),
     }
 

@@ -20,6 +20,12 @@ def test_collect_writes_a_recording(tmp_path):
     assert main(["collect", "--model", "rflb", "--seconds", "2", "--seed", "3", "--out", str(path)]) == 0
     rec = Recording.load(path)
     assert rec.model == "rflb" and rec.n_steps == 20 and rec.meta["seed"] == 3
+    assert rec.sensor_counts == (20, 20) and rec.readings.shape == (20, 40)
+
+
+def test_collect_needs_seconds_or_dataset(tmp_path, capsys):
+    assert main(["collect", "--out", str(tmp_path / "x.npz")]) == 1
+    assert "give --seconds" in capsys.readouterr().err
 
 
 def test_bad_flags_exit_2():

@@ -168,15 +168,11 @@ def test_lost_offset_gain_loss_and_drift_have_their_exact_size():
 
     rec, idx, on = faulty_quiet("gain_loss", gain=0.4)
     rb = COEFFS.r_baseline[idx]
-    np.testing.assert_allclose(
-        rec.raw[on][:, idx] - rb, 0.4 * (HEALTHY_QUIET.raw[on][:, idx] - rb), rtol=1e-9
-    )
+    np.testing.assert_allclose(rec.raw[on][:, idx] - rb, 0.4 * (HEALTHY_QUIET.raw[on][:, idx] - rb), rtol=1e-9)
 
     rec, idx, on = faulty_quiet("drift", rate=0.01)
     creep = 0.01 * (rec.time[on] - ONSET)[:, None] * rb
-    np.testing.assert_allclose(
-        rec.raw[on][:, idx] - HEALTHY_QUIET.raw[on][:, idx], creep, rtol=1e-6, atol=1e-9
-    )
+    np.testing.assert_allclose(rec.raw[on][:, idx] - HEALTHY_QUIET.raw[on][:, idx], creep, rtol=1e-6, atol=1e-9)
 
 
 def test_deviation_scales_each_sensor_by_one_factor_within_50_percent():
@@ -191,16 +187,12 @@ def test_deviation_scales_each_sensor_by_one_factor_within_50_percent():
 def test_stuck_holds_the_value_at_onset():
     rec = apply_faults(HEALTHY, FaultSchedule([(ONSET, "stuck", 0.3)]), seed=5)
     idx = chosen(rec)
-    np.testing.assert_array_equal(
-        rec.raw[ONSET_ROW:, idx], np.broadcast_to(HEALTHY.raw[ONSET_ROW, idx], (301, 12))
-    )
+    np.testing.assert_array_equal(rec.raw[ONSET_ROW:, idx], np.broadcast_to(HEALTHY.raw[ONSET_ROW, idx], (301, 12)))
     assert np.ptp(rec.readings[-100:, idx], axis=0).max() < 1e-6  # the filter settles on the held value
 
 
 def test_intermittent_drops_to_zero_with_its_probability():
-    rec = apply_faults(
-        HEALTHY, FaultSchedule([(ONSET, make_fault("intermittent", probability=0.3), 0.3)]), seed=5
-    )
+    rec = apply_faults(HEALTHY, FaultSchedule([(ONSET, make_fault("intermittent", probability=0.3), 0.3)]), seed=5)
     idx = chosen(rec)
     values = rec.raw[ONSET_ROW:, idx]
     dropped = values == 0.0
@@ -327,9 +319,7 @@ def test_user_defined_faults_need_no_library_change():
     schedule = FaultSchedule([(5.0, Saturate(40.0), [0, 3, 17], 15.0), (5.0, Shrink(), [20, 21], 15.0)])
     rec = apply_faults(HEALTHY, schedule, seed=0)
     window = (rec.time >= 5.0 - 1e-9) & (rec.time < 15.0 - 1e-9)
-    np.testing.assert_array_equal(
-        rec.raw[window][:, [0, 3, 17]], np.minimum(HEALTHY.raw[window][:, [0, 3, 17]], 40.0)
-    )
+    np.testing.assert_array_equal(rec.raw[window][:, [0, 3, 17]], np.minimum(HEALTHY.raw[window][:, [0, 3, 17]], 40.0))
     np.testing.assert_array_equal(rec.raw[~window][:, [0, 3, 17]], HEALTHY.raw[~window][:, [0, 3, 17]])
     assert (rec.raw[window][5:, [20, 21]] < HEALTHY.raw[window][5:, [20, 21]]).all()
     np.testing.assert_array_equal(rec.fault_mask.any(axis=0).nonzero()[0], [0, 3, 17, 20, 21])

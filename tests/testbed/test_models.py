@@ -118,9 +118,7 @@ def test_non_editable_install_finds_model_files(tmp_path):
         check=True,
         capture_output=True,
     )
-    code = (
-        "import testbed.models as m; s = m.load_model('six_muscle'); print(m.model_dir(), s.urdf.is_file())"
-    )
+    code = "import testbed.models as m; s = m.load_model('six_muscle'); print(m.model_dir(), s.urdf.is_file())"
     env = {**os.environ, "PYTHONPATH": str(target)}
     out = subprocess.run(
         [sys.executable, "-c", code], cwd=tmp_path, env=env, check=True, capture_output=True, text=True

@@ -37,9 +37,7 @@ def sinusoid_lengths(n_steps: int, k: int = K, amplitude: float = 0.06) -> np.nd
     return lengths.reshape(n_steps, k, 4)
 
 
-def make_recording(
-    lengths_fine: np.ndarray, model: str = "original", muscles=MUSCLES, l_min=L_MIN
-) -> Recording:
+def make_recording(lengths_fine: np.ndarray, model: str = "original", muscles=MUSCLES, l_min=L_MIN) -> Recording:
     n = lengths_fine.shape[0]
     m = len(muscles)
     return Recording(
@@ -85,8 +83,11 @@ def test_layout_counts_slices_and_muscle_of_sensor():
     np.testing.assert_array_equal(layout.muscle_of_sensor, [0, 0, 0, 1, 1, 1, 1, 1, 2, 2])
     assert layout.slices() == (slice(0, 3), slice(3, 8), slice(8, 10))
     assert layout.slice_of("B") == slice(3, 8)
-    assert SensorLayout.for_model("rflb", ("RF", "LB")).counts == (20, 20)
-    assert SensorLayout.for_model("six_muscle", tuple("ABCDEF")).n_sensors == 60
+    assert SensorLayout.for_model("rflb").counts == (20, 20)
+    assert SensorLayout.for_model("six_muscle").n_sensors == 60
+    assert SensorLayout.for_model("original").muscles == ("RF", "LB", "VI", "SB")
+    with pytest.raises(ValueError, match="valid models"):
+        SensorLayout.for_model("octopus")
 
 
 @pytest.mark.parametrize(
@@ -211,9 +212,7 @@ def test_sinusoid_gain_and_phase_match_the_analytic_frequency_response():
     eps_d = np.sqrt((out.raw - c.r_baseline) / c.b_quad)
     t = (np.arange(n) + 1) * 0.1
     keep = t > 20.0  # transient e^{-ζω t} gone
-    basis = np.column_stack(
-        [np.ones(keep.sum()), np.sin(2 * np.pi * f * t[keep]), np.cos(2 * np.pi * f * t[keep])]
-    )
+    basis = np.column_stack([np.ones(keep.sum()), np.sin(2 * np.pi * f * t[keep]), np.cos(2 * np.pi * f * t[keep])])
     coef, *_ = np.linalg.lstsq(basis, eps_d[keep], rcond=None)
     gain = np.hypot(coef[1], coef[2]) / 10.0
     phase = np.arctan2(coef[2], coef[1])

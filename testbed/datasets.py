@@ -1,0 +1,196 @@
+"""The paper's datasets (2.3, 3.1): proprioception, fault-detection and evaluation recordings.
+
+One physical leg (``leg_seed``: the same sensors everywhere) is babbled in independent runs, each
+seeded on its own, so that runs can be simulated in parallel and cached one file per run:
+
+- **proprioception**: 400 s for the TDFNN (its mask augmentation is applied on the fly in training:
+  :func:`testbed.faults.augmentation_masks`);
+- **lstm**: 1,600 s for the stochastic LSTM, as four 400 s runs;
+- **evaluation**: 5 trials x 100 s with new seeds on the same leg.
+
+Every run is split 3:1 into training and validation by time (:func:`split`). A run already on disk
+is loaded instead of simulated, so an interrupted build resumes where it stopped; files are written
+atomically, so a killed build never leaves a truncated one.
+"""
+
+from __future__ import annotations
+
+import concurrent.futures as cf
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from tqdm.auto import tqdm
+
+from testbed.collect import record
+from testbed.models import check_model_name
+from testbed.recording import Recording, RecordingError
+from testbed.sensors import add_sensors
+
+# Seed offsets of the three purposes: every run of a dataset gets its own babbling seed, and no two
+# purposes ever share one.
+_PURPOSE_BASE = {"proprioception": 1_000, "lstm": 2_000, "evaluation": 3_000}
+
+
+@dataclass(frozen=True)
+class DatasetConfig:
+    """Sizes and seeds of the paper's datasets (SPEC §3, §5).
+
+    Attributes:
+        model: Model name.
+        leg_seed: The physical leg: fixes its sensors' individual parameters.
+        seed: Base seed of the babbling runs (run k of a purpose uses ``seed * 10_000 + base + k``).
+        proprioception_seconds: Duration of the TDFNN set.
+        lstm_seconds: Duration of the LSTM set.
+        run_seconds: Length of each babbling run the sets are built from.
+        eval_trials: Evaluation trials.
+        eval_seconds: Duration of each evaluation trial.
+        train_fraction: Share of each run used for training (the rest validates): 3:1.
+    """
+
+    model: str = "original"
+    leg_seed: int = 0
+    seed: int = 0
+    proprioception_seconds: float = 400.0
+    lstm_seconds: float = 1600.0
+    run_seconds: float = 400.0
+    eval_trials: int = 5
+    eval_seconds: float = 100.0
+    train_fraction: float = 0.75
+
+    def __post_init__(self) -> None:
+        check_model_name(self.model)
+        if not 0.0 < self.train_fraction < 1.0:
+            raise ValueError(f"train_fraction must lie in (0, 1), got {self.train_fraction}")
+        for name in ("proprioception_seconds", "lstm_seconds", "run_seconds", "eval_seconds"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"{name} must be positive, got {getattr(self, name)}")
+        if self.eval_trials < 1:
+            raise ValueError(f"eval_trials must be at least 1, got {self.eval_trials}")
+
+    def runs(self) -> list[Run]:
+        """Every babbling run the datasets need, in a fixed order."""
+        out = []
+        for purpose, total in (("proprioception", self.proprioception_seconds), ("lstm", self.lstm_seconds)):
+            remaining, k = total, 0
+            while remaining > 1e-9:
+                seconds = min(self.run_seconds, remaining)
+                out.append(Run(purpose, k, self._seed(purpose, k), seconds))
+                remaining -= seconds
+                k += 1
+        out += [Run("evaluation", k, self._seed("evaluation", k), self.eval_seconds) for k in range(self.eval_trials)]
+        return out
+
+    def _seed(self, purpose: str, k: int) -> int:
+        return self.seed * 10_000 + _PURPOSE_BASE[purpose] + k
+
+
+@dataclass(frozen=True)
+class Run:
+    """One babbling run: its purpose, index within the purpose, babbling seed and duration."""
+
+    purpose: str
+    index: int
+    seed: int
+    seconds: float
+
+    def filename(self, config: DatasetConfig) -> str:
+        return f"{config.model}_leg{config.leg_seed}_{self.purpose}{self.index}_seed{self.seed}_{self.seconds:g}s.npz"
+
+
+@dataclass
+class Datasets:
+    """The built datasets: lists of recordings (with sensors) per purpose."""
+
+    config: DatasetConfig
+    proprioception: list[Recording] = field(default_factory=list)
+    lstm: list[Recording] = field(default_factory=list)
+    evaluation: list[Recording] = field(default_factory=list)
+
+    def train_val(self, purpose: str) -> tuple[list[Recording], list[Recording]]:
+        """The 3:1 time split of every run of ``purpose`` (``proprioception`` or ``lstm``)."""
+        runs = getattr(self, purpose)
+        pairs = [split(r, self.config.train_fraction) for r in runs]
+        return [a for a, _ in pairs], [b for _, b in pairs]
+
+
+def split(recording: Recording, train_fraction: float = 0.75) -> tuple[Recording, Recording]:
+    """Split a recording by time: the first ``train_fraction`` trains, the rest validates."""
+    cut = int(round(recording.n_steps * train_fraction))
+    if not 0 < cut < recording.n_steps:
+        raise ValueError(f"cannot split {recording.n_steps} samples at {train_fraction}")
+    return recording.slice(0, cut), recording.slice(cut, recording.n_steps)
+
+
+def simulate_run(config: DatasetConfig, run: Run) -> Recording:
+    """Babble one run and add the leg's sensors (fresh sensor noise per run, same sensors)."""
+    rec = record(config.model, run.seconds, run.seed)
+    rec = add_sensors(rec, config.leg_seed, noise_seed=run.seed)
+    return rec.replace(meta={**rec.meta, "purpose": run.purpose, "run": run.index, "leg_seed": config.leg_seed})
+
+
+def _simulate_to(config: DatasetConfig, run: Run, path: Path) -> Path:
+    simulate_run(config, run).save(path)
+    return path
+
+
+def _load_cached(path: Path, config: DatasetConfig, run: Run) -> Recording | None:
+    if not path.is_file():
+        return None
+    try:
+        rec = Recording.load(path)
+    except RecordingError:
+        return None  # unreadable: simulate it again (the atomic write replaces it)
+    meta = rec.meta
+    if (rec.model, meta.get("seed"), meta.get("leg_seed"), rec.n_steps) != (
+        config.model,
+        run.seed,
+        config.leg_seed,
+        int(round(run.seconds / rec.dt)),
+    ):
+        return None
+    return rec
+
+
+def build_datasets(
+    config: DatasetConfig,
+    cache_dir: str | os.PathLike,
+    *,
+    workers: int | None = None,
+    progress: bool = True,
+) -> Datasets:
+    """Build (or load from ``cache_dir``) every run of ``config``.
+
+    Args:
+        config: What to build.
+        cache_dir: Folder of the run files; runs found there (same seeds and length) are reused.
+        workers: Processes simulating in parallel (default: the CPU count); 1 runs in this process.
+        progress: Show a progress bar over the runs.
+    """
+    cache = Path(cache_dir)
+    cache.mkdir(parents=True, exist_ok=True)
+    runs = config.runs()
+    paths = {run: cache / run.filename(config) for run in runs}
+    done = {run: rec for run in runs if (rec := _load_cached(paths[run], config, run)) is not None}
+    todo = [run for run in runs if run not in done]
+    workers = max(1, min(workers or os.cpu_count() or 1, len(todo) or 1))
+    bar = tqdm(total=len(runs), initial=len(done), desc=f"datasets {config.model}", unit="run", disable=not progress)
+    try:
+        if workers == 1:
+            for run in todo:
+                done[run] = simulate_run(config, run)
+                done[run].save(paths[run])
+                bar.update()
+        else:
+            with cf.ProcessPoolExecutor(max_workers=workers) as pool:
+                futures = {pool.submit(_simulate_to, config, run, paths[run]): run for run in todo}
+                for future in cf.as_completed(futures):
+                    run = futures[future]
+                    done[run] = Recording.load(future.result())
+                    bar.update()
+    finally:
+        bar.close()
+    out = Datasets(config)
+    for run in runs:
+        getattr(out, run.purpose).append(done[run])
+    return out
