@@ -1,0 +1,236 @@
+"""Estimator sizes and training settings as named, frozen configurations.
+
+Three presets ship: ``paper`` (the sizes and optimiser settings of Sugiyama et al. §2.4), ``default``
+(sized for a 2-core CPU: a small LSTM, larger batches, higher learning rates, a cosine schedule and
+weight decay) and ``tiny`` (seconds, for tests). Start from one and change fields with
+:meth:`EstimatorConfig.replace`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from typing import Any
+
+SCHEDULES = ("constant", "cosine")
+REPLACE_MODES = ("zero", "mu")
+# Fields that only change how a trained estimator processes readings, not the networks; they may be
+# changed on a trained estimator (GracefulDegradationEstimator.with_options).
+DETECTION_FIELDS = ("n_sigma", "fault_detection", "meta_voting", "vote_fraction", "vote_window", "replace")
+
+
+@dataclass(frozen=True)
+class EstimatorConfig:
+    """Everything that sizes, trains and runs the graceful-degradation estimator."""
+
+    # ----------------------------------------------------------------------------- stochastic LSTM
+    lstm_hidden: int = 1600
+    """LSTM units per layer (paper: 1,600)."""
+    lstm_layers: int = 1
+    """Stacked LSTM layers (paper: 1)."""
+    seq_len: int = 150
+    """Length of each training sequence in steps (paper: 150 = 15 s)."""
+    warmup: int = 50
+    """Steps at the start of each training sequence left out of the loss (paper: t >= 50 counts)."""
+    lstm_stride: int = 150
+    """Step between the starts of consecutive training sequences (a random phase is drawn per epoch).
+    The paper does not say; ``seq_len`` (non-overlapping chunks) is our reading for ``paper``."""
+    lstm_batch: int = 8
+    """Sequences per mini-batch (paper: 8)."""
+    lstm_lr: float = 5e-5
+    """Adam learning rate (paper: 5e-5)."""
+    lstm_epochs: int = 75
+    """Maximum number of epochs (paper: 75)."""
+    lstm_patience: int = 0
+    """Stop after this many epochs without a better validation loss; 0 disables early stopping."""
+    lstm_weight_decay: float = 0.0
+    """Decoupled (AdamW) weight decay; 0 is plain Adam."""
+    lstm_schedule: str = "constant"
+    """Learning-rate schedule over epochs: ``constant`` or ``cosine`` (down to ``min_lr_ratio``)."""
+    lstm_grad_clip: float = 1.0
+    """Clip the gradient norm to this value (0 disables)."""
+    logvar_min: float = -14.0
+    """Lower clamp of the predicted ln sigma^2, in units of the sensor's training variance: sigma
+    never falls below exp(-7) ~ 0.1 % of a sensor's healthy spread, so exp(-ln sigma^2) stays finite."""
+    logvar_max: float = 6.0
+    """Upper clamp of the predicted ln sigma^2 (sigma at most exp(3) ~ 20 times the healthy spread)."""
+
+    # ------------------------------------------------------------------------------ fault detection
+    n_sigma: float = 3.0
+    """A = |y - mu| / (n_sigma * sigma); A > 1 zeroes the reading (paper: 3)."""
+    fault_detection: bool = True
+    """False passes readings straight through (the paper's "without fault detection" rows); non-finite
+    and negative readings are still zeroed so the proprioception net never sees them."""
+    meta_voting: bool = False
+    """Cancel the zeroing while more than ``vote_fraction`` of all sensors have been flagged for
+    ``vote_window`` consecutive steps (paper §4.2; off in the paper's main method)."""
+    vote_fraction: float = 0.5
+    vote_window: int = 5
+    replace: str = "zero"
+    """What a flagged reading becomes: ``zero`` (the paper) or ``mu`` (the LSTM's healthy estimate)."""
+
+    # ------------------------------------------------------------------------------------- TDFNN
+    window: int = 20
+    """Processed steps the TDFNN sees (paper: 20 = 2 s)."""
+    hidden: tuple[int, ...] = (500, 500, 500)
+    """Widths of the fully connected ReLU layers (paper: 3 x 500)."""
+    conv_channels: int = 3
+    kernel_size: int = 3
+    pool_size: int = 3
+    sensor_dropout: float = 0.0
+    """Probability of zeroing a whole sensor for a training window (paper §4.2's alternative to mask
+    augmentation); 0 disables."""
+    tdfnn_batch: int = 512
+    tdfnn_lr: float = 1e-4
+    tdfnn_epochs: int = 30
+    tdfnn_patience: int = 0
+    tdfnn_weight_decay: float = 0.0
+    tdfnn_schedule: str = "constant"
+    tdfnn_repeats: int = 1
+    """Passes over the training windows per epoch, each with fresh random masks (the paper's 150
+    masked copies of the data correspond to 150 passes per epoch, the ``paper`` preset)."""
+    unmasked_fraction: float = 0.0
+    """Fraction of training windows that get no mask from the bank."""
+
+    # -------------------------------------------------------------------------------------- shared
+    val_fraction: float = 0.25
+    """Tail of each recording held out for validation when no validation arrays are given (3:1)."""
+    scale_percentile: float = 99.0
+    """Each sensor's normalisation scale is this percentile of its healthy training readings."""
+    min_lr_ratio: float = 0.01
+    """The cosine schedule ends at this fraction of the initial learning rate."""
+
+    extra: dict[str, Any] = field(default_factory=dict, compare=False, hash=False)
+    """Free-form notes carried into artifacts (not used by the code)."""
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "hidden", tuple(int(h) for h in self.hidden))
+        positive = (
+            "lstm_hidden", "lstm_layers", "seq_len", "lstm_stride", "lstm_batch", "window", "conv_channels",
+            "kernel_size", "pool_size", "tdfnn_batch", "tdfnn_repeats", "vote_window",
+        )  # fmt: skip
+        for name in positive:
+            if int(getattr(self, name)) < 1:
+                raise ValueError(f"config field {name} must be >= 1, got {getattr(self, name)}")
+        for name in ("lstm_epochs", "tdfnn_epochs", "lstm_patience", "tdfnn_patience", "warmup"):
+            if int(getattr(self, name)) < 0:
+                raise ValueError(f"config field {name} must be >= 0, got {getattr(self, name)}")
+        if self.warmup >= self.seq_len:
+            raise ValueError(f"warmup ({self.warmup}) must be shorter than seq_len ({self.seq_len})")
+        if not self.hidden or min(self.hidden) < 1:
+            raise ValueError(f"hidden must list positive layer widths, got {self.hidden}")
+        for name in ("lstm_schedule", "tdfnn_schedule"):
+            if getattr(self, name) not in SCHEDULES:
+                raise ValueError(
+                    f"config field {name} must be one of {SCHEDULES}, got {getattr(self, name)!r}"
+                )
+        if self.replace not in REPLACE_MODES:
+            raise ValueError(f"config field replace must be one of {REPLACE_MODES}, got {self.replace!r}")
+        for name in ("sensor_dropout", "unmasked_fraction", "vote_fraction", "min_lr_ratio"):
+            if not 0.0 <= float(getattr(self, name)) <= 1.0:
+                raise ValueError(f"config field {name} must be in [0, 1], got {getattr(self, name)}")
+        if not 0.0 < self.val_fraction < 1.0:
+            raise ValueError(f"val_fraction must be in (0, 1), got {self.val_fraction}")
+        if not 0.0 < self.scale_percentile <= 100.0:
+            raise ValueError(f"scale_percentile must be in (0, 100], got {self.scale_percentile}")
+        if not self.n_sigma > 0:
+            raise ValueError(f"n_sigma must be positive, got {self.n_sigma}")
+        if not self.logvar_min < self.logvar_max:
+            raise ValueError(f"logvar_min ({self.logvar_min}) must be below logvar_max ({self.logvar_max})")
+
+    def replace_fields(self, **changes: Any) -> EstimatorConfig:
+        """A copy with some fields changed (validated again)."""
+        return dataclasses.replace(self, **changes)
+
+    # ``replace`` is a field name (the imputation mode), so the copy method is ``replace_fields``.
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-able form, read back by :meth:`from_dict`."""
+        out = dataclasses.asdict(self)
+        out["hidden"] = list(self.hidden)
+        return out
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> EstimatorConfig:
+        """Rebuild a configuration from :meth:`to_dict`; unknown fields raise ValueError."""
+        names = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(data) - names)
+        if unknown:
+            raise ValueError(f"unknown estimator configuration field(s): {', '.join(unknown)}")
+        data = dict(data)
+        if "hidden" in data:
+            data["hidden"] = tuple(data["hidden"])
+        return cls(**data)
+
+
+# The class defaults are the paper's values, except the two the paper leaves open (see the fields).
+PAPER = EstimatorConfig(tdfnn_repeats=150, extra={"preset": "paper"})
+
+DEFAULT = EstimatorConfig(
+    lstm_hidden=128,
+    lstm_stride=10,
+    lstm_batch=32,
+    lstm_lr=3e-3,
+    lstm_epochs=30,
+    lstm_patience=6,
+    lstm_weight_decay=1e-5,
+    lstm_schedule="cosine",
+    tdfnn_batch=256,
+    tdfnn_lr=1e-3,
+    tdfnn_epochs=200,
+    tdfnn_patience=40,
+    tdfnn_weight_decay=1e-4,
+    tdfnn_schedule="cosine",
+    unmasked_fraction=0.1,
+    extra={"preset": "default"},
+)
+
+TINY = EstimatorConfig(
+    lstm_hidden=24,
+    seq_len=60,
+    warmup=15,
+    lstm_stride=10,
+    lstm_batch=16,
+    lstm_lr=1e-2,
+    lstm_epochs=6,
+    lstm_patience=0,
+    lstm_schedule="cosine",
+    window=6,
+    hidden=(32, 32, 32),
+    tdfnn_batch=64,
+    tdfnn_lr=3e-3,
+    tdfnn_epochs=6,
+    tdfnn_schedule="cosine",
+    unmasked_fraction=0.1,
+    extra={"preset": "tiny"},
+)
+
+PRESETS: dict[str, EstimatorConfig] = {"default": DEFAULT, "paper": PAPER, "tiny": TINY}
+
+
+def get_config(name: str) -> EstimatorConfig:
+    """The named preset configuration.
+
+    Args:
+        name: One of ``default``, ``paper``, ``tiny``.
+
+    Raises:
+        ValueError: For an unknown name; the message lists the known ones.
+    """
+    try:
+        return PRESETS[name]
+    except KeyError:
+        raise ValueError(
+            f"unknown estimator configuration {name!r}; known configurations: {', '.join(PRESETS)}"
+        ) from None
+
+
+def resolve_config(config: EstimatorConfig | str | None) -> EstimatorConfig:
+    """A configuration object from an object, a preset name, or None (``default``)."""
+    if config is None:
+        return DEFAULT
+    if isinstance(config, str):
+        return get_config(config)
+    if isinstance(config, EstimatorConfig):
+        return config
+    raise TypeError(f"config must be an EstimatorConfig or a preset name, got {type(config).__name__}")

@@ -1,0 +1,126 @@
+"""Fault detection: the anomaly test of eq. 1, the zeroing rule and meta-voting (pure numpy functions).
+
+All functions work on arrays of shape (T, S) (or (1, S) for one streaming step) in normalised reading
+units; the ratio A does not depend on the units.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+def anomaly_coefficient(y: np.ndarray, mu: np.ndarray, sigma: np.ndarray, n_sigma: float = 3.0) -> np.ndarray:
+    """Eq. 1: A = |y - mu| / (n_sigma * sigma); a reading is abnormal when A > 1.
+
+    Non-finite readings get A = +inf (they are always abnormal), so A itself is never NaN.
+    """
+    y = np.asarray(y, dtype=np.float32)
+    finite = np.isfinite(y)
+    with np.errstate(invalid="ignore", over="ignore"):
+        a = np.abs(np.where(finite, y, 0.0) - mu) / (np.float32(n_sigma) * sigma)
+    return np.where(finite, a, np.inf).astype(np.float32, copy=False)
+
+
+def invalid_readings(y: np.ndarray) -> np.ndarray:
+    """Readings no healthy resistive sensor can produce: NaN, +-inf, or negative."""
+    y = np.asarray(y)
+    with np.errstate(invalid="ignore"):
+        return ~np.isfinite(y) | (y < 0)
+
+
+def meta_vote(
+    flagged_fraction: np.ndarray, vote_fraction: float, vote_window: int, run: int = 0
+) -> tuple[np.ndarray, int]:
+    """Meta-voting (paper §4.2): cancel the zeroing once many sensors have been flagged for a while.
+
+    At step t the zeroing is cancelled if more than ``vote_fraction`` of the sensors were flagged at
+    each of the ``vote_window`` steps up to and including t (a disturbance of the leg itself, not of
+    the sensors, makes every reading deviate together). The steps before the window fills keep their
+    zeroing: an online estimator cannot undo the past.
+
+    Args:
+        flagged_fraction: (T,) fraction of sensors flagged at each step.
+        vote_fraction: Threshold fraction (strictly exceeded).
+        vote_window: Consecutive steps needed.
+        run: Consecutive over-threshold steps before the first one (streaming state).
+
+    Returns:
+        (T,) bool, True where the zeroing is cancelled, and the run length after the last step.
+    """
+    over = np.asarray(flagged_fraction) > vote_fraction
+    cancel = np.zeros(over.shape, dtype=bool)
+    for t, o in enumerate(over):
+        run = run + 1 if o else 0
+        cancel[t] = run >= vote_window
+    return cancel, run
+
+
+@dataclass(frozen=True)
+class Processed:
+    """The outcome of fault processing for a block of steps (arrays (T, S) unless noted).
+
+    Attributes:
+        rows: Readings for the proprioception net, normalised, with removed readings zeroed (or
+            replaced by mu); always finite.
+        zeroed: True where a reading was removed (zeroed, or replaced by mu).
+        anomaly: The anomaly coefficient A (inf for non-finite readings).
+        flagged: The detector's verdict, A > 1 or an invalid reading, whatever was done with it.
+        cancelled: (T,) True where meta-voting cancelled the zeroing.
+        run: Meta-voting run length after the last step (streaming state).
+    """
+
+    rows: np.ndarray
+    zeroed: np.ndarray
+    anomaly: np.ndarray
+    flagged: np.ndarray
+    cancelled: np.ndarray
+    run: int
+
+
+def process_readings(
+    y: np.ndarray,
+    mu: np.ndarray,
+    sigma: np.ndarray,
+    *,
+    n_sigma: float = 3.0,
+    fault_detection: bool = True,
+    meta_voting: bool = False,
+    vote_fraction: float = 0.5,
+    vote_window: int = 5,
+    replace: str = "zero",
+    run: int = 0,
+) -> Processed:
+    """Apply the anomaly test and the zeroing rule to normalised readings.
+
+    Args:
+        y: (T, S) normalised readings (may hold NaN, inf or negative values).
+        mu: (T, S) predicted healthy means (normalised).
+        sigma: (T, S) predicted healthy standard deviations (normalised).
+        n_sigma: Width of the acceptance band in sigmas (paper: 3).
+        fault_detection: False removes only invalid readings (non-finite or negative).
+        meta_voting: Cancel the anomaly-test zeroing by meta-voting; invalid readings stay removed.
+        vote_fraction: Meta-voting threshold (fraction of all sensors).
+        vote_window: Meta-voting consecutive steps.
+        replace: ``zero`` sets removed readings to 0; ``mu`` replaces them with ``mu``.
+        run: Meta-voting state carried over from the previous step.
+
+    Returns:
+        The processed rows and masks.
+    """
+    y = np.asarray(y, dtype=np.float32)
+    anomaly = anomaly_coefficient(y, mu, sigma, n_sigma)
+    invalid = invalid_readings(y)
+    flagged = (anomaly > 1.0) | invalid
+    cancelled = np.zeros(y.shape[0], dtype=bool)
+    if fault_detection:
+        zeroed = flagged
+        if meta_voting:
+            cancelled, run = meta_vote(flagged.mean(axis=1), vote_fraction, vote_window, run)
+            zeroed = np.where(cancelled[:, None], invalid, flagged)
+    else:
+        zeroed = invalid
+    fill = np.float32(0.0) if replace == "zero" else mu
+    rows = np.where(zeroed, fill, y).astype(np.float32, copy=False)
+    return Processed(rows=rows, zeroed=zeroed, anomaly=anomaly, flagged=flagged, cancelled=cancelled, run=run)

@@ -1,0 +1,295 @@
+"""The graceful-degradation estimator: stochastic LSTM -> anomaly test -> zeroing -> TDFNN (paper §2.1).
+
+:meth:`GracefulDegradationEstimator.estimate` runs a whole recording at once;
+:meth:`GracefulDegradationEstimator.step` runs one sample at a time for a controller, keeping the LSTM
+state, the TDFNN's window and the meta-voting run across calls until :meth:`reset`. Both give the same
+numbers (the batch LSTM and the step LSTM differ only by float rounding).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import torch
+
+from estimators.config import DETECTION_FIELDS, EstimatorConfig
+from estimators.detection import Processed, process_readings
+from estimators.layout import SensorLayout
+from estimators.lstm import StochasticLSTM
+from estimators.normalization import Normalizer
+from estimators.tdfnn import TDFNN, window_index
+
+_CHUNK = 4096  # rows per TDFNN head call in batch mode (bounds memory on long recordings)
+
+
+@dataclass(frozen=True)
+class Estimate:
+    """What the estimator made of one step (1-D arrays) or of a whole recording (leading T axis).
+
+    Attributes:
+        angles: (T, J) or (J,) estimated joint angles, in the units of the training angles.
+        zeroed: (T, S) or (S,) bool, True where a reading was removed before the TDFNN.
+        anomaly: (T, S) or (S,) anomaly coefficient A = |y - mu| / (n_sigma * sigma); inf for
+            non-finite readings.
+        mu: (T, S) or (S,) the LSTM's healthy reading estimate, in reading units (kOhm).
+        sigma: (T, S) or (S,) its standard deviation, in reading units.
+        flagged: (T, S) or (S,) bool, the detector's verdict (A > 1 or an invalid reading) whether or
+            not it was acted on (fault detection off, or cancelled by meta-voting).
+        flagged_fraction: (T,) or float, the fraction of sensors flagged (what meta-voting counts).
+        zeroed_fraction: (T,) or float, the fraction of sensors removed.
+        vote_cancelled: (T,) or bool, True where meta-voting cancelled the zeroing.
+    """
+
+    angles: np.ndarray
+    zeroed: np.ndarray
+    anomaly: np.ndarray
+    mu: np.ndarray
+    sigma: np.ndarray
+    flagged: np.ndarray
+    flagged_fraction: np.ndarray | float
+    zeroed_fraction: np.ndarray | float
+    vote_cancelled: np.ndarray | bool
+
+
+class GracefulDegradationEstimator:
+    """Joint angles from control inputs and redundant, possibly faulty, soft-sensor readings.
+
+    Args:
+        lstm: Trained stochastic LSTM (fault detection).
+        tdfnn: Trained TDFNN (proprioception).
+        normalizer: The normalisation both networks were trained with.
+        layout: Sensor layout (anything :meth:`SensorLayout.coerce` accepts).
+        config: Configuration; its detection fields (``n_sigma``, ``fault_detection``,
+            ``meta_voting``, ``vote_fraction``, ``vote_window``, ``replace``) decide the processing.
+        joint_names: Names of the estimated joints (default ``joint0``, ``joint1``, ...).
+        metadata: JSON-able notes carried into artifacts (data seeds, for example).
+
+    Raises:
+        ValueError: If the networks, normalizer and layout disagree on sizes.
+    """
+
+    def __init__(
+        self,
+        lstm: StochasticLSTM,
+        tdfnn: TDFNN,
+        normalizer: Normalizer,
+        layout: object,
+        config: EstimatorConfig,
+        *,
+        joint_names: Sequence[str] | None = None,
+        metadata: dict[str, Any] | None = None,
+    ) -> None:
+        self._layout = SensorLayout.coerce(layout)
+        s = self._layout.n_sensors
+        if lstm.n_sensors != s or tdfnn.layout != self._layout or normalizer.n_sensors != s:
+            raise ValueError(
+                f"sizes disagree: layout has {s} sensors ({self._layout}), LSTM {lstm.n_sensors}, "
+                f"TDFNN layout ({tdfnn.layout}), normalizer {normalizer.n_sensors}"
+            )
+        if normalizer.n_inputs not in (0, lstm.n_inputs):
+            raise ValueError(f"normalizer has {normalizer.n_inputs} inputs, the LSTM {lstm.n_inputs}")
+        names = (
+            tuple(joint_names)
+            if joint_names is not None
+            else tuple(f"joint{i}" for i in range(tdfnn.n_outputs))
+        )
+        if len(names) != tdfnn.n_outputs:
+            raise ValueError(f"{len(names)} joint names for a TDFNN with {tdfnn.n_outputs} outputs")
+        self.lstm = lstm.eval()
+        self.tdfnn = tdfnn.eval()
+        self.normalizer = normalizer
+        self.config = config
+        self.metadata: dict[str, Any] = dict(metadata or {})
+        self._joint_names = names
+        self._n_inputs = lstm.n_inputs
+        self._mu_scale = normalizer.y_scale
+        # Streaming state; a buffer of 2W feature rows written twice, so rows [i + 1, i + 1 + W) are
+        # always the current window in time order without copying.
+        w, f = tdfnn.window, tdfnn.features_per_step
+        self._ring = torch.zeros(2 * w, f)
+        self.reset()
+
+    # ----------------------------------------------------------------------------------- properties
+    @property
+    def layout(self) -> SensorLayout:
+        """The sensor layout the estimator was trained for."""
+        return self._layout
+
+    @property
+    def joint_names(self) -> tuple[str, ...]:
+        """Names of the estimated joints, the columns of ``Estimate.angles``."""
+        return self._joint_names
+
+    @property
+    def n_inputs(self) -> int:
+        """Number of control inputs M."""
+        return self._n_inputs
+
+    def with_options(self, **changes: Any) -> GracefulDegradationEstimator:
+        """A new estimator sharing the trained networks, with some detection options changed.
+
+        Only the fields in ``DETECTION_FIELDS`` may change (for example ``fault_detection=False`` for
+        the paper's "without fault detection" rows, or ``meta_voting=True``).
+
+        Raises:
+            ValueError: For any other field.
+        """
+        bad = sorted(set(changes) - set(DETECTION_FIELDS))
+        if bad:
+            raise ValueError(f"only detection options {DETECTION_FIELDS} can change, not {bad}")
+        return GracefulDegradationEstimator(
+            self.lstm,
+            self.tdfnn,
+            self.normalizer,
+            self._layout,
+            dataclasses.replace(self.config, **changes),
+            joint_names=self._joint_names,
+            metadata=self.metadata,
+        )
+
+    # -------------------------------------------------------------------------------------- checks
+    def _check(self, u: Any, y: Any, single: bool) -> tuple[np.ndarray, np.ndarray]:
+        m, s = self._n_inputs, self._layout.n_sensors
+        u = np.asarray(u, dtype=np.float32)
+        y = np.asarray(y, dtype=np.float32)
+        if single:
+            if u.shape != (m,):
+                raise ValueError(f"u_t must have shape ({m},) (one value per control input), got {u.shape}")
+            if y.shape != (s,):
+                raise ValueError(f"y_t must have shape ({s},) (one reading per sensor), got {y.shape}")
+            if not np.isfinite(u).all():
+                raise ValueError(f"u_t contains non-finite control inputs: {u.tolist()}")
+            return u[None], y[None]
+        if u.ndim != 2 or u.shape[1] != m:
+            raise ValueError(f"u must have shape (T, {m}) (T steps x control inputs), got {u.shape}")
+        if y.ndim != 2 or y.shape[1] != s:
+            raise ValueError(f"y must have shape (T, {s}) (T steps x sensors), got {y.shape}")
+        if y.shape[0] != u.shape[0]:
+            raise ValueError(
+                f"u has {u.shape[0]} steps but y has {y.shape[0]}; expected y of shape ({u.shape[0]}, {s})"
+            )
+        if u.shape[0] == 0:
+            raise ValueError(f"u and y are empty; expected shapes (T, {m}) and (T, {s}) with T >= 1")
+        bad = ~np.isfinite(u).all(axis=1)
+        if bad.any():
+            rows = np.flatnonzero(bad)
+            raise ValueError(
+                f"u contains non-finite control inputs at {rows.size} step(s), first at step {rows[0]}; "
+                "control inputs must be finite (only readings may be faulty)"
+            )
+        return u, y
+
+    def _process(
+        self, y: np.ndarray, mu: np.ndarray, logvar: np.ndarray, run: int
+    ) -> tuple[Processed, np.ndarray]:
+        sigma = np.exp(0.5 * logvar)
+        c = self.config
+        processed = process_readings(
+            self.normalizer.normalize_y(y),
+            mu,
+            sigma,
+            n_sigma=c.n_sigma,
+            fault_detection=c.fault_detection,
+            meta_voting=c.meta_voting,
+            vote_fraction=c.vote_fraction,
+            vote_window=c.vote_window,
+            replace=c.replace,
+            run=run,
+        )
+        return processed, sigma
+
+    def _estimate(self, angles: np.ndarray, p: Processed, mu: np.ndarray, sigma: np.ndarray) -> Estimate:
+        return Estimate(
+            angles=angles,
+            zeroed=p.zeroed,
+            anomaly=p.anomaly,
+            mu=mu * self._mu_scale,
+            sigma=sigma * self._mu_scale,
+            flagged=p.flagged,
+            flagged_fraction=p.flagged.mean(axis=-1),
+            zeroed_fraction=p.zeroed.mean(axis=-1),
+            vote_cancelled=p.cancelled,
+        )
+
+    # ----------------------------------------------------------------------------------------- batch
+    def estimate(self, u: Any, y: Any) -> Estimate:
+        """Estimate a whole recording, starting from a fresh state (the streaming state is untouched).
+
+        Args:
+            u: (T, M) control inputs; must be finite.
+            y: (T, S) readings in reading units (kOhm); NaN, inf and negative readings are allowed and
+                always removed.
+
+        Returns:
+            An :class:`Estimate` with a leading T axis.
+
+        Raises:
+            ValueError: On wrong shapes (the message names the expected shape) or non-finite ``u``.
+        """
+        u, y = self._check(u, y, single=False)
+        with torch.inference_mode():
+            x = torch.from_numpy(self.normalizer.normalize_u(u))[None]
+            mu_t, logvar_t, _ = self.lstm(x)
+            mu, logvar = mu_t[0].numpy(), logvar_t[0].numpy()
+            p, sigma = self._process(y, mu, logvar, run=0)
+            feats = self.tdfnn.step_features(torch.from_numpy(p.rows))
+            idx = torch.from_numpy(window_index(len(y), self.tdfnn.window))
+            angles = torch.cat(
+                [self.tdfnn.head(feats[idx[i : i + _CHUNK]].flatten(1)) for i in range(0, len(y), _CHUNK)]
+            ).numpy()
+        return self._estimate(angles, p, mu, sigma)
+
+    # ------------------------------------------------------------------------------------- streaming
+    def reset(self) -> None:
+        """Forget the streaming state: LSTM state, TDFNN window and meta-voting run."""
+        self._state: tuple[torch.Tensor, torch.Tensor] | None = None
+        self._t = 0
+        self._run = 0
+
+    def step(self, u_t: Any, y_t: Any) -> Estimate:
+        """Estimate one step, continuing from the previous call (or from rest after :meth:`reset`).
+
+        Args:
+            u_t: (M,) control input of this step; must be finite.
+            y_t: (S,) readings of this step in reading units; any value is allowed.
+
+        Returns:
+            An :class:`Estimate` with 1-D arrays (and scalar fractions).
+
+        Raises:
+            ValueError: On wrong shapes (the message names the expected shape) or non-finite ``u_t``.
+        """
+        u, y = self._check(u_t, y_t, single=True)
+        w = self.tdfnn.window
+        with torch.inference_mode():
+            x = torch.from_numpy(self.normalizer.normalize_u(u))[None]
+            out, self._state = self.lstm.lstm(x, self._state)
+            mu_t, logvar_t = self.lstm.decode(self.lstm.head(out[0]))
+            mu, logvar = mu_t.numpy(), logvar_t.numpy()
+            p, sigma = self._process(y, mu, logvar, run=self._run)
+            self._run = p.run
+            f = self.tdfnn.step_features(torch.from_numpy(p.rows))[0]
+            i = self._t % w
+            if self._t == 0:
+                self._ring[:] = f  # pad the first window with the first row (see window_index)
+            else:
+                self._ring[i] = f
+                self._ring[i + w] = f
+            angles = self.tdfnn.head(self._ring[i + 1 : i + 1 + w].reshape(1, -1))[0].numpy()
+        self._t += 1
+        est = self._estimate(angles, p, mu, sigma)
+        return Estimate(
+            angles=est.angles,
+            zeroed=est.zeroed[0],
+            anomaly=est.anomaly[0],
+            mu=est.mu[0],
+            sigma=est.sigma[0],
+            flagged=est.flagged[0],
+            flagged_fraction=float(est.flagged_fraction[0]),
+            zeroed_fraction=float(est.zeroed_fraction[0]),
+            vote_cancelled=bool(est.vote_cancelled[0]),
+        )

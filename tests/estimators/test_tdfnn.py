@@ -1,0 +1,73 @@
+import pytest
+import torch
+
+from estimators import TDFNN, SensorLayout, window_index
+
+
+@pytest.mark.parametrize(
+    ("counts", "conv_len", "pooled"),
+    [((10, 10, 10, 10), 8, 2), ((20, 20), 18, 6), ((10, 20), None, None)],
+)
+def test_convolution_and_pooling_shapes(counts, conv_len, pooled):
+    layout = SensorLayout(tuple(f"m{i}" for i in range(len(counts))), counts)
+    net = TDFNN(layout, n_outputs=2, window=20).eval()
+    seen = {}
+    for i, g in enumerate(net.groups):
+        g.conv.register_forward_hook(lambda m, a, out, i=i: seen.__setitem__(("conv", i), tuple(out.shape)))
+        g.pool.register_forward_hook(lambda m, a, out, i=i: seen.__setitem__(("pool", i), tuple(out.shape)))
+    out = net(torch.rand(5, 20, layout.n_sensors))
+    assert out.shape == (5, 2)
+    expected_features = 0
+    for i, g in enumerate(net.groups):
+        n_muscles = g.index.shape[0]
+        c = g.index.shape[1]
+        length = conv_len if conv_len is not None else c - 2
+        pool_len = pooled if pooled is not None else (c - 2) // 3
+        # 5 windows x 20 steps = 100 rows; 3 channels per muscle.
+        assert seen[("conv", i)] == (100, 3 * n_muscles, length)
+        assert seen[("pool", i)] == (100, 3 * n_muscles, pool_len)
+        expected_features += 3 * n_muscles * pool_len
+    assert net.features_per_step == expected_features
+    assert net.mlp[0].in_features == 20 * expected_features
+    assert [m.out_features for m in net.mlp if isinstance(m, torch.nn.Linear)] == [500, 500, 500, 2]
+
+
+def test_each_muscle_has_its_own_kernels():
+    layout = SensorLayout(("a", "b"), (10, 10))
+    net = TDFNN(layout, 1, window=2, hidden=(4,)).eval()
+    x = torch.rand(3, 2, 20)
+    base = net.step_features(x[:, 0])
+    x2 = x.clone()
+    x2[:, 0, 10:] = 0.0  # change muscle b only: muscle a's features stay
+    changed = net.step_features(x2[:, 0])
+    half = net.features_per_step // 2
+    assert torch.equal(base[:, :half], changed[:, :half]) and not torch.equal(
+        base[:, half:], changed[:, half:]
+    )
+
+
+def test_too_few_sensors_for_kernel_and_pool_is_refused():
+    with pytest.raises(ValueError, match="at least 5"):
+        TDFNN(SensorLayout(("a",), (4,)), 1)
+
+
+def test_wrong_window_shape_names_the_expected_shape():
+    net = TDFNN(SensorLayout(("a", "b"), (10, 10)), 1, window=20)
+    with pytest.raises(ValueError, match=r"\(batch, 20, 20\)"):
+        net(torch.rand(2, 19, 20))
+
+
+def test_window_padding_repeats_the_first_row():
+    idx = window_index(5, 3)
+    assert idx.tolist() == [[0, 0, 0], [0, 0, 1], [0, 1, 2], [1, 2, 3], [2, 3, 4]]
+
+
+def test_sensor_dropout_zeroes_whole_sensors_in_training_only():
+    net = TDFNN(SensorLayout(("a", "b"), (10, 10)), 1, window=4, sensor_dropout=0.5)
+    x = torch.ones(64, 4, 20)
+    torch.manual_seed(0)
+    dropped = net.train().drop_sensors(x)
+    per_sensor = dropped.amax(dim=1)  # a sensor is either kept at every step or zeroed at every step
+    assert torch.equal(dropped, per_sensor[:, None, :].expand_as(dropped))
+    assert 0.4 < (per_sensor == 0).float().mean() < 0.6
+    assert torch.equal(net.eval().drop_sensors(x), x)
