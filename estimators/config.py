@@ -166,13 +166,17 @@ class EstimatorConfig:
 # The class defaults are the paper's values, except the two the paper leaves open (see the fields).
 PAPER = EstimatorConfig(tdfnn_repeats=150, extra={"preset": "paper"})
 
+# Sized for a 2-core CPU. Measured on the synthetic 4 x 10-sensor leg of the tests (2 threads, idle
+# machine): an LSTM epoch on 1,200 s of data takes ~1.5 s (50 epochs ~75 s; 3 epochs already flag
+# Offset sensors with F1 > 0.99), a TDFNN epoch on 300 s ~0.5 s (200 epochs ~100 s). The plant's own
+# numbers are to be measured with the simulator (benchmarks), and these values changed with them.
 DEFAULT = EstimatorConfig(
     lstm_hidden=128,
     lstm_stride=10,
     lstm_batch=32,
     lstm_lr=3e-3,
-    lstm_epochs=30,
-    lstm_patience=6,
+    lstm_epochs=50,
+    lstm_patience=8,
     lstm_weight_decay=1e-5,
     lstm_schedule="cosine",
     tdfnn_batch=256,

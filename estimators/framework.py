@@ -3,7 +3,11 @@
 :meth:`GracefulDegradationEstimator.estimate` runs a whole recording at once;
 :meth:`GracefulDegradationEstimator.step` runs one sample at a time for a controller, keeping the LSTM
 state, the TDFNN's window and the meta-voting run across calls until :meth:`reset`. Both give the same
-numbers (the batch LSTM and the step LSTM differ only by float rounding).
+numbers: the TDFNN runs through the same folded weights in both, and the batch LSTM (``nn.LSTM`` over
+the sequence) and the step LSTM (the same cell, one step) differ only by float rounding.
+
+The estimator snapshots the networks' weights for fast inference when it is built; call
+:meth:`GracefulDegradationEstimator.refresh` after changing them (for example after more training).
 """
 
 from __future__ import annotations
@@ -19,9 +23,9 @@ import torch
 from estimators.config import DETECTION_FIELDS, EstimatorConfig
 from estimators.detection import Processed, process_readings
 from estimators.layout import SensorLayout
-from estimators.lstm import StochasticLSTM
+from estimators.lstm import FrozenLSTM, StochasticLSTM
 from estimators.normalization import Normalizer
-from estimators.tdfnn import TDFNN, window_index
+from estimators.tdfnn import TDFNN, FrozenTDFNN, window_index
 
 _CHUNK = 4096  # rows per TDFNN head call in batch mode (bounds memory on long recordings)
 
@@ -53,6 +57,30 @@ class Estimate:
     flagged_fraction: np.ndarray | float
     zeroed_fraction: np.ndarray | float
     vote_cancelled: np.ndarray | bool
+
+
+def _check_trained_normalization(lstm: StochasticLSTM, tdfnn: TDFNN, normalizer: Normalizer) -> None:
+    """Refuse a normaliser other than the one a network was trained with (where that is recorded)."""
+
+    def differs(recorded: torch.Tensor, used: np.ndarray) -> bool:
+        rec = recorded.detach().numpy()
+        if rec.size == 0 or not rec.any():
+            return False  # not recorded (a network built by hand)
+        return used.shape != rec.shape or not np.allclose(rec, used, rtol=1e-6, atol=0.0)
+
+    n_u = normalizer.n_inputs
+    checks = [
+        ("LSTM", "reading scales", lstm.trained_y_scale, normalizer.y_scale),
+        ("TDFNN", "reading scales", tdfnn.trained_y_scale, normalizer.y_scale),
+        ("LSTM", "input means", lstm.trained_u_mean, normalizer.u_mean if n_u else np.zeros(lstm.n_inputs)),
+        ("LSTM", "input spreads", lstm.trained_u_std, normalizer.u_std if n_u else np.ones(lstm.n_inputs)),
+    ]
+    for net, what, recorded, used in checks:
+        if differs(recorded, used):
+            raise ValueError(
+                f"the {net} was trained with other {what} than this normalizer's; build the estimator "
+                "with the normalizer both nets were trained with (pass train_lstm's to train_tdfnn)"
+            )
 
 
 class GracefulDegradationEstimator:
@@ -92,6 +120,7 @@ class GracefulDegradationEstimator:
             )
         if normalizer.n_inputs not in (0, lstm.n_inputs):
             raise ValueError(f"normalizer has {normalizer.n_inputs} inputs, the LSTM {lstm.n_inputs}")
+        _check_trained_normalization(lstm, tdfnn, normalizer)
         names = (
             tuple(joint_names)
             if joint_names is not None
@@ -111,7 +140,7 @@ class GracefulDegradationEstimator:
         # always the current window in time order without copying.
         w, f = tdfnn.window, tdfnn.features_per_step
         self._ring = torch.zeros(2 * w, f)
-        self.reset()
+        self.refresh()
 
     # ----------------------------------------------------------------------------------- properties
     @property
@@ -236,17 +265,26 @@ class GracefulDegradationEstimator:
             mu_t, logvar_t, _ = self.lstm(x)
             mu, logvar = mu_t[0].numpy(), logvar_t[0].numpy()
             p, sigma = self._process(y, mu, logvar, run=0)
-            feats = self.tdfnn.step_features(torch.from_numpy(p.rows))
-            idx = torch.from_numpy(window_index(len(y), self.tdfnn.window))
+            fast = self._tdfnn_fast
+            feats = fast.step_features(torch.from_numpy(p.rows))
+            idx = torch.from_numpy(window_index(len(y), fast.window))
             angles = torch.cat(
-                [self.tdfnn.head(feats[idx[i : i + _CHUNK]].flatten(1)) for i in range(0, len(y), _CHUNK)]
+                [fast.head(feats[idx[i : i + _CHUNK]].flatten(1)) for i in range(0, len(y), _CHUNK)]
             ).numpy()
         return self._estimate(angles, p, mu, sigma)
 
     # ------------------------------------------------------------------------------------- streaming
+    def refresh(self) -> None:
+        """Re-read the networks' weights (after changing them) and reset the streaming state."""
+        self.lstm.eval()
+        self.tdfnn.eval()
+        self._lstm_step = FrozenLSTM(self.lstm)
+        self._tdfnn_fast = FrozenTDFNN(self.tdfnn)
+        self.reset()
+
     def reset(self) -> None:
         """Forget the streaming state: LSTM state, TDFNN window and meta-voting run."""
-        self._state: tuple[torch.Tensor, torch.Tensor] | None = None
+        self._state = self._lstm_step.zero_state()
         self._t = 0
         self._run = 0
 
@@ -264,32 +302,31 @@ class GracefulDegradationEstimator:
             ValueError: On wrong shapes (the message names the expected shape) or non-finite ``u_t``.
         """
         u, y = self._check(u_t, y_t, single=True)
-        w = self.tdfnn.window
+        fast = self._tdfnn_fast
+        w = fast.window
         with torch.inference_mode():
-            x = torch.from_numpy(self.normalizer.normalize_u(u))[None]
-            out, self._state = self.lstm.lstm(x, self._state)
-            mu_t, logvar_t = self.lstm.decode(self.lstm.head(out[0]))
+            x = torch.from_numpy(self.normalizer.normalize_u(u))
+            mu_t, logvar_t, self._state = self._lstm_step.step(x, self._state)
             mu, logvar = mu_t.numpy(), logvar_t.numpy()
             p, sigma = self._process(y, mu, logvar, run=self._run)
             self._run = p.run
-            f = self.tdfnn.step_features(torch.from_numpy(p.rows))[0]
+            f = fast.step_features(torch.from_numpy(p.rows))[0]
             i = self._t % w
             if self._t == 0:
                 self._ring[:] = f  # pad the first window with the first row (see window_index)
             else:
                 self._ring[i] = f
                 self._ring[i + w] = f
-            angles = self.tdfnn.head(self._ring[i + 1 : i + 1 + w].reshape(1, -1))[0].numpy()
+            angles = fast.head(self._ring[i + 1 : i + 1 + w].reshape(1, -1))[0].numpy()
         self._t += 1
-        est = self._estimate(angles, p, mu, sigma)
         return Estimate(
-            angles=est.angles,
-            zeroed=est.zeroed[0],
-            anomaly=est.anomaly[0],
-            mu=est.mu[0],
-            sigma=est.sigma[0],
-            flagged=est.flagged[0],
-            flagged_fraction=float(est.flagged_fraction[0]),
-            zeroed_fraction=float(est.zeroed_fraction[0]),
-            vote_cancelled=bool(est.vote_cancelled[0]),
+            angles=angles,
+            zeroed=p.zeroed[0],
+            anomaly=p.anomaly[0],
+            mu=mu[0] * self._mu_scale,
+            sigma=sigma[0] * self._mu_scale,
+            flagged=p.flagged[0],
+            flagged_fraction=float(p.flagged[0].mean()),
+            zeroed_fraction=float(p.zeroed[0].mean()),
+            vote_cancelled=bool(p.cancelled[0]),
         )

@@ -49,6 +49,11 @@ class StochasticLSTM(nn.Module):
         self.head = nn.Linear(self.hidden_size, 2 * self.n_sensors)
         self.register_buffer("out_mean", torch.zeros(self.n_sensors))
         self.register_buffer("out_std", torch.ones(self.n_sensors))
+        # The normalisation the net was trained with (zeros: unknown), so an estimator can refuse a
+        # different one instead of silently mis-scaling every prediction.
+        self.register_buffer("trained_y_scale", torch.zeros(self.n_sensors))
+        self.register_buffer("trained_u_mean", torch.zeros(self.n_inputs))
+        self.register_buffer("trained_u_std", torch.zeros(self.n_inputs))
 
     def init_kwargs(self) -> dict:
         """Constructor arguments that rebuild this architecture."""
@@ -123,3 +128,47 @@ def stochastic_nll(
     terms = logvar + (y - mu) ** 2 * torch.exp(-logvar)
     weight = valid.to(terms.dtype)
     return (terms * weight).sum() / weight.sum().clamp_min(1.0)
+
+
+class FrozenLSTM:
+    """A weight snapshot of an eval-mode :class:`StochasticLSTM` for one-step-at-a-time inference.
+
+    ``nn.LSTM`` called on a single step costs about 0.15 ms of dispatch on a CPU; the same cell
+    (PyTorch's gate order i, f, g, o) written as one matrix product and five pointwise ops costs a
+    quarter of that. The snapshot is taken at construction: rebuild it after changing the weights.
+    """
+
+    def __init__(self, net: StochasticLSTM) -> None:
+        with torch.no_grad():
+            self.layers = []
+            for k in range(net.num_layers):
+                w_ih = getattr(net.lstm, f"weight_ih_l{k}")
+                w_hh = getattr(net.lstm, f"weight_hh_l{k}")
+                bias = getattr(net.lstm, f"bias_ih_l{k}") + getattr(net.lstm, f"bias_hh_l{k}")
+                self.layers.append((torch.cat([w_ih, w_hh], dim=1).T.contiguous(), bias.clone()))
+            self.head_w = net.head.weight.detach().clone()
+            self.head_b = net.head.bias.detach().clone()
+            self.out_mean = net.out_mean.clone()
+            self.out_std = net.out_std.clone()
+            self.log_var_offset = 2.0 * torch.log(net.out_std)
+        self.n_sensors, self.hidden_size = net.n_sensors, net.hidden_size
+        self.logvar_min, self.logvar_max = net.logvar_min, net.logvar_max
+
+    def zero_state(self) -> list[tuple[torch.Tensor, torch.Tensor]]:
+        """(h, c) of every layer at rest, each (1, hidden)."""
+        return [(torch.zeros(1, self.hidden_size), torch.zeros(1, self.hidden_size)) for _ in self.layers]
+
+    def step(
+        self, x: torch.Tensor, state: list[tuple[torch.Tensor, torch.Tensor]]
+    ) -> tuple[torch.Tensor, torch.Tensor, list[tuple[torch.Tensor, torch.Tensor]]]:
+        """One step: (1, M) standardised input -> mu (1, S), ln sigma^2 (1, S), new state."""
+        new_state = []
+        for (w, b), (h, c) in zip(self.layers, state, strict=True):
+            i, f, g, o = torch.addmm(b, torch.cat([x, h], dim=1), w).chunk(4, dim=1)
+            c = torch.sigmoid(f) * c + torch.sigmoid(i) * torch.tanh(g)
+            x = torch.sigmoid(o) * torch.tanh(c)
+            new_state.append((x, c))
+        raw = torch.nn.functional.linear(x, self.head_w, self.head_b)
+        mu = self.out_mean + self.out_std * raw[:, : self.n_sensors]
+        logvar = raw[:, self.n_sensors :].clamp(self.logvar_min, self.logvar_max) + self.log_var_offset
+        return mu, logvar, new_state

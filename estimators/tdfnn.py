@@ -124,6 +124,8 @@ class TDFNN(nn.Module):
         self.mlp = nn.Sequential(*layers)
         self.register_buffer("out_mean", torch.zeros(self.n_outputs))
         self.register_buffer("out_std", torch.ones(self.n_outputs))
+        # The reading scales the net was trained with (zeros: unknown); see GracefulDegradationEstimator.
+        self.register_buffer("trained_y_scale", torch.zeros(self.layout.n_sensors))
 
     def init_kwargs(self) -> dict:
         """Constructor arguments that rebuild this architecture (layout as a dict)."""
@@ -183,3 +185,70 @@ def window_index(n_steps: int, window: int) -> np.ndarray:
     """
     idx = np.arange(n_steps)[:, None] - (window - 1) + np.arange(window)[None, :]
     return np.clip(idx, 0, None)
+
+
+class FrozenTDFNN:
+    """A weight snapshot of an eval-mode :class:`TDFNN` with the convolutions and batch norms folded.
+
+    In eval mode a muscle's convolution followed by batch norm is one affine map of the row, so all
+    muscles' convolutions become one (S, features) matrix product per step, followed by the max
+    pooling as a reshape and a max. The fully connected layers are plain ``linear`` calls. This
+    removes the per-module dispatch that dominates a single step on a CPU; the streaming and the batch
+    estimator both use it, so they compute the same numbers. The snapshot is taken at construction.
+    """
+
+    def __init__(self, net: TDFNN) -> None:
+        s = net.layout.n_sensors
+        mats, biases, self.pools = [], [], []
+        with torch.no_grad():
+            for g in net.groups:
+                n_muscles, _ = g.index.shape
+                ch, k = net.conv_channels, net.kernel_size
+                bn = g.bn
+                scale = bn.weight / torch.sqrt(bn.running_var + bn.eps)
+                w = g.conv.weight[:, 0, :] * scale[:, None]  # (G*C, k)
+                b = (g.conv.bias - bn.running_mean) * scale + bn.bias  # (G*C,)
+                used = g.pooled_length * net.pool_size  # conv positions the pooling reads
+                dense = torch.zeros(s, n_muscles * ch, used)
+                for m in range(n_muscles):
+                    for c in range(ch):
+                        o = m * ch + c
+                        for pos in range(used):
+                            for j in range(k):
+                                dense[g.index[m, pos + j], o, pos] += w[o, j]
+                mats.append(dense.reshape(s, -1))
+                biases.append(b[:, None].expand(-1, used).reshape(-1))
+                self.pools.append((n_muscles * ch, g.pooled_length, net.pool_size))
+            self.weight = torch.cat(mats, dim=1).contiguous()
+            self.bias = torch.cat(biases).contiguous()
+            linears = [m for m in net.mlp if isinstance(m, nn.Linear)]
+            self.linears = [(m.weight.detach().clone(), m.bias.detach().clone()) for m in linears]
+            self.out_mean, self.out_std = net.out_mean.clone(), net.out_std.clone()
+        self.splits = [c * p * q for c, p, q in self.pools]
+        self.window, self.features_per_step = net.window, net.features_per_step
+
+    def step_features(self, rows: torch.Tensor) -> torch.Tensor:
+        """(N, S) processed rows to (N, features_per_step), as :meth:`TDFNN.step_features`."""
+        pre = torch.addmm(self.bias, rows, self.weight)
+        n = rows.shape[0]
+        if len(self.pools) == 1:
+            c, p, q = self.pools[0]
+            return pre.view(n, c, p, q).amax(dim=3).view(n, c * p)
+        parts = pre.split(self.splits, dim=1)
+        return torch.cat(
+            [
+                x.reshape(n, c, p, q).amax(dim=3).reshape(n, c * p)
+                for x, (c, p, q) in zip(parts, self.pools, strict=True)
+            ],
+            dim=1,
+        )
+
+    def head(self, features: torch.Tensor) -> torch.Tensor:
+        """(B, window * features_per_step) time-ordered features to (B, J), as :meth:`TDFNN.head`."""
+        x = features
+        last = len(self.linears) - 1
+        for i, (w, b) in enumerate(self.linears):
+            x = torch.nn.functional.linear(x, w, b)
+            if i < last:
+                x = torch.relu_(x)
+        return self.out_mean + self.out_std * x

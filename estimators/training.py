@@ -297,8 +297,16 @@ def _resolve_normalizer(
 ) -> Normalizer:
     if normalizer is None:
         return Normalizer.fit(y, u, percentile=config.scale_percentile)
+    if normalizer.n_sensors != y[0].shape[1]:
+        raise ValueError(
+            f"normalizer has {normalizer.n_sensors} sensor scales, the data {y[0].shape[1]} sensors"
+        )
     if u is not None and normalizer.n_inputs == 0:
         return normalizer.with_inputs(u)
+    if u is not None and normalizer.n_inputs != u[0].shape[1]:
+        raise ValueError(
+            f"normalizer has {normalizer.n_inputs} input statistics, the data {u[0].shape[1]} inputs"
+        )
     return normalizer
 
 
@@ -404,6 +412,9 @@ def train_lstm(
         model.set_output_stats(
             torch.from_numpy(np.nan_to_num(mean)), torch.from_numpy(np.nan_to_num(std, nan=1.0))
         )
+        model.trained_y_scale.copy_(torch.from_numpy(norm.y_scale.copy()))
+        model.trained_u_mean.copy_(torch.from_numpy(norm.u_mean.copy()))
+        model.trained_u_std.copy_(torch.from_numpy(norm.u_std.copy()))
     elif model.n_sensors != layout.n_sensors or model.n_inputs != m:
         raise ValueError(
             f"model expects {model.n_inputs} inputs and {model.n_sensors} sensors, "
@@ -600,6 +611,7 @@ def train_tdfnn(
             ),
         )
         model.set_output_stats(A.mean(dim=0), A.std(dim=0, unbiased=False))
+        model.trained_y_scale.copy_(torch.from_numpy(norm.y_scale.copy()))
     elif model.layout != layout or model.n_outputs != j:
         raise ValueError(
             f"model is for layout [{model.layout}] with {model.n_outputs} outputs; data: [{layout}], {j}"

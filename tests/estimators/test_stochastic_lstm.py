@@ -6,6 +6,7 @@ import torch
 from conftest import LAYOUT, synthetic_leg
 
 from estimators import StochasticLSTM, get_config, stochastic_nll, train_lstm
+from estimators.lstm import FrozenLSTM
 
 
 def test_loss_matches_a_hand_computation_of_eq3():
@@ -78,3 +79,20 @@ def test_training_rejects_bad_inputs():
         train_lstm(u, data.y, LAYOUT, cfg, progress=False)
     with pytest.raises(ValueError, match="seq_len"):
         train_lstm(data.u[:50], data.y[:50], LAYOUT, cfg, progress=False)
+
+
+@pytest.mark.parametrize("layers", [1, 2])
+def test_one_step_cell_equals_the_sequence_lstm(layers):
+    torch.manual_seed(0)
+    net = StochasticLSTM(4, 6, hidden_size=12, num_layers=layers).eval()
+    net.set_output_stats(torch.rand(6) + 0.5, torch.rand(6) * 0.1 + 0.01)
+    u = torch.randn(1, 40, 4)
+    with torch.no_grad():
+        mu, logvar, _ = net(u)
+        cell, state, steps = FrozenLSTM(net), None, []
+        state = cell.zero_state()
+        for t in range(40):
+            m, lv, state = cell.step(u[:, t], state)
+            steps.append((m, lv))
+    torch.testing.assert_close(torch.cat([s[0] for s in steps]), mu[0], rtol=1e-5, atol=1e-6)
+    torch.testing.assert_close(torch.cat([s[1] for s in steps]), logvar[0], rtol=1e-5, atol=1e-5)

@@ -2,6 +2,7 @@ import pytest
 import torch
 
 from estimators import TDFNN, SensorLayout, window_index
+from estimators.tdfnn import FrozenTDFNN
 
 
 @pytest.mark.parametrize(
@@ -71,3 +72,25 @@ def test_sensor_dropout_zeroes_whole_sensors_in_training_only():
     assert torch.equal(dropped, per_sensor[:, None, :].expand_as(dropped))
     assert 0.4 < (per_sensor == 0).float().mean() < 0.6
     assert torch.equal(net.eval().drop_sensors(x), x)
+
+
+@pytest.mark.parametrize("counts", [(10, 10, 10, 10), (20, 20), (10, 20, 10)])
+def test_folded_inference_equals_the_module_in_eval_mode(counts):
+    layout = SensorLayout(tuple(f"m{i}" for i in range(len(counts))), counts)
+    torch.manual_seed(1)
+    net = TDFNN(layout, 2, window=5, hidden=(16, 16, 16))
+    for g in net.groups:  # non-trivial batch-norm statistics and affine parameters
+        g.bn.running_mean.uniform_(-1, 1)
+        g.bn.running_var.uniform_(0.5, 2)
+        g.bn.weight.data.uniform_(-2, 2)
+        g.bn.bias.data.uniform_(-1, 1)
+    net.eval()
+    x = torch.rand(7, 5, layout.n_sensors)
+    x[:, :, ::3] = 0.0
+    fast = FrozenTDFNN(net)
+    feats = fast.step_features(x.reshape(-1, layout.n_sensors))
+    with torch.no_grad():
+        torch.testing.assert_close(
+            feats, net.step_features(x.reshape(-1, layout.n_sensors)), rtol=1e-5, atol=1e-6
+        )
+        torch.testing.assert_close(fast.head(feats.reshape(7, -1)), net(x), rtol=1e-5, atol=1e-6)
