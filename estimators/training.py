@@ -182,6 +182,8 @@ def _fit(
     progress: bool,
 ) -> TrainResult:
     """The loop both trainers share: epochs, validation, early stopping, checkpoints, resume."""
+    if int(seed) < 0:
+        raise ValueError(f"seed must be a non-negative integer, got {seed}")
     optimizer = torch.optim.AdamW(model.parameters(), lr=lr, weight_decay=weight_decay)
     start, best_val, best_epoch, bad, done, initial_val = 0, math.inf, 0, 0, False, math.nan
     best_state = copy.deepcopy(model.state_dict())
@@ -396,6 +398,9 @@ def train_lstm(
     norm = _resolve_normalizer(normalizer, ys, us, cfg)
     yn, valid = _clean_readings(norm, ys)
     vyn, vvalid = _clean_readings(norm, vys)
+    # A healthy resistive sensor never reads 0 either: zeros (ruptures, masked logs) are not targets.
+    valid = [v & (a > 0) for v, a in zip(valid, yn, strict=True)]
+    vvalid = [v & (a > 0) for v, a in zip(vvalid, vyn, strict=True)]
     U, spans = _concat([norm.normalize_u(a) for a in us])
     Y, _ = _concat(yn)
     V = torch.from_numpy(np.concatenate(valid))

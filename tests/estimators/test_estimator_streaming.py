@@ -3,7 +3,7 @@ import time
 import numpy as np
 import pytest
 import torch
-from conftest import offset_fault
+from estimator_helpers import offset_fault
 
 from estimators import (
     TDFNN,

@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 import torch
-from conftest import LAYOUT, offset_fault, synthetic_leg
+from estimator_helpers import LAYOUT, offset_fault, synthetic_leg
 
 from estimators import TDFNN, ArtifactError, get_config, paper_mask_bank, train_lstm, train_tdfnn
 

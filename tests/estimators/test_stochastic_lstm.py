@@ -3,7 +3,7 @@ import math
 import numpy as np
 import pytest
 import torch
-from conftest import LAYOUT, synthetic_leg
+from estimator_helpers import LAYOUT, synthetic_leg
 
 from estimators import StochasticLSTM, get_config, stochastic_nll, train_lstm
 from estimators.lstm import FrozenLSTM

@@ -1,5 +1,5 @@
 import numpy as np
-from conftest import LAYOUT, constant_estimator
+from estimator_helpers import LAYOUT, constant_estimator
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
