@@ -133,6 +133,7 @@ class GracefulDegradationEstimator:
         self.normalizer = normalizer
         self.config = config
         self.metadata: dict[str, Any] = dict(metadata or {})
+        self.versions: dict[str, str] = {}  # library versions that wrote the artifact (set on loading)
         self._joint_names = names
         self._n_inputs = lstm.n_inputs
         self._mu_scale = normalizer.y_scale
@@ -170,7 +171,7 @@ class GracefulDegradationEstimator:
         bad = sorted(set(changes) - set(DETECTION_FIELDS))
         if bad:
             raise ValueError(f"only detection options {DETECTION_FIELDS} can change, not {bad}")
-        return GracefulDegradationEstimator(
+        other = GracefulDegradationEstimator(
             self.lstm,
             self.tdfnn,
             self.normalizer,
@@ -179,6 +180,8 @@ class GracefulDegradationEstimator:
             joint_names=self._joint_names,
             metadata=self.metadata,
         )
+        other.versions = dict(self.versions)
+        return other
 
     # -------------------------------------------------------------------------------------- checks
     def _check(self, u: Any, y: Any, single: bool) -> tuple[np.ndarray, np.ndarray]:
