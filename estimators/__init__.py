@@ -17,7 +17,7 @@ Typical use::
 """
 
 from estimators.artifact import FORMAT_VERSION, ArtifactError, load_artifact, save_artifact
-from estimators.augmentation import paper_mask_bank
+from estimators.augmentation import mask_bank_size, paper_mask_bank
 from estimators.config import EstimatorConfig, get_config
 from estimators.detection import anomaly_coefficient, meta_vote, process_readings
 from estimators.framework import Estimate, GracefulDegradationEstimator
@@ -42,6 +42,7 @@ __all__ = [
     "anomaly_coefficient",
     "get_config",
     "load_artifact",
+    "mask_bank_size",
     "meta_vote",
     "paper_mask_bank",
     "process_readings",

@@ -130,9 +130,7 @@ def save_artifact(
     return atomic_write(path, lambda fh: torch.save(payload, fh))
 
 
-def load_artifact(
-    path: str | os.PathLike, expected_layout: object | None = None
-) -> GracefulDegradationEstimator:
+def load_artifact(path: str | os.PathLike, expected_layout: object | None = None) -> GracefulDegradationEstimator:
     """Read an estimator written by :func:`save_artifact`.
 
     Args:
@@ -190,8 +188,6 @@ def load_artifact(
             metadata=header.get("metadata", {}),
         )
     except (RuntimeError, TypeError, ValueError, KeyError) as exc:
-        raise ArtifactError(
-            f"{path}: estimator artifact contents do not fit together ({_one_line(exc)})"
-        ) from None
+        raise ArtifactError(f"{path}: estimator artifact contents do not fit together ({_one_line(exc)})") from None
     estimator.versions = dict(header.get("versions", {}))
     return estimator

@@ -121,9 +121,7 @@ class EstimatorConfig:
             raise ValueError(f"hidden must list positive layer widths, got {self.hidden}")
         for name in ("lstm_schedule", "tdfnn_schedule"):
             if getattr(self, name) not in SCHEDULES:
-                raise ValueError(
-                    f"config field {name} must be one of {SCHEDULES}, got {getattr(self, name)!r}"
-                )
+                raise ValueError(f"config field {name} must be one of {SCHEDULES}, got {getattr(self, name)!r}")
         if self.replace not in REPLACE_MODES:
             raise ValueError(f"config field replace must be one of {REPLACE_MODES}, got {self.replace!r}")
         for name in ("sensor_dropout", "unmasked_fraction", "vote_fraction", "min_lr_ratio"):

@@ -121,11 +121,7 @@ class GracefulDegradationEstimator:
         if normalizer.n_inputs not in (0, lstm.n_inputs):
             raise ValueError(f"normalizer has {normalizer.n_inputs} inputs, the LSTM {lstm.n_inputs}")
         _check_trained_normalization(lstm, tdfnn, normalizer)
-        names = (
-            tuple(joint_names)
-            if joint_names is not None
-            else tuple(f"joint{i}" for i in range(tdfnn.n_outputs))
-        )
+        names = tuple(joint_names) if joint_names is not None else tuple(f"joint{i}" for i in range(tdfnn.n_outputs))
         if len(names) != tdfnn.n_outputs:
             raise ValueError(f"{len(names)} joint names for a TDFNN with {tdfnn.n_outputs} outputs")
         self.lstm = lstm.eval()
@@ -215,9 +211,7 @@ class GracefulDegradationEstimator:
             )
         return u, y
 
-    def _process(
-        self, y: np.ndarray, mu: np.ndarray, logvar: np.ndarray, run: int
-    ) -> tuple[Processed, np.ndarray]:
+    def _process(self, y: np.ndarray, mu: np.ndarray, logvar: np.ndarray, run: int) -> tuple[Processed, np.ndarray]:
         sigma = np.exp(0.5 * logvar)
         c = self.config
         processed = process_readings(

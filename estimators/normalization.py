@@ -58,9 +58,7 @@ class Normalizer:
             object.__setattr__(self, name, arr)
         if not (np.all(np.isfinite(self.y_scale)) and np.all(self.y_scale > 0)):
             raise ValueError("every reading scale must be finite and positive")
-        if not (
-            np.all(np.isfinite(self.u_std)) and np.all(self.u_std > 0) and np.all(np.isfinite(self.u_mean))
-        ):
+        if not (np.all(np.isfinite(self.u_std)) and np.all(self.u_std > 0) and np.all(np.isfinite(self.u_mean))):
             raise ValueError("control-input statistics must be finite with positive standard deviations")
 
     @property
@@ -126,9 +124,7 @@ class Normalizer:
 
     def to_state(self) -> dict[str, torch.Tensor]:
         """Plain tensors for an artifact."""
-        return {
-            name: torch.from_numpy(np.array(getattr(self, name))) for name in ("y_scale", "u_mean", "u_std")
-        }
+        return {name: torch.from_numpy(np.array(getattr(self, name))) for name in ("y_scale", "u_mean", "u_std")}
 
     @classmethod
     def from_state(cls, state: dict[str, torch.Tensor]) -> Normalizer:
@@ -137,6 +133,4 @@ class Normalizer:
 
     def same_as(self, other: Normalizer) -> bool:
         """True if both normalise identically."""
-        return all(
-            np.array_equal(getattr(self, n), getattr(other, n)) for n in ("y_scale", "u_mean", "u_std")
-        )
+        return all(np.array_equal(getattr(self, n), getattr(other, n)) for n in ("y_scale", "u_mean", "u_std"))

@@ -155,9 +155,7 @@ class TDFNN(nn.Module):
 
     def step_features(self, rows: torch.Tensor) -> torch.Tensor:
         """(N, S) processed rows to (N, features_per_step) pooled convolution features."""
-        return (
-            torch.cat([g(rows) for g in self.groups], dim=1) if len(self.groups) > 1 else self.groups[0](rows)
-        )
+        return torch.cat([g(rows) for g in self.groups], dim=1) if len(self.groups) > 1 else self.groups[0](rows)
 
     def head(self, features: torch.Tensor) -> torch.Tensor:
         """(B, window * features_per_step) time-ordered features to (B, J) angles."""
@@ -167,8 +165,7 @@ class TDFNN(nn.Module):
         """(B, window, S) processed windows (oldest step first) to (B, J) joint angles."""
         if x.ndim != 3 or x.shape[1] != self.window or x.shape[2] != self.layout.n_sensors:
             raise ValueError(
-                f"TDFNN input must have shape (batch, {self.window}, {self.layout.n_sensors}), "
-                f"got {tuple(x.shape)}"
+                f"TDFNN input must have shape (batch, {self.window}, {self.layout.n_sensors}), got {tuple(x.shape)}"
             )
         x = self.drop_sensors(x)
         b = x.shape[0]

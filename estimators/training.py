@@ -94,9 +94,7 @@ Callback = Callable[[EpochReport, nn.Module], bool | None]
 
 
 # ------------------------------------------------------------------------------------------ helpers
-def _split(
-    arrays: list[list[np.ndarray]], fraction: float
-) -> tuple[list[list[np.ndarray]], list[list[np.ndarray]]]:
+def _split(arrays: list[list[np.ndarray]], fraction: float) -> tuple[list[list[np.ndarray]], list[list[np.ndarray]]]:
     """Hold out the tail ``fraction`` of every recording (arrays are parallel lists)."""
     train: list[list[np.ndarray]] = [[] for _ in arrays]
     val: list[list[np.ndarray]] = [[] for _ in arrays]
@@ -194,13 +192,9 @@ def _fit(
     if ck_path is not None and resume and ck_path.exists():
         ck = read_torch_file(ck_path, "softleg training checkpoint")
         if ck.get("format") != CHECKPOINT_FORMAT or ck.get("format_version") != CHECKPOINT_VERSION:
-            raise ArtifactError(
-                f"{ck_path}: not a softleg training checkpoint of version {CHECKPOINT_VERSION}"
-            )
+            raise ArtifactError(f"{ck_path}: not a softleg training checkpoint of version {CHECKPOINT_VERSION}")
         if ck.get("kind") != kind:
-            raise ArtifactError(
-                f"{ck_path}: checkpoint is for the {ck.get('kind')} trainer, not the {kind} trainer"
-            )
+            raise ArtifactError(f"{ck_path}: checkpoint is for the {ck.get('kind')} trainer, not the {kind} trainer")
         if ck.get("fingerprint") != fp_json:
             raise ArtifactError(
                 f"{ck_path}: checkpoint belongs to another run (configuration, seed or data differ); "
@@ -248,9 +242,7 @@ def _fit(
             initial_val = validate()[0]
         if epochs == 0:
             best_val = initial_val
-    bar = tqdm(
-        total=epochs, initial=start, desc=f"train {kind}", unit="epoch", disable=not progress, leave=False
-    )
+    bar = tqdm(total=epochs, initial=start, desc=f"train {kind}", unit="epoch", disable=not progress, leave=False)
     try:
         epoch = start
         while not done and epoch < epochs:
@@ -273,9 +265,7 @@ def _fit(
                 best_state = copy.deepcopy(model.state_dict())
             else:
                 bad += 1
-            report = EpochReport(
-                epoch, train_loss, val_loss, epoch_lr, time.perf_counter() - t0, improved, extras
-            )
+            report = EpochReport(epoch, train_loss, val_loss, epoch_lr, time.perf_counter() - t0, improved, extras)
             history.append(report)
             stop = patience > 0 and bad >= patience
             done = stop or epoch >= epochs
@@ -300,15 +290,11 @@ def _resolve_normalizer(
     if normalizer is None:
         return Normalizer.fit(y, u, percentile=config.scale_percentile)
     if normalizer.n_sensors != y[0].shape[1]:
-        raise ValueError(
-            f"normalizer has {normalizer.n_sensors} sensor scales, the data {y[0].shape[1]} sensors"
-        )
+        raise ValueError(f"normalizer has {normalizer.n_sensors} sensor scales, the data {y[0].shape[1]} sensors")
     if u is not None and normalizer.n_inputs == 0:
         return normalizer.with_inputs(u)
     if u is not None and normalizer.n_inputs != u[0].shape[1]:
-        raise ValueError(
-            f"normalizer has {normalizer.n_inputs} input statistics, the data {u[0].shape[1]} inputs"
-        )
+        raise ValueError(f"normalizer has {normalizer.n_inputs} input statistics, the data {u[0].shape[1]} inputs")
     return normalizer
 
 
@@ -414,16 +400,13 @@ def train_lstm(
         )
         vals = np.where(np.concatenate(valid), np.concatenate(yn), np.nan)
         mean, std = np.nanmean(vals, axis=0), np.nanstd(vals, axis=0)
-        model.set_output_stats(
-            torch.from_numpy(np.nan_to_num(mean)), torch.from_numpy(np.nan_to_num(std, nan=1.0))
-        )
+        model.set_output_stats(torch.from_numpy(np.nan_to_num(mean)), torch.from_numpy(np.nan_to_num(std, nan=1.0)))
         model.trained_y_scale.copy_(torch.from_numpy(norm.y_scale.copy()))
         model.trained_u_mean.copy_(torch.from_numpy(norm.u_mean.copy()))
         model.trained_u_std.copy_(torch.from_numpy(norm.u_std.copy()))
     elif model.n_sensors != layout.n_sensors or model.n_inputs != m:
         raise ValueError(
-            f"model expects {model.n_inputs} inputs and {model.n_sensors} sensors, "
-            f"data has {m} and {layout.n_sensors}"
+            f"model expects {model.n_inputs} inputs and {model.n_sensors} sensors, data has {m} and {layout.n_sensors}"
         )
 
     # Validation: non-overlapping full sequences; shorter recordings (or tails) as one piece each.
@@ -439,9 +422,7 @@ def train_lstm(
             chunks_v.append(a_v[sl])
         rest = a_u.shape[0] - n_full * L
         if rest > warm and n_full == 0:
-            val_batches.append(
-                (torch.from_numpy(a_u)[None], torch.from_numpy(a_y)[None], torch.from_numpy(a_v)[None])
-            )
+            val_batches.append((torch.from_numpy(a_u)[None], torch.from_numpy(a_y)[None], torch.from_numpy(a_v)[None]))
     for i in range(0, len(chunks_u), 64):
         val_batches.append(
             tuple(torch.from_numpy(np.stack(c[i : i + 64])) for c in (chunks_u, chunks_y, chunks_v))  # type: ignore[misc]
@@ -618,9 +599,7 @@ def train_tdfnn(
         model.set_output_stats(A.mean(dim=0), A.std(dim=0, unbiased=False))
         model.trained_y_scale.copy_(torch.from_numpy(norm.y_scale.copy()))
     elif model.layout != layout or model.n_outputs != j:
-        raise ValueError(
-            f"model is for layout [{model.layout}] with {model.n_outputs} outputs; data: [{layout}], {j}"
-        )
+        raise ValueError(f"model is for layout [{model.layout}] with {model.n_outputs} outputs; data: [{layout}], {j}")
 
     offsets = torch.arange(w) - (w - 1)
 

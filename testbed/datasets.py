@@ -4,7 +4,7 @@ One physical leg (``leg_seed``: the same sensors everywhere) is babbled in indep
 seeded on its own, so that runs can be simulated in parallel and cached one file per run:
 
 - **proprioception**: 400 s for the TDFNN (its mask augmentation is applied on the fly in training:
-  :func:`testbed.faults.augmentation_masks`);
+  :func:`estimators.paper_mask_bank`, with the model's ``augmentation_sets``);
 - **lstm**: 1,600 s for the stochastic LSTM, as four 400 s runs;
 - **evaluation**: 5 trials x 100 s with new seeds on the same leg.
 

@@ -1,4 +1,4 @@
-"""Sensor faults at their physical place in the sensor chain, fault schedules, and mask augmentation.
+"""Sensor faults at their physical place in the sensor chain, and fault schedules.
 
 The fault protocol
 ------------------
@@ -59,7 +59,7 @@ from typing import Any, ClassVar, Literal
 import numpy as np
 
 from testbed.recording import Recording
-from testbed.sensors import ResistanceParams, SensorLayout, run_sensors, sensor_config
+from testbed.sensors import ResistanceParams, run_sensors, sensor_config
 
 Stage = Literal["length", "params", "reading"]
 STAGES: tuple[str, ...] = ("length", "params", "reading")
@@ -440,6 +440,15 @@ class FaultSchedule:
         """A schedule from ``(start, fault, fraction_or_sensors[, stop])`` tuples or events."""
         return cls(tuple(items))
 
+    def shifted(self, seconds: float) -> FaultSchedule:
+        """The same schedule starting ``seconds`` later (for a run that begins with a warm-up)."""
+        return FaultSchedule(
+            tuple(
+                dataclasses.replace(e, start=e.start + seconds, stop=None if e.stop is None else e.stop + seconds)
+                for e in self.events
+            )
+        )
+
     # ------------------------------------------------------------------------------------ windows
     def windows(self) -> list[tuple[float, float]]:
         """``(start, stop)`` of every event: its explicit stop, else the next later start, else inf."""
@@ -640,61 +649,3 @@ def apply_faults(
 
 # ---------------------------------------------------------------------------------- augmentation
 #: Independent mask sets per model (paper 3.3: RFLB adds three more sets to the first).
-AUGMENTATION_SETS = {"original": 1, "rflb": 4, "six_muscle": 1}
-
-
-def augmentation_sets(model: str) -> int:
-    """How many independent augmentation sets a model uses (4 for ``rflb``, else 1)."""
-    return AUGMENTATION_SETS.get(model, 1)
-
-
-def augmentation_count(n_muscles: int, sets: int = 1, levels: int = 10) -> int:
-    """Number of masked copies: ``sets × levels × (2^M − 1)`` (150 for 4 muscles, 630 for 6, 120 for rflb)."""
-    if n_muscles < 1 or sets < 1 or levels < 1:
-        raise FaultError(f"need n_muscles, sets and levels >= 1, got {n_muscles}, {sets}, {levels}")
-    return sets * levels * (2**n_muscles - 1)
-
-
-def augmentation_masks(
-    layout: SensorLayout, rng: np.random.Generator | int, sets: int = 1, levels: int = 10
-) -> np.ndarray:
-    """Boolean "zeroed" masks for the proprioception net's training copies (paper 2.3, SPEC §3).
-
-    The reading of the paper's rule used here: for each muscle, ``levels`` masked copies are drawn once,
-    copy ``i`` zeroing ``round(i/levels · n_j)`` of that muscle's sensors chosen at random (0 %, 10 %, …,
-    90 %). For each non-empty pattern of masked muscles (``2^M − 1``, bit ``j`` = muscle ``j``) and each
-    level ``i``, the combined copy uses copy ``i`` of every masked muscle and the unprocessed sensors of
-    the others. So the level is shared by the masked muscles of one copy (giving ``10 × (2^M − 1)``, not
-    ``10^|pattern|``), and level 0 copies are unmasked, as in the paper. ``sets`` repeats the whole
-    procedure with new random draws (RFLB: 4 sets, 120 copies).
-
-    Only the (n_combos, S) mask is built: a copy is ``readings * ~mask[c]`` made when it is used. Zeroing
-    a sensor's raw resistance over a whole recording makes its filtered reading exactly 0 too, so the
-    mask can be applied to either.
-
-    Args:
-        layout: Sensor layout (muscles and counts).
-        rng: A Generator, or a non-negative int seed.
-        sets: Independent repetitions.
-        levels: Masking levels per muscle (10: 0 %, 10 %, …, 90 %).
-
-    Returns:
-        (sets × levels × (2^M − 1), S) bool, True = zeroed; ordered by set, then pattern, then level.
-    """
-    rng = rng if isinstance(rng, np.random.Generator) else np.random.default_rng(rng)
-    m, s = layout.n_muscles, layout.n_sensors
-    out = np.zeros((augmentation_count(m, sets, levels), s), dtype=bool)
-    slices = layout.slices()
-    row = 0
-    for _ in range(sets):
-        per_muscle = np.zeros((m, levels, s), dtype=bool)
-        for j, sl in enumerate(slices):
-            n_j = sl.stop - sl.start
-            for i in range(levels):
-                chosen = rng.permutation(n_j)[: _round_half_up(i / levels * n_j)]
-                per_muscle[j, i, sl.start + chosen] = True
-        for pattern in range(1, 2**m):
-            masked = [j for j in range(m) if pattern >> j & 1]
-            out[row : row + levels] = per_muscle[masked].any(axis=0)
-            row += levels
-    return out

@@ -65,6 +65,8 @@ class ModelSpec:
         joint_stiffness: (J,) passive joint (capsule and ligament) stiffness [N m/rad].
         joint_neutral: (J,) angle the passive joint element pulls toward [rad].
         joint_damping: (J,) passive joint damping [N m s/rad].
+        augmentation_sets: Independent sets of the proprioception net's mask bank (paper 3.3: the
+            RFLB model used 1 + 3 sets, 120 masked copies; the others 1).
         babbling_max: (M,) each muscle's highest motor-babbling excitation (in (0, 1]): scales strong
             muscles down so that babbling explores the range instead of pinning a joint at a stop.
     """
@@ -83,6 +85,7 @@ class ModelSpec:
     joint_neutral: np.ndarray
     joint_damping: np.ndarray
     babbling_max: np.ndarray
+    augmentation_sets: int = 1
 
     @property
     def joint_names(self) -> tuple[str, ...]:
@@ -201,6 +204,9 @@ def load_model_file(data_file: str | Path) -> ModelSpec:
         damping[i] = jf.number("damping") if "damping" in table else 0.0
         if stiffness[i] < 0 or damping[i] < 0:
             raise ModelFileError(f"{data_file}: field 'joint.{name}' stiffness and damping must be >= 0")
+    sets = f.get("augmentation_sets", int) if "augmentation_sets" in raw else 1
+    if sets < 1:
+        raise ModelFileError(f"{data_file}: field 'augmentation_sets' must be at least 1, got {sets}")
     # Shortest and longest lengths over the range of motion, on a grid over every joint.
     axes = [np.linspace(j.lower, j.upper, 141) for j in joints]
     grid = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, len(joints))
@@ -220,6 +226,7 @@ def load_model_file(data_file: str | Path) -> ModelSpec:
         joint_neutral=neutral,
         joint_damping=damping,
         babbling_max=np.array(babbling_max),
+        augmentation_sets=sets,
     )
 
 

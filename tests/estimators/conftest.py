@@ -41,7 +41,5 @@ def trained() -> Trained:
         seed=0,
         progress=False,
     )
-    est = GracefulDegradationEstimator(
-        lstm.model, tdfnn.model, lstm.normalizer, LAYOUT, cfg, joint_names=("knee",)
-    )
+    est = GracefulDegradationEstimator(lstm.model, tdfnn.model, lstm.normalizer, LAYOUT, cfg, joint_names=("knee",))
     return Trained(est, lstm, tdfnn, synthetic_leg(500, seed=3))

@@ -92,9 +92,7 @@ def constant_estimator(mu: np.ndarray, sigma: np.ndarray, **options) -> Graceful
     with torch.no_grad():
         for p in lstm.parameters():
             p.zero_()
-    lstm.set_output_stats(
-        torch.as_tensor(mu, dtype=torch.float32), torch.as_tensor(sigma, dtype=torch.float32)
-    )
+    lstm.set_output_stats(torch.as_tensor(mu, dtype=torch.float32), torch.as_tensor(sigma, dtype=torch.float32))
     cfg = get_config("tiny").replace_fields(**options)
     torch.manual_seed(0)
     tdfnn = TDFNN(LAYOUT, 1, window=cfg.window, hidden=cfg.hidden)

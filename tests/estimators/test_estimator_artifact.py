@@ -24,9 +24,7 @@ def test_save_load_gives_identical_outputs(trained, saved):
         np.testing.assert_array_equal(getattr(a, f), getattr(b, f), err_msg=f)
     assert loaded.joint_names == ("knee",) and loaded.config == trained.estimator.config
     assert loaded.metadata == {"data_seeds": [1, 2], "model": "synthetic"}
-    assert (
-        loaded.versions["torch"] == torch.__version__ and loaded.versions["softleg_estimators_format"] == "1"
-    )
+    assert loaded.versions["torch"] == torch.__version__ and loaded.versions["softleg_estimators_format"] == "1"
     loaded.reset()
     np.testing.assert_allclose(loaded.step(test.u[0], y[0]).angles, b.angles[0], atol=1e-5)
 

@@ -78,9 +78,7 @@ def _train(tmp_path, kind, callback=None, checkpoint=True, seed=0):
     ck = tmp_path / f"{kind}.ckpt" if checkpoint else None
     if kind == "lstm":
         cfg = get_config("tiny").replace_fields(lstm_epochs=4, lstm_hidden=8)
-        res = train_lstm(
-            data.u, data.y, LAYOUT, cfg, seed=seed, checkpoint=ck, callback=callback, progress=False
-        )
+        res = train_lstm(data.u, data.y, LAYOUT, cfg, seed=seed, checkpoint=ck, callback=callback, progress=False)
     else:
         cfg = get_config("tiny").replace_fields(tdfnn_epochs=4, sensor_dropout=0.1)
         bank = paper_mask_bank(LAYOUT, np.random.default_rng(0))

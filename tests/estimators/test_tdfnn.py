@@ -42,9 +42,7 @@ def test_each_muscle_has_its_own_kernels():
     x2[:, 0, 10:] = 0.0  # change muscle b only: muscle a's features stay
     changed = net.step_features(x2[:, 0])
     half = net.features_per_step // 2
-    assert torch.equal(base[:, :half], changed[:, :half]) and not torch.equal(
-        base[:, half:], changed[:, half:]
-    )
+    assert torch.equal(base[:, :half], changed[:, :half]) and not torch.equal(base[:, half:], changed[:, half:])
 
 
 def test_too_few_sensors_for_kernel_and_pool_is_refused():
@@ -90,7 +88,5 @@ def test_folded_inference_equals_the_module_in_eval_mode(counts):
     fast = FrozenTDFNN(net)
     feats = fast.step_features(x.reshape(-1, layout.n_sensors))
     with torch.no_grad():
-        torch.testing.assert_close(
-            feats, net.step_features(x.reshape(-1, layout.n_sensors)), rtol=1e-5, atol=1e-6
-        )
+        torch.testing.assert_close(feats, net.step_features(x.reshape(-1, layout.n_sensors)), rtol=1e-5, atol=1e-6)
         torch.testing.assert_close(fast.head(feats.reshape(7, -1)), net(x), rtol=1e-5, atol=1e-6)

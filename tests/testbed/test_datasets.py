@@ -3,8 +3,6 @@ import pytest
 
 import testbed.datasets as datasets
 from testbed.datasets import DatasetConfig, build_datasets, split
-from testbed.faults import augmentation_masks
-from testbed.sensors import SensorLayout
 
 SMALL = DatasetConfig(
     "original",
@@ -78,12 +76,6 @@ def test_parallel_build_equals_serial(built, tmp_path):
     par = build_datasets(SMALL, tmp_path, workers=2, progress=False)
     for a, b in zip(par.lstm + par.evaluation, ds.lstm + ds.evaluation, strict=True):
         assert np.array_equal(a.readings, b.readings) and np.array_equal(a.angles, b.angles)
-
-
-def test_mask_bank_for_the_proprioception_set():
-    layout = SensorLayout.for_model("original")
-    masks = augmentation_masks(layout, np.random.default_rng(0))
-    assert masks.shape == (150, 40) and masks.dtype == bool
 
 
 def test_bad_config():

@@ -1,4 +1,4 @@
-"""Faults at their place in the chain, schedules (Separate, Consecutive, sweep), masks and augmentation."""
+"""Faults at their place in the chain, schedules (Separate, Consecutive, sweep) and masks."""
 
 from __future__ import annotations
 
@@ -15,9 +15,6 @@ from testbed.faults import (
     FaultEvent,
     FaultSchedule,
     apply_faults,
-    augmentation_count,
-    augmentation_masks,
-    augmentation_sets,
     make_fault,
 )
 from testbed.recording import Recording
@@ -390,35 +387,3 @@ def test_apply_faults_on_a_plant_recording_needs_the_legs_seed():
     np.testing.assert_array_equal(direct.raw, via.raw)
     with pytest.raises(ValueError, match="fault_seed"):
         SensorArray(LAYOUT, L_MIN, LEG).reset(L_MIN, schedule=FaultSchedule.consecutive())
-
-
-# ---------------------------------------------------------------------------------- augmentation
-def test_augmentation_counts_are_exact():
-    assert augmentation_count(4) == 150
-    assert augmentation_count(6) == 630
-    assert augmentation_count(2, sets=augmentation_sets("rflb")) == 120
-    assert augmentation_sets("original") == augmentation_sets("six_muscle") == 1
-    rng = np.random.default_rng(0)
-    assert augmentation_masks(LAYOUT, rng).shape == (150, 40)
-    assert augmentation_masks(SensorLayout.uniform(tuple("ABCDEF"), 10), rng).shape == (630, 60)
-    assert augmentation_masks(SensorLayout.uniform(("RF", "LB"), 20), rng, sets=4).shape == (120, 40)
-
-
-def test_augmentation_masks_follow_the_papers_combination_rule():
-    layout = SensorLayout.uniform(("RF", "LB"), 20)
-    masks = augmentation_masks(layout, np.random.default_rng(3), sets=4)
-    slices = layout.slices()
-    blocks = masks.reshape(4, 3, 10, 40)  # set, pattern (1..3), level
-    for st in range(4):
-        for p, pattern in enumerate(range(1, 4)):
-            for level in range(10):
-                mask = blocks[st, p, level]
-                for j, sl in enumerate(slices):
-                    zeroed = mask[sl].sum()
-                    assert zeroed == (2 * level if pattern >> j & 1 else 0)
-        # a muscle's level-i copy is the same file in every pattern that masks it
-        np.testing.assert_array_equal(blocks[st, 0, :, slices[0]], blocks[st, 2, :, slices[0]])
-        np.testing.assert_array_equal(blocks[st, 1, :, slices[1]], blocks[st, 2, :, slices[1]])
-    assert not blocks[:, :, 0].any()  # level 0 %: unmasked copies, as in the paper
-    assert not np.array_equal(blocks[0], blocks[1])  # the extra sets are new draws
-    np.testing.assert_array_equal(masks, augmentation_masks(layout, np.random.default_rng(3), sets=4))

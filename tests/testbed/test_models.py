@@ -132,3 +132,4 @@ def test_limits_are_the_papers():
     assert np.allclose(np.degrees(load_model("original").limits), [[0, 140]])
     assert np.allclose(np.degrees(load_model("six_muscle").limits), [[-70, 70], [0, 140]])
     assert math.isclose(load_model("rflb").sensors_per_muscle, 20)
+    assert [load_model(m).augmentation_sets for m in MODELS] == [1, 4, 1]
