@@ -179,6 +179,15 @@ class Leg:
             raise ValueError(f"u must be finite, got {arr}")
         return np.clip(arr, 0.0, 1.0)
 
+    def render_rgb(self, width: int = 320, height: int = 320) -> np.ndarray:
+        """An (height, width, 3) uint8 side view of the leg (PyBullet's software renderer)."""
+        cid = self._client
+        target = [0.0, 0.0, -0.42] if len(self._joint_ids) == 1 else [0.0, 0.0, -0.35]
+        view = p.computeViewMatrixFromYawPitchRoll(target, 1.6, 0.0, 0.0, 0.0, 2, physicsClientId=cid)
+        proj = p.computeProjectionMatrixFOV(45.0, width / height, 0.05, 5.0, physicsClientId=cid)
+        _, _, rgba, _, _ = p.getCameraImage(width, height, view, proj, renderer=p.ER_TINY_RENDERER, physicsClientId=cid)
+        return np.asarray(rgba, dtype=np.uint8).reshape(height, width, 4)[:, :, :3]
+
     # ------------------------------------------------------------------------------------- getters
     def joint_angles(self) -> np.ndarray:
         """(J,) joint angles [rad], in the model's joint order."""
