@@ -91,6 +91,12 @@ class EstimatorConfig:
     masked copies of the data correspond to 150 passes per epoch, the ``paper`` preset)."""
     unmasked_fraction: float = 0.0
     """Fraction of training windows that get no mask from the bank."""
+    mask_onset_fraction: float = 0.0
+    """Fraction of masked training windows whose mask starts at a random step inside the window (a
+    fault that began less than a window ago); the paper's copies are masked for the whole window."""
+    flicker_rate: float = 0.0
+    """Probability that any reading of a training window is also zeroed at one step: what the
+    detector's scattered false alarms look like to the TDFNN. 0 in the paper."""
 
     # -------------------------------------------------------------------------------------- shared
     val_fraction: float = 0.25
@@ -124,7 +130,14 @@ class EstimatorConfig:
                 raise ValueError(f"config field {name} must be one of {SCHEDULES}, got {getattr(self, name)!r}")
         if self.replace not in REPLACE_MODES:
             raise ValueError(f"config field replace must be one of {REPLACE_MODES}, got {self.replace!r}")
-        for name in ("sensor_dropout", "unmasked_fraction", "vote_fraction", "min_lr_ratio"):
+        for name in (
+            "sensor_dropout",
+            "unmasked_fraction",
+            "mask_onset_fraction",
+            "flicker_rate",
+            "vote_fraction",
+            "min_lr_ratio",
+        ):
             if not 0.0 <= float(getattr(self, name)) <= 1.0:
                 raise ValueError(f"config field {name} must be in [0, 1], got {getattr(self, name)}")
         if not 0.0 < self.val_fraction < 1.0:

@@ -611,9 +611,22 @@ def train_tdfnn(
             keep[torch.from_numpy(rng.random(n) < cfg.unmasked_fraction)] = True
         return keep
 
-    def batch(data: torch.Tensor, e: np.ndarray, keep: torch.Tensor | None) -> torch.Tensor:
+    def batch(
+        data: torch.Tensor, e: np.ndarray, keep: torch.Tensor | None, rng: np.random.Generator | None = None
+    ) -> torch.Tensor:
         x = data[torch.from_numpy(e)[:, None] + offsets]  # (B, W, S)
-        return x if keep is None else x * keep[:, None, :].to(x.dtype)
+        if keep is None:
+            return x
+        keep3 = keep[:, None, :].expand(-1, w, -1).clone()
+        if rng is not None and cfg.mask_onset_fraction > 0:
+            # A fault that began inside the window: readings before the onset step are untouched.
+            late = np.nonzero(rng.random(len(e)) < cfg.mask_onset_fraction)[0]
+            onset = rng.integers(1, w, size=len(late))
+            before = torch.from_numpy(np.arange(w)[None, :] < onset[:, None])  # (L, W)
+            keep3[torch.from_numpy(late)] |= before[:, :, None]
+        if rng is not None and cfg.flicker_rate > 0:
+            keep3 &= torch.from_numpy(rng.random(keep3.shape) >= cfg.flicker_rate)
+        return x * keep3.to(x.dtype)
 
     val_keep = draw_masks(len(vends), np.random.default_rng([int(seed), 2**31 - 1]))
     val_target = VA[torch.from_numpy(vends)]
@@ -643,7 +656,7 @@ def train_tdfnn(
             if len(e) < 2:  # batch norm needs two samples
                 continue
             keep = None if keep_all is None else keep_all[i : i + bs]
-            pred = model(batch(Y, e, keep))
+            pred = model(batch(Y, e, keep, rng))
             loss = (((pred - A[torch.from_numpy(e)]) / model.out_std) ** 2).mean()
             optimizer.zero_grad(set_to_none=True)
             loss.backward()

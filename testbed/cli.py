@@ -17,6 +17,21 @@ from testbed.models import MODELS
 
 
 def _demo(args: argparse.Namespace) -> int:
+    if not args.plant:
+        from testbed.tracking import demo
+
+        start = time.perf_counter()
+        result = demo(args.out, args.model, seed=args.seed, gif=not args.no_gif)
+        labels = {"fd": "with fault detection", "nofd": "without fault detection", "oracle": "true angle (oracle)"}
+        print(f"{args.model}: PID tracks waypoints for 30 s; 30 % of the sensors go Offset at 10 s")
+        for mode, label in labels.items():
+            print(
+                f"  {label:26s} tracking RMSE {result['rmse'][mode]:6.2f} deg "
+                f"({result['rmse_after_onset'][mode]:.2f} deg after the onset)"
+            )
+        print(f"wrote {result['png']}" + (f" and {result['gif']}" if result["gif"] else ""))
+        print(f"({time.perf_counter() - start:.0f} s)")
+        return 0
     import matplotlib
 
     matplotlib.use("Agg")
@@ -94,12 +109,107 @@ def _collect(args: argparse.Namespace) -> int:
     return 0
 
 
+def _train(args: argparse.Namespace) -> int:
+    from testbed.training import TrainConfig, train_estimator
+
+    out = Path(args.out or f"runs/train/{args.model}_{args.config}_leg{args.leg_seed}")
+    if (out / "checkpoints").is_dir() and any((out / "checkpoints").iterdir()) and not args.resume:
+        raise ValueError(f"{out} already holds checkpoints; pass --resume to continue, or choose another --out")
+    cfg = TrainConfig(
+        args.model,
+        args.config,
+        leg_seed=args.leg_seed,
+        data_seed=args.data_seed,
+        seed=args.seed,
+        threads=args.threads,
+    )
+    path, summary = train_estimator(cfg, out, data_dir=args.data, resume=args.resume)
+    print(f"wrote {path}")
+    for key, value in summary.items():
+        print(f"  {key}: {value:.4g}" if isinstance(value, float) else f"  {key}: {value}")
+    return 0
+
+
+def _track(args: argparse.Namespace) -> int:
+    from testbed import tracking
+
+    if args.grid:
+        report = tracking.run_grid(
+            args.model,
+            args.out or "results/tracking",
+            seeds=tuple(range(args.seeds)),
+            target=args.target,
+            controllers=tuple(args.controllers.split(",")),
+            policy_dir=args.policy_dir,
+        )
+        print(f"wrote {report}")
+        return 0
+    cfg = tracking.TrackConfig(
+        args.model,
+        args.controller,
+        args.estimator,
+        args.fault,
+        args.fraction,
+        onset=args.onset,
+        target=args.target,
+        seconds=args.seconds,
+        seed=args.seed,
+    )
+    estimator = None
+    if args.estimator != "oracle":
+        from testbed.training import load_estimator
+
+        if args.estimator_path is None:
+            estimator = tracking.shipped_estimator(args.model)
+        else:
+            estimator = load_estimator(args.estimator_path, args.model)
+        estimator = estimator.with_options(fault_detection=args.estimator == "fd")
+    controller = tracking.load_controller(args.controller, args.model, args.policy)
+    episode = tracking.run_episode(cfg, estimator, controller)
+    out = Path(args.out or "runs/track")
+    png = tracking.plot_episodes(
+        {f"{args.controller} / {args.estimator}": episode},
+        out / f"track_{args.model}_{args.controller}_{args.estimator}_{args.fault}.png",
+        f"{args.model}: {args.controller}, estimator {args.estimator}, {args.fault} on "
+        f"{100 * args.fraction:.0f} % from {args.onset:g} s",
+    )
+    rmse = ", ".join(f"{v:.2f}" for v in episode.rmse_deg())
+    print(f"tracking RMSE {rmse} deg ({', '.join(f'{v:.2f}' for v in episode.rmse_deg(args.onset))} after onset)")
+    print(f"wrote {png}")
+    return 0
+
+
+def _train_policy(args: argparse.Namespace) -> int:
+    from policies.sb3 import train_policy
+    from testbed.tracking import SHIPPED
+
+    estimator = args.estimator_path
+    if estimator is None and not args.oracle:
+        estimator = str(SHIPPED / f"estimator_{args.model}.pt")
+    out = Path(args.out or f"runs/policy/{args.model}_{args.algo}_seed{args.seed}")
+    path = train_policy(
+        args.algo,
+        args.model,
+        out,
+        timesteps=args.timesteps,
+        seed=args.seed,
+        n_envs=args.envs,
+        estimator_path=estimator,
+    )
+    print(f"wrote {path}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="softleg", description=__doc__.splitlines()[0])
     parser.add_argument("--debug", action="store_true", help="show tracebacks on errors")
     sub = parser.add_subparsers(dest="command", required=True)
 
-    demo = sub.add_parser("demo", help="babble the leg and plot its angle and muscle forces")
+    demo = sub.add_parser(
+        "demo", help="the leg tracks a target while 30 %% of its sensors fail: with and without fault detection"
+    )
+    demo.add_argument("--plant", action="store_true", help="instead: babble the leg and plot angle and forces")
+    demo.add_argument("--no-gif", action="store_true", help="skip the GIF of the leg")
     demo.add_argument("--model", choices=MODELS, default="original")
     demo.add_argument("--seconds", type=float, default=60.0)
     demo.add_argument("--seed", type=int, default=0)
@@ -118,6 +228,50 @@ def build_parser() -> argparse.ArgumentParser:
     collect.add_argument("--workers", type=int, default=None, help="processes for --dataset (default: CPUs)")
     collect.add_argument("--out", required=True, help="output .npz file, or folder with --dataset")
     collect.set_defaults(func=_collect)
+
+    train = sub.add_parser("train", help="train the estimator (stochastic LSTM + TDFNN) on the paper's datasets")
+    train.add_argument("--model", choices=MODELS, default="original")
+    train.add_argument("--config", choices=("default", "paper", "tiny"), default="default")
+    train.add_argument("--leg-seed", type=int, default=0, help="the physical leg whose sensors are learned")
+    train.add_argument("--data-seed", type=int, default=0, help="base seed of the babbling runs")
+    train.add_argument("--seed", type=int, default=0, help="network initialisation and shuffling")
+    train.add_argument("--threads", type=int, default=2, help="torch threads")
+    train.add_argument("--data", default=None, help="dataset cache folder (default: <out>/data)")
+    train.add_argument("--out", default=None, help="run folder (default: runs/train/<model>_<config>_leg<N>)")
+    train.add_argument("--resume", action="store_true", help="continue from the run folder's checkpoints")
+    train.set_defaults(func=_train)
+
+    from testbed.faults import FAULTS
+
+    track = sub.add_parser("track", help="closed-loop tracking through the estimator, faults switched on mid-episode")
+    track.add_argument("--model", choices=MODELS, default="original")
+    track.add_argument("--controller", choices=("pid", "ppo", "sac"), default="pid")
+    track.add_argument("--estimator", choices=("fd", "nofd", "oracle"), default="fd")
+    track.add_argument("--fault", choices=("none", *FAULTS), default="offset")
+    track.add_argument("--fraction", type=float, default=0.3)
+    track.add_argument("--onset", type=float, default=10.0, help="fault onset [s]")
+    track.add_argument("--target", choices=("steps", "sine", "waypoints"), default="waypoints")
+    track.add_argument("--seconds", type=float, default=30.0)
+    track.add_argument("--seed", type=int, default=0)
+    track.add_argument("--policy", default=None, help="SB3 policy file (default: the shipped one)")
+    track.add_argument("--estimator-path", default=None, help="estimator artifact (default: the shipped one)")
+    track.add_argument("--grid", action="store_true", help="run controllers x estimators x faults x seeds")
+    track.add_argument("--seeds", type=int, default=5, help="seeds of the grid")
+    track.add_argument("--controllers", default="pid,ppo", help="comma-separated controllers of the grid")
+    track.add_argument("--policy-dir", default=None, help="folder of policy_<algo>_<model>.zip for the grid")
+    track.add_argument("--out", default=None, help="output folder")
+    track.set_defaults(func=_track)
+
+    tp = sub.add_parser("train-policy", help="train a stable-baselines3 policy with the estimator in the loop")
+    tp.add_argument("--algo", choices=("ppo", "sac"), default="ppo")
+    tp.add_argument("--model", choices=MODELS, default="original")
+    tp.add_argument("--timesteps", type=int, default=200_000)
+    tp.add_argument("--envs", type=int, default=2, help="parallel environments (subprocesses)")
+    tp.add_argument("--seed", type=int, default=0)
+    tp.add_argument("--oracle", action="store_true", help="train on the true angle instead of the estimator")
+    tp.add_argument("--estimator-path", default=None, help="estimator artifact (default: the shipped one)")
+    tp.add_argument("--out", default=None, help="run folder")
+    tp.set_defaults(func=_train_policy)
     return parser
 
 

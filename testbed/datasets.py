@@ -158,6 +158,7 @@ def build_datasets(
     *,
     workers: int | None = None,
     progress: bool = True,
+    purposes: tuple[str, ...] = ("proprioception", "lstm", "evaluation"),
 ) -> Datasets:
     """Build (or load from ``cache_dir``) every run of ``config``.
 
@@ -166,10 +167,14 @@ def build_datasets(
         cache_dir: Folder of the run files; runs found there (same seeds and length) are reused.
         workers: Processes simulating in parallel (default: the CPU count); 1 runs in this process.
         progress: Show a progress bar over the runs.
+        purposes: Which datasets to build (training needs no evaluation runs).
     """
+    unknown = set(purposes) - set(_PURPOSE_BASE)
+    if unknown:
+        raise ValueError(f"unknown purpose(s) {sorted(unknown)}; valid: {', '.join(_PURPOSE_BASE)}")
     cache = Path(cache_dir)
     cache.mkdir(parents=True, exist_ok=True)
-    runs = config.runs()
+    runs = [run for run in config.runs() if run.purpose in purposes]
     paths = {run: cache / run.filename(config) for run in runs}
     done = {run: rec for run in runs if (rec := _load_cached(paths[run], config, run)) is not None}
     todo = [run for run in runs if run not in done]

@@ -36,6 +36,7 @@ ignores the first 50 steps. Fault times are measured from the end of the warm-up
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import Any, Protocol
 
 import gymnasium as gym
@@ -111,7 +112,9 @@ class KneeTrackingEnv(gym.Env):
             (the controller sees the true angles).
         target: ``steps``, ``sine`` or ``waypoints`` (drawn per episode from its seed), or an array
             (n, J) of target angles [rad] used as given (held at its last row past the end).
-        faults: A :class:`testbed.faults.FaultSchedule` (times from the episode start), or None.
+        faults: A :class:`testbed.faults.FaultSchedule` (times from the episode start), a callable
+            that draws one per episode from the episode's ``numpy.random.Generator`` (for training
+            under random faults), or None.
         episode_seconds: Episode length (the registered ids set ``max_episode_steps`` to match).
         leg_seed: The physical leg (fixes its sensors; use the estimator's training leg).
         ctrl_cost_weight: Weight of the effort cost.
@@ -127,7 +130,7 @@ class KneeTrackingEnv(gym.Env):
         estimator: Estimator | None = None,
         *,
         target: str | np.ndarray = "waypoints",
-        faults: FaultSchedule | None = None,
+        faults: FaultSchedule | Callable[[np.random.Generator], FaultSchedule] | None = None,
         episode_seconds: float = 30.0,
         leg_seed: int = 0,
         ctrl_cost_weight: float = 0.05,
@@ -138,8 +141,8 @@ class KneeTrackingEnv(gym.Env):
             raise ValueError(f"unknown target {target!r}; valid targets: {', '.join(TARGET_KINDS)}")
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"unknown render_mode {render_mode!r}; valid: human, rgb_array")
-        if faults is not None and not isinstance(faults, FaultSchedule):
-            raise TypeError(f"faults must be a FaultSchedule or None, got {type(faults).__name__}")
+        if faults is not None and not (isinstance(faults, FaultSchedule) or callable(faults)):
+            raise TypeError(f"faults must be a FaultSchedule, a callable or None, got {type(faults).__name__}")
         self.spec_model = load_model(model)
         self.model = model
         self.render_mode = render_mode
@@ -180,7 +183,8 @@ class KneeTrackingEnv(gym.Env):
             self._targets = given[idx]
         self.leg.reset(seed=episode_seed)
         warm_seconds = self.warmup_steps * SAMPLE_DT
-        schedule = None if self.faults is None else self.faults.shifted(warm_seconds)
+        faults = self.faults(rng) if callable(self.faults) else self.faults
+        schedule = None if faults is None else faults.shifted(warm_seconds)
         self.sensors.reset(
             self.leg.muscle_lengths(), schedule=schedule, fault_seed=episode_seed, noise_seed=episode_seed
         )
@@ -200,7 +204,7 @@ class KneeTrackingEnv(gym.Env):
         u = np.clip(np.asarray(action, dtype=float).reshape(-1), 0.0, 1.0)
         if u.shape != (self.leg.n_muscles,) or not np.all(np.isfinite(u)):
             raise ValueError(f"action must be {self.leg.n_muscles} finite excitations, got {action}")
-        target = self._targets[self._k]
+        target = self._target()
         self._prev_estimate = self._estimate.copy()
         self._sense(u)
         self._prev_u = u
@@ -232,8 +236,12 @@ class KneeTrackingEnv(gym.Env):
             self._zeroed = np.asarray(est.zeroed, dtype=bool).reshape(-1)
         self._y = y
 
+    def _target(self) -> np.ndarray:
+        """The target of the coming step (held at the last one past ``episode_seconds``)."""
+        return self._targets[min(self._k, len(self._targets) - 1)]
+
     def _obs(self) -> np.ndarray:
-        target = self._targets[self._k]
+        target = self._target()
         parts = [
             (target - self._mid) / self._half,
             (self._estimate - self._mid) / self._half,
@@ -246,7 +254,7 @@ class KneeTrackingEnv(gym.Env):
     def _info(self, error: np.ndarray, tracking: float, effort: float) -> dict[str, Any]:
         return {
             "time": self._k * SAMPLE_DT,
-            "target": self._targets[min(self._k, len(self._targets) - 1)].copy(),
+            "target": self._target().copy(),
             "true_angles": self.leg.joint_angles(),
             "estimated_angles": self._estimate.copy(),
             "tracking_error_deg": np.degrees(np.abs(error)),

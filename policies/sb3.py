@@ -1,0 +1,147 @@
+"""stable-baselines3 policies for the tracking envs: training (`softleg train-policy`) and loading.
+
+Training runs ``n_envs`` environments in subprocesses (one per core), each with the estimator in the
+loop and a random fault switched on at a random time in most episodes, so the policy learns to track
+through what the estimator makes of broken sensors. Each env is wrapped in ``Monitor``; evaluation
+and checkpoint callbacks write into the run folder, TensorBoard logs too when tensorboard is
+installed (``pip install softleg[rl]``).
+
+``VecNormalize`` is not used: the env's observations are already scaled to about [-1, 1] and its
+reward is a bounded tracking error, which is the job VecNormalize would do.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import os
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from testbed.envs import KneeTrackingEnv
+from testbed.faults import FaultSchedule
+
+ALGOS = ("ppo", "sac")
+TRAIN_FAULTS = ("lost", "stretch", "offset", "deviation")
+SHIPPED = Path(__file__).resolve().parents[1] / "testbed" / "data"
+
+
+def _algo(name: str):
+    from stable_baselines3 import PPO, SAC
+
+    table = {"ppo": PPO, "sac": SAC}
+    if name not in table:
+        raise ValueError(f"unknown algorithm {name!r}; valid: {', '.join(ALGOS)}")
+    return table[name]
+
+
+def random_faults(rng: np.random.Generator, episode_seconds: float = 30.0, p_fault: float = 0.8) -> FaultSchedule:
+    """A training episode's faults: with probability ``p_fault`` one paper fault on 10-50 % of the
+    sensors, switched on at a random time; otherwise none."""
+    if rng.random() >= p_fault:
+        return FaultSchedule.normal()
+    fault = TRAIN_FAULTS[int(rng.integers(len(TRAIN_FAULTS)))]
+    return FaultSchedule([(float(rng.uniform(0.0, 0.8 * episode_seconds)), fault, float(rng.uniform(0.1, 0.5)))])
+
+
+@dataclass(frozen=True)
+class EnvFactory:
+    """Picklable env constructor for subprocess vector envs (each process loads its own estimator)."""
+
+    model: str
+    estimator_path: str | None
+    target: str = "waypoints"
+    episode_seconds: float = 30.0
+    faults: bool = True
+
+    def __call__(self):
+        from gymnasium.wrappers import TimeLimit
+        from stable_baselines3.common.monitor import Monitor
+
+        estimator = None
+        if self.estimator_path is not None:
+            import torch
+
+            from testbed.training import load_estimator
+
+            torch.set_num_threads(1)
+            estimator = load_estimator(self.estimator_path, self.model)
+        env = KneeTrackingEnv(
+            self.model,
+            estimator,
+            target=self.target,
+            faults=random_faults if self.faults else None,
+            episode_seconds=self.episode_seconds,
+        )
+        return Monitor(TimeLimit(env, max_episode_steps=env.episode_steps))
+
+
+def make_vec_env(factory: EnvFactory, n_envs: int, seed: int, subprocess: bool = True):
+    from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
+
+    fns: list[Callable] = [factory] * n_envs
+    vec = SubprocVecEnv(fns, start_method="spawn") if subprocess and n_envs > 1 else DummyVecEnv(fns)
+    vec.seed(seed)
+    return vec
+
+
+def train_policy(
+    algo: str,
+    model: str,
+    out: str | os.PathLike,
+    *,
+    timesteps: int,
+    seed: int = 0,
+    n_envs: int = 2,
+    estimator_path: str | os.PathLike | None = None,
+    eval_freq: int = 5_000,
+    subprocess: bool = True,
+    progress: bool = True,
+) -> Path:
+    """Train a PPO or SAC policy and save ``<out>/policy.zip`` (plus the best one, checkpoints, logs)."""
+    import torch
+    from stable_baselines3.common.callbacks import CheckpointCallback, EvalCallback
+
+    cls = _algo(algo)
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    torch.set_num_threads(1)
+    est = None if estimator_path is None else str(estimator_path)
+    train_env = make_vec_env(EnvFactory(model, est), n_envs, seed, subprocess)
+    eval_env = make_vec_env(EnvFactory(model, est), 1, seed + 10_000, subprocess=False)
+    tb = str(out / "tensorboard") if importlib.util.find_spec("tensorboard") else None
+    kwargs = {"n_steps": 512, "batch_size": 256} if algo == "ppo" else {"learning_starts": 1_000, "train_freq": 4}
+    agent = cls("MlpPolicy", train_env, seed=seed, verbose=0, tensorboard_log=tb, device="cpu", **kwargs)
+    callbacks = [
+        EvalCallback(
+            eval_env,
+            best_model_save_path=str(out / "best"),
+            log_path=str(out / "eval"),
+            eval_freq=max(1, eval_freq // n_envs),
+            n_eval_episodes=3,
+            deterministic=True,
+        ),
+        CheckpointCallback(max(1, 4 * eval_freq // n_envs), str(out / "checkpoints"), name_prefix=algo),
+    ]
+    try:
+        agent.learn(total_timesteps=timesteps, callback=callbacks, progress_bar=progress)
+        path = out / "policy.zip"
+        agent.save(path)
+    finally:
+        train_env.close()
+        eval_env.close()
+    return path
+
+
+def load_policy(algo: str, model: str, path: str | os.PathLike | None = None):
+    """A saved SB3 policy (default: the shipped one for ``model``), ready for ``predict``."""
+    cls = _algo(algo)
+    path = Path(path) if path is not None else SHIPPED / f"policy_{algo}_{model}.zip"
+    if not path.is_file():
+        raise ValueError(f"no {algo} policy at {path}; train one with `softleg train-policy --algo {algo}`")
+    try:
+        return cls.load(path, device="cpu")
+    except Exception as exc:  # noqa: BLE001 - SB3 raises many kinds on a foreign file
+        raise ValueError(f"{path}: not a loadable {algo} policy ({type(exc).__name__}: {exc})") from None

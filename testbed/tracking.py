@@ -1,0 +1,320 @@
+"""Closed-loop tracking experiments: a controller, the estimator in the loop, faults mid-episode.
+
+`softleg track` runs one configuration; :func:`run_grid` runs controllers x estimators x faults x
+seeds and :func:`write_report` turns the grid into ``report.md`` with its plots. ``make demo`` is
+:func:`demo`: one target, 30 % of the sensors failing mid-episode, run with fault detection, without
+it, and with the true angle.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from testbed.envs import TARGET_KINDS, KneeTrackingEnv
+from testbed.faults import FAULTS, FaultSchedule
+from testbed.io import atomic_save, atomic_write_text
+from testbed.models import MODELS
+
+CONTROLLERS = ("pid", "ppo", "sac")
+ESTIMATOR_MODES = ("fd", "nofd", "oracle")
+FAULT_CHOICES = ("none", *FAULTS)
+SHIPPED = Path(__file__).resolve().parent / "data"
+
+
+@dataclass(frozen=True)
+class TrackConfig:
+    """One closed-loop run.
+
+    Attributes:
+        model: Leg model.
+        controller: ``pid``, ``ppo`` or ``sac``.
+        estimator: ``fd`` (fault detection on), ``nofd`` (off) or ``oracle`` (true angle).
+        fault: Fault name, or ``none``.
+        fraction: Fraction of the sensors that fail.
+        onset: Time the fault switches on [s from the episode start].
+        target: ``steps``, ``sine`` or ``waypoints``.
+        seconds: Episode length.
+        seed: Episode seed (target, starting posture, noise, which sensors fail).
+    """
+
+    model: str = "original"
+    controller: str = "pid"
+    estimator: str = "fd"
+    fault: str = "offset"
+    fraction: float = 0.3
+    onset: float = 10.0
+    target: str = "waypoints"
+    seconds: float = 30.0
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        for name, valid in (
+            ("model", MODELS),
+            ("controller", CONTROLLERS),
+            ("estimator", ESTIMATOR_MODES),
+            ("fault", FAULT_CHOICES),
+            ("target", TARGET_KINDS),
+        ):
+            if getattr(self, name) not in valid:
+                raise ValueError(f"unknown {name} {getattr(self, name)!r}; valid: {', '.join(valid)}")
+        if not 0.0 <= self.fraction <= 1.0:
+            raise ValueError(f"fraction must lie in [0, 1], got {self.fraction}")
+
+    def schedule(self) -> FaultSchedule | None:
+        if self.fault == "none" or self.fraction == 0.0:
+            return None
+        return FaultSchedule([(self.onset, self.fault, self.fraction)])
+
+
+@dataclass
+class Episode:
+    """What one closed-loop run did, step by step."""
+
+    config: TrackConfig
+    time: np.ndarray
+    target: np.ndarray  # (T, J) rad
+    true: np.ndarray  # (T, J) rad
+    estimate: np.ndarray  # (T, J) rad
+    action: np.ndarray  # (T, M)
+    fault_mask: np.ndarray  # (T, S)
+    zeroed: np.ndarray  # (T, S)
+    frames: list[np.ndarray] = field(default_factory=list)
+
+    def rmse_deg(self, start: float = 0.0) -> np.ndarray:
+        """Tracking RMSE per joint (true angle against target) from ``start`` s."""
+        keep = self.time > start
+        if not keep.any():
+            return np.full(self.true.shape[1], np.nan)
+        return np.degrees(np.sqrt(np.mean((self.true[keep] - self.target[keep]) ** 2, axis=0)))
+
+
+def load_controller(name: str, model: str, path: str | os.PathLike | None = None):
+    """A controller with a stable-baselines3-style ``predict``: the PID, or a trained SB3 policy."""
+    if name == "pid":
+        from policies.pid import PIDController
+
+        return PIDController(model)
+    from policies.sb3 import load_policy
+
+    return load_policy(name, model, path)
+
+
+def run_episode(cfg: TrackConfig, estimator: Any | None, controller: Any, *, frames_every: int = 0) -> Episode:
+    """Run one episode; ``estimator`` None means oracle."""
+    env = KneeTrackingEnv(
+        cfg.model,
+        None if cfg.estimator == "oracle" else estimator,
+        target=cfg.target,
+        faults=cfg.schedule(),
+        episode_seconds=cfg.seconds,
+        render_mode="rgb_array" if frames_every else None,
+    )
+    try:
+        obs, _ = env.reset(seed=cfg.seed)
+        if hasattr(controller, "reset"):
+            controller.reset()
+        rows: dict[str, list] = {k: [] for k in ("time", "target", "true", "estimate", "action", "mask", "zeroed")}
+        frames = []
+        for k in range(env.episode_steps):
+            action, _ = controller.predict(obs, deterministic=True)
+            target = env._target().copy()
+            obs, _, _, _, info = env.step(action)
+            rows["time"].append(info["time"])
+            rows["target"].append(target)
+            rows["true"].append(info["true_angles"])
+            rows["estimate"].append(info["estimated_angles"])
+            rows["action"].append(np.asarray(action, dtype=float))
+            rows["mask"].append(info["fault_mask"])
+            rows["zeroed"].append(info["zeroed"])
+            if frames_every and k % frames_every == 0:
+                frames.append(env.render())
+    finally:
+        env.close()
+    a = {k: np.array(v) for k, v in rows.items()}
+    return Episode(cfg, a["time"], a["target"], a["true"], a["estimate"], a["action"], a["mask"], a["zeroed"], frames)
+
+
+def plot_episodes(episodes: dict[str, Episode], path: str | os.PathLike, title: str) -> Path:
+    """Target, true angle and estimate over time for each run, with the fault onset and zeroing mask."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    names = list(episodes)
+    first = episodes[names[0]]
+    J = first.true.shape[1]
+    fig, axes = plt.subplots(len(names) + 1, 1, figsize=(11, 2.6 * (len(names) + 1)), sharex=True)
+    joint_names = ("knee",) if J == 1 else ("hip", "knee")
+    for ax, name in zip(axes, names, strict=False):
+        ep = episodes[name]
+        for j in range(J):
+            ax.plot(ep.time, np.degrees(ep.target[:, j]), "k--", lw=1, label=f"target ({joint_names[j]})")
+            ax.plot(ep.time, np.degrees(ep.true[:, j]), lw=1.6, label=f"true {joint_names[j]}")
+            if ep.config.estimator != "oracle":
+                ax.plot(ep.time, np.degrees(ep.estimate[:, j]), lw=1, alpha=0.8, label=f"estimate {joint_names[j]}")
+        if ep.config.fault != "none":
+            ax.axvline(ep.config.onset, color="r", lw=1, ls=":", label="fault onset")
+        ax.set_ylabel("angle [deg]")
+        ax.set_title(f"{name}: tracking RMSE {', '.join(f'{v:.2f}' for v in ep.rmse_deg())} deg", fontsize=10)
+        ax.legend(loc="upper right", fontsize=7, ncol=4)
+    fd = next((episodes[n] for n in names if episodes[n].config.estimator == "fd"), first)
+    ax = axes[-1]
+    truth, zeroed = fd.fault_mask.T, fd.zeroed.T
+    img = np.zeros(truth.shape + (3,))
+    img[truth & zeroed] = (0.1, 0.6, 0.1)  # faulty and removed
+    img[truth & ~zeroed] = (0.9, 0.1, 0.1)  # faulty, missed
+    img[~truth & zeroed] = (0.95, 0.7, 0.1)  # healthy, removed (false alarm)
+    img[~truth & ~zeroed] = (1, 1, 1)
+    ax.imshow(img, aspect="auto", interpolation="nearest", extent=(fd.time[0], fd.time[-1], truth.shape[0], 0))
+    ax.set_ylabel("sensor")
+    ax.set_xlabel("time [s]")
+    ax.set_title("detector (fd run): green = faulty & zeroed, red = faulty & missed, amber = false alarm", fontsize=9)
+    fig.suptitle(title)
+    fig.tight_layout()
+    path = Path(path)
+    atomic_save(path, lambda fh: fig.savefig(fh, format="png", dpi=100))
+    plt.close(fig)
+    return path
+
+
+def save_gif(frames: list[np.ndarray], path: str | os.PathLike, fps: int = 5) -> Path | None:
+    """Write frames as a GIF with Pillow (matplotlib's dependency); None if there are none."""
+    if not frames:
+        return None
+    from PIL import Image
+
+    images = [Image.fromarray(f) for f in frames]
+
+    def write(fh):
+        images[0].save(fh, format="GIF", save_all=True, append_images=images[1:], duration=int(1000 / fps), loop=0)
+
+    atomic_save(path, write)
+    return Path(path)
+
+
+def shipped_estimator(model: str):
+    """The committed estimator artifact of ``model``."""
+    from testbed.training import load_estimator
+
+    path = SHIPPED / f"estimator_{model}.pt"
+    if not path.is_file():
+        raise ValueError(f"no shipped estimator for {model!r} ({path}); train one with `softleg train --model {model}`")
+    return load_estimator(path, model)
+
+
+def demo(out: str | os.PathLike = "runs/demo", model: str = "original", seed: int = 0, gif: bool = True) -> dict:
+    """The leg tracks waypoints while 30 % of its sensors go Offset at 10 s: fd, nofd and oracle."""
+    out = Path(out)
+    estimator = shipped_estimator(model)
+    controller = load_controller("pid", model)
+    episodes = {}
+    for mode in ESTIMATOR_MODES:
+        cfg = TrackConfig(model, "pid", mode, "offset", 0.3, onset=10.0, target="waypoints", seconds=30.0, seed=seed)
+        est = estimator.with_options(fault_detection=(mode == "fd"))
+        episodes[mode] = run_episode(cfg, est, controller, frames_every=2 if (gif and mode == "fd") else 0)
+    labels = {"fd": "with fault detection", "nofd": "without fault detection", "oracle": "true angle (oracle)"}
+    png = plot_episodes(
+        {labels[m]: e for m, e in episodes.items()},
+        out / f"tracking_{model}.png",
+        f"softleg {model}: PID tracking, 30 % of sensors Offset from 10 s",
+    )
+    result = {m: float(e.rmse_deg()[-1]) for m, e in episodes.items()}
+    result_after = {m: float(e.rmse_deg(start=10.0)[-1]) for m, e in episodes.items()}
+    gif_path = save_gif(episodes["fd"].frames, out / f"tracking_{model}.gif") if gif else None
+    lines = [f"# softleg demo: {model}", "", f"![tracking]({png.name})", ""]
+    lines += ["| estimator | tracking RMSE, whole episode [deg] | after the fault onset [deg] |", "|---|---|---|"]
+    lines += [f"| {labels[m]} | {result[m]:.2f} | {result_after[m]:.2f} |" for m in ESTIMATOR_MODES]
+    atomic_write_text(out / "demo.md", "\n".join(lines) + "\n")
+    return {"rmse": result, "rmse_after_onset": result_after, "png": png, "gif": gif_path}
+
+
+GRID_FAULTS = ("none", "lost", "stretch", "offset", "deviation")
+
+
+def run_grid(
+    model: str,
+    out: str | os.PathLike,
+    *,
+    controllers: tuple[str, ...] = ("pid", "ppo"),
+    estimators: tuple[str, ...] = ESTIMATOR_MODES,
+    faults: tuple[str, ...] = GRID_FAULTS,
+    seeds: tuple[int, ...] = (0, 1, 2, 3, 4),
+    fraction: float = 0.3,
+    target: str = "waypoints",
+    policy_dir: str | os.PathLike | None = None,
+    progress: bool = True,
+) -> Path:
+    """Controllers x estimator modes x faults x seeds; writes ``report.md``, ``results.json`` and plots."""
+    import json
+
+    from tqdm.auto import tqdm
+
+    out = Path(out)
+    base = shipped_estimator(model)
+    variants = {"fd": base, "nofd": base.with_options(fault_detection=False), "oracle": None}
+    ctrls = {}
+    for name in controllers:
+        path = None if policy_dir is None or name == "pid" else Path(policy_dir) / f"policy_{name}_{model}.zip"
+        ctrls[name] = load_controller(name, model, path)
+    rows = []
+    examples: dict[str, Episode] = {}
+    jobs = [(c, e, f, s) for c in controllers for e in estimators for f in faults for s in seeds]
+    for c, e, f, s in tqdm(jobs, desc=f"tracking grid {model}", disable=not progress):
+        cfg = TrackConfig(model, c, e, f, fraction, onset=10.0, target=target, seconds=30.0, seed=s)
+        ep = run_episode(cfg, variants[e], ctrls[c])
+        rows.append(
+            {
+                "controller": c,
+                "estimator": e,
+                "fault": f,
+                "seed": s,
+                "rmse_deg": float(ep.rmse_deg()[-1]),
+                "rmse_after_onset_deg": float(ep.rmse_deg(10.0)[-1]),
+            }
+        )
+        if s == seeds[0] and f == "offset":
+            examples[f"{c} / {e}"] = ep
+    atomic_write_text(out / "results.json", json.dumps(rows, indent=1))
+    plots = []
+    for c in controllers:
+        picked = {k: v for k, v in examples.items() if k.startswith(f"{c} /")}
+        if picked:
+            plots.append(
+                plot_episodes(
+                    picked,
+                    out / f"offset30_{c}_{model}.png",
+                    f"{model}: {c}, Offset on {100 * fraction:.0f} % of sensors from 10 s",
+                )
+            )
+    lines = [
+        f"# Closed-loop tracking under sensor faults ({model})",
+        "",
+        f"Target: {target}, 30 s episodes; the fault hits {100 * fraction:.0f} % of the sensors at 10 s. "
+        "Tracking RMSE of the true angle against the target after the onset (10-30 s), "
+        f"mean ± std over {len(seeds)} seeds. Command: `softleg track --grid --model {model} --seeds {len(seeds)}`.",
+        "",
+        "| controller | estimator | " + " | ".join(faults) + " |",
+        "|---|---|" + "---|" * len(faults),
+    ]
+    for c in controllers:
+        for e in estimators:
+            cells = []
+            for f in faults:
+                v = [
+                    r["rmse_after_onset_deg"]
+                    for r in rows
+                    if (r["controller"], r["estimator"], r["fault"]) == (c, e, f)
+                ]
+                cells.append(f"{np.mean(v):.2f} ± {np.std(v):.2f}")
+            lines.append(f"| {c} | {e} | " + " | ".join(cells) + " |")
+    lines.append("")
+    lines += [f"![{p.stem}]({p.name})" for p in plots]
+    report = out / "report.md"
+    atomic_write_text(report, "\n".join(lines) + "\n")
+    return report

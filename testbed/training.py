@@ -1,0 +1,168 @@
+"""Train the graceful-degradation estimator on the simulator's datasets (`softleg train`).
+
+This sits on top of both packages: it builds (or reuses) the paper's datasets for one leg with
+:mod:`testbed.datasets`, and trains the two networks of :mod:`estimators` on them:
+
+- the stochastic LSTM on the 1,600 s set (3:1 split by time within each run);
+- the TDFNN on the 400 s set, with the paper's mask bank applied on the fly, sharing the LSTM's
+  normalization.
+
+Each network checkpoints every epoch under ``<run>/checkpoints``; ``resume=True`` continues from
+there. The result is one artifact holding both nets, the normalization, the layout, the configuration,
+the data's seeds and the library versions.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import platform
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+import estimators
+from estimators import GracefulDegradationEstimator, get_config, load_artifact, paper_mask_bank, save_artifact
+from testbed import __version__
+from testbed.datasets import DatasetConfig, build_datasets
+from testbed.models import load_model
+from testbed.sensors import SensorLayout
+
+
+@dataclasses.dataclass(frozen=True)
+class TrainConfig:
+    """What `softleg train` does.
+
+    Attributes:
+        model: Leg model.
+        config: Estimator configuration preset (``default``, ``paper``, ``tiny``).
+        leg_seed: The physical leg whose sensors are learned.
+        data_seed: Base seed of the babbling runs (see :class:`testbed.datasets.DatasetConfig`).
+        seed: Seed of network initialisation, shuffling and masks.
+        threads: Torch threads (the machines this is tuned for have 2 cores).
+        lstm_seconds: Override of the LSTM set's duration (None: the paper's 1,600 s).
+        proprioception_seconds: Override of the TDFNN set's duration (None: the paper's 400 s).
+        overrides: Estimator configuration fields to change (for quick runs and ablations).
+    """
+
+    model: str = "original"
+    config: str = "default"
+    leg_seed: int = 0
+    data_seed: int = 0
+    seed: int = 0
+    threads: int = 2
+    lstm_seconds: float | None = None
+    proprioception_seconds: float | None = None
+    overrides: dict[str, Any] = dataclasses.field(default_factory=dict)
+
+    def datasets(self) -> DatasetConfig:
+        extra = {}
+        if self.lstm_seconds is not None:
+            extra["lstm_seconds"] = self.lstm_seconds
+        if self.proprioception_seconds is not None:
+            extra["proprioception_seconds"] = self.proprioception_seconds
+        return DatasetConfig(self.model, leg_seed=self.leg_seed, seed=self.data_seed, **extra)
+
+    def estimator_config(self):
+        base = get_config(self.config)
+        return base.replace_fields(**self.overrides) if self.overrides else base
+
+
+def _arrays(recordings, name: str) -> list[np.ndarray]:
+    return [np.asarray(getattr(r, name), dtype=np.float64) for r in recordings]
+
+
+def train_estimator(
+    cfg: TrainConfig,
+    run_dir: str | os.PathLike,
+    *,
+    data_dir: str | os.PathLike | None = None,
+    resume: bool = True,
+    progress: bool = True,
+) -> tuple[Path, dict[str, Any]]:
+    """Train both networks and write ``<run_dir>/estimator.pt``.
+
+    Returns:
+        The artifact path and a summary (timings, validation numbers) also stored in its metadata.
+    """
+    run_dir = Path(run_dir)
+    data_dir = Path(data_dir) if data_dir is not None else run_dir / "data"
+    checkpoints = run_dir / "checkpoints"
+    checkpoints.mkdir(parents=True, exist_ok=True)
+    torch.set_num_threads(cfg.threads)
+    spec = load_model(cfg.model)
+    layout = SensorLayout.for_model(cfg.model)
+    est_config = cfg.estimator_config()
+
+    t0 = time.perf_counter()
+    data = build_datasets(cfg.datasets(), data_dir, progress=progress, purposes=("proprioception", "lstm"))
+    t_data = time.perf_counter() - t0
+
+    lstm_train, lstm_val = data.train_val("lstm")
+    t1 = time.perf_counter()
+    lstm = estimators.train_lstm(
+        _arrays(lstm_train, "u"),
+        _arrays(lstm_train, "readings"),
+        layout,
+        est_config,
+        val_u=_arrays(lstm_val, "u"),
+        val_y=_arrays(lstm_val, "readings"),
+        seed=cfg.seed,
+        checkpoint=checkpoints / "lstm.ckpt",
+        resume=resume,
+        progress=progress,
+    )
+    t_lstm = time.perf_counter() - t1
+
+    prop_train, prop_val = data.train_val("proprioception")
+    masks = paper_mask_bank(layout, np.random.default_rng([cfg.seed, 7]), sets=spec.augmentation_sets)
+    t2 = time.perf_counter()
+    tdfnn = estimators.train_tdfnn(
+        _arrays(prop_train, "readings"),
+        _arrays(prop_train, "angles"),
+        layout,
+        est_config,
+        masks=masks,
+        val_y=_arrays(prop_val, "readings"),
+        val_angles=_arrays(prop_val, "angles"),
+        normalizer=lstm.normalizer,
+        seed=cfg.seed,
+        checkpoint=checkpoints / "tdfnn.ckpt",
+        resume=resume,
+        progress=progress,
+    )
+    t_tdfnn = time.perf_counter() - t2
+
+    last = tdfnn.history[tdfnn.best_epoch - 1].extras if tdfnn.history else {}
+    summary = {
+        "seconds_data": round(t_data, 1),
+        "seconds_lstm": round(t_lstm, 1),
+        "seconds_tdfnn": round(t_tdfnn, 1),
+        "lstm_best_val_loss": lstm.best_val_loss,
+        "lstm_epochs": len(lstm.history),
+        "tdfnn_best_val_loss": tdfnn.best_val_loss,
+        "tdfnn_epochs": len(tdfnn.history),
+        "tdfnn_val_rmse_deg_masked": float(np.degrees(last.get("val_rmse", float("nan")))),
+        "tdfnn_val_rmse_deg_clean": float(np.degrees(last.get("val_rmse_clean", float("nan")))),
+    }
+    estimator = GracefulDegradationEstimator(
+        lstm.model, tdfnn.model, lstm.normalizer, layout, est_config, joint_names=spec.joint_names
+    )
+    metadata = {
+        "model": cfg.model,
+        "train_config": {**dataclasses.asdict(cfg)},
+        "datasets": dataclasses.asdict(cfg.datasets()),
+        "softleg_version": __version__,
+        "python": platform.python_version(),
+        "summary": summary,
+    }
+    path = save_artifact(run_dir / "estimator.pt", estimator, metadata) or run_dir / "estimator.pt"
+    return Path(path), summary
+
+
+def load_estimator(path: str | os.PathLike, model: str) -> GracefulDegradationEstimator:
+    """Load an artifact for ``model``; a layout other than the model's sensors is a clear error."""
+    return load_artifact(path, expected_layout=SensorLayout.for_model(model))

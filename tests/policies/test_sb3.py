@@ -1,0 +1,41 @@
+"""PPO and SAC learn for a tiny budget, save and load (oracle env, in-process vector env)."""
+
+import numpy as np
+import pytest
+
+from policies.sb3 import load_policy, random_faults, train_policy
+
+
+@pytest.mark.parametrize("algo", ["ppo", "sac"])
+def test_tiny_training_saves_and_loads(algo, tmp_path):
+    path = train_policy(
+        algo, "original", tmp_path, timesteps=300 if algo == "sac" else 1024, n_envs=1, eval_freq=10_000,
+        subprocess=False, progress=False,
+    )
+    assert path.is_file()
+    policy = load_policy(algo, "original", path)
+    obs = np.zeros(8, np.float32)
+    a1, _ = policy.predict(obs, deterministic=True)
+    a2, _ = load_policy(algo, "original", path).predict(obs, deterministic=True)
+    assert a1.shape == (4,) and np.array_equal(a1, a2)
+
+
+def test_load_errors(tmp_path):
+    with pytest.raises(ValueError, match="unknown algorithm 'dqn'"):
+        load_policy("dqn", "original", tmp_path / "x.zip")
+    bad = tmp_path / "bad.zip"
+    bad.write_bytes(b"not a zip")
+    with pytest.raises(ValueError, match="not a loadable ppo policy"):
+        load_policy("ppo", "original", bad)
+    with pytest.raises(ValueError, match="no sac policy"):
+        load_policy("sac", "original", tmp_path / "missing.zip")
+
+
+def test_random_faults_are_seeded_and_in_range():
+    a = random_faults(np.random.default_rng(3))
+    b = random_faults(np.random.default_rng(3))
+    assert a == b
+    draws = [random_faults(np.random.default_rng(s)) for s in range(200)]
+    with_fault = [d for d in draws if d.events]
+    assert 0.7 < len(with_fault) / 200 < 0.9
+    assert all(0.1 <= d.events[0].fraction <= 0.5 and 0 <= d.events[0].start <= 24 for d in with_fault)

@@ -1,0 +1,56 @@
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from testbed.cli import main
+from testbed.tracking import TrackConfig, load_controller, run_episode, shipped_estimator
+
+
+def test_oracle_pid_episode_tracks():
+    cfg = TrackConfig("original", "pid", "oracle", "none", target="sine", seconds=10.0, seed=1)
+    ep = run_episode(cfg, None, load_controller("pid", "original"))
+    assert ep.true.shape == (100, 1) and ep.action.shape == (100, 4)
+    assert ep.rmse_deg(start=5.0)[0] < 5.0
+    np.testing.assert_array_equal(ep.true, ep.estimate)  # oracle: the controller saw the truth
+
+
+def test_fault_onset_reaches_the_episode():
+    est = shipped_estimator("original")
+    cfg = TrackConfig("original", "pid", "fd", "lost", 0.3, onset=3.0, seconds=6.0, seed=2)
+    ep = run_episode(cfg, est, load_controller("pid", "original"))
+    counts = ep.fault_mask.sum(axis=1)
+    assert np.all(counts[ep.time < 3.0 - 1e-9] == 0) and np.all(counts[ep.time >= 3.0 - 1e-9] == 12)
+    assert ep.zeroed[ep.time > 4.0].sum(axis=1).min() >= 10  # the detector removes the lost sensors
+
+
+@pytest.mark.parametrize(
+    ("field", "value", "message"),
+    [("controller", "lqr", "unknown controller 'lqr'"), ("estimator", "kalman", "unknown estimator"),
+     ("fault", "melted", "unknown fault 'melted'"), ("fraction", 1.5, "fraction must lie in")],
+)
+def test_track_config_validation(field, value, message):
+    with pytest.raises(ValueError, match=message):
+        TrackConfig(**{field: value})
+
+
+@pytest.mark.parametrize(
+    "argv",
+    [["--controller", "lqr"], ["--estimator", "kalman"], ["--fault", "melted"], ["--target", "zigzag"]],
+)
+def test_track_cli_bad_names_exit_2_in_one_line(argv):
+    proc = subprocess.run([sys.executable, "-m", "testbed.cli", "track", *argv], capture_output=True, text=True)
+    assert proc.returncode == 2
+    assert proc.stderr.strip().splitlines()[-1].startswith("softleg track: error: argument")
+
+
+def test_track_cli_runs_and_plots(tmp_path, capsys):
+    assert main(["track", "--estimator", "oracle", "--fault", "none", "--seconds", "3", "--out", str(tmp_path)]) == 0
+    assert "tracking RMSE" in capsys.readouterr().out
+    assert len(list(tmp_path.glob("*.png"))) == 1
+
+
+def test_missing_policy_is_a_clear_error(tmp_path, capsys):
+    code = main(["track", "--controller", "ppo", "--policy", str(tmp_path / "none.zip"), "--seconds", "1"])
+    assert code == 1 and "no ppo policy" in capsys.readouterr().err

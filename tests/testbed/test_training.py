@@ -1,0 +1,42 @@
+"""A tiny end-to-end run of `softleg train` on a few seconds of simulator data."""
+
+import numpy as np
+import pytest
+
+from estimators import ArtifactError
+from testbed.cli import main
+from testbed.training import TrainConfig, load_estimator, train_estimator
+
+TINY = TrainConfig(
+    "original", "tiny", lstm_seconds=30.0, proprioception_seconds=30.0, threads=1,
+    overrides={"lstm_epochs": 3, "tdfnn_epochs": 3},
+)
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory):
+    run = tmp_path_factory.mktemp("run")
+    path, summary = train_estimator(TINY, run, progress=False)
+    return run, path, summary
+
+
+def test_artifact_loads_and_estimates(trained):
+    run, path, summary = trained
+    est = load_estimator(path, "original")
+    assert est.layout.counts == (10, 10, 10, 10) and est.joint_names == ("knee",)
+    assert summary["lstm_epochs"] == 3 and summary["tdfnn_epochs"] == 3
+    out = est.estimate(np.full((30, 4), 0.3), np.full((30, 40), 40.0))
+    assert out.angles.shape == (30, 1) and np.all(np.isfinite(out.angles))
+    assert (run / "checkpoints" / "lstm.ckpt").is_file() and (run / "checkpoints" / "tdfnn.ckpt").is_file()
+
+
+def test_layout_mismatch_is_refused(trained):
+    _, path, _ = trained
+    with pytest.raises(ArtifactError, match="layout"):
+        load_estimator(path, "rflb")
+
+
+def test_cli_refuses_to_overwrite_checkpoints_without_resume(trained, capsys):
+    run, _, _ = trained
+    assert main(["train", "--out", str(run)]) == 1
+    assert "pass --resume" in capsys.readouterr().err
