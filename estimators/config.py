@@ -16,7 +16,15 @@ SCHEDULES = ("constant", "cosine")
 REPLACE_MODES = ("zero", "mu")
 # Fields that only change how a trained estimator processes readings, not the networks; they may be
 # changed on a trained estimator (GracefulDegradationEstimator.with_options).
-DETECTION_FIELDS = ("n_sigma", "fault_detection", "meta_voting", "vote_fraction", "vote_window", "replace")
+DETECTION_FIELDS = (
+    "n_sigma",
+    "consensus_gate",
+    "fault_detection",
+    "meta_voting",
+    "vote_fraction",
+    "vote_window",
+    "replace",
+)
 
 
 @dataclass(frozen=True)
@@ -58,6 +66,10 @@ class EstimatorConfig:
     # ------------------------------------------------------------------------------ fault detection
     n_sigma: float = 3.0
     """A = |y - mu| / (n_sigma * sigma); A > 1 zeroes the reading (paper: 3)."""
+    consensus_gate: float = 0.0
+    """If > 0, the anomaly test first removes each muscle's common-mode residual (the LSTM's shared
+    prediction error), taken over sensors whose standardized residual is below this gate; 0 is the
+    paper's test of each sensor alone (see :func:`estimators.detection.common_mode`)."""
     fault_detection: bool = True
     """False passes readings straight through (the paper's "without fault detection" rows); non-finite
     and negative readings are still zeroed so the proprioception net never sees them."""
@@ -197,6 +209,9 @@ DEFAULT = EstimatorConfig(
     tdfnn_weight_decay=1e-4,
     tdfnn_schedule="cosine",
     unmasked_fraction=0.1,
+    # Measured on the simulator: the paper's per-sensor test zeroes 2.7 % of healthy readings, in
+    # bursts where the LSTM misjudges a motion; removing each muscle's common mode first: 0.3 %.
+    consensus_gate=6.0,
     extra={"preset": "default"},
 )
 

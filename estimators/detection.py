@@ -23,6 +23,38 @@ def anomaly_coefficient(y: np.ndarray, mu: np.ndarray, sigma: np.ndarray, n_sigm
     return np.where(finite, a, np.inf).astype(np.float32, copy=False)
 
 
+def common_mode(z: np.ndarray, groups: list[slice], gate: float, min_count: int = 3) -> np.ndarray:
+    """Each muscle's shared prediction error, to subtract from its sensors' standardized residuals.
+
+    The LSTM predicts every sensor of a muscle from the same inputs, so when it misjudges the motion
+    (a joint stop hit a little earlier than predicted, say) all of that muscle's sensors deviate
+    together: a model error, not a sensor fault. Faults hit individual sensors. The common mode of a
+    muscle is the median of its residuals ``z = (y - mu) / sigma`` over the sensors whose ``|z|`` is
+    below ``gate`` (gross outliers such as lost or offset sensors are left out, so up to most of a
+    muscle's sensors may fail without dragging it); with fewer than ``min_count`` such sensors it is 0.
+
+    Args:
+        z: (T, S) standardized residuals (finite).
+        groups: One slice of sensor indices per muscle.
+        gate: Residuals at or above this size take no part in the median.
+        min_count: Fewest plausible sensors for a common mode.
+
+    Returns:
+        (T, S) the common mode of each sensor's muscle.
+    """
+    out = np.zeros_like(z)
+    for sl in groups:
+        block = z[:, sl]
+        plausible = np.abs(block) < gate
+        masked = np.where(plausible, block, np.nan)
+        enough = plausible.sum(axis=1) >= min_count
+        med = np.zeros(len(z), dtype=z.dtype)
+        if enough.any():
+            med[enough] = np.nanmedian(masked[enough], axis=1)
+        out[:, sl] = med[:, None]
+    return out
+
+
 def invalid_readings(y: np.ndarray) -> np.ndarray:
     """Readings no healthy resistive sensor can produce: NaN, +-inf, or negative."""
     y = np.asarray(y)
@@ -91,6 +123,8 @@ def process_readings(
     vote_window: int = 5,
     replace: str = "zero",
     run: int = 0,
+    groups: list[slice] | None = None,
+    consensus_gate: float = 0.0,
 ) -> Processed:
     """Apply the anomaly test and the zeroing rule to normalised readings.
 
@@ -105,12 +139,20 @@ def process_readings(
         vote_window: Meta-voting consecutive steps.
         replace: ``zero`` sets removed readings to 0; ``mu`` replaces them with ``mu``.
         run: Meta-voting state carried over from the previous step.
+        groups: Sensor slices per muscle, for ``consensus_gate``.
+        consensus_gate: If > 0, subtract each muscle's common-mode residual (:func:`common_mode`,
+            with this gate) before the n-sigma test; 0 is the paper's test of each sensor alone.
 
     Returns:
         The processed rows and masks.
     """
     y = np.asarray(y, dtype=np.float32)
-    anomaly = anomaly_coefficient(y, mu, sigma, n_sigma)
+    if consensus_gate > 0 and groups:
+        finite = np.isfinite(y)
+        z = (np.where(finite, y, mu) - mu) / sigma
+        anomaly = anomaly_coefficient(y, mu + common_mode(z, groups, consensus_gate) * sigma, sigma, n_sigma)
+    else:
+        anomaly = anomaly_coefficient(y, mu, sigma, n_sigma)
     invalid = invalid_readings(y)
     flagged = (anomaly > 1.0) | invalid
     cancelled = np.zeros(y.shape[0], dtype=bool)

@@ -112,6 +112,7 @@ class GracefulDegradationEstimator:
         metadata: dict[str, Any] | None = None,
     ) -> None:
         self._layout = SensorLayout.coerce(layout)
+        self._groups = self._layout.slices()
         s = self._layout.n_sensors
         if lstm.n_sensors != s or tdfnn.layout != self._layout or normalizer.n_sensors != s:
             raise ValueError(
@@ -225,6 +226,8 @@ class GracefulDegradationEstimator:
             vote_window=c.vote_window,
             replace=c.replace,
             run=run,
+            groups=self._groups,
+            consensus_gate=c.consensus_gate,
         )
         return processed, sigma
 

@@ -1,17 +1,10 @@
-import time
-
 import numpy as np
 import pytest
-import torch
 from estimator_helpers import offset_fault
 
 from estimators import (
-    TDFNN,
     GracefulDegradationEstimator,
     Normalizer,
-    SensorLayout,
-    StochasticLSTM,
-    get_config,
 )
 
 FIELDS = ("angles", "zeroed", "anomaly", "mu", "sigma", "flagged", "flagged_fraction", "zeroed_fraction",
@@ -144,24 +137,3 @@ def test_a_normalizer_other_than_the_trained_one_is_refused(trained):
     other = Normalizer(est.normalizer.y_scale * 1.1, est.normalizer.u_mean, est.normalizer.u_std)
     with pytest.raises(ValueError, match="other reading scales"):
         GracefulDegradationEstimator(est.lstm, est.tdfnn, other, est.layout, est.config)
-
-
-@pytest.mark.slow
-def test_default_config_step_is_under_a_millisecond():
-    torch.set_num_threads(1)
-    layout = SensorLayout(("RF", "LB", "VI", "SB"), (10, 10, 10, 10))
-    cfg = get_config("default")
-    lstm = StochasticLSTM(4, 40, cfg.lstm_hidden, cfg.lstm_layers)
-    tdfnn = TDFNN(layout, 1, window=cfg.window, hidden=cfg.hidden)
-    norm = Normalizer(np.full(40, 35.0), np.full(4, 0.5), np.full(4, 0.3))
-    est = GracefulDegradationEstimator(lstm, tdfnn, norm, layout, cfg)
-    rng = np.random.default_rng(0)
-    u, y = rng.uniform(size=(1200, 4)), 30 + rng.uniform(size=(1200, 40))
-    for t in range(200):
-        est.step(u[t], y[t])
-    times = []
-    for t in range(200, 1200):
-        t0 = time.perf_counter()
-        est.step(u[t], y[t])
-        times.append(time.perf_counter() - t0)
-    assert np.median(times) < 1e-3

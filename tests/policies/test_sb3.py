@@ -9,8 +9,14 @@ from policies.sb3 import load_policy, random_faults, train_policy
 @pytest.mark.parametrize("algo", ["ppo", "sac"])
 def test_tiny_training_saves_and_loads(algo, tmp_path):
     path = train_policy(
-        algo, "original", tmp_path, timesteps=300 if algo == "sac" else 1024, n_envs=1, eval_freq=10_000,
-        subprocess=False, progress=False,
+        algo,
+        "original",
+        tmp_path,
+        timesteps=300 if algo == "sac" else 1024,
+        n_envs=1,
+        eval_freq=10_000,
+        subprocess=False,
+        progress=False,
     )
     assert path.is_file()
     policy = load_policy(algo, "original", path)

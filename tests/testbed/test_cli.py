@@ -7,8 +7,8 @@ from testbed.cli import main
 from testbed.recording import Recording
 
 
-def test_demo_writes_plot_and_reports_range(tmp_path, capsys):
-    assert main(["demo", "--seconds", "5", "--out", str(tmp_path)]) == 0
+def test_plant_demo_writes_plot_and_reports_range(tmp_path, capsys):
+    assert main(["demo", "--plant", "--seconds", "5", "--out", str(tmp_path)]) == 0
     out = capsys.readouterr().out
     assert "knee:" in out and "deg covered" in out
     png = tmp_path / "plant_original.png"
@@ -41,3 +41,13 @@ def test_value_errors_are_one_line_without_traceback(tmp_path, capsys):
     assert err.strip() == "softleg collect: error: seconds must be positive, got -1.0"
     with pytest.raises(ValueError):
         main(["--debug", "collect", "--seconds", "-1", "--out", str(tmp_path / "x.npz")])
+
+
+def test_closed_loop_demo_prints_three_errors_and_writes_plot_and_gif(tmp_path, capsys):
+    assert main(["demo", "--out", str(tmp_path)]) == 0
+    out = capsys.readouterr().out
+    for label in ("with fault detection", "without fault detection", "true angle (oracle)"):
+        assert label in out
+    assert (tmp_path / "tracking_original.png").read_bytes()[:4] == b"\x89PNG"
+    assert (tmp_path / "tracking_original.gif").read_bytes()[:3] == b"GIF"
+    assert "| with fault detection |" in (tmp_path / "demo.md").read_text()

@@ -27,8 +27,12 @@ def test_fault_onset_reaches_the_episode():
 
 @pytest.mark.parametrize(
     ("field", "value", "message"),
-    [("controller", "lqr", "unknown controller 'lqr'"), ("estimator", "kalman", "unknown estimator"),
-     ("fault", "melted", "unknown fault 'melted'"), ("fraction", 1.5, "fraction must lie in")],
+    [
+        ("controller", "lqr", "unknown controller 'lqr'"),
+        ("estimator", "kalman", "unknown estimator"),
+        ("fault", "melted", "unknown fault 'melted'"),
+        ("fraction", 1.5, "fraction must lie in"),
+    ],
 )
 def test_track_config_validation(field, value, message):
     with pytest.raises(ValueError, match=message):

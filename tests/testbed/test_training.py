@@ -8,7 +8,11 @@ from testbed.cli import main
 from testbed.training import TrainConfig, load_estimator, train_estimator
 
 TINY = TrainConfig(
-    "original", "tiny", lstm_seconds=30.0, proprioception_seconds=30.0, threads=1,
+    "original",
+    "tiny",
+    lstm_seconds=30.0,
+    proprioception_seconds=30.0,
+    threads=1,
     overrides={"lstm_epochs": 3, "tdfnn_epochs": 3},
 )
 
