@@ -33,6 +33,8 @@ test-full: $(STAMP)
 bench: $(STAMP)
 	$(PY) benchmarks/bench_plant.py
 	$(PY) benchmarks/bench_datasets.py
+	$(PY) benchmarks/bench_estimator.py
+	$(PY) benchmarks/bench_env.py
 
 format: $(STAMP)
 	$(VENV)/bin/ruff format .

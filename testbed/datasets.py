@@ -22,6 +22,7 @@ from pathlib import Path
 
 from tqdm.auto import tqdm
 
+from testbed.babbling import BabblingParams
 from testbed.collect import record
 from testbed.models import check_model_name
 from testbed.recording import Recording, RecordingError
@@ -29,7 +30,18 @@ from testbed.sensors import add_sensors
 
 # Seed offsets of the three purposes: every run of a dataset gets its own babbling seed, and no two
 # purposes ever share one.
-_PURPOSE_BASE = {"proprioception": 1_000, "lstm": 2_000, "evaluation": 3_000}
+_PURPOSE_BASE = {
+    "proprioception": 1_000,
+    "lstm": 2_000,
+    "evaluation": 3_000,
+    "proprioception_fast": 4_000,
+    "lstm_fast": 5_000,
+}
+
+# Faster babbling for the closed-loop estimator (not in the paper): ramps and holds of 0.1-1 s move the
+# leg at 0.3-1 Hz, close to the sensors' 0.57 Hz resonance, which a controller in the loop excites and
+# the paper's slow babbling never shows the networks.
+FAST_BABBLING = BabblingParams(ramp=(0.1, 0.8), hold=(0.1, 1.0))
 
 
 @dataclass(frozen=True)
@@ -46,6 +58,8 @@ class DatasetConfig:
         eval_trials: Evaluation trials.
         eval_seconds: Duration of each evaluation trial.
         train_fraction: Share of each run used for training (the rest validates): 3:1.
+        fast_proprioception_seconds: Extra fast-babbling runs for the TDFNN (0 in the paper).
+        fast_lstm_seconds: Extra fast-babbling runs for the LSTM (0 in the paper).
     """
 
     model: str = "original"
@@ -57,6 +71,8 @@ class DatasetConfig:
     eval_trials: int = 5
     eval_seconds: float = 100.0
     train_fraction: float = 0.75
+    fast_proprioception_seconds: float = 0.0
+    fast_lstm_seconds: float = 0.0
 
     def __post_init__(self) -> None:
         check_model_name(self.model)
@@ -71,7 +87,12 @@ class DatasetConfig:
     def runs(self) -> list[Run]:
         """Every babbling run the datasets need, in a fixed order."""
         out = []
-        for purpose, total in (("proprioception", self.proprioception_seconds), ("lstm", self.lstm_seconds)):
+        for purpose, total in (
+            ("proprioception", self.proprioception_seconds),
+            ("lstm", self.lstm_seconds),
+            ("proprioception_fast", self.fast_proprioception_seconds),
+            ("lstm_fast", self.fast_lstm_seconds),
+        ):
             remaining, k = total, 0
             while remaining > 1e-9:
                 seconds = min(self.run_seconds, remaining)
@@ -106,10 +127,13 @@ class Datasets:
     proprioception: list[Recording] = field(default_factory=list)
     lstm: list[Recording] = field(default_factory=list)
     evaluation: list[Recording] = field(default_factory=list)
+    proprioception_fast: list[Recording] = field(default_factory=list)
+    lstm_fast: list[Recording] = field(default_factory=list)
 
-    def train_val(self, purpose: str) -> tuple[list[Recording], list[Recording]]:
-        """The 3:1 time split of every run of ``purpose`` (``proprioception`` or ``lstm``)."""
-        runs = getattr(self, purpose)
+    def train_val(self, purpose: str, with_fast: bool = False) -> tuple[list[Recording], list[Recording]]:
+        """The 3:1 time split of every run of ``purpose`` (``proprioception`` or ``lstm``), plus its fast
+        babbling runs if ``with_fast``."""
+        runs = getattr(self, purpose) + (getattr(self, f"{purpose}_fast") if with_fast else [])
         pairs = [split(r, self.config.train_fraction) for r in runs]
         return [a for a, _ in pairs], [b for _, b in pairs]
 
@@ -124,7 +148,8 @@ def split(recording: Recording, train_fraction: float = 0.75) -> tuple[Recording
 
 def simulate_run(config: DatasetConfig, run: Run) -> Recording:
     """Babble one run and add the leg's sensors (fresh sensor noise per run, same sensors)."""
-    rec = record(config.model, run.seconds, run.seed)
+    babbling = FAST_BABBLING if run.purpose.endswith("_fast") else None
+    rec = record(config.model, run.seconds, run.seed, babbling=babbling)
     rec = add_sensors(rec, config.leg_seed, noise_seed=run.seed)
     return rec.replace(meta={**rec.meta, "purpose": run.purpose, "run": run.index, "leg_seed": config.leg_seed})
 
@@ -158,7 +183,7 @@ def build_datasets(
     *,
     workers: int | None = None,
     progress: bool = True,
-    purposes: tuple[str, ...] = ("proprioception", "lstm", "evaluation"),
+    purposes: tuple[str, ...] = ("proprioception", "lstm", "evaluation", "proprioception_fast", "lstm_fast"),
 ) -> Datasets:
     """Build (or load from ``cache_dir``) every run of ``config``.
 

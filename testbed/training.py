@@ -46,6 +46,12 @@ class TrainConfig:
         lstm_seconds: Override of the LSTM set's duration (None: the paper's 1,600 s).
         proprioception_seconds: Override of the TDFNN set's duration (None: the paper's 400 s).
         overrides: Estimator configuration fields to change (for quick runs and ablations).
+        fast_seconds: Fast-babbling seconds added to each training set, for an estimator that runs in a
+            closed loop (0 is the paper's protocol; see :data:`testbed.datasets.FAST_BABBLING`). The LSTM
+            gets twice this.
+        extra_masks: Random masks added to the paper's bank: each zeroes a uniformly random share (up
+            to ``extra_mask_rate``) of all sensors, the pattern a random 30 % fault leaves (0: the paper's bank).
+        extra_mask_rate: Largest share of sensors an extra mask zeroes.
     """
 
     model: str = "original"
@@ -57,9 +63,12 @@ class TrainConfig:
     lstm_seconds: float | None = None
     proprioception_seconds: float | None = None
     overrides: dict[str, Any] = dataclasses.field(default_factory=dict)
+    fast_seconds: float = 0.0
+    extra_masks: int = 0
+    extra_mask_rate: float = 0.6
 
     def datasets(self) -> DatasetConfig:
-        extra = {}
+        extra = {"fast_proprioception_seconds": self.fast_seconds, "fast_lstm_seconds": 2 * self.fast_seconds}
         if self.lstm_seconds is not None:
             extra["lstm_seconds"] = self.lstm_seconds
         if self.proprioception_seconds is not None:
@@ -98,10 +107,12 @@ def train_estimator(
     est_config = cfg.estimator_config()
 
     t0 = time.perf_counter()
-    data = build_datasets(cfg.datasets(), data_dir, progress=progress, purposes=("proprioception", "lstm"))
+    purposes = ("proprioception", "lstm") + (("proprioception_fast", "lstm_fast") if cfg.fast_seconds > 0 else ())
+    data = build_datasets(cfg.datasets(), data_dir, progress=progress, purposes=purposes)
     t_data = time.perf_counter() - t0
 
-    lstm_train, lstm_val = data.train_val("lstm")
+    fast = cfg.fast_seconds > 0
+    lstm_train, lstm_val = data.train_val("lstm", with_fast=fast)
     t1 = time.perf_counter()
     lstm = estimators.train_lstm(
         _arrays(lstm_train, "u"),
@@ -117,8 +128,12 @@ def train_estimator(
     )
     t_lstm = time.perf_counter() - t1
 
-    prop_train, prop_val = data.train_val("proprioception")
+    prop_train, prop_val = data.train_val("proprioception", with_fast=fast)
     masks = paper_mask_bank(layout, np.random.default_rng([cfg.seed, 7]), sets=spec.augmentation_sets)
+    if cfg.extra_masks:
+        rng = np.random.default_rng([cfg.seed, 8])
+        rates = rng.uniform(0.0, cfg.extra_mask_rate, size=cfg.extra_masks)
+        masks = np.concatenate([masks, rng.random((cfg.extra_masks, layout.n_sensors)) < rates[:, None]])
     t2 = time.perf_counter()
     tdfnn = estimators.train_tdfnn(
         _arrays(prop_train, "readings"),

@@ -83,3 +83,24 @@ def test_bad_config():
         DatasetConfig("snake")
     with pytest.raises(ValueError, match="train_fraction"):
         DatasetConfig(train_fraction=1.0)
+
+
+def test_fast_babbling_runs_for_the_closed_loop_estimator(tmp_path):
+    cfg = DatasetConfig(
+        "original",
+        proprioception_seconds=2.0,
+        lstm_seconds=2.0,
+        run_seconds=2.0,
+        eval_trials=1,
+        eval_seconds=1.0,
+        fast_proprioception_seconds=2.0,
+        fast_lstm_seconds=4.0,
+    )
+    assert [r.purpose for r in cfg.runs()].count("lstm_fast") == 2
+    ds = build_datasets(cfg, tmp_path, workers=1, progress=False, purposes=("proprioception", "proprioception_fast"))
+    assert ds.lstm == [] and len(ds.proprioception_fast) == 1
+    assert ds.proprioception_fast[0].meta["babbling"]["ramp"] == [0.1, 0.8]
+    train, _ = ds.train_val("proprioception", with_fast=True)
+    assert len(train) == 2
+    with pytest.raises(ValueError, match="unknown purpose"):
+        build_datasets(cfg, tmp_path, purposes=("holiday",))
