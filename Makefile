@@ -30,6 +30,12 @@ test-full: $(STAMP)
 	$(VENV)/bin/ruff check .
 	$(PY) -m pytest -q
 
+# Retrain the shipped estimator (testbed/data/estimator_original.pt) from scratch: ~10 min on 2 cores.
+reproduce: $(STAMP)
+	$(VENV)/bin/softleg train --model original --config default --fast-seconds 400 --extra-masks 300 \
+		--out runs/train/shipped_original
+	@echo "compare with the shipped one: python benchmarks/bench_estimator.py --artifact runs/train/shipped_original/estimator.pt --no-write"
+
 bench: $(STAMP)
 	$(PY) benchmarks/bench_plant.py
 	$(PY) benchmarks/bench_datasets.py

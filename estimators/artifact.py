@@ -41,6 +41,9 @@ def atomic_write(path: str | os.PathLike, writer: Callable[[BinaryIO], None]) ->
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    mask = os.umask(0)
+    os.umask(mask)
+    os.chmod(tmp, 0o666 & ~mask)  # mkstemp makes 0600; an artifact should read like any other file
     try:
         with os.fdopen(fd, "wb") as fh:
             writer(fh)

@@ -209,9 +209,10 @@ DEFAULT = EstimatorConfig(
     tdfnn_weight_decay=1e-4,
     tdfnn_schedule="cosine",
     unmasked_fraction=0.1,
-    # Measured on the simulator: the paper's per-sensor test zeroes 2.7 % of healthy readings, in
-    # bursts where the LSTM misjudges a motion; removing each muscle's common mode first: 0.3 %.
-    consensus_gate=6.0,
+    # Measured on the simulator (5 x 100 s trials): the paper's per-sensor test zeroes 2.7 % of healthy
+    # readings, in bursts where the LSTM misjudges a motion, and costs 14 deg of Normal RMSE; removing
+    # each muscle's common mode first (gate 10) zeroes 0.03 % and costs 0.06 deg (gate 6: 0.27 %, 3 deg).
+    consensus_gate=10.0,
     extra={"preset": "default"},
 )
 

@@ -239,6 +239,13 @@ def build_parser() -> argparse.ArgumentParser:
     train.add_argument("--data", default=None, help="dataset cache folder (default: <out>/data)")
     train.add_argument("--out", default=None, help="run folder (default: runs/train/<model>_<config>_leg<N>)")
     train.add_argument("--resume", action="store_true", help="continue from the run folder's checkpoints")
+    train.add_argument(
+        "--fast-seconds",
+        type=float,
+        default=0.0,
+        help="extra fast-babbling seconds per set, for closed-loop use (0: the paper's protocol)",
+    )
+    train.add_argument("--extra-masks", type=int, default=0, help="random masks added to the paper's mask bank")
     train.set_defaults(func=_train)
 
     from testbed.faults import FAULTS
