@@ -42,17 +42,40 @@ def common_mode(z: np.ndarray, groups: list[slice], gate: float, min_count: int 
     Returns:
         (T, S) the common mode of each sensor's muscle.
     """
+    sizes = {sl.stop - sl.start for sl in groups}
+    contiguous = all(a.stop == b.start for a, b in zip(groups, groups[1:], strict=False))
+    if len(sizes) == 1 and contiguous and groups[0].start == 0 and groups[-1].stop == z.shape[1]:
+        # Equal, contiguous groups (the usual layout): one vectorized pass over all muscles.
+        n = sizes.pop()
+        med = _gated_median(z.reshape(len(z), len(groups), n), gate, min_count)
+        return np.repeat(med, n, axis=1)
     out = np.zeros_like(z)
     for sl in groups:
-        block = z[:, sl]
-        plausible = np.abs(block) < gate
-        masked = np.where(plausible, block, np.nan)
-        enough = plausible.sum(axis=1) >= min_count
-        med = np.zeros(len(z), dtype=z.dtype)
-        if enough.any():
-            med[enough] = np.nanmedian(masked[enough], axis=1)
-        out[:, sl] = med[:, None]
+        out[:, sl] = _gated_median(z[:, None, sl], gate, min_count)
     return out
+
+
+def _gated_median(block: np.ndarray, gate: float, min_count: int) -> np.ndarray:
+    """Median over the last axis of the entries below ``gate`` in size (0 where fewer than ``min_count``).
+
+    Sorting with the excluded entries pushed to the end and indexing the middle is an order of
+    magnitude faster than ``np.nanmedian`` on the small arrays of streaming.
+
+    Args:
+        block: (T, G, n) residuals of G groups of n sensors.
+
+    Returns:
+        (T, G) medians.
+    """
+    plausible = np.abs(block) < gate
+    k = plausible.sum(axis=2)
+    ordered = np.sort(np.where(plausible, block, np.inf), axis=2)
+    t, g = np.indices(k.shape)
+    lo = ordered[t, g, np.maximum(k - 1, 0) // 2]
+    hi = ordered[t, g, np.minimum(k // 2, block.shape[2] - 1)]
+    with np.errstate(invalid="ignore"):
+        med = (lo + hi) / 2
+    return np.where(k >= min_count, med, 0.0).astype(block.dtype)
 
 
 def invalid_readings(y: np.ndarray) -> np.ndarray:
