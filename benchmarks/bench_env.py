@@ -1,6 +1,6 @@
 """Tracking-env throughput with the estimator in the loop (issue 6): env steps per second, one process.
 
-    python benchmarks/bench_env.py [--steps 3000] [--no-write]
+python benchmarks/bench_env.py [--steps 3000] [--no-write]
 """
 
 from __future__ import annotations
@@ -37,16 +37,18 @@ def main() -> None:
     faults = FaultSchedule([(10.0, "offset", 0.3)])
     with_est = rate(KneeTrackingEnv("original", shipped_estimator("original"), faults=faults), args.steps)
     oracle = rate(KneeTrackingEnv("original", None, faults=faults), args.steps)
-    body = "\n".join([
-        "## Tracking env throughput (issue 6)",
-        "",
-        f"- Date: {today()}; machine: {machine()}",
-        f"- Command: `python benchmarks/bench_env.py --steps {args.steps}` (one process, 1 torch thread, "
-        "random actions, Offset on 30 % from 10 s; resets not counted apart)",
-        f"- `softleg/KneeTracking-v0` with the shipped estimator in the loop: **{with_est:.0f} steps/s** "
-        f"({with_est / 10:.0f}x real time); oracle mode (plant + sensors only): {oracle:.0f} steps/s.",
-        f"- Goal: at least 300 steps/s with the estimator: **{'met' if with_est >= 300 else 'missed'}**.",
-    ])
+    body = "\n".join(
+        [
+            "## Tracking env throughput (issue 6)",
+            "",
+            f"- Date: {today()}; machine: {machine()}",
+            f"- Command: `python benchmarks/bench_env.py --steps {args.steps}` (one process, 1 torch thread, "
+            "random actions, Offset on 30 % from 10 s; resets not counted apart)",
+            f"- `softleg/KneeTracking-v0` with the shipped estimator in the loop: **{with_est:.0f} steps/s** "
+            f"({with_est / 10:.0f}x real time); oracle mode (plant + sensors only): {oracle:.0f} steps/s.",
+            f"- Goal: at least 300 steps/s with the estimator: **{'met' if with_est >= 300 else 'missed'}**.",
+        ]
+    )
     print(body)
     if not args.no_write:
         update_section("env", body)

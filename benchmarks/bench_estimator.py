@@ -61,26 +61,28 @@ def main() -> None:
     summary = meta.get("summary", {})
     train_s = sum(summary.get(k, 0.0) for k in ("seconds_lstm", "seconds_tdfnn"))
     p99, p50 = np.percentile(lat, 99), np.median(lat)
-    body = "\n".join([
-        "## Estimator speed and false alarms (issue 4)",
-        "",
-        f"- Date: {today()}; machine: {machine()}",
-        f"- Command: `python benchmarks/bench_estimator.py --model {args.model}` on `{artifact}`"
-        f" (configuration `{meta.get('train_config', {}).get('config', '?')}`)",
-        f"- Streaming `step` (both nets, 1 torch thread): median {p50:.3f} ms, p99 {p99:.3f} ms "
-        f"(goal p99 < 1 ms: **{'met' if p99 < 1 else 'missed'}**).",
-        f"- `estimate` over a 100 s trial ({trial.n_steps} steps x {trial.n_sensors} sensors): {batch_ms:.1f} ms "
-        f"(goal < 50 ms: **{'met' if batch_ms < 50 else 'missed'}**).",
-        f"- Training on 2 cores: LSTM {summary.get('seconds_lstm', float('nan')):.0f} s + TDFNN "
-        f"{summary.get('seconds_tdfnn', float('nan')):.0f} s = {train_s:.0f} s "
-        f"(goal < 10 min: **{'met' if train_s < 600 else 'missed'}**); dataset simulation "
-        f"{summary.get('seconds_data', float('nan')):.0f} s on top (cached after the first run).",
-        f"- Healthy-sensor false-alarm rate on the Normal evaluation set (5 x 100 s, steps >= 50): "
-        f"{100 * np.mean(fa):.2f} % of readings (goal < 1 %: **{'met' if np.mean(fa) < 0.01 else 'missed'}**).",
-        f"- Normal knee RMSE: {np.mean(rm_fd):.2f} ± {np.std(rm_fd):.2f} deg with fault detection, "
-        f"{np.mean(rm_nofd):.2f} ± {np.std(rm_nofd):.2f} deg without (the detector's cost: "
-        f"{np.mean(rm_fd) - np.mean(rm_nofd):+.2f} deg).",
-    ])
+    body = "\n".join(
+        [
+            "## Estimator speed and false alarms (issue 4)",
+            "",
+            f"- Date: {today()}; machine: {machine()}",
+            f"- Command: `python benchmarks/bench_estimator.py --model {args.model}` on `{artifact}`"
+            f" (configuration `{meta.get('train_config', {}).get('config', '?')}`)",
+            f"- Streaming `step` (both nets, 1 torch thread): median {p50:.3f} ms, p99 {p99:.3f} ms "
+            f"(goal p99 < 1 ms: **{'met' if p99 < 1 else 'missed'}**).",
+            f"- `estimate` over a 100 s trial ({trial.n_steps} steps x {trial.n_sensors} sensors): {batch_ms:.1f} ms "
+            f"(goal < 50 ms: **{'met' if batch_ms < 50 else 'missed'}**).",
+            f"- Training on 2 cores: LSTM {summary.get('seconds_lstm', float('nan')):.0f} s + TDFNN "
+            f"{summary.get('seconds_tdfnn', float('nan')):.0f} s = {train_s:.0f} s "
+            f"(goal < 10 min: **{'met' if train_s < 600 else 'missed'}**); dataset simulation "
+            f"{summary.get('seconds_data', float('nan')):.0f} s on top (cached after the first run).",
+            f"- Healthy-sensor false-alarm rate on the Normal evaluation set (5 x 100 s, steps >= 50): "
+            f"{100 * np.mean(fa):.2f} % of readings (goal < 1 %: **{'met' if np.mean(fa) < 0.01 else 'missed'}**).",
+            f"- Normal knee RMSE: {np.mean(rm_fd):.2f} ± {np.std(rm_fd):.2f} deg with fault detection, "
+            f"{np.mean(rm_nofd):.2f} ± {np.std(rm_nofd):.2f} deg without (the detector's cost: "
+            f"{np.mean(rm_fd) - np.mean(rm_nofd):+.2f} deg).",
+        ]
+    )
     print(body)
     if not args.no_write:
         update_section("estimator", body)
