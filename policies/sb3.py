@@ -126,13 +126,35 @@ def train_policy(
         CheckpointCallback(max(1, 4 * eval_freq // n_envs), str(out / "checkpoints"), name_prefix=algo),
     ]
     try:
-        agent.learn(total_timesteps=timesteps, callback=callbacks, progress_bar=progress)
+        if progress:
+            callbacks.append(_TqdmCallback(timesteps, f"{algo} {model}"))
+        agent.learn(total_timesteps=timesteps, callback=callbacks)
         path = out / "policy.zip"
         agent.save(path)
     finally:
         train_env.close()
         eval_env.close()
     return path
+
+
+def _TqdmCallback(total: int, desc: str):  # noqa: N802 - a class factory (SB3 imported lazily)
+    """A progress bar over timesteps with tqdm (SB3's own bar needs the optional rich package)."""
+    from stable_baselines3.common.callbacks import BaseCallback
+    from tqdm.auto import tqdm
+
+    class Bar(BaseCallback):
+        def _on_training_start(self) -> None:
+            self.bar = tqdm(total=total, desc=desc, unit="step")
+
+        def _on_step(self) -> bool:
+            self.bar.n = self.num_timesteps
+            self.bar.refresh()
+            return True
+
+        def _on_training_end(self) -> None:
+            self.bar.close()
+
+    return Bar()
 
 
 def load_policy(algo: str, model: str, path: str | os.PathLike | None = None):
