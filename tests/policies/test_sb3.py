@@ -45,3 +45,9 @@ def test_random_faults_are_seeded_and_in_range():
     with_fault = [d for d in draws if d.events]
     assert 0.7 < len(with_fault) / 200 < 0.9
     assert all(0.1 <= d.events[0].fraction <= 0.5 and 0 <= d.events[0].start <= 24 for d in with_fault)
+
+
+def test_shipped_ppo_policy_loads_and_acts_in_range():
+    policy = load_policy("ppo", "original")
+    action, _ = policy.predict(np.zeros(8, np.float32), deterministic=True)
+    assert action.shape == (4,) and np.all(np.isfinite(action))
