@@ -113,6 +113,7 @@ def save_artifact(
         "layout": estimator.layout.to_dict(),
         "config": estimator.config.to_dict(),
         "joint_names": list(estimator.joint_names),
+        "angle_limits": None if estimator.angle_limits is None else estimator.angle_limits.tolist(),
         "lstm_kwargs": estimator.lstm.init_kwargs(),
         "tdfnn_kwargs": estimator.tdfnn.init_kwargs(),
         "metadata": meta,
@@ -189,6 +190,7 @@ def load_artifact(path: str | os.PathLike, expected_layout: object | None = None
             config,
             joint_names=joint_names,
             metadata=header.get("metadata", {}),
+            angle_limits=header.get("angle_limits"),
         )
     except (RuntimeError, TypeError, ValueError, KeyError) as exc:
         raise ArtifactError(f"{path}: estimator artifact contents do not fit together ({_one_line(exc)})") from None

@@ -83,6 +83,11 @@ def _check_trained_normalization(lstm: StochasticLSTM, tdfnn: TDFNN, normalizer:
             )
 
 
+def _negative_to_nan(y: np.ndarray) -> np.ndarray:
+    with np.errstate(invalid="ignore"):
+        return np.where(y < 0, np.nan, y)
+
+
 class GracefulDegradationEstimator:
     """Joint angles from control inputs and redundant, possibly faulty, soft-sensor readings.
 
@@ -95,6 +100,8 @@ class GracefulDegradationEstimator:
             ``meta_voting``, ``vote_fraction``, ``vote_window``, ``replace``) decide the processing.
         joint_names: Names of the estimated joints (default ``joint0``, ``joint1``, ...).
         metadata: JSON-able notes carried into artifacts (data seeds, for example).
+        angle_limits: Optional (J, 2) joint ranges; estimates are clipped into them (a joint never
+            passes its stops, and a wild input never yields an impossible angle).
 
     Raises:
         ValueError: If the networks, normalizer and layout disagree on sizes.
@@ -110,6 +117,7 @@ class GracefulDegradationEstimator:
         *,
         joint_names: Sequence[str] | None = None,
         metadata: dict[str, Any] | None = None,
+        angle_limits: Any = None,
     ) -> None:
         self._layout = SensorLayout.coerce(layout)
         self._groups = self._layout.slices()
@@ -132,6 +140,9 @@ class GracefulDegradationEstimator:
         self.metadata: dict[str, Any] = dict(metadata or {})
         self.versions: dict[str, str] = {}  # library versions that wrote the artifact (set on loading)
         self._joint_names = names
+        self.angle_limits = None if angle_limits is None else np.asarray(angle_limits, dtype=np.float32).reshape(-1, 2)
+        if self.angle_limits is not None and len(self.angle_limits) != tdfnn.n_outputs:
+            raise ValueError(f"angle_limits must have one (low, high) row per joint ({tdfnn.n_outputs})")
         self._n_inputs = lstm.n_inputs
         self._mu_scale = normalizer.y_scale
         # Streaming state; a buffer of 2W feature rows written twice, so rows [i + 1, i + 1 + W) are
@@ -176,6 +187,7 @@ class GracefulDegradationEstimator:
             dataclasses.replace(self.config, **changes),
             joint_names=self._joint_names,
             metadata=self.metadata,
+            angle_limits=self.angle_limits,
         )
         other.versions = dict(self.versions)
         return other
@@ -216,7 +228,8 @@ class GracefulDegradationEstimator:
         sigma = np.exp(0.5 * logvar)
         c = self.config
         processed = process_readings(
-            self.normalizer.normalize_y(y),
+            # A negative reading is invalid however small: mark it before scaling can round it to -0.
+            self.normalizer.normalize_y(_negative_to_nan(y)),
             mu,
             sigma,
             n_sigma=c.n_sigma,
@@ -230,6 +243,12 @@ class GracefulDegradationEstimator:
             consensus_gate=c.consensus_gate,
         )
         return processed, sigma
+
+    def _clip(self, angles: np.ndarray) -> np.ndarray:
+        """Keep estimates inside the joints' range (when known): a stop is never passed."""
+        if self.angle_limits is None:
+            return angles
+        return np.clip(angles, self.angle_limits[:, 0], self.angle_limits[:, 1])
 
     def _estimate(self, angles: np.ndarray, p: Processed, mu: np.ndarray, sigma: np.ndarray) -> Estimate:
         return Estimate(
@@ -271,7 +290,7 @@ class GracefulDegradationEstimator:
             angles = torch.cat(
                 [fast.head(feats[idx[i : i + _CHUNK]].flatten(1)) for i in range(0, len(y), _CHUNK)]
             ).numpy()
-        return self._estimate(angles, p, mu, sigma)
+        return self._estimate(self._clip(angles), p, mu, sigma)
 
     # ------------------------------------------------------------------------------------- streaming
     def refresh(self) -> None:
@@ -317,7 +336,7 @@ class GracefulDegradationEstimator:
             else:
                 self._ring[i] = f
                 self._ring[i + w] = f
-            angles = fast.head(self._ring[i + 1 : i + 1 + w].reshape(1, -1))[0].numpy()
+            angles = self._clip(fast.head(self._ring[i + 1 : i + 1 + w].reshape(1, -1))[0].numpy())
         self._t += 1
         return Estimate(
             angles=angles,

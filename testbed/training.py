@@ -164,7 +164,13 @@ def train_estimator(
         "tdfnn_val_rmse_deg_clean": float(np.degrees(last.get("val_rmse_clean", float("nan")))),
     }
     estimator = GracefulDegradationEstimator(
-        lstm.model, tdfnn.model, lstm.normalizer, layout, est_config, joint_names=spec.joint_names
+        lstm.model,
+        tdfnn.model,
+        lstm.normalizer,
+        layout,
+        est_config,
+        joint_names=spec.joint_names,
+        angle_limits=spec.limits,
     )
     metadata = {
         "model": cfg.model,
