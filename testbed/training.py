@@ -180,7 +180,7 @@ def train_estimator(
         "python": platform.python_version(),
         "summary": summary,
     }
-    path = save_artifact(run_dir / "estimator.pt", estimator, metadata) or run_dir / "estimator.pt"
+    path = save_artifact(run_dir / "estimator.pt", estimator, metadata)
     return Path(path), summary
 
 
