@@ -17,8 +17,8 @@ import torch
 
 from _results import machine, today, update_section
 from testbed.datasets import DatasetConfig, build_datasets
-from testbed.evaluation import evaluate, paper_scenarios, summarize, sweep_scenarios
-from testbed.training import load_estimator
+from testbed.experiments.evaluation import evaluate, paper_scenarios, summarize, sweep_scenarios
+from testbed.experiments.training import load_estimator
 
 PAPER = {  # Table 2 (Separate) and Table 3, original model: (with, without fault detection)
     "normal": (5.59, 4.30),

@@ -13,8 +13,8 @@ import torch
 
 from _results import machine, today, update_section
 from testbed.envs import KneeTrackingEnv
+from testbed.experiments.tracking import shipped_estimator
 from testbed.faults import FaultSchedule
-from testbed.tracking import shipped_estimator
 
 
 def rate(env: KneeTrackingEnv, steps: int) -> float:

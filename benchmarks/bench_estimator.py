@@ -19,8 +19,8 @@ import torch
 
 from _results import machine, today, update_section
 from testbed.datasets import DatasetConfig, build_datasets
-from testbed.evaluation import detection_metrics, rmse_deg
-from testbed.training import load_estimator
+from testbed.experiments.evaluation import detection_metrics, rmse_deg
+from testbed.experiments.training import load_estimator
 
 
 def main() -> None:

@@ -20,12 +20,13 @@ from pathlib import Path
 
 import numpy as np
 
+import testbed
 from testbed.envs import KneeTrackingEnv
 from testbed.faults import FaultSchedule
 
 ALGOS = ("ppo", "sac")
 TRAIN_FAULTS = ("lost", "stretch", "offset", "deviation")
-SHIPPED = Path(__file__).resolve().parents[1] / "testbed" / "data"
+SHIPPED = Path(testbed.__file__).resolve().parent / "data"  # shipped policies sit beside the estimator
 
 
 def _algo(name: str):
@@ -64,7 +65,7 @@ class EnvFactory:
         if self.estimator_path is not None:
             import torch
 
-            from testbed.training import load_estimator
+            from testbed.experiments.training import load_estimator
 
             torch.set_num_threads(1)
             estimator = load_estimator(self.estimator_path, self.model)

@@ -18,7 +18,7 @@ from testbed.models import MODELS
 
 def _demo(args: argparse.Namespace) -> int:
     if not args.plant:
-        from testbed.tracking import demo
+        from testbed.experiments.tracking import demo
 
         start = time.perf_counter()
         result = demo(args.out, args.model, seed=args.seed, gif=not args.no_gif)
@@ -110,7 +110,7 @@ def _collect(args: argparse.Namespace) -> int:
 
 
 def _train(args: argparse.Namespace) -> int:
-    from testbed.training import TrainConfig, train_estimator
+    from testbed.experiments.training import TrainConfig, train_estimator
 
     out = Path(args.out or f"runs/train/{args.model}_{args.config}_leg{args.leg_seed}")
     if (out / "checkpoints").is_dir() and any((out / "checkpoints").iterdir()) and not args.resume:
@@ -131,7 +131,7 @@ def _train(args: argparse.Namespace) -> int:
 
 
 def _track(args: argparse.Namespace) -> int:
-    from testbed import tracking
+    from testbed.experiments import tracking
 
     if args.grid:
         report = tracking.run_grid(
@@ -157,7 +157,7 @@ def _track(args: argparse.Namespace) -> int:
     )
     estimator = None
     if args.estimator != "oracle":
-        from testbed.training import load_estimator
+        from testbed.experiments.training import load_estimator
 
         if args.estimator_path is None:
             estimator = tracking.shipped_estimator(args.model)
@@ -181,7 +181,7 @@ def _track(args: argparse.Namespace) -> int:
 
 def _train_policy(args: argparse.Namespace) -> int:
     from policies.sb3 import train_policy
-    from testbed.tracking import SHIPPED
+    from testbed.experiments.tracking import SHIPPED
 
     estimator = args.estimator_path
     if estimator is None and not args.oracle:

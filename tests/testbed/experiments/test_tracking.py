@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from testbed.cli import main
-from testbed.tracking import TrackConfig, load_controller, run_episode, shipped_estimator
+from testbed.experiments.tracking import TrackConfig, load_controller, run_episode, shipped_estimator
 
 
 def test_oracle_pid_episode_tracks():

@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from testbed.evaluation import detection_metrics, paper_scenarios, rmse_deg, summarize, sweep_scenarios
+from testbed.experiments.evaluation import detection_metrics, paper_scenarios, rmse_deg, summarize, sweep_scenarios
 
 
 def test_rmse_ignores_the_first_50_steps():
@@ -36,7 +36,7 @@ def test_scenarios_match_the_paper():
 
 
 def test_summarize_mean_and_std():
-    from testbed.evaluation import TrialResult
+    from testbed.experiments.evaluation import TrialResult
 
     rs = [TrialResult("normal", k, True, np.array([v]), {}) for k, v in enumerate([1.0, 3.0])]
     assert summarize(rs)[("normal", True)] == pytest.approx((2.0, 1.0))

@@ -23,7 +23,7 @@ from testbed.models import MODELS
 CONTROLLERS = ("pid", "ppo", "sac")
 ESTIMATOR_MODES = ("fd", "nofd", "oracle")
 FAULT_CHOICES = ("none", *FAULTS)
-SHIPPED = Path(__file__).resolve().parent / "data"
+SHIPPED = Path(__file__).resolve().parents[1] / "data"
 
 
 @dataclass(frozen=True)
@@ -200,7 +200,7 @@ def save_gif(frames: list[np.ndarray], path: str | os.PathLike, fps: int = 5) ->
 
 def shipped_estimator(model: str):
     """The committed estimator artifact of ``model``."""
-    from testbed.training import load_estimator
+    from testbed.experiments.training import load_estimator
 
     path = SHIPPED / f"estimator_{model}.pt"
     if not path.is_file():

@@ -5,7 +5,7 @@ import pytest
 
 from estimators import ArtifactError
 from testbed.cli import main
-from testbed.training import TrainConfig, load_estimator, train_estimator
+from testbed.experiments.training import TrainConfig, load_estimator, train_estimator
 
 TINY = TrainConfig(
     "original",
