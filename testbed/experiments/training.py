@@ -52,6 +52,8 @@ class TrainConfig:
         extra_masks: Random masks added to the paper's bank: each zeroes a uniformly random share (up
             to ``extra_mask_rate``) of all sensors, the pattern a random 30 % fault leaves (0: the paper's bank).
         extra_mask_rate: Largest share of sensors an extra mask zeroes.
+        closed_loop_seconds: Closed-loop PID data (see :func:`collect_closed_loop`) added to both
+            training sets (0: none).
     """
 
     model: str = "original"
@@ -66,6 +68,7 @@ class TrainConfig:
     fast_seconds: float = 0.0
     extra_masks: int = 0
     extra_mask_rate: float = 0.6
+    closed_loop_seconds: float = 0.0
 
     def datasets(self) -> DatasetConfig:
         extra = {"fast_proprioception_seconds": self.fast_seconds, "fast_lstm_seconds": 2 * self.fast_seconds}
@@ -78,6 +81,58 @@ class TrainConfig:
     def estimator_config(self):
         base = get_config(self.config)
         return base.replace_fields(**self.overrides) if self.overrides else base
+
+
+@dataclasses.dataclass(frozen=True)
+class Episode:
+    """The arrays of one closed-loop data episode (what the trainers need of a recording)."""
+
+    u: np.ndarray
+    readings: np.ndarray
+    angles: np.ndarray
+
+    def split(self, fraction: float) -> tuple[Episode, Episode]:
+        cut = int(round(len(self.u) * fraction))
+        return (
+            Episode(self.u[:cut], self.readings[:cut], self.angles[:cut]),
+            Episode(self.u[cut:], self.readings[cut:], self.angles[cut:]),
+        )
+
+
+def collect_closed_loop(model: str, seconds: float, seed: int, leg_seed: int = 0) -> list[Episode]:
+    """Sensor data from the closed loop itself: a PID with random gains tracks random targets (with the
+    true angle, so the data do not depend on an estimator) and exploration noise on its excitations.
+
+    What a controller in the loop does to the leg (agonist-antagonist patterns, corrections every step,
+    oscillation) is what an estimator meant for the loop must have seen; babbling shows none of it.
+    """
+    from policies.pid import PIDController, PIDGains
+    from testbed.envs import TARGET_KINDS, KneeTrackingEnv
+
+    rng = np.random.default_rng([seed, 77])
+    episodes, n_episodes = [], max(1, int(round(seconds / 30.0)))
+    J = len(load_model(model).joints)
+    for k in range(n_episodes):
+        env = KneeTrackingEnv(model, None, target=TARGET_KINDS[k % 3], episode_seconds=30.0, leg_seed=leg_seed)
+        gains = PIDGains(
+            tuple(rng.uniform(1.0, 8.0, J)),
+            tuple(rng.uniform(0.0, 2.0, J)),
+            tuple(rng.uniform(0.0, 1.5, J)),
+            float(rng.uniform(0.1, 0.4)),
+        )
+        pid = PIDController(model, gains)
+        noise = rng.uniform(0.0, 0.15)
+        obs, _ = env.reset(seed=int(rng.integers(2**31)))
+        u, y, q = [], [], []
+        for _ in range(env.episode_steps):
+            a = np.clip(pid.act(obs) + rng.normal(0.0, noise, env.leg.n_muscles), 0.0, 1.0)
+            obs, _, _, _, info = env.step(a)
+            u.append(a)
+            y.append(env._y.copy())
+            q.append(info["true_angles"])
+        env.close()
+        episodes.append(Episode(np.array(u), np.array(y), np.array(q)))
+    return episodes
 
 
 def _arrays(recordings, name: str) -> list[np.ndarray]:
@@ -113,6 +168,12 @@ def train_estimator(
 
     fast = cfg.fast_seconds > 0
     lstm_train, lstm_val = data.train_val("lstm", with_fast=fast)
+    if cfg.closed_loop_seconds > 0:
+        pairs = [
+            e.split(0.75) for e in collect_closed_loop(cfg.model, cfg.closed_loop_seconds, cfg.data_seed, cfg.leg_seed)
+        ]
+        loop_train, loop_val = [a for a, _ in pairs], [b for _, b in pairs]
+        lstm_train, lstm_val = lstm_train + loop_train, lstm_val + loop_val
     t1 = time.perf_counter()
     lstm = estimators.train_lstm(
         _arrays(lstm_train, "u"),
@@ -129,6 +190,8 @@ def train_estimator(
     t_lstm = time.perf_counter() - t1
 
     prop_train, prop_val = data.train_val("proprioception", with_fast=fast)
+    if cfg.closed_loop_seconds > 0:
+        prop_train, prop_val = prop_train + loop_train, prop_val + loop_val
     masks = paper_mask_bank(layout, np.random.default_rng([cfg.seed, 7]), sets=spec.augmentation_sets)
     if cfg.extra_masks:
         rng = np.random.default_rng([cfg.seed, 8])

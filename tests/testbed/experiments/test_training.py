@@ -44,3 +44,17 @@ def test_cli_refuses_to_overwrite_checkpoints_without_resume(trained, capsys):
     run, _, _ = trained
     assert main(["train", "--out", str(run)]) == 1
     assert "pass --resume" in capsys.readouterr().err
+
+
+def test_closed_loop_data_is_seeded_and_shaped():
+    from testbed.experiments.training import collect_closed_loop
+
+    a = collect_closed_loop("original", 30.0, seed=4)
+    b = collect_closed_loop("original", 30.0, seed=4)
+    assert (
+        len(a) == 1 and a[0].u.shape == (300, 4) and a[0].readings.shape == (300, 40) and a[0].angles.shape == (300, 1)
+    )
+    assert np.array_equal(a[0].readings, b[0].readings)
+    assert np.all((a[0].u >= 0) & (a[0].u <= 1))
+    train, val = a[0].split(0.75)
+    assert len(train.u) == 225 and len(val.u) == 75
