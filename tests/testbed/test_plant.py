@@ -138,14 +138,7 @@ def test_unknown_model():
         Leg("hexapod")
 
 
-COVERAGE_XFAIL = pytest.mark.xfail(
-    strict=True,
-    reason="six_muscle babbling covers 86 % of the hip and 81 % of the knee range (measured "
-    "2026-12-12, seed 0): the model's passive joint elements still need tuning (issue 2)",
-)
-
-
-@pytest.mark.parametrize("name", ["original", "rflb", pytest.param("six_muscle", marks=COVERAGE_XFAIL)])
+@pytest.mark.parametrize("name", MODELS)
 def test_babbling_explores_the_range(name):
     """400 s cover >= 90 % of each joint's range (1 deg bins), <= 15 % of the time within 2 deg of a limit."""
     rec = record(name, 400.0, seed=0)
