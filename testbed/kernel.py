@@ -40,7 +40,8 @@ def build_kernel(spec: ModelSpec, n_substeps: int, fine_every: int) -> Kernel:
     The returned function ``kernel(body, cid, jids, u, alpha, a, fine_out)`` runs ``n_substeps``
     physics steps with excitations ``u`` held, activation decay factors ``alpha`` and starting
     activations ``a`` (lists of floats), writes the muscle lengths at every ``fine_every``-th step
-    into the rows of ``fine_out`` (all but its last row) and returns the final activations.
+    into the rows of ``fine_out`` (the last row: after the last step) and returns the final
+    activations.
     """
     m, nj, nm = spec.muscles, len(spec.joints), spec.muscles.n_muscles
     grid = _grid(spec)
@@ -63,35 +64,48 @@ def build_kernel(spec: ModelSpec, n_substeps: int, fine_every: int) -> Kernel:
         f"        if k and k % {fine_every} == 0:",
         f"            fine_out[k // {fine_every} - 1] = ({', '.join(f'L{k}' for k in range(nm))},)",
     ]
-    if nj == 1:  # positional arguments: PyBullet parses keywords slowly
-        lines.append("        s = (get_state(body, jids[0], cid),)")
-    else:
-        lines.append("        s = get_states(body, jids, cid)")
-    for j in range(nj):
-        start, inv_h, kmax = float(grid[j][0]), float(grid[j][1]), int(grid[j][2])
-        lines += [
-            f"        q{j} = s[{j}][0]; w{j} = s[{j}][1]",
-            f"        x = (q{j} - {start!r}) * {inv_h!r}; i{j} = int(x)",
-            f"        if i{j} < 0: i{j} = 0",
-            f"        elif i{j} > {kmax}: i{j} = {kmax}",
-            f"        f{j} = x - i{j}; n{j} = i{j} + 1",
+
+    def read_state(indent: str) -> list[str]:
+        """Lines that read the joint states and locate each angle on its table grid."""
+        out = [
+            f"{indent}s = (get_state(body, jids[0], cid),)" if nj == 1 else f"{indent}s = get_states(body, jids, cid)"
         ]
+        for j in range(nj):
+            start, inv_h, kmax = float(grid[j][0]), float(grid[j][1]), int(grid[j][2])
+            out += [
+                f"{indent}q{j} = s[{j}][0]; w{j} = s[{j}][1]",
+                f"{indent}x = (q{j} - {start!r}) * {inv_h!r}; i{j} = int(x)",
+                f"{indent}if i{j} < 0: i{j} = 0",
+                f"{indent}elif i{j} > {kmax}: i{j} = {kmax}",
+                f"{indent}f{j} = x - i{j}; n{j} = i{j} + 1",
+            ]
+        return out
+
+    lengths = []  # per muscle, the expression of its length at the current state
+    for k, path in enumerate(spec.paths):
+        terms = [repr(float(path.constant))]
+        for c, joint in enumerate(path.joints):
+            i, f = f"i{joint}", f"f{joint}"
+            terms.append(f"LT{k}_{c}[{i}] + {f} * (LT{k}_{c}[n{joint}] - LT{k}_{c}[{i}])")
+        lengths.append(" + ".join(terms))
+    # positional arguments throughout: PyBullet parses keywords slowly
+    lines += read_state("        ")
+    for j in range(nj):
         stiff, neutral, damp = (float(v[j]) for v in (spec.joint_stiffness, spec.joint_neutral, spec.joint_damping))
         lines.append(f"        t{j} = {-stiff!r} * (q{j} - {neutral!r}) - {damp!r} * w{j}")
     for k, path in enumerate(spec.paths):
         lines.append(f"        a{k} = u{k} + (a{k} - u{k}) * al{k}")
-        length_terms, vel_terms = [repr(float(path.constant))], []
+        vel_terms = []
         for c, joint in enumerate(path.joints):
             tables[f"L{k}_{c}"] = path.lengths[c].tolist()
             tables[f"R{k}_{c}"] = path.arms[c].tolist()
             i, f = f"i{joint}", f"f{joint}"
-            length_terms.append(f"LT{k}_{c}[{i}] + {f} * (LT{k}_{c}[n{joint}] - LT{k}_{c}[{i}])")
             lines.append(f"        r{k}_{c} = RT{k}_{c}[{i}] + {f} * (RT{k}_{c}[n{joint}] - RT{k}_{c}[{i}])")
             vel_terms.append(f"r{k}_{c} * w{joint}")
         inv_l, inv_v, inv_w = (1.0 / float(v[k]) for v in (m.l_ref, m.v_ref, m.fl_width))
         ecc, slope = float(m.fv_eccentric[k]), float(m.fv_slope[k])
         lines += [
-            f"        L{k} = {' + '.join(length_terms)}",
+            f"        L{k} = {lengths[k]}",
             f"        lh = L{k} * {inv_l!r}",
             f"        vh = -({' + '.join(vel_terms)}) * {inv_v!r}",
             f"        x = (lh - 1.0) * {inv_w!r}",
@@ -107,6 +121,11 @@ def build_kernel(spec: ModelSpec, n_substeps: int, fine_every: int) -> Kernel:
         f"        set_control(body, jids, TORQUE, forces=({', '.join(f't{j}' for j in range(nj))},),"
         " physicsClientId=cid)",
         "        step_sim(cid)",
+    ]
+    # The lengths at the end of the interval, after the last step: the sample the sensors report.
+    lines += read_state("    ")
+    lines += [
+        f"    fine_out[-1] = ({', '.join(lengths)},)",
         f"    return [{', '.join(f'a{k}' for k in range(nm))}]",
     ]
     namespace = {"_p": p, "_exp": math.exp, "_T": tables}
@@ -133,6 +152,8 @@ def reference_kernel(spec: ModelSpec, n_substeps: int, fine_every: int) -> Kerne
             tau = force @ arms - spec.joint_stiffness * (q - spec.joint_neutral) - spec.joint_damping * qd
             p.setJointMotorControlArray(body, jids, p.TORQUE_CONTROL, forces=tau.tolist(), physicsClientId=cid)
             p.stepSimulation(physicsClientId=cid)
+        states = p.getJointStates(body, jids, physicsClientId=cid)
+        fine_out[-1] = spec.muscle_lengths(np.array([s[0] for s in states]))
         return a.tolist()
 
     return kernel

@@ -164,7 +164,6 @@ class Leg:
             for ui, ai in zip(u.tolist(), self._a, strict=True)
         ]
         self._a = self._kernel(self._body, self._client, self._joint_ids, u.tolist(), alpha, self._a, self.lengths_fine)
-        self.lengths_fine[-1] = self.muscle_lengths()
         self.time += SAMPLE_DT
 
     def check_excitation(self, u: np.ndarray) -> np.ndarray:
