@@ -200,6 +200,23 @@ def _train_policy(args: argparse.Namespace) -> int:
     return 0
 
 
+def _reproduce(args: argparse.Namespace) -> int:
+    from testbed.experiments.reproduce import ReproduceConfig, reproduce
+    from testbed.experiments.tracking import shipped_estimator
+    from testbed.experiments.training import load_estimator
+
+    cfg = ReproduceConfig(args.model, trials=args.trials, quick=args.quick)
+    est = (
+        shipped_estimator(args.model)
+        if args.estimator_path is None
+        else load_estimator(args.estimator_path, args.model)
+    )
+    out = Path(args.out or f"results/{args.model}{'_quick' if args.quick else ''}")
+    report = reproduce(cfg, est, out, args.data or f"runs/data/{args.model}")
+    print(f"wrote {report}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="softleg", description=__doc__.splitlines()[0])
     parser.add_argument("--debug", action="store_true", help="show tracebacks on errors")
@@ -268,6 +285,15 @@ def build_parser() -> argparse.ArgumentParser:
     track.add_argument("--policy-dir", default=None, help="folder of policy_<algo>_<model>.zip for the grid")
     track.add_argument("--out", default=None, help="output folder")
     track.set_defaults(func=_track)
+
+    rp = sub.add_parser("reproduce", help="the paper's Tables 2-3 and Figs. 5-7 beside the paper's numbers")
+    rp.add_argument("--model", choices=MODELS, default="original")
+    rp.add_argument("--trials", type=int, default=5)
+    rp.add_argument("--quick", action="store_true", help="a miniature of the whole pipeline (2 trials x 30 s)")
+    rp.add_argument("--estimator-path", default=None, help="estimator artifact (default: the shipped one)")
+    rp.add_argument("--data", default=None, help="evaluation-trial cache (default: runs/data/<model>)")
+    rp.add_argument("--out", default=None, help="report folder (default: results/<model>)")
+    rp.set_defaults(func=_reproduce)
 
     tp = sub.add_parser("train-policy", help="train a stable-baselines3 policy with the estimator in the loop")
     tp.add_argument("--algo", choices=("ppo", "sac"), default="ppo")
