@@ -35,6 +35,15 @@ PAPER_TABLE2 = {
     "offset": (7.03, 22.3, 6.04, 15.5),
     "deviation": (6.71, 11.7, 6.78, 12.8),
 }
+# Table 4, RFLB column (the paper lists only the proposed method there): Separate fd, -, Consecutive fd, -
+PAPER_TABLE4_RFLB = {
+    "normal": (7.52, None, 9.38, None),
+    "lost": (8.30, None, 10.0, None),
+    "stretch": (9.74, None, 9.00, None),
+    "offset": (9.13, None, 10.3, None),
+    "deviation": (9.08, None, 8.83, None),
+}
+PAPER_SCENARIOS = {"original": PAPER_TABLE2, "rflb": PAPER_TABLE4_RFLB}
 # Table 3: Offset percentage -> (fd, nofd)
 PAPER_TABLE3 = {
     0: (5.53, 4.31),
@@ -101,7 +110,7 @@ def reproduce(cfg: ReproduceConfig, estimator, out: str | os.PathLike, data_dir:
         "",
         f"{len(trials)} trials x {trials[0].duration:.0f} s of babbling on the leg the estimator was trained on; knee "
         "RMSE in degrees, first 50 steps ignored, mean ± std over trials; the paper's numbers in brackets "
-        "(original model only). Command: `softleg reproduce --model "
+        "(Tables 2-3 for original, Table 4 for rflb). Command: `softleg reproduce --model "
         f"{cfg.model}{' --quick' if cfg.quick else ''}`.",
         "",
         "## Table 2: degradation scenarios (30 % of the sensors)",
@@ -110,14 +119,14 @@ def reproduce(cfg: ReproduceConfig, estimator, out: str | os.PathLike, data_dir:
         "|---|---|---|---|---|",
     ]
     for name in ("normal", *PAPER_FAULTS):
-        paper = PAPER_TABLE2.get(name) if cfg.model == "original" else None
+        paper = PAPER_SCENARIOS.get(cfg.model, {}).get(name)
         cells = [_fmt(table[(name, True)]), _fmt(table[(name, False)])]
         cells += [
             _fmt(consecutive.get((name, True), (np.nan, np.nan))),
             _fmt(consecutive.get((name, False), (np.nan, np.nan))),
         ]
         if paper:
-            cells = [f"{c} [{p}]" for c, p in zip(cells, paper, strict=True)]
+            cells = [c if p is None else f"{c} [{p}]" for c, p in zip(cells, paper, strict=True)]
         lines.append(f"| {name} | " + " | ".join(cells) + " |")
     lines += [
         "",
