@@ -58,3 +58,11 @@ def test_track_cli_runs_and_plots(tmp_path, capsys):
 def test_missing_policy_is_a_clear_error(tmp_path, capsys):
     code = main(["track", "--controller", "ppo", "--policy", str(tmp_path / "none.zip"), "--seconds", "1"])
     assert code == 1 and "no ppo policy" in capsys.readouterr().err
+
+
+def test_shipped_estimators_match_their_models():
+    assert shipped_estimator("original").layout.counts == (10, 10, 10, 10)
+    rflb = shipped_estimator("rflb")
+    assert rflb.layout.muscles == ("RF", "LB") and rflb.layout.counts == (20, 20)
+    with pytest.raises(ValueError, match="no shipped estimator for 'six_muscle'"):
+        shipped_estimator("six_muscle")
