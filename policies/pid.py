@@ -13,12 +13,12 @@ stable-baselines3 ``predict`` signature, so evaluation code treats it like a tra
 
 from __future__ import annotations
 
+import tomllib
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
 
 import numpy as np
-import tomllib
 
 from testbed.models import check_model_name, load_model
 from testbed.plant import SAMPLE_DT

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import functools
 import math
+import tomllib
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass
 from importlib import resources
@@ -17,7 +18,6 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import tomllib
 
 from testbed.geometry import JointCrossing, PathTable, tabulate
 from testbed.muscles import MuscleParams
