@@ -20,13 +20,13 @@ from pathlib import Path
 
 import numpy as np
 
-import testbed
+from testbed import DATA_DIR
 from testbed.envs import KneeTrackingEnv
 from testbed.faults import FaultSchedule
 
 ALGOS = ("ppo", "sac")
 TRAIN_FAULTS = ("lost", "stretch", "offset", "deviation")
-SHIPPED = Path(testbed.__file__).resolve().parent / "data"  # shipped policies sit beside the estimator
+SHIPPED = DATA_DIR
 
 
 def _algo(name: str):

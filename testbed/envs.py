@@ -26,8 +26,8 @@ Action: muscle excitations, ``Box(0, 1, (M,), float32)``.
 
 Reward: ``-tracking - effort`` with ``tracking = mean_j |q_j - q*_j| / range_j`` (true angles) and
 ``effort = ctrl_cost_weight * mean(u^2)``; both terms (negated, as added to the reward) and the
-tracking error in degrees are in ``info`` together with the true angle, the estimate, the true fault
-mask and the detector's zeroing mask.
+tracking error in degrees are in ``info`` together with the true angle, the estimate, the sensor
+readings, the true fault mask and the detector's zeroing mask.
 
 Each episode starts with a warm-up of ``warmup_steps`` babbling steps (not part of the episode) so
 that the estimator's LSTM state has forgotten its initial condition, as the paper's evaluation
@@ -193,6 +193,7 @@ class KneeTrackingEnv(gym.Env):
         warm = babble(M, self.warmup_steps, rng, BabblingParams()) * self.spec_model.babbling_max
         self._estimate = self.leg.joint_angles()
         self._zeroed = np.zeros(self.layout.n_sensors, bool)
+        self._y = np.zeros(self.layout.n_sensors)
         for u in warm:
             self._sense(u)
         self._prev_estimate = self._estimate.copy()
@@ -260,6 +261,7 @@ class KneeTrackingEnv(gym.Env):
             "tracking_error_deg": np.degrees(np.abs(error)),
             "reward_tracking": tracking,
             "reward_effort": effort,
+            "readings": self._y.copy(),
             "fault_mask": self.sensors.fault_mask.copy(),
             "zeroed": self._zeroed.copy(),
             "zeroed_fraction": float(self._zeroed.mean()),

@@ -17,7 +17,6 @@ Activation follows the excitation with first-order dynamics, faster when rising 
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -101,8 +100,3 @@ def activation_step(
     """
     tau = np.where(excitation > activation, tau_act, tau_deact)
     return excitation + (activation - excitation) * np.exp(-dt / tau)
-
-
-def activation_decay(dt: float, tau: float) -> float:
-    """Per-step decay factor ``exp(-dt / tau)`` used by :func:`activation_step`."""
-    return math.exp(-dt / tau)

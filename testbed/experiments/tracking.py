@@ -15,6 +15,7 @@ from typing import Any
 
 import numpy as np
 
+from testbed import DATA_DIR
 from testbed.envs import TARGET_KINDS, KneeTrackingEnv
 from testbed.faults import FAULTS, FaultSchedule
 from testbed.io import atomic_save, atomic_write_text
@@ -23,7 +24,7 @@ from testbed.models import MODELS
 CONTROLLERS = ("pid", "ppo", "sac")
 ESTIMATOR_MODES = ("fd", "nofd", "oracle")
 FAULT_CHOICES = ("none", *FAULTS)
-SHIPPED = Path(__file__).resolve().parents[1] / "data"
+SHIPPED = DATA_DIR
 
 
 @dataclass(frozen=True)

@@ -128,7 +128,7 @@ def collect_closed_loop(model: str, seconds: float, seed: int, leg_seed: int = 0
             a = np.clip(pid.act(obs) + rng.normal(0.0, noise, env.leg.n_muscles), 0.0, 1.0)
             obs, _, _, _, info = env.step(a)
             u.append(a)
-            y.append(env._y.copy())
+            y.append(info["readings"])
             q.append(info["true_angles"])
         env.close()
         episodes.append(Episode(np.array(u), np.array(y), np.array(q)))
