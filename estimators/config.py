@@ -14,11 +14,14 @@ from typing import Any
 
 SCHEDULES = ("constant", "cosine")
 REPLACE_MODES = ("zero", "mu")
+COMMON_MODES = ("median", "consensus")
 # Fields that only change how a trained estimator processes readings, not the networks; they may be
 # changed on a trained estimator (GracefulDegradationEstimator.with_options).
 DETECTION_FIELDS = (
     "n_sigma",
     "consensus_gate",
+    "common_mode",
+    "consensus_prior",
     "fault_detection",
     "meta_voting",
     "vote_fraction",
@@ -70,6 +73,12 @@ class EstimatorConfig:
     """If > 0, the anomaly test first removes each muscle's common-mode residual (the LSTM's shared
     prediction error), taken over sensors whose standardized residual is below this gate; 0 is the
     paper's test of each sensor alone (see :func:`estimators.detection.common_mode`)."""
+    common_mode: str = "median"
+    """How the common mode is found when ``consensus_gate`` > 0: ``median`` of the residuals below the
+    gate (:func:`estimators.detection.common_mode`), or ``consensus``, the largest group of agreeing
+    sensors (:func:`estimators.detection.consensus_mode`), which sensors failing alike do not drag."""
+    consensus_prior: float = 4.0
+    """For ``consensus``: sigmas of common mode that cost one sensor's vote (ties go to the smaller)."""
     fault_detection: bool = True
     """False passes readings straight through (the paper's "without fault detection" rows); non-finite
     and negative readings are still zeroed so the proprioception net never sees them."""
@@ -140,6 +149,12 @@ class EstimatorConfig:
         for name in ("lstm_schedule", "tdfnn_schedule"):
             if getattr(self, name) not in SCHEDULES:
                 raise ValueError(f"config field {name} must be one of {SCHEDULES}, got {getattr(self, name)!r}")
+        if self.common_mode not in COMMON_MODES:
+            raise ValueError(f"config field common_mode must be one of {COMMON_MODES}, got {self.common_mode!r}")
+        if not self.consensus_prior > 0:
+            raise ValueError(f"consensus_prior must be positive, got {self.consensus_prior}")
+        if not self.consensus_gate >= 0:
+            raise ValueError(f"consensus_gate must be >= 0 (inf allowed), got {self.consensus_gate}")
         if self.replace not in REPLACE_MODES:
             raise ValueError(f"config field replace must be one of {REPLACE_MODES}, got {self.replace!r}")
         for name in (
@@ -211,8 +226,14 @@ DEFAULT = EstimatorConfig(
     unmasked_fraction=0.1,
     # Measured on the simulator (5 x 100 s trials): the paper's per-sensor test zeroes 2.7 % of healthy
     # readings, in bursts where the LSTM misjudges a motion, and costs 14 deg of Normal RMSE; removing
-    # each muscle's common mode first (gate 10) zeroes 0.03 % and costs 0.06 deg (gate 6: 0.27 %, 3 deg).
-    consensus_gate=10.0,
+    # each muscle's common mode first (median, gate 10) zeroes 0.03 % and costs 0.06 deg. On trials of
+    # new seeds the LSTM sometimes misjudges a muscle by far more than 10 sigma (one of 3 trials, for
+    # 6-9 s: Normal 15 deg); a vote among the sensors with no gate (consensus, prior 4 sigma per vote,
+    # chosen on those validation trials over priors 1, 2, 4) follows such errors and is not dragged by
+    # sensors failing alike: Normal 15.0 -> 4.7 deg there (benchmarks/RESULTS.md, estimator-config).
+    consensus_gate=1000.0,
+    common_mode="consensus",
+    consensus_prior=4.0,
     extra={"preset": "default"},
 )
 

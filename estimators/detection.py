@@ -58,24 +58,78 @@ def common_mode(z: np.ndarray, groups: list[slice], gate: float, min_count: int 
 def _gated_median(block: np.ndarray, gate: float, min_count: int) -> np.ndarray:
     """Median over the last axis of the entries below ``gate`` in size (0 where fewer than ``min_count``).
 
-    Sorting with the excluded entries pushed to the end and indexing the middle is an order of
-    magnitude faster than ``np.nanmedian`` on the small arrays of streaming.
-
     Args:
         block: (T, G, n) residuals of G groups of n sensors.
 
     Returns:
         (T, G) medians.
     """
-    plausible = np.abs(block) < gate
-    k = plausible.sum(axis=2)
-    ordered = np.sort(np.where(plausible, block, np.inf), axis=2)
-    t, g = np.indices(k.shape)
-    lo = ordered[t, g, np.maximum(k - 1, 0) // 2]
-    hi = ordered[t, g, np.minimum(k // 2, block.shape[2] - 1)]
+    return _masked_median(block, np.abs(block) < gate, min_count)
+
+
+def _masked_median(block: np.ndarray, mask: np.ndarray, min_count: int) -> np.ndarray:
+    """Median over the last axis of the entries where ``mask`` holds (0 where fewer than ``min_count``).
+
+    Sorting with the excluded entries pushed to the end and indexing the middle is an order of
+    magnitude faster than ``np.nanmedian`` on the small arrays of streaming.
+    """
+    k = mask.sum(axis=-1)
+    ordered = np.sort(np.where(mask, block, np.inf), axis=-1)
+    lo = np.take_along_axis(ordered, np.maximum(k - 1, 0)[..., None] // 2, axis=-1)[..., 0]
+    hi = np.take_along_axis(ordered, np.minimum(k // 2, block.shape[-1] - 1)[..., None], axis=-1)[..., 0]
     with np.errstate(invalid="ignore"):
         med = (lo + hi) / 2
     return np.where(k >= min_count, med, 0.0).astype(block.dtype)
+
+
+def consensus_mode(
+    z: np.ndarray, groups: list[slice], width: float, prior: float, gate: float = np.inf, min_count: int = 3
+) -> np.ndarray:
+    """Each muscle's shared prediction error, found as the largest group of sensors that agree.
+
+    Where :func:`common_mode` takes a median (which sensors failing alike drag along: half of a
+    muscle's sensors lost or offset by less than the gate pull it halfway to them), this takes a vote:
+    every sensor's residual is a candidate common mode, scored by how many of the muscle's residuals lie
+    within ``width`` of it, minus ``|candidate| / prior`` (the LSTM is usually nearly right, so a common
+    mode of ``prior`` sigmas costs one sensor's vote). The common mode is the median of the winning
+    candidate's supporters. Ties go to the candidate nearest the LSTM's prediction, so five healthy
+    sensors beat five lost ones; a clear majority of sensors failing alike still wins (no test that sees
+    only one muscle's readings can tell that case from a model error).
+
+    Args:
+        z: (T, S) standardized residuals (non-finite entries never vote).
+        groups: One slice of sensor indices per muscle.
+        width: Residuals within this distance of a candidate support it (the test's ``n_sigma``).
+        prior: Sigmas of common mode that cost one vote (> 0; ``inf`` only breaks ties).
+        gate: Residuals at or above this size neither vote nor are candidates.
+        min_count: Fewest supporters for a common mode; with fewer it is 0.
+
+    Returns:
+        (T, S) the common mode of each sensor's muscle.
+    """
+    sizes = {sl.stop - sl.start for sl in groups}
+    contiguous = all(a.stop == b.start for a, b in zip(groups, groups[1:], strict=False))
+    if len(sizes) == 1 and contiguous and groups[0].start == 0 and groups[-1].stop == z.shape[1]:
+        n = sizes.pop()
+        mode = _consensus_block(z.reshape(len(z), len(groups), n), width, prior, gate, min_count)
+        return np.repeat(mode, n, axis=1)
+    out = np.zeros_like(z)
+    for sl in groups:
+        out[:, sl] = _consensus_block(z[:, None, sl], width, prior, gate, min_count)
+    return out
+
+
+def _consensus_block(block: np.ndarray, width: float, prior: float, gate: float, min_count: int) -> np.ndarray:
+    """:func:`consensus_mode` of (T, G, n) residuals -> (T, G)."""
+    with np.errstate(invalid="ignore"):
+        ok = np.abs(block) < gate  # False for NaN
+        support = (np.abs(block[..., :, None] - block[..., None, :]) <= width) & ok[..., None, :] & ok[..., :, None]
+    # Ties in the count go to the smallest |candidate| even with an infinite prior.
+    penalty = np.abs(block) / prior if np.isfinite(prior) else np.abs(block) * 1e-9
+    score = np.where(ok, support.sum(axis=-1) - penalty, -np.inf)
+    best = np.argmax(score, axis=-1)
+    inliers = np.take_along_axis(support, best[..., None, None], axis=-2)[..., 0, :]
+    return _masked_median(block, inliers, min_count)
 
 
 def invalid_readings(y: np.ndarray) -> np.ndarray:
@@ -148,6 +202,8 @@ def process_readings(
     run: int = 0,
     groups: list[slice] | None = None,
     consensus_gate: float = 0.0,
+    common_mode_method: str = "median",
+    consensus_prior: float = 4.0,
 ) -> Processed:
     """Apply the anomaly test and the zeroing rule to normalised readings.
 
@@ -163,8 +219,11 @@ def process_readings(
         replace: ``zero`` sets removed readings to 0; ``mu`` replaces them with ``mu``.
         run: Meta-voting state carried over from the previous step.
         groups: Sensor slices per muscle, for ``consensus_gate``.
-        consensus_gate: If > 0, subtract each muscle's common-mode residual (:func:`common_mode`,
-            with this gate) before the n-sigma test; 0 is the paper's test of each sensor alone.
+        consensus_gate: If > 0, subtract each muscle's common-mode residual before the n-sigma test;
+            residuals at or above this size take no part in it (may be ``inf``). 0 is the paper's test of
+            each sensor alone.
+        common_mode_method: ``median`` (:func:`common_mode`) or ``consensus`` (:func:`consensus_mode`).
+        consensus_prior: The ``prior`` of :func:`consensus_mode`.
 
     Returns:
         The processed rows and masks.
@@ -173,7 +232,11 @@ def process_readings(
     if consensus_gate > 0 and groups:
         finite = np.isfinite(y)
         z = (np.where(finite, y, mu) - mu) / sigma
-        anomaly = anomaly_coefficient(y, mu + common_mode(z, groups, consensus_gate) * sigma, sigma, n_sigma)
+        if common_mode_method == "consensus":
+            cm = consensus_mode(z, groups, n_sigma, consensus_prior, consensus_gate)
+        else:
+            cm = common_mode(z, groups, consensus_gate)
+        anomaly = anomaly_coefficient(y, mu + cm * sigma, sigma, n_sigma)
     else:
         anomaly = anomaly_coefficient(y, mu, sigma, n_sigma)
     invalid = invalid_readings(y)

@@ -241,6 +241,8 @@ class GracefulDegradationEstimator:
             run=run,
             groups=self._groups,
             consensus_gate=c.consensus_gate,
+            common_mode_method=c.common_mode,
+            consensus_prior=c.consensus_prior,
         )
         return processed, sigma
 
