@@ -64,5 +64,7 @@ def test_shipped_estimators_match_their_models():
     assert shipped_estimator("original").layout.counts == (10, 10, 10, 10)
     rflb = shipped_estimator("rflb")
     assert rflb.layout.muscles == ("RF", "LB") and rflb.layout.counts == (20, 20)
-    with pytest.raises(ValueError, match="no shipped estimator for 'six_muscle'"):
-        shipped_estimator("six_muscle")
+    six = shipped_estimator("six_muscle")
+    assert six.layout.muscles == ("RF", "LB", "VI", "SB", "IL", "GM") and six.joint_names == ("hip", "knee")
+    with pytest.raises(ValueError, match="no shipped estimator for 'nonexistent'"):
+        shipped_estimator("nonexistent")
