@@ -32,7 +32,7 @@ from tqdm.auto import tqdm
 
 from estimators.artifact import ArtifactError, atomic_write, read_torch_file
 from estimators.augmentation import check_mask_bank
-from estimators.config import EstimatorConfig, resolve_config
+from estimators.config import DETECTION_FIELDS, EstimatorConfig, resolve_config
 from estimators.detection import invalid_readings
 from estimators.layout import SensorLayout
 from estimators.lstm import StochasticLSTM, stochastic_nll
@@ -125,6 +125,22 @@ def _check_columns(arrs: list[np.ndarray], n: int, what: str, name: str) -> None
             raise ValueError(f"{name}[{i}] must have shape (T, {n}) ({what}), got {a.shape}")
 
 
+def _training_identity(fp_json: Any) -> Any:
+    """What makes two runs the same training: the fingerprint without the detection options.
+
+    Detection fields (``DETECTION_FIELDS``: the anomaly test, common mode, meta-voting, ...) only change
+    how a trained estimator processes readings, so changing them (or adding a new one) must not orphan
+    a checkpoint; they are dropped from both sides before comparing.
+    """
+    try:
+        fp = json.loads(fp_json)
+        for name in DETECTION_FIELDS:
+            fp["config"].pop(name, None)
+        return json.dumps(fp, sort_keys=True)
+    except (TypeError, ValueError, KeyError, AttributeError):
+        return fp_json
+
+
 def _fingerprint(*arrays: list[np.ndarray]) -> str:
     h = hashlib.sha1()
     for arrs in arrays:
@@ -195,7 +211,7 @@ def _fit(
             raise ArtifactError(f"{ck_path}: not a softleg training checkpoint of version {CHECKPOINT_VERSION}")
         if ck.get("kind") != kind:
             raise ArtifactError(f"{ck_path}: checkpoint is for the {ck.get('kind')} trainer, not the {kind} trainer")
-        if ck.get("fingerprint") != fp_json:
+        if _training_identity(ck.get("fingerprint")) != _training_identity(fp_json):
             raise ArtifactError(
                 f"{ck_path}: checkpoint belongs to another run (configuration, seed or data differ); "
                 "delete it or pass resume=False to start over"

@@ -132,3 +132,17 @@ def test_tdfnn_training_rejects_bad_inputs():
         train_tdfnn(data.y, data.angles[:-1], LAYOUT, cfg, progress=False)
     with pytest.raises(ValueError, match="val_y and val_angles"):
         train_tdfnn(data.y, data.angles, LAYOUT, cfg, val_y=data.y, progress=False)
+
+
+def test_a_checkpoint_survives_a_change_of_detection_options_only(tmp_path):
+    data = synthetic_leg(500, seed=6)
+    cfg = get_config("tiny").replace_fields(lstm_epochs=2, lstm_hidden=8)
+    ck = tmp_path / "lstm.ckpt"
+    first = train_lstm(data.u, data.y, LAYOUT, cfg, checkpoint=ck, progress=False)
+    ran = []
+    detection = cfg.replace_fields(common_mode="consensus", consensus_gate=1000.0, n_sigma=4.0, meta_voting=True)
+    again = train_lstm(data.u, data.y, LAYOUT, detection, checkpoint=ck, progress=False,
+                       callback=lambda r, m: ran.append(r.epoch))  # fmt: skip
+    assert ran == [] and again.best_val_loss == first.best_val_loss  # resumed as finished, nothing retrained
+    with pytest.raises(ArtifactError, match="another run"):  # a training field still tells runs apart
+        train_lstm(data.u, data.y, LAYOUT, cfg.replace_fields(lstm_lr=1e-3), checkpoint=ck, progress=False)
