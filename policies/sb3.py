@@ -6,6 +6,9 @@ through what the estimator makes of broken sensors. Each env is wrapped in ``Mon
 and checkpoint callbacks write into the run folder, TensorBoard logs too when tensorboard is
 installed (``pip install softleg[rl]``).
 
+With ``residual=True`` the policy learns a bounded correction on top of the tuned PID instead of
+the excitations themselves (:mod:`policies.residual`); its files are named ``residual_<algo>``.
+
 ``VecNormalize`` is not used: the env's observations are already scaled to about [-1, 1] and its
 reward is a bounded tracking error, which is the job VecNormalize would do.
 """
@@ -56,6 +59,7 @@ class EnvFactory:
     target: str = "waypoints"
     episode_seconds: float = 30.0
     faults: bool = True
+    residual: bool = False
 
     def __call__(self):
         from gymnasium.wrappers import TimeLimit
@@ -76,7 +80,12 @@ class EnvFactory:
             faults=random_faults if self.faults else None,
             episode_seconds=self.episode_seconds,
         )
-        return Monitor(TimeLimit(env, max_episode_steps=env.episode_steps))
+        wrapped = TimeLimit(env, max_episode_steps=env.episode_steps)
+        if self.residual:
+            from policies.residual import ResidualPIDEnv
+
+            wrapped = ResidualPIDEnv(wrapped, self.model)
+        return Monitor(wrapped)
 
 
 def make_vec_env(factory: EnvFactory, n_envs: int, seed: int, subprocess: bool = True):
@@ -100,8 +109,14 @@ def train_policy(
     eval_freq: int = 5_000,
     subprocess: bool = True,
     progress: bool = True,
+    residual: bool = False,
 ) -> Path:
-    """Train a PPO or SAC policy and save ``<out>/policy.zip`` (plus the best one, checkpoints, logs)."""
+    """Train a PPO or SAC policy and save ``<out>/policy.zip`` (plus the best one, checkpoints, logs).
+
+    ``residual``: learn a correction on top of the PID (:mod:`policies.residual`); the policy starts
+    with a small action noise (log std -2) because the plant turns 0.03 of excitation into tens of
+    degrees near the middle of its range.
+    """
     import torch
     from stable_baselines3.common.callbacks import CheckpointCallback, EvalCallback
 
@@ -110,10 +125,12 @@ def train_policy(
     out.mkdir(parents=True, exist_ok=True)
     torch.set_num_threads(1)
     est = None if estimator_path is None else str(estimator_path)
-    train_env = make_vec_env(EnvFactory(model, est), n_envs, seed, subprocess)
-    eval_env = make_vec_env(EnvFactory(model, est), 1, seed + 10_000, subprocess=False)
+    train_env = make_vec_env(EnvFactory(model, est, residual=residual), n_envs, seed, subprocess)
+    eval_env = make_vec_env(EnvFactory(model, est, residual=residual), 1, seed + 10_000, subprocess=False)
     tb = str(out / "tensorboard") if importlib.util.find_spec("tensorboard") else None
     kwargs = {"n_steps": 512, "batch_size": 256} if algo == "ppo" else {"learning_starts": 1_000, "train_freq": 4}
+    if residual:
+        kwargs["policy_kwargs"] = {"log_std_init": -2.0}
     agent = cls("MlpPolicy", train_env, seed=seed, verbose=0, tensorboard_log=tb, device="cpu", **kwargs)
     callbacks = [
         EvalCallback(
@@ -158,13 +175,24 @@ def _TqdmCallback(total: int, desc: str):  # noqa: N802 - a class factory (SB3 i
     return Bar()
 
 
-def load_policy(algo: str, model: str, path: str | os.PathLike | None = None):
-    """A saved SB3 policy (default: the shipped one for ``model``), ready for ``predict``."""
+def load_policy(algo: str, model: str, path: str | os.PathLike | None = None, *, residual: bool = False):
+    """A saved SB3 policy (default: the shipped one for ``model``), ready for ``predict``.
+
+    ``residual``: the policy is a correction on top of the PID; returns a
+    :class:`policies.residual.ResidualPolicy` (call its ``reset`` at each episode start).
+    """
     cls = _algo(algo)
-    path = Path(path) if path is not None else SHIPPED / f"policy_{algo}_{model}.zip"
+    name = f"residual_{algo}" if residual else algo
+    path = Path(path) if path is not None else SHIPPED / f"policy_{name}_{model}.zip"
     if not path.is_file():
-        raise ValueError(f"no {algo} policy at {path}; train one with `softleg train-policy --algo {algo}`")
+        flag = " --residual" if residual else ""
+        raise ValueError(f"no {name} policy at {path}; train one with `softleg train-policy --algo {algo}{flag}`")
     try:
-        return cls.load(path, device="cpu")
+        policy = cls.load(path, device="cpu")
     except Exception as exc:  # noqa: BLE001 - SB3 raises many kinds on a foreign file
         raise ValueError(f"{path}: not a loadable {algo} policy ({type(exc).__name__}: {exc})") from None
+    if not residual:
+        return policy
+    from policies.residual import ResidualPolicy
+
+    return ResidualPolicy(policy, model)

@@ -164,7 +164,9 @@ def _track(args: argparse.Namespace) -> int:
         else:
             estimator = load_estimator(args.estimator_path, args.model)
         estimator = estimator.with_options(fault_detection=args.estimator == "fd")
-    controller = tracking.load_controller(args.controller, args.model, args.policy)
+    controller = tracking.load_controller(
+        args.controller, args.model, args.policy, tracking.feedback_source(args.estimator)
+    )
     episode = tracking.run_episode(cfg, estimator, controller)
     out = Path(args.out or "runs/track")
     png = tracking.plot_episodes(
@@ -186,7 +188,8 @@ def _train_policy(args: argparse.Namespace) -> int:
     estimator = args.estimator_path
     if estimator is None and not args.oracle:
         estimator = str(SHIPPED / f"estimator_{args.model}.pt")
-    out = Path(args.out or f"runs/policy/{args.model}_{args.algo}_seed{args.seed}")
+    name = f"residual_{args.algo}" if args.residual else args.algo
+    out = Path(args.out or f"runs/policy/{args.model}_{name}_seed{args.seed}")
     path = train_policy(
         args.algo,
         args.model,
@@ -195,6 +198,7 @@ def _train_policy(args: argparse.Namespace) -> int:
         seed=args.seed,
         n_envs=args.envs,
         estimator_path=estimator,
+        residual=args.residual,
     )
     print(f"wrote {path}")
     return 0
@@ -269,7 +273,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     track = sub.add_parser("track", help="closed-loop tracking through the estimator, faults switched on mid-episode")
     track.add_argument("--model", choices=MODELS, default="original")
-    track.add_argument("--controller", choices=("pid", "ppo", "sac"), default="pid")
+    track.add_argument("--controller", choices=("pid", "ppo", "sac", "residual_ppo", "residual_sac"), default="pid")
     track.add_argument("--estimator", choices=("fd", "nofd", "oracle"), default="fd")
     track.add_argument("--fault", choices=("none", *FAULTS), default="offset")
     track.add_argument("--fraction", type=float, default=0.3)
@@ -303,6 +307,9 @@ def build_parser() -> argparse.ArgumentParser:
     tp.add_argument("--seed", type=int, default=0)
     tp.add_argument("--oracle", action="store_true", help="train on the true angle instead of the estimator")
     tp.add_argument("--estimator-path", default=None, help="estimator artifact (default: the shipped one)")
+    tp.add_argument(
+        "--residual", action="store_true", help="learn a correction on top of the tuned PID (residual RL), not u itself"
+    )
     tp.add_argument("--out", default=None, help="run folder")
     tp.set_defaults(func=_train_policy)
     return parser

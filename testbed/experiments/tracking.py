@@ -21,7 +21,7 @@ from testbed.faults import FAULTS, FaultSchedule
 from testbed.io import atomic_save, atomic_write_text
 from testbed.models import MODELS
 
-CONTROLLERS = ("pid", "ppo", "sac")
+CONTROLLERS = ("pid", "ppo", "sac", "residual_ppo", "residual_sac")
 ESTIMATOR_MODES = ("fd", "nofd", "oracle")
 FAULT_CHOICES = ("none", *FAULTS)
 SHIPPED = DATA_DIR
@@ -33,7 +33,8 @@ class TrackConfig:
 
     Attributes:
         model: Leg model.
-        controller: ``pid``, ``ppo`` or ``sac``.
+        controller: ``pid``, ``ppo``, ``sac``, or ``residual_ppo`` / ``residual_sac`` (residual RL: an
+            SB3 correction on top of the PID, see :mod:`policies.residual`).
         estimator: ``fd`` (fault detection on), ``nofd`` (off) or ``oracle`` (true angle).
         fault: Fault name, or ``none``.
         fraction: Fraction of the sensors that fail.
@@ -94,14 +95,22 @@ class Episode:
         return np.degrees(np.sqrt(np.mean((self.true[keep] - self.target[keep]) ** 2, axis=0)))
 
 
-def load_controller(name: str, model: str, path: str | os.PathLike | None = None):
-    """A controller with a stable-baselines3-style ``predict``: the PID, or a trained SB3 policy."""
+def feedback_source(estimator_mode: str) -> str:
+    """Which stored PID gains a run uses: ``oracle`` for the true angle, else ``estimate``."""
+    return "oracle" if estimator_mode == "oracle" else "estimate"
+
+
+def load_controller(name: str, model: str, path: str | os.PathLike | None = None, source: str = "estimate"):
+    """A controller with a stable-baselines3-style ``predict``: the PID (gains for the feedback
+    ``source``), a trained SB3 policy, or a residual SB3 policy on top of the PID."""
     if name == "pid":
         from policies.pid import PIDController
 
-        return PIDController(model)
+        return PIDController(model, source=source)
     from policies.sb3 import load_policy
 
+    if name.startswith("residual_"):
+        return load_policy(name.removeprefix("residual_"), model, path, residual=True)
     return load_policy(name, model, path)
 
 
@@ -213,11 +222,11 @@ def demo(out: str | os.PathLike = "runs/demo", model: str = "original", seed: in
     """The leg tracks waypoints while 30 % of its sensors go Offset at 10 s: fd, nofd and oracle."""
     out = Path(out)
     estimator = shipped_estimator(model)
-    controller = load_controller("pid", model)
     episodes = {}
     for mode in ESTIMATOR_MODES:
         cfg = TrackConfig(model, "pid", mode, "offset", 0.3, onset=10.0, target="waypoints", seconds=30.0, seed=seed)
         est = estimator.with_options(fault_detection=(mode == "fd"))
+        controller = load_controller("pid", model, source=feedback_source(mode))
         episodes[mode] = run_episode(cfg, est, controller, frames_every=2 if (gif and mode == "fd") else 0)
     labels = {"fd": "with fault detection", "nofd": "without fault detection", "oracle": "true angle (oracle)"}
     png = plot_episodes(
@@ -262,13 +271,14 @@ def run_grid(
     ctrls = {}
     for name in controllers:
         path = None if policy_dir is None or name == "pid" else Path(policy_dir) / f"policy_{name}_{model}.zip"
-        ctrls[name] = load_controller(name, model, path)
+        for e in estimators:
+            ctrls[name, e] = load_controller(name, model, path, feedback_source(e))
     rows = []
     examples: dict[str, Episode] = {}
     jobs = [(c, e, f, s) for c in controllers for e in estimators for f in faults for s in seeds]
     for c, e, f, s in tqdm(jobs, desc=f"tracking grid {model}", disable=not progress):
         cfg = TrackConfig(model, c, e, f, fraction, onset=10.0, target=target, seconds=30.0, seed=s)
-        ep = run_episode(cfg, variants[e], ctrls[c])
+        ep = run_episode(cfg, variants[e], ctrls[c, e])
         rows.append(
             {
                 "controller": c,
@@ -298,7 +308,13 @@ def run_grid(
         "",
         f"Target: {target}, 30 s episodes; the fault hits {100 * fraction:.0f} % of the sensors at 10 s. "
         "Tracking RMSE of the true angle against the target after the onset (10-30 s), "
-        f"mean ± std over {len(seeds)} seeds. Command: `softleg track --grid --model {model} --seeds {len(seeds)}`.",
+        f"mean ± std over {len(seeds)} seeds. Command: `softleg track --grid --model {model} --seeds {len(seeds)} "
+        f"--controllers {','.join(controllers)}`.",
+        "",
+        "`pid`: the gains of `policies/pid_gains.toml` for its feedback (the estimate's, with feedforward, "
+        "for fd and nofd; the oracle's for the true angle). `ppo`/`sac`: pure SB3 policies. "
+        "`residual_*`: residual RL, an SB3 correction (at most 0.1 per muscle) on top of the estimate's PID in "
+        "every mode, not a pure RL controller.",
         "",
         "| controller | estimator | " + " | ".join(faults) + " |",
         "|---|---|" + "---|" * len(faults),

@@ -3,8 +3,9 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from policies.pid import PIDController, PIDGains, load_gains, muscle_map
+from policies.pid import Feedforward, PIDController, PIDGains, load_gains, measure_feedforward, muscle_map
 from testbed.envs import KneeTrackingEnv
+from testbed.plant import Leg
 
 
 def test_muscle_map_signs():
@@ -18,7 +19,7 @@ def test_oracle_pid_reaches_and_holds_a_step(model):
     """A 70 deg step (30 -> 100 deg) settles within 2 deg in under 4 s and then holds within 0.5 deg."""
     target = np.radians([[30.0]] * 100 + [[100.0]] * 200)
     env = KneeTrackingEnv(model, target=target, episode_seconds=30.0)
-    pid = PIDController(model)
+    pid = PIDController(model, source="oracle")
     obs, _ = env.reset(seed=0)
     errors = []
     for _ in range(300):
@@ -66,3 +67,101 @@ def test_bad_gains():
     with pytest.raises(ValueError, match="tracks 1 joint"):
         PIDController("original", PIDGains((1.0, 1.0), (1.0, 1.0), (1.0, 1.0), 0.2))
     assert load_gains("six_muscle").kp == (6.0, 6.0)
+    with pytest.raises(ValueError, match="unknown feedback source 'truth'"):
+        load_gains("original", "truth")
+    with pytest.raises(ValueError, match="one-joint model"):
+        measure_feedforward("six_muscle", np.array([10.0, 20.0]), 0.2)
+
+
+def test_gains_file_holds_one_table_per_feedback_source(tmp_path):
+    oracle, estimate = load_gains("original", "oracle"), load_gains("original", "estimate")
+    assert oracle.feedforward is None and estimate.feedforward is not None
+    assert estimate.kp[0] < oracle.kp[0]  # the loop through the estimate needs the gentler feedback
+    assert load_gains("rflb", "estimate") == load_gains("rflb", "oracle")  # no estimate table: shared keys
+    path = tmp_path / "gains.toml"
+    path.write_text(
+        "[original]\nkp = [1.0]\nki = [0.5]\nkd = [0.0]\nco_contraction = 0.3\n[original.estimate]\nkp = [0.2]\n"
+    )
+    g = load_gains("original", "estimate", path)
+    assert (g.kp, g.ki, g.co_contraction) == ((0.2,), (0.5,), 0.3)
+    path.write_text("[original]\nkp = [1.0]\n")
+    with pytest.raises(ValueError, match="lacks 'ki'"):
+        load_gains("original", "oracle", path)
+
+
+def test_stored_feedforward_is_a_monotone_map_inside_the_unit_interval():
+    ff = load_gains("original", "estimate").feedforward
+    u = np.asarray(ff.excitations)
+    assert u.shape == (len(ff.angles_deg), 4) and np.all((u >= 0.0) & (u <= 1.0))
+    w = muscle_map("original")[:, 0]
+    # More flexion needs more flexor (LB, SB) and less extensor (RF, VI) excitation.
+    assert np.all(np.diff(u[:, w > 0], axis=0) >= -1e-9) and np.all(np.diff(u[:, w < 0], axis=0) <= 1e-9)
+    assert np.ptp(u[:, 1]) > 0.1  # it does move across the range
+    for angle in np.radians([-10.0, 0.0, 77.7, 140.0, 200.0]):
+        assert np.all((ff(angle) >= 0.0) & (ff(angle) <= 1.0))
+
+
+def test_measured_feedforward_holds_the_leg_where_asked():
+    ff = measure_feedforward("original", np.array([45.0, 95.0]), 0.2, settle_seconds=4.0, iterations=10)
+    with Leg("original") as leg:
+        for angle, u in zip(ff.angles_deg, ff.excitations, strict=True):
+            leg.reset(seed=1, angles=np.radians([angle + 25.0]))  # from elsewhere: the hold does not depend on it
+            for _ in range(60):
+                leg.step(np.array(u))
+            assert abs(np.degrees(leg.joint_angles()[0]) - angle) < 4.0
+
+
+def test_feedforward_validation():
+    with pytest.raises(ValueError, match="increasing"):
+        Feedforward((10.0, 5.0), ((0.1,) * 4, (0.2,) * 4))
+    with pytest.raises(ValueError, match=r"\[0, 1\]"):
+        Feedforward((0.0, 5.0), ((0.1,) * 4, (1.2,) * 4))
+    with pytest.raises(ValueError, match="one row per angle"):
+        Feedforward((0.0, 5.0, 10.0), ((0.1,) * 4, (0.2,) * 4))
+
+
+@settings(max_examples=100, deadline=None)
+@given(
+    obs=st.lists(st.floats(-5, 5), min_size=8, max_size=8),
+    kp=st.floats(0, 100),
+    lead=st.floats(0, 10),
+)
+def test_excitations_with_feedforward_in_unit_interval(obs, kp, lead):
+    ff = load_gains("original", "estimate").feedforward
+    pid = PIDController("original", PIDGains((kp,), (kp,), (kp,), 0.2, 0.3, ff, lead))
+    for k in range(3):
+        u = pid.act(np.array(obs, dtype=np.float32) * (1 - 0.3 * k))
+        assert u.shape == (4,) and np.all(u >= 0.0) and np.all(u <= 1.0)
+
+
+def test_derivative_filter_smooths_the_rate():
+    raw = PIDController("original", PIDGains((0.0,), (0.0,), (1.0,), 0.2))
+    filtered = PIDController("original", PIDGains((0.0,), (0.0,), (1.0,), 0.2, derivative_tau=0.5))
+    zero = np.zeros(1)
+    for pid in (raw, filtered):
+        pid.command(zero, zero, zero)  # start at rest
+    c_raw = raw.command(zero, zero, np.array([1.0]))
+    c_filt = filtered.command(zero, zero, np.array([1.0]))
+    assert c_raw[0] == pytest.approx(-0.8)  # saturated at once
+    assert -0.8 < c_filt[0] < 0  # the filter lets a sixth of the jump through (dt / (tau + dt))
+
+
+def test_pid_through_the_shipped_estimator_settles_after_a_step():
+    """With the estimate's gains (feedforward, gentle feedback), a 40 -> 100 deg step through the shipped
+    estimator gets within 5 deg in under 6 s and tracks within 3.5 deg RMS over the last 10 s (the
+    oracle's stiff gains through the same estimate oscillate near 0.6-0.8 Hz)."""
+    from testbed.experiments.tracking import shipped_estimator
+
+    target = np.radians([[40.0]] * 100 + [[100.0]] * 200)
+    env = KneeTrackingEnv("original", shipped_estimator("original"), target=target, episode_seconds=30.0)
+    pid = PIDController("original", source="estimate")
+    obs, _ = env.reset(seed=0)
+    errors = []
+    for _ in range(300):
+        obs, _, _, _, info = env.step(pid.act(obs))
+        errors.append(info["tracking_error_deg"][0])
+    env.close()
+    after = np.array(errors[100:])
+    settle = (np.nonzero(after > 5.0)[0].max() + 1) * 0.1
+    assert settle < 6.0, settle
+    assert np.sqrt(np.mean(after[-100:] ** 2)) < 3.5

@@ -3,6 +3,7 @@
 import numpy as np
 import pytest
 
+from policies.residual import ResidualPolicy
 from policies.sb3 import load_policy, random_faults, train_policy
 
 
@@ -24,6 +25,27 @@ def test_tiny_training_saves_and_loads(algo, tmp_path):
     a1, _ = policy.predict(obs, deterministic=True)
     a2, _ = load_policy(algo, "original", path).predict(obs, deterministic=True)
     assert a1.shape == (4,) and np.array_equal(a1, a2)
+
+
+def test_tiny_residual_training_loads_as_a_residual_policy(tmp_path):
+    path = train_policy(
+        "ppo",
+        "original",
+        tmp_path,
+        timesteps=512,
+        n_envs=1,
+        eval_freq=10_000,
+        subprocess=False,
+        progress=False,
+        residual=True,
+    )
+    policy = load_policy("ppo", "original", path, residual=True)
+    assert isinstance(policy, ResidualPolicy)
+    policy.reset()
+    u, _ = policy.predict(np.zeros(8, np.float32))
+    assert u.shape == (4,) and np.all((u >= 0.0) & (u <= 1.0))
+    with pytest.raises(ValueError, match="no residual_ppo policy"):
+        load_policy("ppo", "original", tmp_path / "missing.zip", residual=True)
 
 
 def test_load_errors(tmp_path):

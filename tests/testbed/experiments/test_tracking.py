@@ -5,12 +5,18 @@ import numpy as np
 import pytest
 
 from testbed.cli import main
-from testbed.experiments.tracking import TrackConfig, load_controller, run_episode, shipped_estimator
+from testbed.experiments.tracking import (
+    TrackConfig,
+    feedback_source,
+    load_controller,
+    run_episode,
+    shipped_estimator,
+)
 
 
 def test_oracle_pid_episode_tracks():
     cfg = TrackConfig("original", "pid", "oracle", "none", target="sine", seconds=10.0, seed=1)
-    ep = run_episode(cfg, None, load_controller("pid", "original"))
+    ep = run_episode(cfg, None, load_controller("pid", "original", source="oracle"))
     assert ep.true.shape == (100, 1) and ep.action.shape == (100, 4)
     assert ep.rmse_deg(start=5.0)[0] < 5.0
     np.testing.assert_array_equal(ep.true, ep.estimate)  # oracle: the controller saw the truth
@@ -58,6 +64,12 @@ def test_track_cli_runs_and_plots(tmp_path, capsys):
 def test_missing_policy_is_a_clear_error(tmp_path, capsys):
     code = main(["track", "--controller", "ppo", "--policy", str(tmp_path / "none.zip"), "--seconds", "1"])
     assert code == 1 and "no ppo policy" in capsys.readouterr().err
+
+
+def test_each_feedback_source_gets_its_own_pid_gains():
+    assert feedback_source("oracle") == "oracle" and feedback_source("fd") == feedback_source("nofd") == "estimate"
+    oracle, estimate = (load_controller("pid", "original", source=s) for s in ("oracle", "estimate"))
+    assert oracle.gains.feedforward is None and estimate.gains.feedforward is not None
 
 
 def test_shipped_estimators_match_their_models():
