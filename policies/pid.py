@@ -57,13 +57,15 @@ class Feedforward:
             raise ValueError(f"feedforward excitations must have one row per angle ({len(a)}), got {u.shape}")
         if np.any(~np.isfinite(u)) or np.any(u < 0.0) or np.any(u > 1.0):
             raise ValueError("feedforward excitations must lie in [0, 1]")
+        object.__setattr__(self, "_table", (a, u))  # arrays once, not per control step
 
     def __call__(self, angle_rad: float) -> np.ndarray:
         """Excitations (M,) for a target angle, linearly interpolated, held past the table's ends."""
-        a = np.asarray(self.angles_deg, float)
-        u = np.asarray(self.excitations, float)
-        x = float(np.degrees(angle_rad))
-        return np.array([np.interp(x, a, u[:, m]) for m in range(u.shape[1])])
+        a, u = self._table
+        x = min(max(float(np.degrees(angle_rad)), a[0]), a[-1])
+        k = min(int(np.searchsorted(a, x, side="right")) - 1, len(a) - 2)
+        w = (x - a[k]) / (a[k + 1] - a[k])
+        return u[k] * (1.0 - w) + u[k + 1] * w
 
 
 @dataclass(frozen=True)

@@ -73,3 +73,17 @@ def test_shipped_ppo_policy_loads_and_acts_in_range():
     policy = load_policy("ppo", "original")
     action, _ = policy.predict(np.zeros(8, np.float32), deterministic=True)
     assert action.shape == (4,) and np.all(np.isfinite(action))
+
+
+def test_shipped_residual_policy_starts_from_the_pid():
+    """The shipped residual policy loads with its PID; its correction stays within the bound."""
+    from policies.pid import PIDController
+    from policies.residual import RESIDUAL_SCALE
+
+    policy = load_policy("ppo", "original", residual=True)
+    pid = PIDController("original")
+    obs = np.array([0.2, 0.1, 0.0, 0.3, 0.3, 0.3, 0.3, 0.0], np.float32)
+    for _ in range(3):
+        u, _ = policy.predict(obs)
+        base = pid.act(obs)
+        assert np.all(np.abs(u - base) <= RESIDUAL_SCALE + 1e-6)
