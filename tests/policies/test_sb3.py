@@ -3,6 +3,7 @@
 import numpy as np
 import pytest
 
+from policies.residual import ResidualPolicy
 from policies.sb3 import load_policy, random_faults, train_policy
 
 
@@ -24,6 +25,27 @@ def test_tiny_training_saves_and_loads(algo, tmp_path):
     a1, _ = policy.predict(obs, deterministic=True)
     a2, _ = load_policy(algo, "original", path).predict(obs, deterministic=True)
     assert a1.shape == (4,) and np.array_equal(a1, a2)
+
+
+def test_tiny_residual_training_loads_as_a_residual_policy(tmp_path):
+    path = train_policy(
+        "ppo",
+        "original",
+        tmp_path,
+        timesteps=512,
+        n_envs=1,
+        eval_freq=10_000,
+        subprocess=False,
+        progress=False,
+        residual=True,
+    )
+    policy = load_policy("ppo", "original", path, residual=True)
+    assert isinstance(policy, ResidualPolicy)
+    policy.reset()
+    u, _ = policy.predict(np.zeros(8, np.float32))
+    assert u.shape == (4,) and np.all((u >= 0.0) & (u <= 1.0))
+    with pytest.raises(ValueError, match="no residual_ppo policy"):
+        load_policy("ppo", "original", tmp_path / "missing.zip", residual=True)
 
 
 def test_load_errors(tmp_path):
@@ -51,3 +73,17 @@ def test_shipped_ppo_policy_loads_and_acts_in_range():
     policy = load_policy("ppo", "original")
     action, _ = policy.predict(np.zeros(8, np.float32), deterministic=True)
     assert action.shape == (4,) and np.all(np.isfinite(action))
+
+
+def test_shipped_residual_policy_starts_from_the_pid():
+    """The shipped residual policy loads with its PID; its correction stays within the bound."""
+    from policies.pid import PIDController
+    from policies.residual import RESIDUAL_SCALE
+
+    policy = load_policy("ppo", "original", residual=True)
+    pid = PIDController("original")
+    obs = np.array([0.2, 0.1, 0.0, 0.3, 0.3, 0.3, 0.3, 0.0], np.float32)
+    for _ in range(3):
+        u, _ = policy.predict(obs)
+        base = pid.act(obs)
+        assert np.all(np.abs(u - base) <= RESIDUAL_SCALE + 1e-6)
