@@ -200,20 +200,49 @@ def _train_policy(args: argparse.Namespace) -> int:
     return 0
 
 
-def _reproduce(args: argparse.Namespace) -> int:
-    from testbed.experiments.reproduce import ReproduceConfig, reproduce
-    from testbed.experiments.tracking import shipped_estimator
-    from testbed.experiments.training import load_estimator
+class UsageError(ValueError):
+    """Bad command-line input found after parsing: one line on stderr, exit code 2 (as argparse)."""
 
-    cfg = ReproduceConfig(args.model, trials=args.trials, quick=args.quick)
-    est = (
-        shipped_estimator(args.model)
-        if args.estimator_path is None
-        else load_estimator(args.estimator_path, args.model)
-    )
-    out = Path(args.out or f"results/{args.model}{'_quick' if args.quick else ''}")
-    report = reproduce(cfg, est, out, args.data or f"runs/data/{args.model}")
-    print(f"wrote {report}")
+
+def _reproduce(args: argparse.Namespace) -> int:
+    from testbed.experiments.executors import BACKENDS, make_executor
+    from testbed.experiments.reproduce import ReproduceConfig, reproduce_many
+
+    if args.model != "all" and args.model not in MODELS:
+        raise UsageError(f"unknown model {args.model!r}; valid models: {', '.join(MODELS)}, all")
+    if args.backend not in BACKENDS:
+        raise UsageError(f"unknown backend {args.backend!r}; valid backends: {', '.join(BACKENDS)}")
+    if args.workers is not None and args.workers < 1:
+        raise UsageError(f"--workers must be at least 1, got {args.workers}")
+    if args.address is not None and args.backend != "ray":
+        raise UsageError("--address needs --backend ray")
+    if args.trials < 1:
+        raise UsageError(f"--trials must be at least 1, got {args.trials}")
+    models = list(MODELS) if args.model == "all" else [args.model]
+    if args.estimator_path is not None and len(models) > 1:
+        raise UsageError("--estimator-path names one model's estimator; give a single --model with it")
+    quick = "_quick" if args.quick else ""
+    many = len(models) > 1
+    base = Path(args.out or "results")
+
+    def folder(model: str) -> Path:
+        return base / f"{model}{quick}" if many or args.out is None else base
+
+    cfgs = [ReproduceConfig(m, trials=args.trials, quick=args.quick) for m in models]
+    with make_executor(args.backend, args.workers, args.address) as executor:
+        reports = reproduce_many(
+            cfgs,
+            [folder(m) for m in models],
+            [Path(args.data) / m if many and args.data else Path(args.data or f"runs/data/{m}") for m in models],
+            estimator_paths=[args.estimator_path] * len(models),
+            executor=executor,
+            run_dirs=[None if args.run_dir is None else Path(args.run_dir) / m for m in models],
+            table4=base / f"table4{quick}.md" if many else None,
+        )
+    for report in reports:
+        print(f"wrote {report}")
+    if many:
+        print(f"wrote {base / f'table4{quick}.md'}")
     return 0
 
 
@@ -286,13 +315,24 @@ def build_parser() -> argparse.ArgumentParser:
     track.add_argument("--out", default=None, help="output folder")
     track.set_defaults(func=_track)
 
-    rp = sub.add_parser("reproduce", help="the paper's Tables 2-3 and Figs. 5-7 beside the paper's numbers")
-    rp.add_argument("--model", choices=MODELS, default="original")
+    rp = sub.add_parser("reproduce", help="the paper's Tables 2-4 and Figs. 5-7 beside the paper's numbers")
+    # --model and --backend are checked in _reproduce, so a bad value is one line (exit 2), not the usage.
+    rp.add_argument("--model", default="original", help=f"{', '.join(MODELS)} or all (default: original)")
     rp.add_argument("--trials", type=int, default=5)
     rp.add_argument("--quick", action="store_true", help="a miniature of the whole pipeline (2 trials x 30 s)")
     rp.add_argument("--estimator-path", default=None, help="estimator artifact (default: the shipped one)")
     rp.add_argument("--data", default=None, help="evaluation-trial cache (default: runs/data/<model>)")
-    rp.add_argument("--out", default=None, help="report folder (default: results/<model>)")
+    rp.add_argument(
+        "--out", default=None, help="report folder (default: results/<model>; with --model all, the parent folder)"
+    )
+    rp.add_argument("--backend", default="local", help="where the grid runs: local (process pool) or ray")
+    rp.add_argument("--workers", type=int, default=None, help="processes (local) or CPUs (local Ray); default: CPUs")
+    rp.add_argument("--address", default=None, help="Ray cluster address (ray://host:10001, auto); needs --backend ray")
+    rp.add_argument(
+        "--run-dir",
+        default=None,
+        help="per-task result cache, so an interrupted run resumes (default: <data>/reproduce)",
+    )
     rp.set_defaults(func=_reproduce)
 
     tp = sub.add_parser("train-policy", help="train a stable-baselines3 policy with the estimator in the loop")
@@ -316,6 +356,9 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("softleg: interrupted", file=sys.stderr)
         return 130
+    except UsageError as exc:
+        print(f"softleg {args.command}: error: {exc}", file=sys.stderr)
+        return 2
     except (ValueError, OSError) as exc:
         if args.debug:
             raise

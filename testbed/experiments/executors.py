@@ -1,0 +1,223 @@
+"""One interface for running a grid of independent tasks: in this process, a local process pool, or Ray.
+
+An executor maps a module-level function over a list of picklable tasks and yields ``(index, result)``
+as each task finishes. Every task is seeded by its own content (never by the worker that runs it or
+the order in which tasks finish), so the results are the same whatever the backend and the number of
+workers; :func:`run_cached` puts them back in task order and keeps each finished result in its own
+file, so a killed sweep resumes where it stopped.
+
+Backends:
+
+- ``local`` (default): ``workers`` spawned processes (1: this process, no pool). Spawned, not forked:
+  a fork after torch has started its thread pool can hang the child.
+- ``ray``: tasks as Ray remote functions, on a local Ray instance (``ray.init(num_cpus=workers)``) or
+  on a running cluster (``address``, for example ``ray://head:10001`` or ``auto``). Needs
+  ``pip install softleg[ray]``; every node needs softleg installed.
+"""
+
+from __future__ import annotations
+
+import concurrent.futures as cf
+import hashlib
+import json
+import multiprocessing as mp
+import os
+from collections.abc import Callable, Iterator, Sequence
+from pathlib import Path
+from typing import Any
+
+from tqdm import tqdm
+
+from testbed.io import atomic_write_text
+
+BACKENDS = ("local", "ray")
+
+Task = Any
+TaskFn = Callable[[Task], Any]
+
+
+class Executor:
+    """Runs ``fn`` over tasks; subclasses define :meth:`imap`. Use as a context manager."""
+
+    name = "executor"
+    workers = 1
+
+    def imap(self, fn: TaskFn, tasks: Sequence[Task]) -> Iterator[tuple[int, Any]]:
+        """Yield ``(index into tasks, fn(task))`` in the order tasks finish."""
+        raise NotImplementedError
+
+    def close(self) -> None:
+        """Release the workers."""
+
+    def __enter__(self) -> Executor:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def describe(self) -> str:
+        return f"{self.name}, {self.workers} worker{'s' if self.workers != 1 else ''}"
+
+
+class SerialExecutor(Executor):
+    """Every task in this process, in order."""
+
+    name = "local"
+
+    def imap(self, fn: TaskFn, tasks: Sequence[Task]) -> Iterator[tuple[int, Any]]:
+        for i, task in enumerate(tasks):
+            yield i, fn(task)
+
+
+class ProcessExecutor(Executor):
+    """A pool of ``workers`` spawned processes, started on first use and kept until :meth:`close`."""
+
+    name = "local"
+
+    def __init__(self, workers: int) -> None:
+        if workers < 1:
+            raise ValueError(f"workers must be at least 1, got {workers}")
+        self.workers = workers
+        self._pool: cf.ProcessPoolExecutor | None = None
+
+    def imap(self, fn: TaskFn, tasks: Sequence[Task]) -> Iterator[tuple[int, Any]]:
+        if not tasks:
+            return
+        if self._pool is None:
+            self._pool = cf.ProcessPoolExecutor(self.workers, mp_context=mp.get_context("spawn"))
+        futures = {self._pool.submit(fn, task): i for i, task in enumerate(tasks)}
+        try:
+            for future in cf.as_completed(futures):
+                yield futures[future], future.result()
+        finally:
+            for future in futures:
+                future.cancel()
+
+    def close(self) -> None:
+        if self._pool is not None:
+            self._pool.shutdown(wait=True, cancel_futures=True)
+            self._pool = None
+
+
+class RayExecutor(Executor):
+    """Ray remote tasks, one CPU each, on a local instance or the cluster at ``address``."""
+
+    name = "ray"
+
+    def __init__(self, workers: int | None = None, address: str | None = None) -> None:
+        try:
+            import ray
+        except ImportError:
+            raise ValueError("the ray backend needs Ray: pip install 'softleg[ray]'") from None
+        self._ray = ray
+        self._started = not ray.is_initialized()
+        if self._started:
+            kwargs: dict[str, Any] = {"include_dashboard": False, "log_to_driver": False}
+            if address is None:
+                kwargs["num_cpus"] = workers or os.cpu_count() or 1
+            ray.init(address=address, **kwargs)
+        self.address = address
+        self.workers = int(ray.cluster_resources().get("CPU", workers or 1))
+
+    def imap(self, fn: TaskFn, tasks: Sequence[Task]) -> Iterator[tuple[int, Any]]:
+        ray = self._ray
+        remote = ray.remote(num_cpus=1, max_retries=2)(fn)
+        refs = [remote.remote(task) for task in tasks]
+        index = {ref: i for i, ref in enumerate(refs)}
+        pending = list(refs)
+        try:
+            while pending:
+                done, pending = ray.wait(pending, num_returns=1)
+                for ref in done:
+                    yield index[ref], ray.get(ref)
+        finally:
+            for ref in pending:
+                ray.cancel(ref)
+
+    def close(self) -> None:
+        if self._started and self._ray.is_initialized():
+            self._ray.shutdown()
+
+    def describe(self) -> str:
+        where = self.address or "local instance"
+        return f"ray ({where}), {self.workers} CPUs"
+
+
+def make_executor(backend: str = "local", workers: int | None = None, address: str | None = None) -> Executor:
+    """The executor for ``backend``: ``local`` (``workers`` processes, default the CPU count) or ``ray``.
+
+    Raises:
+        ValueError: For an unknown backend, a bad worker count, an address without Ray, or Ray missing.
+    """
+    if backend not in BACKENDS:
+        raise ValueError(f"unknown backend {backend!r}; valid backends: {', '.join(BACKENDS)}")
+    if workers is not None and workers < 1:
+        raise ValueError(f"workers must be at least 1, got {workers}")
+    if backend == "ray":
+        return RayExecutor(workers, address)
+    if address is not None:
+        raise ValueError("--address is for the ray backend; the local backend runs on this machine")
+    workers = workers or os.cpu_count() or 1
+    return SerialExecutor() if workers == 1 else ProcessExecutor(workers)
+
+
+def task_key(spec: Any) -> str:
+    """A stable name for a task from a JSON-able description of everything its result depends on."""
+    text = json.dumps(spec, sort_keys=True, separators=(",", ":"), default=str)
+    return hashlib.sha256(text.encode()).hexdigest()[:24]
+
+
+def file_digest(path: str | os.PathLike) -> str:
+    """SHA-256 of a file's content (results cached under a digest never outlive the file they came from)."""
+    h = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for block in iter(lambda: fh.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def run_cached(
+    fn: TaskFn,
+    tasks: Sequence[Task],
+    executor: Executor,
+    cache_paths: Sequence[str | os.PathLike | None] | None = None,
+    *,
+    desc: str = "tasks",
+    progress: bool = True,
+) -> tuple[list[Any], int]:
+    """Run ``fn`` over ``tasks`` on ``executor``; results (JSON-able) in task order.
+
+    With ``cache_paths`` (one file per task, or None to not cache that task), each finished result is
+    written atomically to its file as soon as it arrives, and a task whose file is already there is not
+    run again: an interrupted sweep resumes, and a finished one is only re-read.
+
+    Returns:
+        The results in task order, and how many tasks were actually run.
+    """
+    paths = [None if p is None else Path(p) for p in (cache_paths or [None] * len(tasks))]
+    if len(paths) != len(tasks):
+        raise ValueError(f"{len(paths)} cache paths for {len(tasks)} tasks")
+    named = [p for p in paths if p is not None]
+    if len(set(named)) != len(named):
+        raise ValueError("two tasks share one cache file")
+    results: list[Any] = [None] * len(tasks)
+    todo = []
+    for i, path in enumerate(paths):
+        try:
+            if path is None:
+                raise FileNotFoundError
+            results[i] = json.loads(path.read_text())
+        except (OSError, ValueError):  # missing, or unreadable: run it (again)
+            todo.append(i)
+    bar = tqdm(total=len(tasks), initial=len(tasks) - len(todo), desc=desc, unit="task", disable=not progress)
+    try:
+        for j, result in executor.imap(fn, [tasks[i] for i in todo]):
+            i = todo[j]
+            text = json.dumps(result)
+            results[i] = json.loads(text)  # a fresh result reads exactly as a cached one will
+            if paths[i] is not None:
+                atomic_write_text(paths[i], text)
+            bar.update()
+    finally:
+        bar.close()
+    return results, len(todo)
