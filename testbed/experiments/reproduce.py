@@ -38,6 +38,7 @@ from testbed.experiments.evaluation import (
     summarize,
     sweep_scenarios,
 )
+from testbed.experiments.executors import file_digest
 from testbed.faults import FaultSchedule, apply_faults, make_fault
 from testbed.io import atomic_save, atomic_write_text
 from testbed.models import load_model
@@ -312,7 +313,11 @@ def _write_report(p: _Prepared, results: list[TrialResult]) -> Path:
     atomic_write_text(out / "results.json", json.dumps([r.to_dict() for r in results], indent=1))
     pct = round(100 * cfg.fraction)
     source = {"original": "Tables 2-3", "rflb": "Table 4, RFLB", "six_muscle": "Table 4, 6-muscles"}.get(cfg.model)
-    estimator = cfg.model + " (shipped)" if p.estimator.startswith(SHIPPED_PREFIX) else Path(p.estimator).name
+    artifact = resolve_estimator_path(p.estimator)
+    estimator = (
+        f"{'shipped ' if p.estimator.startswith(SHIPPED_PREFIX) else ''}`{artifact.name}`, "
+        f"sha256 {file_digest(artifact)[:12]}"
+    )
     lines = [
         f"# Reproducing the paper: {cfg.model}",
         "",
