@@ -219,8 +219,17 @@ def _reproduce(args: argparse.Namespace) -> int:
     if args.trials < 1:
         raise UsageError(f"--trials must be at least 1, got {args.trials}")
     models = list(MODELS) if args.model == "all" else [args.model]
-    if args.estimator_path is not None and len(models) > 1:
-        raise UsageError("--estimator-path names one model's estimator; give a single --model with it")
+    paths: dict[str, str] = {}
+    for item in args.estimator_path or []:
+        model, sep, path = item.partition("=")
+        if sep and model in MODELS:
+            if model not in models:
+                raise UsageError(f"--estimator-path {item}: {model} is not among the models run ({args.model})")
+            paths[model] = path
+        elif len(models) == 1:
+            paths[models[0]] = item
+        else:
+            raise UsageError(f"with --model all, give --estimator-path as MODEL=PATH (got {item!r})")
     quick = "_quick" if args.quick else ""
     many = len(models) > 1
     base = Path(args.out or "results")
@@ -234,7 +243,7 @@ def _reproduce(args: argparse.Namespace) -> int:
             cfgs,
             [folder(m) for m in models],
             [Path(args.data) / m if many and args.data else Path(args.data or f"runs/data/{m}") for m in models],
-            estimator_paths=[args.estimator_path] * len(models),
+            estimator_paths=[paths.get(m) for m in models],
             executor=executor,
             run_dirs=[None if args.run_dir is None else Path(args.run_dir) / m for m in models],
             table4=base / f"table4{quick}.md" if many else None,
@@ -320,7 +329,11 @@ def build_parser() -> argparse.ArgumentParser:
     rp.add_argument("--model", default="original", help=f"{', '.join(MODELS)} or all (default: original)")
     rp.add_argument("--trials", type=int, default=5)
     rp.add_argument("--quick", action="store_true", help="a miniature of the whole pipeline (2 trials x 30 s)")
-    rp.add_argument("--estimator-path", default=None, help="estimator artifact (default: the shipped one)")
+    rp.add_argument(
+        "--estimator-path",
+        action="append",
+        help="estimator artifact (default: the shipped one); MODEL=PATH with --model all, repeatable",
+    )
     rp.add_argument("--data", default=None, help="evaluation-trial cache (default: runs/data/<model>)")
     rp.add_argument(
         "--out", default=None, help="report folder (default: results/<model>; with --model all, the parent folder)"

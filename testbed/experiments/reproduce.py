@@ -165,7 +165,7 @@ def estimator_ref(model: str, estimator_path: str | os.PathLike | None) -> str:
         if not resolve_estimator_path(ref).is_file():
             raise ValueError(
                 f"no shipped estimator for {model!r} ({resolve_estimator_path(ref)}); train one with "
-                f"`softleg train --model {model}` and pass --estimator-path"
+                f"`softleg train --model {model}` and pass --estimator-path (or {model}=PATH with --model all)"
             )
         return ref
     path = Path(estimator_path).resolve()

@@ -122,7 +122,8 @@ def test_two_models_through_one_grid_give_hip_and_knee_tables_and_table4(tmp_pat
     [
         (["--backend", "dask"], "unknown backend 'dask'; valid backends: local, ray"),
         (["--model", "octopus"], "unknown model 'octopus'; valid models: original, rflb, six_muscle, all"),
-        (["--model", "all", "--estimator-path", "x.pt"], "--estimator-path names one model's estimator"),
+        (["--model", "all", "--estimator-path", "x.pt"], "with --model all, give --estimator-path as MODEL=PATH"),
+        (["--model", "rflb", "--estimator-path", "original=x.pt"], "original is not among the models run (rflb)"),
         (["--address", "auto"], "--address needs --backend ray"),
         (["--workers", "0"], "--workers must be at least 1, got 0"),
     ],
