@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import re
 import subprocess
 import sys
 import tempfile
@@ -23,14 +24,16 @@ from _results import machine, today, update_section
 GOALS = {"original": 20 * 60.0, "quick": 3 * 60.0, "all": 60 * 60.0}
 
 
-def _run(cmd: list[str]) -> tuple[float, tuple[float, float]]:
+def _run(cmd: list[str]) -> tuple[float, tuple[float, float], str]:
     load0 = os.getloadavg()[0]
     start = time.perf_counter()
     proc = subprocess.run(cmd, capture_output=True, text=True)
     wall = time.perf_counter() - start
     if proc.returncode != 0:
         sys.exit(f"{' '.join(cmd)} failed ({proc.returncode}):\n{proc.stderr[-2000:]}")
-    return wall, (load0, os.getloadavg()[0])
+    found = re.search(r"evaluated (\d+) tasks \((\d+) run", proc.stdout)
+    tasks = f"{found[1]} ({found[2]} run)" if found else "?"
+    return wall, (load0, os.getloadavg()[0]), tasks
 
 
 def main() -> None:
@@ -55,11 +58,10 @@ def main() -> None:
             cmd = softleg + flags + extra
             cmd += ["--workers", str(args.workers), "--backend", args.backend]
             cmd += ["--out", f"{tmp}/{label}", "--data", f"{tmp}/data/{label}"]
-            wall, (load0, load1) = _run(cmd)
+            wall, (load0, load1), tasks = _run(cmd)
             walls[label] = wall
             goal = GOALS.get(label)
             verdict = "—" if goal is None else f"< {goal / 60:.0f} min: **{'met' if wall < goal else 'missed'}**"
-            tasks = sum(1 for _ in Path(f"{tmp}/data/{label}/reproduce").glob("*.json"))
             shown = " ".join(flags + (["--estimator-path", Path(paths[model]).name] if extra else []))
             rows.append(
                 f"| `{shown}` | {tasks} | {wall / 60:.1f} min ({wall:.0f} s) | {load0:.1f} → {load1:.1f} | {verdict} |"

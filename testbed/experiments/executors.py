@@ -69,6 +69,19 @@ class SerialExecutor(Executor):
             yield i, fn(task)
 
 
+def _exit_with_parent(parent: int) -> None:
+    """Pool-worker initializer: leave as soon as the parent is gone (killed), instead of lingering."""
+    import threading
+    import time
+
+    def watch() -> None:
+        while os.getppid() == parent:
+            time.sleep(1.0)
+        os._exit(1)
+
+    threading.Thread(target=watch, daemon=True, name="exit-with-parent").start()
+
+
 class ProcessExecutor(Executor):
     """A pool of ``workers`` spawned processes, started on first use and kept until :meth:`close`."""
 
@@ -84,7 +97,12 @@ class ProcessExecutor(Executor):
         if not tasks:
             return
         if self._pool is None:
-            self._pool = cf.ProcessPoolExecutor(self.workers, mp_context=mp.get_context("spawn"))
+            self._pool = cf.ProcessPoolExecutor(
+                self.workers,
+                mp_context=mp.get_context("spawn"),
+                initializer=_exit_with_parent,
+                initargs=(os.getpid(),),
+            )
         futures = {self._pool.submit(fn, task): i for i, task in enumerate(tasks)}
         try:
             for future in cf.as_completed(futures):

@@ -324,7 +324,9 @@ def _write_report(p: _Prepared, results: list[TrialResult]) -> Path:
         f"{len(trials)} trials x {trials[0].duration:.0f} s of babbling on the leg the estimator ({estimator}) "
         f"was trained on; {'/'.join(joints)} RMSE in degrees, first 50 steps ignored, mean ± std over trials"
         + (f"; the paper's numbers ({source}) in brackets" if paper else "")
-        + f". Command: `{cfg.command()}`.",
+        + f". Command: `{cfg.command()}"
+        + ("" if p.estimator.startswith(SHIPPED_PREFIX) else f" --estimator-path {artifact.name}")
+        + "`.",
         "",
     ]
     if len(joints) == 1:

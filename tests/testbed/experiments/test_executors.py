@@ -129,3 +129,12 @@ def test_make_executor_names_the_valid_backends():
         make_executor("local", workers=0)
     assert isinstance(make_executor("local", workers=1), SerialExecutor)
     assert make_executor("local", workers=2).workers == 2
+
+
+def test_a_worker_without_the_cached_trial_simulates_the_same_one(grid, tmp_path):
+    from testbed.experiments.evaluation import run_task
+
+    _, _, tasks = grid
+    task = next(t for t in tasks if t.scenario.name == "offset" and t.trial == 1)
+    elsewhere = dataclasses.replace(task, trial_path=str(tmp_path / "not-on-this-node.npz"))
+    assert json.dumps(run_task(elsewhere)) == json.dumps(run_task(task))
