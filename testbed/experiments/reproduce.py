@@ -303,6 +303,12 @@ def _fault_params(name: str) -> str:
     return ", ".join(params) or "—"
 
 
+def _artifact_name(ref: str) -> str:
+    """A short name for an estimator in a report: the file name, with its run folder if not shipped."""
+    path = resolve_estimator_path(ref)
+    return path.name if ref.startswith(SHIPPED_PREFIX) else f"{path.parent.name}/{path.name}"
+
+
 def _write_report(p: _Prepared, results: list[TrialResult]) -> Path:
     cfg, out, trials = p.cfg, p.out, p.trials
     joints = load_model(cfg.model).joint_names
@@ -315,7 +321,7 @@ def _write_report(p: _Prepared, results: list[TrialResult]) -> Path:
     source = {"original": "Tables 2-3", "rflb": "Table 4, RFLB", "six_muscle": "Table 4, 6-muscles"}.get(cfg.model)
     artifact = resolve_estimator_path(p.estimator)
     estimator = (
-        f"{'shipped ' if p.estimator.startswith(SHIPPED_PREFIX) else ''}`{artifact.name}`, "
+        f"{'shipped ' if p.estimator.startswith(SHIPPED_PREFIX) else ''}`{_artifact_name(p.estimator)}`, "
         f"sha256 {file_digest(artifact)[:12]}"
     )
     lines = [
@@ -325,7 +331,7 @@ def _write_report(p: _Prepared, results: list[TrialResult]) -> Path:
         f"was trained on; {'/'.join(joints)} RMSE in degrees, first 50 steps ignored, mean ± std over trials"
         + (f"; the paper's numbers ({source}) in brackets" if paper else "")
         + f". Command: `{cfg.command()}"
-        + ("" if p.estimator.startswith(SHIPPED_PREFIX) else f" --estimator-path {artifact.name}")
+        + ("" if p.estimator.startswith(SHIPPED_PREFIX) else f" --estimator-path {_artifact_name(p.estimator)}")
         + "`.",
         "",
     ]
@@ -439,12 +445,17 @@ def _write_table4(path: Path, per_model: dict[str, tuple[_Prepared, list[TrialRe
         for i, j in enumerate(joints):
             columns.append((model, j, summarize(results, joint=i), _consecutive_segments(results, i)))
     head = " | ".join(f"{m} ({j})" if len(load_model(m).joint_names) > 1 else m for m, j, *_ in columns)
+    own = "".join(
+        f" --estimator-path {model}={_artifact_name(p.estimator)}"
+        for model, (p, _) in per_model.items()
+        if not p.estimator.startswith(SHIPPED_PREFIX)
+    )
     lines = [
         "# Table 4: proprioception RMSE with different leg models",
         "",
         "With fault detection, mean ± std over trials in degrees; the paper's numbers in brackets (Table 2 for "
         "original, Table 4 for the others). Each model's full report is in its own folder. Command: "
-        "`softleg reproduce --model all`.",
+        f"`softleg reproduce --model all{own}`.",
         "",
         f"| scenario | dataset | {head} |",
         "|---|---|" + "---|" * len(columns),
