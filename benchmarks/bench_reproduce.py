@@ -36,6 +36,13 @@ def _run(cmd: list[str]) -> tuple[float, tuple[float, float], str]:
     return wall, (load0, os.getloadavg()[0]), tasks
 
 
+def _short(path: str) -> str:
+    """An artifact outside the package, as its run folder and name plus its digest."""
+    from testbed.experiments.executors import file_digest
+
+    return f"{Path(path).parent.name}/{Path(path).name} (sha256 {file_digest(path)[:12]})"
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--models", default="original,rflb,six_muscle")
@@ -62,7 +69,7 @@ def main() -> None:
             walls[label] = wall
             goal = GOALS.get(label)
             verdict = "—" if goal is None else f"< {goal / 60:.0f} min: **{'met' if wall < goal else 'missed'}**"
-            shown = " ".join(flags + (["--estimator-path", Path(paths[model]).name] if extra else []))
+            shown = " ".join(flags + (["--estimator-path", _short(paths[model])] if extra else []))
             rows.append(
                 f"| `{shown}` | {tasks} | {wall / 60:.1f} min ({wall:.0f} s) | {load0:.1f} → {load1:.1f} | {verdict} |"
             )
@@ -80,7 +87,7 @@ def main() -> None:
             "",
             f"- Date: {today()}; machine: {machine()}",
             f"- Command: `python benchmarks/bench_reproduce.py --models {args.models} --workers {args.workers}"
-            + "".join(f" --estimator {m}={Path(p).name}" for m, p in paths.items())
+            + "".join(f" --estimator {m}={_short(p)}" for m, p in paths.items())
             + "` (each run: `softleg reproduce --model M --workers "
             f"{args.workers} --backend {args.backend}` from empty trial and task caches, in a subprocess)",
             "- The machine was shared with other jobs (training runs and other sessions' work) during the "
