@@ -15,6 +15,7 @@ process, in a pool worker or on a Ray node (see ``testbed.experiments.executors`
 
 from __future__ import annotations
 
+import functools
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -241,6 +242,7 @@ class EvalTask:
         """What the result depends on, for the cache key: file contents by digest, not by path."""
         return {
             "version": CACHE_VERSION,
+            "code": code_digest(),
             "model": self.model,
             "estimator": estimator_digest,
             "trial": self.trial,
@@ -249,6 +251,27 @@ class EvalTask:
             "fault_detection": self.fault_detection,
             "fault_seed": self.fault_seed,
         }
+
+
+@functools.cache
+def code_digest() -> str:
+    """Digest of the source a task result depends on (the estimator library, faults, sensors, scoring).
+
+    Part of every cache key, so a changed detector or fault never reuses results computed before.
+    """
+    import hashlib
+
+    import estimators
+    import testbed
+
+    files = sorted(Path(estimators.__file__).parent.glob("*.py"))
+    top = Path(testbed.__file__).parent
+    files += [top / "faults.py", top / "sensors.py", top / "recording.py", Path(__file__)]
+    h = hashlib.sha256()
+    for f in files:
+        h.update(f.name.encode())
+        h.update(f.read_bytes())
+    return h.hexdigest()[:16]
 
 
 def resolve_estimator_path(ref: str) -> Path:

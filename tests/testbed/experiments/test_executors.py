@@ -7,6 +7,7 @@ import pytest
 import torch
 
 from testbed.datasets import DatasetConfig, build_datasets
+from testbed.experiments import evaluation
 from testbed.experiments.evaluation import (
     evaluate,
     extra_scenarios,
@@ -94,7 +95,7 @@ class _CrashAfter(Executor):
             yield i, fn(task)
 
 
-def test_interrupted_grid_resumes_from_its_cache(grid, tmp_path):
+def test_interrupted_grid_resumes_from_its_cache(grid, tmp_path, monkeypatch):
     _, _, tasks = grid
     cache = tmp_path / "tasks"
     with pytest.raises(KeyboardInterrupt):
@@ -115,6 +116,10 @@ def test_interrupted_grid_resumes_from_its_cache(grid, tmp_path):
     other = [dataclasses.replace(t, fault_seed=9) for t in tasks[:2]]
     _, ran = run_grid(other, SerialExecutor(), cache, progress=False)
     assert ran == 2
+    # and so is a changed detector or fault model (the code's digest is in every key)
+    monkeypatch.setattr(evaluation, "code_digest", lambda: "changed-source")
+    _, ran = run_grid(tasks[:3], SerialExecutor(), cache, progress=False)
+    assert ran == 3
 
 
 def test_run_cached_refuses_shared_cache_files(tmp_path):
