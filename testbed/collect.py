@@ -22,6 +22,7 @@ def record(
     babbling: BabblingParams | None = None,
     leg: Leg | None = None,
     progress: bool = False,
+    holds: list[tuple[float, float]] | tuple = (),
 ) -> Recording:
     """Babble the leg for ``seconds`` and return the 10 Hz recording (mechanical columns only).
 
@@ -34,12 +35,19 @@ def record(
             further scaled by its ``babbling_max`` from the model file.
         leg: An existing leg of the same model to reuse (it is reset); a new one is made otherwise.
         progress: Show a progress bar.
+        holds: (start, end) intervals [s] during which the foot is held fixed (:meth:`Leg.hold`)
+            while the babbling goes on; a sample whose 0.1 s interval starts inside one is held.
+            Stored in ``meta["holds"]``; :func:`hold_mask` gives the held samples.
     """
     check_model_name(model)
     if not np.isfinite(seconds) or seconds <= 0:
         raise ValueError(f"seconds must be positive, got {seconds}")
     babbling = babbling or BabblingParams()
     n = int(round(seconds / SAMPLE_DT, 6))
+    holds = [(float(a), float(b)) for a, b in holds]
+    if any(not (np.isfinite(a) and np.isfinite(b) and 0.0 <= a < b) for a, b in holds):
+        raise ValueError(f"holds must be (start, end) intervals with 0 <= start < end, got {holds}")
+    held = _held_samples(holds, n)
     posture_seq, babble_seq = np.random.SeedSequence(seed).spawn(2)
     own = leg is None
     leg = leg or Leg(model)
@@ -54,11 +62,16 @@ def record(
         lengths, rates = np.empty((n, M)), np.empty((n, M))
         fine = np.empty((n, FINE_STEPS, M))
         for k in tqdm(range(n), desc=f"babbling {model}", unit="sample", disable=not progress, leave=False):
+            if held[k]:
+                leg.hold()
+            else:
+                leg.release()
             leg.step(u[k])
             angles[k], velocities[k] = leg.joint_angles(), leg.joint_velocities()
             fine[k] = leg.lengths_fine
             lengths[k], rates[k] = leg.lengths_fine[-1], leg.muscle_velocities()
     finally:
+        leg.release()
         if own:
             leg.close()
     spec = leg.spec
@@ -81,5 +94,21 @@ def record(
             "l_min": spec.l_min.tolist(),
             "l_max": spec.l_max.tolist(),
             "lengths0": lengths0.tolist(),
+            **({"holds": [list(h) for h in holds]} if holds else {}),
         },
     )
+
+
+def _held_samples(holds: list[tuple[float, float]], n: int, start: np.ndarray | None = None) -> np.ndarray:
+    """(n,) bool: sample k (the interval from ``start[k]``, default k * dt) starts inside a hold."""
+    start = np.arange(n) * SAMPLE_DT if start is None else start
+    out = np.zeros(n, dtype=bool)
+    for a, b in holds:
+        out |= (start >= a - 1e-9) & (start < b - 1e-9)
+    return out
+
+
+def hold_mask(recording: Recording) -> np.ndarray:
+    """(T,) bool, True at the samples of ``recording`` during which the foot was held."""
+    holds = [tuple(h) for h in recording.meta.get("holds", [])]
+    return _held_samples(holds, recording.n_steps, np.asarray(recording.time) - recording.dt)

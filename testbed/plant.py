@@ -6,6 +6,13 @@ tensions are applied as the joint torques ``tau_i = sum_j r_ji * F_j`` given by 
 (the equivalent of pulling the bodies along the path). PyBullet's default joint motors are disabled
 and the URDF joint limits are enforced by PyBullet's joint-limit constraints.
 
+:meth:`Leg.hold` fixes the distal segment (the tibia: the foot) to the world where it is, the way a
+hand or a fixture would hold the foot while the muscles keep pulling (paper §4.2): a PyBullet
+``JOINT_FIXED`` constraint between the tibia link and the world frame at the tibia's current pose.
+The constraint is solved with the contacts and joint limits inside ``stepSimulation``, so the 1 kHz
+kernel does not change; the muscles still read their lengths from the (now fixed) joint angles and
+still apply their torques, which the constraint absorbs. :meth:`Leg.release` removes it.
+
 One :class:`Leg` owns one PyBullet client, so several legs in one process never share a world.
 """
 
@@ -24,6 +31,7 @@ PHYSICS_DT = 0.001
 SAMPLE_DT = 0.1
 N_SUBSTEPS = round(SAMPLE_DT / PHYSICS_DT)
 FINE_STEPS = 10  # muscle-length samples per 10 Hz interval handed to the sensors (100 Hz)
+HOLD_MAX_FORCE = 1e5  # [N] cap of the holding constraint: far above what the muscles can pull
 
 
 class Leg:
@@ -82,6 +90,7 @@ class Leg:
         self._u = np.zeros(self._n_muscles)
         self._a = [0.0] * self._n_muscles
         self.lengths_fine = np.zeros((FINE_STEPS, self._n_muscles))
+        self._hold: int | None = None
         self.reset()
 
     # ----------------------------------------------------------------------------------- lifecycle
@@ -141,12 +150,48 @@ class Leg:
             q0 = rng.uniform(limits[:, 0] + 0.1 * span, limits[:, 1] - 0.1 * span)
         else:
             q0 = self.spec.reference_posture.copy()
+        self.release()
         for jid, q in zip(self._joint_ids, q0, strict=True):
             p.resetJointState(self._body, jid, float(q), 0.0, physicsClientId=self._client)
         self.time = 0.0
         self._u = np.zeros(self._n_muscles)
         self._a = [0.0] * self._n_muscles
         self.lengths_fine = np.repeat(self.muscle_lengths()[None], FINE_STEPS, axis=0)
+
+    # ----------------------------------------------------------------------------------------- hold
+    @property
+    def held(self) -> bool:
+        """True while :meth:`hold` fixes the foot."""
+        return self._hold is not None
+
+    def hold(self, max_force: float = HOLD_MAX_FORCE) -> None:
+        """Fix the tibia (and with it the foot and every joint) to the world at its current pose.
+
+        The joint velocities are set to zero at the same instant (the fixture stops the foot), so
+        the constraint does not have to absorb an impact. The muscles keep acting; their torques
+        go into the constraint, whose force is capped at ``max_force`` [N]. Holding a held leg does
+        nothing; :meth:`release` (or :meth:`reset`) lets go.
+        """
+        if self._hold is not None:
+            return
+        cid = self._client
+        link = self._joint_ids[-1]  # the distal segment: the chain's last joint moves the tibia
+        for jid, q in zip(self._joint_ids, self.joint_angles(), strict=True):
+            p.resetJointState(self._body, jid, float(q), 0.0, physicsClientId=cid)
+        # Constraint frames are relative to a link's centre of mass, so the world-side frame is the
+        # tibia's centre-of-mass pose now (getLinkState's linkWorldPosition/Orientation).
+        state = p.getLinkState(self._body, link, computeForwardKinematics=True, physicsClientId=cid)
+        self._hold = p.createConstraint(
+            self._body, link, -1, -1, p.JOINT_FIXED, [0.0, 0.0, 0.0], [0.0, 0.0, 0.0], state[0],
+            [0.0, 0.0, 0.0, 1.0], state[1], physicsClientId=cid,
+        )  # fmt: skip
+        p.changeConstraint(self._hold, maxForce=float(max_force), physicsClientId=cid)
+
+    def release(self) -> None:
+        """Let go of a held foot (idempotent)."""
+        if self._hold is not None:
+            p.removeConstraint(self._hold, physicsClientId=self._client)
+            self._hold = None
 
     # ---------------------------------------------------------------------------------------- step
     def step(self, u: np.ndarray) -> None:

@@ -159,3 +159,64 @@ def test_babbling_is_seeded_and_ramps_and_holds():
     assert steps.max() < 1.0 / (0.5 / 0.1) + 1e-9  # ramps no faster than the shortest ramp allows
     with pytest.raises(ValueError, match="level range"):
         BabblingParams(level=(0.5, 1.5))
+
+
+HOLD_BOUND_DEG = 0.01  # the held tibia may creep this much at most (measured: below 1e-4 deg)
+
+
+@pytest.mark.parametrize("model", ["original", "six_muscle"])
+def test_held_tibia_stays_put_while_every_muscle_pulls_fully(model):
+    with Leg(model) as leg:
+        leg.reset(seed=1)
+        for _ in range(10):
+            leg.step(np.full(leg.n_muscles, 0.2))  # moving when the hold starts
+        assert np.abs(leg.joint_velocities()).max() > 0.0
+        q0 = leg.joint_angles()
+        leg.hold()
+        assert leg.held
+        drift, torque = 0.0, 0.0
+        for m in range(leg.n_muscles):
+            u = np.zeros(leg.n_muscles)
+            u[m] = 1.0
+            for _ in range(10):
+                leg.step(u)
+                drift = max(drift, np.degrees(np.abs(leg.joint_angles() - q0)).max())
+            torque = max(torque, np.abs(leg.joint_torques()).max())
+        assert drift < HOLD_BOUND_DEG, f"held {model} leg moved {drift:.4f} deg"
+        assert torque > 5.0  # the muscles really pulled against the hold
+        np.testing.assert_allclose(leg.lengths_fine, leg.lengths_fine[-1:].repeat(10, 0), atol=1e-6)
+        leg.release()
+        assert not leg.held
+        for _ in range(10):
+            leg.step(u)
+        assert np.degrees(np.abs(leg.joint_angles() - q0)).max() > 1.0  # free again: the last muscle moves it
+
+
+def test_compiled_kernel_matches_numpy_reference_while_held():
+    with Leg("original") as fast, Leg("original", kernel="reference") as slow:
+        u = babble(4, 12, np.random.default_rng(8))
+        fast.reset(seed=4)
+        slow.reset(seed=4)
+        for k in range(12):
+            for leg in (fast, slow):
+                leg.hold() if 3 <= k < 8 else leg.release()
+                leg.step(u[k])
+            np.testing.assert_allclose(fast.joint_angles(), slow.joint_angles(), atol=1e-9)
+            np.testing.assert_allclose(fast.lengths_fine, slow.lengths_fine, atol=1e-9)
+            np.testing.assert_allclose(fast.activations(), slow.activations(), atol=1e-12)
+
+
+def test_record_holds_the_foot_in_the_given_intervals_only():
+    from testbed.collect import hold_mask
+
+    rec = record("original", 6.0, seed=3, holds=[(1.0, 2.5), (4.0, 4.5)])
+    held = hold_mask(rec)
+    assert held.sum() == 15 + 5 and held[10] and not held[9] and held[24] and not held[25]
+    q = np.degrees(rec.angles[:, 0])
+    # within a hold the angle is the one at the hold's start (after sample 9 ends)
+    assert np.abs(q[10:25] - q[9]).max() < HOLD_BOUND_DEG
+    free = record("original", 6.0, seed=3)
+    np.testing.assert_array_equal(free.angles[:10], rec.angles[:10])  # identical until the hold
+    assert np.abs(np.degrees(free.angles[10:25, 0]) - q[9]).max() > 1.0  # the free leg moved meanwhile
+    with pytest.raises(ValueError, match="holds"):
+        record("original", 1.0, seed=3, holds=[(2.0, 1.0)])
