@@ -7,6 +7,7 @@ non-zero code; ``--debug`` shows the traceback. Bad flags exit 2 (argparse).
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import sys
 import time
 from pathlib import Path
@@ -217,6 +218,35 @@ def _reproduce(args: argparse.Namespace) -> int:
     return 0
 
 
+def _positive_int(text: str) -> int:
+    value = int(text)
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be at least 1, got {value}")
+    return value
+
+
+def _ablate(args: argparse.Namespace) -> int:
+    from testbed.experiments.ablations import AblationConfig, run_ablations
+    from testbed.experiments.tracking import shipped_estimator
+    from testbed.experiments.training import load_estimator
+
+    if args.estimator_path is not None and not Path(args.estimator_path).is_file():
+        print(f"softleg ablate: error: no estimator artifact at {args.estimator_path}", file=sys.stderr)
+        return 2
+    cfg = AblationConfig.quick_config(args.model) if args.quick else AblationConfig(args.model)
+    cfg = dataclasses.replace(cfg, threads=args.threads, **({} if args.trials is None else {"trials": args.trials}))
+    if args.estimator_path is None:
+        est, name = shipped_estimator(args.model), "shipped"
+    else:
+        est, name = load_estimator(args.estimator_path, args.model), str(Path(args.estimator_path).resolve())
+    suffix = "_quick" if args.quick else ""
+    out = Path(args.out or f"results/{args.model}{suffix}")
+    run_dir = Path(args.run_dir or f"runs/ablations/{args.model}{suffix}")
+    report = run_ablations(cfg, est, out, run_dir, estimator_name=name, train=not args.no_train)
+    print(f"wrote {report}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="softleg", description=__doc__.splitlines()[0])
     parser.add_argument("--debug", action="store_true", help="show tracebacks on errors")
@@ -294,6 +324,20 @@ def build_parser() -> argparse.ArgumentParser:
     rp.add_argument("--data", default=None, help="evaluation-trial cache (default: runs/data/<model>)")
     rp.add_argument("--out", default=None, help="report folder (default: results/<model>)")
     rp.set_defaults(func=_reproduce)
+
+    ab = sub.add_parser(
+        "ablate",
+        help="beyond the paper: meta-voting with the foot held, zeroing vs imputing, TDFNN data scaling",
+    )
+    ab.add_argument("--model", choices=MODELS, default="original")
+    ab.add_argument("--quick", action="store_true", help="a miniature of all three studies (tiny TDFNNs)")
+    ab.add_argument("--trials", type=_positive_int, default=None, help="evaluation trials (default 5, quick 2)")
+    ab.add_argument("--estimator-path", default=None, help="estimator artifact (default: the shipped one)")
+    ab.add_argument("--threads", type=_positive_int, default=1, help="torch threads per training")
+    ab.add_argument("--no-train", action="store_true", help="score only the data-scaling points already trained")
+    ab.add_argument("--run-dir", default=None, help="cache and training folder (default: runs/ablations/<model>)")
+    ab.add_argument("--out", default=None, help="report folder (default: results/<model>)")
+    ab.set_defaults(func=_ablate)
 
     tp = sub.add_parser("train-policy", help="train a stable-baselines3 policy with the estimator in the loop")
     tp.add_argument("--algo", choices=("ppo", "sac"), default="ppo")

@@ -139,6 +139,17 @@ def _arrays(recordings, name: str) -> list[np.ndarray]:
     return [np.asarray(getattr(r, name), dtype=np.float64) for r in recordings]
 
 
+def training_masks(cfg: TrainConfig, layout: SensorLayout) -> np.ndarray:
+    """The TDFNN's mask bank for ``cfg``: the paper's bank plus ``cfg.extra_masks`` random masks (seeded)."""
+    spec = load_model(cfg.model)
+    masks = paper_mask_bank(layout, np.random.default_rng([cfg.seed, 7]), sets=spec.augmentation_sets)
+    if cfg.extra_masks:
+        rng = np.random.default_rng([cfg.seed, 8])
+        rates = rng.uniform(0.0, cfg.extra_mask_rate, size=cfg.extra_masks)
+        masks = np.concatenate([masks, rng.random((cfg.extra_masks, layout.n_sensors)) < rates[:, None]])
+    return masks
+
+
 def train_estimator(
     cfg: TrainConfig,
     run_dir: str | os.PathLike,
@@ -192,11 +203,7 @@ def train_estimator(
     prop_train, prop_val = data.train_val("proprioception", with_fast=fast)
     if cfg.closed_loop_seconds > 0:
         prop_train, prop_val = prop_train + loop_train, prop_val + loop_val
-    masks = paper_mask_bank(layout, np.random.default_rng([cfg.seed, 7]), sets=spec.augmentation_sets)
-    if cfg.extra_masks:
-        rng = np.random.default_rng([cfg.seed, 8])
-        rates = rng.uniform(0.0, cfg.extra_mask_rate, size=cfg.extra_masks)
-        masks = np.concatenate([masks, rng.random((cfg.extra_masks, layout.n_sensors)) < rates[:, None]])
+    masks = training_masks(cfg, layout)
     t2 = time.perf_counter()
     tdfnn = estimators.train_tdfnn(
         _arrays(prop_train, "readings"),

@@ -1,0 +1,670 @@
+"""`softleg ablate`: experiments beyond the paper, on the shipped estimator.
+
+Three studies, one report (``results/<model>/ablations.md`` with PNG figures):
+
+1. **Meta-voting with the foot held** (paper §4.2): evaluation trials in which the tibia is held fixed
+   (:meth:`testbed.plant.Leg.hold`) for seeded intervals while babbling goes on. The LSTM, which
+   predicts the readings from the excitations alone, then expects motion the sensors never see, so it
+   flags healthy sensors. Meta-voting cancels the zeroing when more than half of all sensors stay
+   flagged for 5 steps. Compared with and without meta-voting: knee RMSE during and outside the holds
+   and the share of healthy readings zeroed, alone and with real faults (Offset on 30 % and on a
+   majority of the sensors, where meta-voting cancels the zeroing of truly faulty sensors).
+2. **Imputation**: flagged readings zeroed (the paper) against replaced by the LSTM's healthy estimate
+   mu (``replace="mu"``), same networks, on the paper's scenarios and the Offset sweep.
+3. **Data scaling**: the TDFNN retrained on 400, 800, 1,600 and 3,200 s of proprioception babbling
+   (the shipped estimator's recipe otherwise, and the shipped LSTM), scored on Normal and the four
+   faults on 30 % of the sensors.
+
+Everything is cached in the run folder (recordings, trained networks and their per-epoch
+checkpoints, per-study results), so an interrupted run resumes; every file is written atomically.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from tqdm.auto import tqdm
+
+from testbed.collect import hold_mask, record
+from testbed.datasets import DatasetConfig, build_datasets
+from testbed.experiments.evaluation import (
+    PAPER_FAULTS,
+    SKIP_STEPS,
+    detection_metrics,
+    evaluate,
+    paper_scenarios,
+    sweep_scenarios,
+)
+from testbed.experiments.training import TrainConfig, _arrays, training_masks
+from testbed.faults import FaultSchedule, apply_faults
+from testbed.io import atomic_save, atomic_write_text
+from testbed.recording import Recording, RecordingError
+from testbed.sensors import add_sensors
+
+# Babbling seeds of the held trials: apart from every dataset purpose (testbed.datasets._PURPOSE_BASE).
+HOLD_SEED_BASE = 6_000
+
+
+@dataclass(frozen=True)
+class AblationConfig:
+    """One `softleg ablate` run.
+
+    Attributes:
+        model: Leg model.
+        trials: Evaluation trials per study (paper: 5).
+        trial_seconds: Length of each trial (paper: 100 s).
+        fault_seed: Seed of the fault draws (as in `softleg reproduce`).
+        hold_seed: Seed of the hold intervals and the held trials' babbling.
+        holds_per_trial: Hold intervals per held trial.
+        hold_seconds: (shortest, longest) hold [s], drawn uniformly.
+        vote_offsets: Offset shares of the sensors (without a hold) on which meta-voting is also scored:
+            30 % (the paper's) and majorities, where the vote cancels the zeroing of real faults.
+        scaling_seconds: Proprioception (TDFNN) training seconds of the data-scaling curve.
+        train_config: Estimator configuration preset of the retrained TDFNNs (the shipped one's).
+        fast_seconds: Fast-babbling seconds added to the TDFNN set (the shipped recipe: 400).
+        extra_masks: Random masks added to the paper's mask bank (the shipped recipe: 300).
+        threads: Torch threads per training.
+        quick: A miniature (2 trials x 30 s, tiny TDFNNs on 20 and 40 s) to check the pipeline.
+    """
+
+    model: str = "original"
+    trials: int = 5
+    trial_seconds: float = 100.0
+    fault_seed: int = 0
+    hold_seed: int = 0
+    holds_per_trial: int = 2
+    hold_seconds: tuple[float, float] = (8.0, 15.0)
+    vote_offsets: tuple[float, ...] = (0.3, 0.6, 0.8)
+    scaling_seconds: tuple[float, ...] = (400.0, 800.0, 1600.0, 3200.0)
+    train_config: str = "default"
+    fast_seconds: float = 400.0
+    extra_masks: int = 300
+    threads: int = 1
+    quick: bool = False
+
+    @classmethod
+    def quick_config(cls, model: str = "original") -> AblationConfig:
+        return cls(
+            model,
+            trials=2,
+            trial_seconds=30.0,
+            holds_per_trial=1,
+            hold_seconds=(4.0, 6.0),
+            vote_offsets=(0.3, 0.8),
+            scaling_seconds=(20.0, 40.0),
+            train_config="tiny",
+            fast_seconds=0.0,
+            extra_masks=20,
+            quick=True,
+        )
+
+    def eval_dataset(self) -> DatasetConfig:
+        return DatasetConfig(self.model, eval_trials=self.trials, eval_seconds=self.trial_seconds)
+
+    def train_config_for(self, seconds: float) -> TrainConfig:
+        """The shipped estimator's training recipe with ``seconds`` of proprioception babbling."""
+        return TrainConfig(
+            self.model,
+            self.train_config,
+            threads=self.threads,
+            proprioception_seconds=float(seconds),
+            fast_seconds=self.fast_seconds,
+            extra_masks=self.extra_masks,
+        )
+
+
+# ------------------------------------------------------------------------------------- data scaling
+def train_scaling_point(
+    cfg: AblationConfig,
+    seconds: float,
+    base: Any,
+    run_dir: str | os.PathLike,
+    *,
+    progress: bool = True,
+) -> tuple[Path | None, dict[str, Any]]:
+    """Train a TDFNN on ``seconds`` of proprioception data beside ``base``'s LSTM (cached).
+
+    If ``base`` itself was trained with this recipe (the shipped estimator is the 400 s point), it is
+    the point and nothing is trained. Otherwise the TDFNN is trained exactly as `softleg train` trains
+    the shipped one (same configuration, mask bank, fast-babbling runs, seeds), with ``base``'s
+    normalizer, and joined with ``base``'s LSTM and detection settings. The artifact and its checkpoints live in
+    ``<run_dir>/scaling/prop<seconds>s``; the babbling runs are shared in ``<run_dir>/data``.
+
+    Returns:
+        The artifact path (None: ``base`` is the point) and the training summary (seconds, epochs,
+        validation RMSE).
+    """
+    import torch
+
+    import estimators
+    from estimators import GracefulDegradationEstimator, save_artifact
+    from testbed.experiments.training import load_estimator
+    from testbed.models import load_model
+    from testbed.sensors import SensorLayout
+
+    tcfg = cfg.train_config_for(seconds)
+    if _trained_with(base, tcfg):
+        return None, dict(base.metadata.get("summary", {})) | {"base": True}
+    run_dir = Path(run_dir)
+    point = run_dir / "scaling" / f"prop{seconds:g}s"
+    artifact = point / "estimator.pt"
+    if artifact.is_file():
+        est = load_estimator(artifact, cfg.model)
+        return artifact, dict(est.metadata.get("summary", {}))
+    torch.set_num_threads(cfg.threads)
+    layout = SensorLayout.for_model(cfg.model)
+    spec = load_model(cfg.model)
+    t0 = time.perf_counter()
+    purposes = ("proprioception",) + (("proprioception_fast",) if tcfg.fast_seconds > 0 else ())
+    data = build_datasets(tcfg.datasets(), run_dir / "data", progress=progress, purposes=purposes)
+    train, val = data.train_val("proprioception", with_fast=tcfg.fast_seconds > 0)
+    t1 = time.perf_counter()
+    config = tcfg.estimator_config()
+    result = estimators.train_tdfnn(
+        _arrays(train, "readings"),
+        _arrays(train, "angles"),
+        layout,
+        config,
+        masks=training_masks(tcfg, layout),
+        val_y=_arrays(val, "readings"),
+        val_angles=_arrays(val, "angles"),
+        normalizer=base.normalizer,
+        seed=tcfg.seed,
+        checkpoint=point / "checkpoints" / "tdfnn.ckpt",
+        resume=True,
+        progress=progress,
+    )
+    t2 = time.perf_counter()
+    best = result.history[result.best_epoch - 1].extras if result.history else {}
+    summary = {
+        "proprioception_seconds": float(seconds),
+        "seconds_data": round(t1 - t0, 1),
+        "seconds_tdfnn": round(t2 - t1, 1),
+        "tdfnn_epochs": len(result.history),
+        "tdfnn_val_rmse_deg_masked": float(np.degrees(best.get("val_rmse", np.nan))),
+        "tdfnn_val_rmse_deg_clean": float(np.degrees(best.get("val_rmse_clean", np.nan))),
+    }
+    detection = {f: getattr(base.config, f) for f in estimators.config.DETECTION_FIELDS}
+    estimator = GracefulDegradationEstimator(
+        base.lstm,
+        result.model,
+        base.normalizer,
+        layout,
+        config.replace_fields(**detection),
+        joint_names=spec.joint_names,
+        angle_limits=spec.limits,
+    )
+    metadata = {
+        "model": cfg.model,
+        "train_config": dataclasses.asdict(tcfg),
+        "lstm": "the base estimator's (softleg ablate data scaling)",
+        "summary": summary,
+    }
+    save_artifact(artifact, estimator, metadata)
+    return artifact, summary
+
+
+def _trained_with(base: Any, tcfg: TrainConfig) -> bool:
+    """True if ``base``'s metadata says its TDFNN was trained with ``tcfg``'s recipe and data."""
+    meta = getattr(base, "metadata", {}) or {}
+    recorded = meta.get("train_config")
+    if not recorded or meta.get("datasets") != dataclasses.asdict(tcfg.datasets()):
+        return False
+    keys = ("model", "config", "leg_seed", "data_seed", "seed", "fast_seconds", "extra_masks", "extra_mask_rate")
+    ours = dataclasses.asdict(tcfg)
+    return all(recorded.get(k) == ours[k] for k in keys) and not recorded.get("overrides")
+
+
+# ------------------------------------------------------------------------------------ held trials
+def draw_holds(cfg: AblationConfig, rng: np.random.Generator) -> list[tuple[float, float]]:
+    """``holds_per_trial`` non-overlapping hold intervals, one in each equal share of the trial after
+    the skipped warm-up, with lengths uniform in ``hold_seconds`` (rounded to whole samples)."""
+    lead = 2 * SKIP_STEPS * 0.1  # twice the skipped warm-up: the LSTM has settled before a hold
+    share = (cfg.trial_seconds - lead) / cfg.holds_per_trial
+    lo, hi = cfg.hold_seconds
+    if hi > share:
+        raise ValueError(f"holds of up to {hi:g} s do not fit {cfg.holds_per_trial} times into the trial")
+    out = []
+    for i in range(cfg.holds_per_trial):
+        length = round(float(rng.uniform(lo, hi)), 1)
+        start = round(lead + i * share + float(rng.uniform(0.0, share - length)), 1)
+        out.append((start, round(start + length, 1)))
+    return out
+
+
+def held_trials(cfg: AblationConfig, cache: str | os.PathLike, *, progress: bool = True) -> list[Recording]:
+    """Evaluation trials (new babbling seeds, the same leg) with the foot held in seeded intervals.
+
+    Cached one file per trial in ``cache``; a file with other seeds or holds is simulated again.
+    """
+    cache = Path(cache)
+    out = []
+    for k in tqdm(range(cfg.trials), desc="held trials", unit="trial", disable=not progress, leave=False):
+        seed = cfg.hold_seed * 10_000 + HOLD_SEED_BASE + k
+        holds = draw_holds(cfg, np.random.default_rng([cfg.hold_seed, k]))
+        path = cache / f"{cfg.model}_leg0_held{k}_seed{seed}_{cfg.trial_seconds:g}s.npz"
+        rec = None
+        if path.is_file():
+            try:
+                rec = Recording.load(path)
+            except RecordingError:
+                rec = None
+            if rec is not None and (rec.meta.get("seed"), rec.meta.get("holds")) != (seed, [list(h) for h in holds]):
+                rec = None
+        if rec is None:
+            rec = add_sensors(record(cfg.model, cfg.trial_seconds, seed, holds=holds), 0, noise_seed=seed)
+            rec.save(path)
+        out.append(rec)
+    return out
+
+
+# ------------------------------------------------------------------------------------ meta-voting
+# Detector variants of the meta-voting study: the shipped detector (per-muscle common mode removed
+# first) and the paper's per-sensor rule, each without and with meta-voting.
+VOTE_VARIANTS = {
+    "shipped": {"meta_voting": False},
+    "shipped + vote": {"meta_voting": True},
+    "paper rule": {"consensus_gate": 0.0, "meta_voting": False},
+    "paper rule + vote": {"consensus_gate": 0.0, "meta_voting": True},
+    "no detection": {"fault_detection": False},
+}
+
+
+def _masked_rmse(est: np.ndarray, truth: np.ndarray, mask: np.ndarray) -> float:
+    if not mask.any():
+        return float("nan")
+    err = np.asarray(est)[mask, -1] - np.asarray(truth)[mask, -1]
+    return float(np.degrees(np.sqrt(np.mean(err**2))))
+
+
+def _share(values: np.ndarray, mask: np.ndarray) -> float:
+    return float(values[mask].mean()) if mask.any() else float("nan")
+
+
+def meta_voting_study(
+    cfg: AblationConfig, estimator: Any, held: list[Recording], free: list[Recording], *, progress: bool = True
+) -> list[dict[str, Any]]:
+    """Knee RMSE and healthy readings zeroed during and outside the holds, per detector variant.
+
+    Cases: the held trials without faults and with Offset on 30 % of the sensors, and the ordinary
+    evaluation trials (no hold) with Offset on each of ``vote_offsets``. One row per (case, variant,
+    trial).
+    """
+    cases = [
+        ("hold", held, FaultSchedule.normal()),
+        ("hold + offset 30 %", held, FaultSchedule.separate("offset", 0.3)),
+    ]
+    cases += [(f"offset {round(100 * f)} %", free, FaultSchedule.separate("offset", f)) for f in cfg.vote_offsets]
+    variants = {name: estimator.with_options(**opts) for name, opts in VOTE_VARIANTS.items()}
+    rows = []
+    total = sum(len(trials) for _, trials, _ in cases)
+    with tqdm(total=total, desc="meta-voting", unit="trial", disable=not progress, leave=False) as bar:
+        for case, trials, schedule in cases:
+            for k, trial in enumerate(trials):
+                faulty = apply_faults(trial, schedule, seed=cfg.fault_seed * 1000 + k)
+                counted = np.arange(trial.n_steps) >= SKIP_STEPS
+                in_hold = hold_mask(trial) & counted
+                outside = ~hold_mask(trial) & counted
+                healthy = ~faulty.fault_mask
+                for name, est in variants.items():
+                    r = est.estimate(faulty.u, faulty.readings)
+                    zeroed_healthy = (r.zeroed & healthy).sum(axis=1) / np.maximum(healthy.sum(axis=1), 1)
+                    det = detection_metrics(r.zeroed, faulty.fault_mask, dt=trial.dt)
+                    rows.append(
+                        {
+                            "case": case,
+                            "variant": name,
+                            "trial": k,
+                            "rmse_hold": _masked_rmse(r.angles, trial.angles, in_hold),
+                            "rmse_outside": _masked_rmse(r.angles, trial.angles, outside),
+                            "healthy_zeroed_hold": _share(zeroed_healthy, in_hold),
+                            "healthy_zeroed_outside": _share(zeroed_healthy, outside),
+                            "flagged_hold": _share(np.asarray(r.flagged_fraction), in_hold),
+                            "cancelled_hold": _share(np.asarray(r.vote_cancelled, float), in_hold),
+                            "cancelled_outside": _share(np.asarray(r.vote_cancelled, float), outside),
+                            "recall": det["recall"],
+                        }
+                    )
+                bar.update()
+    return rows
+
+
+# ------------------------------------------------------------------------------------ imputation
+def imputation_study(cfg: AblationConfig, estimator: Any, trials: list[Recording]) -> list[dict[str, Any]]:
+    """Zeroing against replacing flagged readings by mu, on the paper's scenarios and the Offset sweep."""
+    fractions = (0.0, 0.3, 0.6, 0.9) if cfg.quick else tuple(i / 10 for i in range(10))
+    scenarios = paper_scenarios() + sweep_scenarios(fractions=fractions)
+    rows = []
+    for mode, both in (("zero", True), ("mu", False)):
+        results = evaluate(
+            estimator.with_options(replace=mode), trials, scenarios, fault_seed=cfg.fault_seed, both=both
+        )
+        for r in results:
+            rows.append(
+                {
+                    "scenario": r.scenario,
+                    "trial": r.trial,
+                    "variant": mode if r.fault_detection else "no detection",
+                    "rmse": float(r.rmse_deg[-1]),
+                    "f1": r.detection["f1"],
+                }
+            )
+    return rows
+
+
+# ---------------------------------------------------------------------------------- data scaling
+def scaling_study(
+    cfg: AblationConfig,
+    base: Any,
+    trials: list[Recording],
+    run_dir: Path,
+    *,
+    train: bool = True,
+    progress: bool = True,
+) -> tuple[list[dict[str, Any]], dict[str, dict[str, Any]]]:
+    """Train (or load) every point of the curve and score it on Normal and the four faults at 30 %.
+
+    With ``train=False`` only points already trained are scored; the others are reported with their
+    checkpoint's progress.
+    """
+    from testbed.experiments.training import load_estimator
+
+    scenarios = paper_scenarios()[: 1 + len(PAPER_FAULTS)]  # Normal and the four Separate faults
+    rows, info = [], {}
+    for seconds in cfg.scaling_seconds:
+        tcfg = cfg.train_config_for(seconds)
+        point = run_dir / "scaling" / f"prop{seconds:g}s"
+        if not train and not _trained_with(base, tcfg) and not (point / "estimator.pt").is_file():
+            info[f"{seconds:g}"] = {"trained": False, **_checkpoint_progress(point / "checkpoints" / "tdfnn.ckpt")}
+            continue
+        path, summary = train_scaling_point(cfg, seconds, base, run_dir, progress=progress)
+        est = base if path is None else load_estimator(path, cfg.model)
+        info[f"{seconds:g}"] = {"trained": True, "shipped": path is None, **summary}
+        for r in evaluate(est, trials, scenarios, fault_seed=cfg.fault_seed, both=False):
+            rows.append(
+                {"seconds": float(seconds), "scenario": r.scenario, "trial": r.trial, "rmse": float(r.rmse_deg[-1])}
+            )
+    return rows, info
+
+
+def _checkpoint_progress(path: Path) -> dict[str, Any]:
+    """Epochs done and mean seconds per epoch of an unfinished training, from its checkpoint."""
+    if not path.is_file():
+        return {"epochs_done": 0}
+    import torch
+
+    try:
+        ck = torch.load(path, map_location="cpu", weights_only=False)
+    except Exception:  # noqa: BLE001 - a checkpoint being rewritten; report nothing
+        return {"epochs_done": None}
+    history = json.loads(ck.get("history", "[]"))
+    secs = [h["seconds"] for h in history if h.get("seconds")]
+    return {"epochs_done": len(history), "seconds_per_epoch": float(np.mean(secs)) if secs else None}
+
+
+# ---------------------------------------------------------------------------------------- driver
+def _cached(path: Path, key: dict[str, Any], compute) -> Any:
+    """``compute()``'s JSON-able result, reused from ``path`` when it was computed for ``key``."""
+    if path.is_file():
+        try:
+            stored = json.loads(path.read_text())
+            if stored.get("key") == key:
+                return stored["value"]
+        except (OSError, ValueError, KeyError):
+            pass
+    value = compute()
+    atomic_write_text(path, json.dumps({"key": key, "value": value}, indent=1, default=_json_default))
+    return json.loads(json.dumps(value, default=_json_default))
+
+
+def _json_default(obj: Any) -> Any:
+    if isinstance(obj, np.generic):
+        return obj.item()
+    raise TypeError(f"not JSON-able: {type(obj).__name__}")
+
+
+def run_ablations(
+    cfg: AblationConfig,
+    estimator: Any,
+    out: str | os.PathLike,
+    run_dir: str | os.PathLike,
+    *,
+    estimator_name: str = "shipped",
+    train: bool = True,
+    progress: bool = True,
+) -> Path:
+    """Run the three studies (each cached in ``run_dir``) and write ``out/ablations.md`` and figures."""
+    out, run_dir = Path(out), Path(run_dir)
+    key = {k: v for k, v in dataclasses.asdict(cfg).items() if k != "threads"} | {"estimator": estimator_name}
+    key = json.loads(json.dumps(key))
+    trials = build_datasets(
+        cfg.eval_dataset(), run_dir / "data", progress=progress, purposes=("evaluation",)
+    ).evaluation
+    held = held_trials(cfg, run_dir / "data", progress=progress)
+    steps = tqdm(total=3, desc="ablations", unit="study", disable=not progress)
+    vote = _cached(
+        run_dir / "meta_voting.json", key, lambda: meta_voting_study(cfg, estimator, held, trials, progress=progress)
+    )
+    steps.update()
+    impute = _cached(run_dir / "imputation.json", key, lambda: imputation_study(cfg, estimator, trials))
+    steps.update()
+    # Scaling points are cached by their own artifacts; only scored points' rows are stored here.
+    scaling, info = scaling_study(cfg, estimator, trials, run_dir, train=train, progress=progress)
+    steps.update()
+    steps.close()
+    atomic_write_text(out / "ablations.json", json.dumps({"config": key, "meta_voting": vote, "imputation": impute,
+                                                          "scaling": scaling, "scaling_points": info}, indent=1,
+                                                         default=_json_default))  # fmt: skip
+    return write_report(cfg, vote, impute, scaling, info, out, held)
+
+
+# ---------------------------------------------------------------------------------------- report
+def _ms(values: list[float], scale: float = 1.0, digits: int = 2, unit: str = "") -> str:
+    v = np.asarray([x for x in values if x is not None], dtype=float) * scale
+    v = v[np.isfinite(v)]
+    if v.size == 0:
+        return "—"
+    return f"{v.mean():.{digits}f} ± {v.std():.{digits}f}{unit}"
+
+
+def _mean(values: list[float]) -> float:
+    v = np.asarray([x for x in values if x is not None], dtype=float)
+    v = v[np.isfinite(v)]
+    return float(v.mean()) if v.size else float("nan")
+
+
+def _std(values: list[float]) -> float:
+    v = np.asarray([x for x in values if x is not None], dtype=float)
+    v = v[np.isfinite(v)]
+    return float(v.std()) if v.size else float("nan")
+
+
+def _pick(rows: list[dict], field: str, **match: Any) -> list[float]:
+    return [r[field] for r in rows if all(r[k] == v for k, v in match.items())]
+
+
+def _ordered(values) -> list:
+    return list(dict.fromkeys(values))
+
+
+def write_report(
+    cfg: AblationConfig,
+    vote: list[dict],
+    impute: list[dict],
+    scaling: list[dict],
+    info: dict[str, dict],
+    out: Path,
+    held: list[Recording],
+) -> Path:
+    """Write ``out/ablations.md`` with its three figures from the studies' rows."""
+    cmd = f"softleg ablate --model {cfg.model}{' --quick' if cfg.quick else ''}"
+    hold_s = [b - a for r in held for a, b in r.meta.get("holds", [])]
+    lines = [
+        f"# Ablations beyond the paper: {cfg.model}",
+        "",
+        f"Shipped estimator (`testbed/data/estimator_{cfg.model}.pt`) unless stated. {cfg.trials} trials x "
+        f"{cfg.trial_seconds:g} s of babbling on the leg the estimator was trained on; knee RMSE in degrees, "
+        f"first {SKIP_STEPS} steps ignored, mean ± std over trials. Command: `{cmd}` (cached and resumable in "
+        "`runs/ablations/<model>`).",
+        "",
+        "## 1. Meta-voting with the foot held (paper §4.2)",
+        "",
+        f"The foot is held fixed ({cfg.holds_per_trial} holds per trial, {min(hold_s):.1f}-{max(hold_s):.1f} s, "
+        f"{100 * np.mean([hold_mask(r)[SKIP_STEPS:].mean() for r in held]):.0f} % of the time; seeded) by a "
+        "PyBullet fixed constraint on the tibia (`Leg.hold`) while the babbling goes on: the muscles pull "
+        "against the hold, the sensors see no motion, the LSTM expects motion from the excitations. "
+        "Meta-voting cancels the zeroing while more than 50 % of all sensors have been flagged for 5 steps. "
+        "*shipped*: the shipped detector (each muscle's common-mode residual removed first, "
+        "`consensus_gate` 10); *paper rule*: the paper's per-sensor 3σ test (`consensus_gate` 0). "
+        "Healthy zeroed: share of the truly healthy readings removed. Cancelled: share of steps on which "
+        "the vote cancelled the zeroing. Recall: share of truly faulty readings removed.",
+        "",
+        "| case | detector | RMSE during hold | RMSE outside hold | healthy zeroed, hold | healthy zeroed, "
+        "outside | cancelled, hold | cancelled, outside | recall |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    for case in _ordered(r["case"] for r in vote):
+        for variant in VOTE_VARIANTS:
+            m = {"case": case, "variant": variant}
+            cells = [
+                _ms(_pick(vote, "rmse_hold", **m)),
+                _ms(_pick(vote, "rmse_outside", **m)),
+                _ms(_pick(vote, "healthy_zeroed_hold", **m), 100, 1, " %"),
+                _ms(_pick(vote, "healthy_zeroed_outside", **m), 100, 1, " %"),
+                _ms(_pick(vote, "cancelled_hold", **m), 100, 1, " %"),
+                _ms(_pick(vote, "cancelled_outside", **m), 100, 1, " %"),
+                _ms(_pick(vote, "recall", **m), 1, 3),
+            ]
+            lines.append(f"| {case} | {variant} | " + " | ".join(cells) + " |")
+    lines += [
+        "",
+        'Without a hold, "outside hold" is the whole trial.',
+        "",
+        "## 2. Imputation: zeroing flagged readings against replacing them by the LSTM's μ̂",
+        "",
+        "Same networks; only `replace` changes (`zero`: the paper; `mu`: the LSTM's healthy estimate). "
+        "The TDFNN was trained on zeroed readings (mask augmentation), never on imputed ones.",
+        "",
+        "| scenario | zeroed (paper) | replaced by μ̂ | μ̂ − zeroed | without detection |",
+        "|---|---|---|---|---|",
+    ]
+    for scen in _ordered(r["scenario"] for r in impute):
+        z, mu, nofd = (_pick(impute, "rmse", scenario=scen, variant=v) for v in ("zero", "mu", "no detection"))
+        lines.append(f"| {scen} | {_ms(z)} | {_ms(mu)} | {_mean(mu) - _mean(z):+.2f} | {_ms(nofd)} |")
+    scen_names = ["normal", *PAPER_FAULTS]
+    lines += [
+        "",
+        "## 3. Data scaling: TDFNN training data",
+        "",
+        f"The TDFNN retrained on {', '.join(f'{s:g}' for s in cfg.scaling_seconds)} s of proprioception babbling "
+        f"(3:1 split by time), the shipped recipe otherwise (`{cfg.train_config}` configuration, "
+        f"+{cfg.fast_seconds:g} s of fast babbling, the paper's mask bank + {cfg.extra_masks} random masks, seed 0, "
+        f"{cfg.threads} torch thread), beside the shipped LSTM and its normalization. Scenarios at 30 % of the "
+        "sensors, with fault detection.",
+        "",
+        "| proprioception data [s] | " + " | ".join(scen_names) + " | mean | val RMSE, clean | TDFNN training |",
+        "|---|" + "---|" * (len(scen_names) + 3),
+    ]
+    for seconds in cfg.scaling_seconds:
+        meta = info.get(f"{seconds:g}", {})
+        if not meta.get("trained"):
+            done, per = meta.get("epochs_done"), meta.get("seconds_per_epoch")
+            note = f"not trained yet: {done} epochs done" + (f", {per:.1f} s per epoch" if per else "")
+            lines.append(f"| {seconds:g} | " + " | ".join(["—"] * (len(scen_names) + 2)) + f" | {note} |")
+            continue
+        cells = [_ms(_pick(scaling, "rmse", seconds=float(seconds), scenario=n)) for n in scen_names]
+        overall = _mean([_mean(_pick(scaling, "rmse", seconds=float(seconds), scenario=n)) for n in scen_names])
+        train_s = meta.get("seconds_tdfnn")
+        what = f"{train_s:.0f} s, {meta.get('tdfnn_epochs')} epochs" if train_s is not None else "—"
+        if meta.get("shipped"):
+            what += " (the shipped estimator)"
+        val = meta.get("tdfnn_val_rmse_deg_clean")
+        lines.append(f"| {seconds:g} | " + " | ".join(cells) + f" | {overall:.2f} | {_num(val)} | {what} |")
+    figures = _figures(cfg, vote, impute, scaling, info, out)
+    lines += [""] + [f"![{p.stem}]({p.name})" for p in figures]
+    report = out / "ablations.md"
+    atomic_write_text(report, "\n".join(lines) + "\n")
+    return report
+
+
+def _num(value: Any) -> str:
+    return "—" if value is None or not np.isfinite(value) else f"{value:.2f}"
+
+
+def _save(fig, path: Path) -> Path:
+    atomic_save(path, lambda fh: fig.savefig(fh, format="png", dpi=100))
+    return path
+
+
+def _figures(cfg, vote, impute, scaling, info, out: Path) -> list[Path]:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    paths = []
+    # Meta-voting: RMSE and healthy readings zeroed, per case part and detector.
+    groups = []
+    for case in _ordered(r["case"] for r in vote):
+        if case.startswith("hold"):
+            groups += [(f"{case}\nduring", case, "hold"), (f"{case}\noutside", case, "outside")]
+        else:
+            groups.append((case, case, "outside"))
+    fig, axes = plt.subplots(2, 1, figsize=(11, 7), sharex=True)
+    x = np.arange(len(groups))
+    width = 0.8 / len(VOTE_VARIANTS)
+    for i, variant in enumerate(VOTE_VARIANTS):
+        for ax, field, scale in ((axes[0], "rmse", 1.0), (axes[1], "healthy_zeroed", 100.0)):
+            vals = [_pick(vote, f"{field}_{part}", case=case, variant=variant) for _, case, part in groups]
+            m = [scale * _mean(v) for v in vals]
+            e = [scale * _std(v) for v in vals]
+            ax.bar(x + (i - (len(VOTE_VARIANTS) - 1) / 2) * width, m, width, yerr=e, capsize=2, label=variant)
+    axes[0].set_ylabel("knee RMSE [deg]")
+    axes[1].set_ylabel("healthy readings zeroed [%]")
+    axes[1].set_xticks(x, [g[0] for g in groups], fontsize=8)
+    axes[0].legend(fontsize=8, ncol=len(VOTE_VARIANTS))
+    axes[0].set_title(f"{cfg.model}: meta-voting with the foot held, and with real Offset faults")
+    fig.tight_layout()
+    paths.append(_save(fig, out / "ablation_meta_voting.png"))
+    plt.close(fig)
+
+    # Imputation: zero vs mu per scenario and sweep point.
+    scen = _ordered(r["scenario"] for r in impute)
+    fig, ax = plt.subplots(figsize=(12, 4))
+    x = np.arange(len(scen))
+    for i, (variant, label) in enumerate(
+        (("zero", "zeroed (paper)"), ("mu", "replaced by mu"), ("no detection", "without detection"))
+    ):
+        vals = [_pick(impute, "rmse", scenario=s, variant=variant) for s in scen]
+        ax.bar(x + (i - 1) * 0.27, [_mean(v) for v in vals], 0.27, yerr=[_std(v) for v in vals], capsize=2, label=label)
+    ax.set_xticks(x, scen, rotation=45, ha="right", fontsize=8)
+    ax.set_ylabel("knee RMSE [deg]")
+    ax.set_title(f"{cfg.model}: flagged readings zeroed or replaced by the LSTM's mu")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    paths.append(_save(fig, out / "ablation_imputation.png"))
+    plt.close(fig)
+
+    # Data scaling: RMSE against the TDFNN's training seconds.
+    fig, ax = plt.subplots(figsize=(7, 4))
+    done = [s for s in cfg.scaling_seconds if info.get(f"{s:g}", {}).get("trained")]
+    for name in ["normal", *PAPER_FAULTS]:
+        vals = [_pick(scaling, "rmse", seconds=float(s), scenario=name) for s in done]
+        ax.errorbar(done, [_mean(v) for v in vals], yerr=[_std(v) for v in vals], marker="o", capsize=3, label=name)
+    ax.set_xscale("log", base=2)
+    ax.set_xticks(list(cfg.scaling_seconds), [f"{s:g}" for s in cfg.scaling_seconds])
+    ax.set_xlabel("proprioception training data [s]")
+    ax.set_ylabel("knee RMSE [deg]")
+    ax.set_title(f"{cfg.model}: TDFNN data scaling (30 % faults, with detection)")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    paths.append(_save(fig, out / "ablation_scaling.png"))
+    plt.close(fig)
+    return paths
