@@ -340,7 +340,9 @@ def meta_voting_study(
 def imputation_study(cfg: AblationConfig, estimator: Any, trials: list[Recording]) -> list[dict[str, Any]]:
     """Zeroing against replacing flagged readings by mu, on the paper's scenarios and the Offset sweep."""
     fractions = (0.0, 0.3, 0.6, 0.9) if cfg.quick else tuple(i / 10 for i in range(10))
-    scenarios = paper_scenarios() + sweep_scenarios(fractions=fractions)
+    # The Consecutive run needs the paper's 100 s (five 20 s states); shorter trials leave it out.
+    main = [s for s in paper_scenarios() if s.kind != "consecutive" or cfg.trial_seconds >= 100.0]
+    scenarios = main + sweep_scenarios(fractions=fractions)
     rows = []
     for mode, both in (("zero", True), ("mu", False)):
         results = evaluate(
@@ -441,6 +443,10 @@ def run_ablations(
     progress: bool = True,
 ) -> Path:
     """Run the three studies (each cached in ``run_dir``) and write ``out/ablations.md`` and figures."""
+    import torch
+
+    # One thread: on 2 shared cores torch's second thread makes a 1,000-step LSTM pass 10-50x slower.
+    torch.set_num_threads(cfg.threads)
     out, run_dir = Path(out), Path(run_dir)
     key = {k: v for k, v in dataclasses.asdict(cfg).items() if k != "threads"} | {"estimator": estimator_name}
     key = json.loads(json.dumps(key))

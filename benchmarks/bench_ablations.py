@@ -1,0 +1,96 @@
+"""Key figures of `softleg ablate` (meta-voting, imputation, data scaling) into benchmarks/RESULTS.md.
+
+Reads the ``ablations.json`` that `softleg ablate --model original` writes beside its report (it
+does not rerun the studies) and rewrites the "ablations" section of RESULTS.md.
+
+    python benchmarks/bench_ablations.py [--json results/original/ablations.json] [--no-write]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import numpy as np
+
+from _results import machine, today, update_section
+
+SCENARIOS = ("normal", "lost", "stretch", "offset", "deviation")
+
+
+def _mean(rows: list[dict], field: str, **match) -> float:
+    v = np.array([r[field] for r in rows if all(r[k] == x for k, x in match.items())], dtype=float)
+    v = v[np.isfinite(v)]
+    return float(v.mean()) if v.size else float("nan")
+
+
+def summary(data: dict, command: str) -> str:
+    vote, imp, scal, points = data["meta_voting"], data["imputation"], data["scaling"], data["scaling_points"]
+    cfg = data["config"]
+    lines = [
+        "## Ablations beyond the paper (issue 5)",
+        "",
+        f"- Date: {today()}; machine: {machine()}",
+        f"- Command: `{command}` (report: `results/{cfg['model']}/ablations.md`), then "
+        "`python benchmarks/bench_ablations.py`",
+        f"- Shipped estimator, {cfg['trials']} trials x {cfg['trial_seconds']:g} s, knee RMSE [deg] after the first "
+        "50 steps, mean over trials.",
+        "",
+        "**Meta-voting, foot held** (`Leg.hold`: PyBullet fixed constraint on the tibia, "
+        f"{cfg['holds_per_trial']} holds of {cfg['hold_seconds'][0]:g}-{cfg['hold_seconds'][1]:g} s per trial):",
+        "",
+        "| case | detector | RMSE during hold | RMSE outside | healthy zeroed during hold |",
+        "|---|---|---|---|---|",
+    ]
+    for case in dict.fromkeys(r["case"] for r in vote):
+        for variant in dict.fromkeys(r["variant"] for r in vote):
+            m = {"case": case, "variant": variant}
+            hold, zero = _mean(vote, "rmse_hold", **m), _mean(vote, "healthy_zeroed_hold", **m)
+            cells = [
+                "—" if not np.isfinite(hold) else f"{hold:.2f}",
+                f"{_mean(vote, 'rmse_outside', **m):.2f}",
+                "—" if not np.isfinite(zero) else f"{100 * zero:.1f} %",
+            ]
+            lines.append(f"| {case} | {variant} | " + " | ".join(cells) + " |")
+    lines += ["", "**Imputation** (flagged readings zeroed vs replaced by the LSTM's mu, same nets):", ""]
+    scen = list(dict.fromkeys(r["scenario"] for r in imp))
+    lines += ["| scenario | " + " | ".join(scen) + " |", "|---|" + "---|" * len(scen)]
+    for variant in ("zero", "mu"):
+        lines.append(
+            f"| {variant} | "
+            + " | ".join(f"{_mean(imp, 'rmse', scenario=s, variant=variant):.2f}" for s in scen)
+            + " |"
+        )
+    lines += [
+        "",
+        "**Data scaling** (TDFNN on more proprioception babbling, shipped LSTM; with detection, 30 % faults):",
+        "",
+    ]
+    lines += ["| data [s] | " + " | ".join(SCENARIOS) + " | TDFNN training |", "|---|" + "---|" * (len(SCENARIOS) + 1)]
+    for sec, meta in points.items():
+        if not meta.get("trained"):
+            per = meta.get("seconds_per_epoch")
+            note = f"not finished: {meta.get('epochs_done')} epochs" + (f" at {per:.0f} s each" if per else "")
+            lines.append(f"| {sec} | " + " | ".join("—" for _ in SCENARIOS) + f" | {note} |")
+            continue
+        cells = [f"{_mean(scal, 'rmse', seconds=float(sec), scenario=s):.2f}" for s in SCENARIOS]
+        what = f"{meta.get('seconds_tdfnn', float('nan')):.0f} s" + (" (shipped)" if meta.get("shipped") else "")
+        lines.append(f"| {sec} | " + " | ".join(cells) + f" | {what} |")
+    return "\n".join(lines)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--json", default="results/original/ablations.json")
+    parser.add_argument("--command", default="softleg ablate --model original")
+    parser.add_argument("--no-write", action="store_true", help="print only")
+    args = parser.parse_args()
+    body = summary(json.loads(Path(args.json).read_text()), args.command)
+    print(body)
+    if not args.no_write:
+        update_section("ablations", body)
+
+
+if __name__ == "__main__":
+    main()
