@@ -64,8 +64,9 @@ class AblationConfig:
         hold_seed: Seed of the hold intervals and the held trials' babbling.
         holds_per_trial: Hold intervals per held trial.
         hold_seconds: (shortest, longest) hold [s], drawn uniformly.
-        vote_offsets: Offset shares of the sensors (without a hold) on which meta-voting is also scored:
-            30 % (the paper's) and majorities, where the vote cancels the zeroing of real faults.
+        vote_faults: (fault, share of the sensors) cases without a hold on which meta-voting is also
+            scored: Offset on 30 % (the paper's share) and majorities of real faults, where the vote
+            cancels the zeroing of truly faulty sensors.
         scaling_seconds: Proprioception (TDFNN) training seconds of the data-scaling curve.
         train_config: Estimator configuration preset of the retrained TDFNNs (the shipped one's).
         fast_seconds: Fast-babbling seconds added to the TDFNN set (the shipped recipe: 400).
@@ -81,7 +82,13 @@ class AblationConfig:
     hold_seed: int = 0
     holds_per_trial: int = 2
     hold_seconds: tuple[float, float] = (8.0, 15.0)
-    vote_offsets: tuple[float, ...] = (0.3, 0.6, 0.8)
+    vote_faults: tuple[tuple[str, float], ...] = (
+        ("offset", 0.3),
+        ("offset", 0.6),
+        ("offset", 0.8),
+        ("stretch", 0.6),
+        ("deviation", 0.6),
+    )
     scaling_seconds: tuple[float, ...] = (400.0, 800.0, 1600.0, 3200.0)
     train_config: str = "default"
     fast_seconds: float = 400.0
@@ -97,7 +104,7 @@ class AblationConfig:
             trial_seconds=30.0,
             holds_per_trial=1,
             hold_seconds=(4.0, 6.0),
-            vote_offsets=(0.3, 0.8),
+            vote_faults=(("offset", 0.3), ("offset", 0.8), ("stretch", 0.6)),
             scaling_seconds=(20.0, 40.0),
             train_config="tiny",
             fast_seconds=0.0,
@@ -294,14 +301,14 @@ def meta_voting_study(
     """Knee RMSE and healthy readings zeroed during and outside the holds, per detector variant.
 
     Cases: the held trials without faults and with Offset on 30 % of the sensors, and the ordinary
-    evaluation trials (no hold) with Offset on each of ``vote_offsets``. One row per (case, variant,
+    evaluation trials (no hold) with each of ``vote_faults``. One row per (case, variant,
     trial).
     """
     cases = [
         ("hold", held, FaultSchedule.normal()),
         ("hold + offset 30 %", held, FaultSchedule.separate("offset", 0.3)),
     ]
-    cases += [(f"offset {round(100 * f)} %", free, FaultSchedule.separate("offset", f)) for f in cfg.vote_offsets]
+    cases += [(f"{n} {round(100 * f)} %", free, FaultSchedule.separate(n, f)) for n, f in cfg.vote_faults]
     variants = {name: estimator.with_options(**opts) for name, opts in VOTE_VARIANTS.items()}
     rows = []
     total = sum(len(trials) for _, trials, _ in cases)
@@ -459,7 +466,8 @@ def run_ablations(
         run_dir / "meta_voting.json", key, lambda: meta_voting_study(cfg, estimator, held, trials, progress=progress)
     )
     steps.update()
-    impute = _cached(run_dir / "imputation.json", key, lambda: imputation_study(cfg, estimator, trials))
+    impute_key = {k: key[k] for k in ("model", "trials", "trial_seconds", "fault_seed", "quick", "estimator")}
+    impute = _cached(run_dir / "imputation.json", impute_key, lambda: imputation_study(cfg, estimator, trials))
     steps.update()
     # Scaling points are cached by their own artifacts; only scored points' rows are stored here.
     scaling, info = scaling_study(cfg, estimator, trials, run_dir, train=train, progress=progress)
@@ -468,7 +476,40 @@ def run_ablations(
     atomic_write_text(out / "ablations.json", json.dumps({"config": key, "meta_voting": vote, "imputation": impute,
                                                           "scaling": scaling, "scaling_points": info}, indent=1,
                                                          default=_json_default))  # fmt: skip
-    return write_report(cfg, vote, impute, scaling, info, out, held)
+    extra = _hold_figure(cfg, estimator, held[0], out)
+    return write_report(cfg, vote, impute, scaling, info, out, held, extra_figures=(extra,))
+
+
+def _hold_figure(cfg: AblationConfig, estimator: Any, trial: Recording, out: Path) -> Path:
+    """One held trial over time, as the paper's Fig. 9: the estimates and what the detector removed."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    held = hold_mask(trial)
+    fig, (a1, a2) = plt.subplots(2, 1, figsize=(11, 6), sharex=True)
+    a1.plot(trial.time, np.degrees(trial.angles[:, -1]), "k", lw=1.5, label="true knee")
+    for name in ("shipped", "shipped + vote", "no detection"):
+        r = estimator.with_options(**VOTE_VARIANTS[name]).estimate(trial.u, trial.readings)
+        a1.plot(trial.time, np.degrees(r.angles[:, -1]), lw=1, label=name)
+        if name != "no detection":
+            a2.plot(trial.time, 100 * np.asarray(r.zeroed_fraction), lw=1, label=f"zeroed, {name}")
+        if name == "shipped":
+            a2.plot(trial.time, 100 * np.asarray(r.flagged_fraction), "k:", lw=1, label="flagged")
+    a2.axhline(100 * estimator.config.vote_fraction, color="grey", lw=0.5)
+    for ax in (a1, a2):
+        ax.fill_between(trial.time, 0, 1, where=held, color="tab:red", alpha=0.12, transform=ax.get_xaxis_transform())
+    a1.set_ylabel("knee [deg]")
+    a1.legend(loc="upper right", fontsize=8)
+    a1.set_title(f"{cfg.model}: foot held (shaded) while babbling goes on, shipped detector (as the paper's Fig. 9)")
+    a2.set_ylabel("sensors [%]")
+    a2.set_xlabel("time [s]")
+    a2.legend(loc="upper right", fontsize=8)
+    fig.tight_layout()
+    path = _save(fig, out / "ablation_hold_trial.png")
+    plt.close(fig)
+    return path
 
 
 # ---------------------------------------------------------------------------------------- report
@@ -508,6 +549,7 @@ def write_report(
     info: dict[str, dict],
     out: Path,
     held: list[Recording],
+    extra_figures: tuple[Path, ...] = (),
 ) -> Path:
     """Write ``out/ablations.md`` with its three figures from the studies' rows."""
     cmd = f"softleg ablate --model {cfg.model}{' --quick' if cfg.quick else ''}"
@@ -593,7 +635,7 @@ def write_report(
             what += " (the shipped estimator)"
         val = meta.get("tdfnn_val_rmse_deg_clean")
         lines.append(f"| {seconds:g} | " + " | ".join(cells) + f" | {overall:.2f} | {_num(val)} | {what} |")
-    figures = _figures(cfg, vote, impute, scaling, info, out)
+    figures = [*extra_figures, *_figures(cfg, vote, impute, scaling, info, out)]
     lines += [""] + [f"![{p.stem}]({p.name})" for p in figures]
     report = out / "ablations.md"
     atomic_write_text(report, "\n".join(lines) + "\n")

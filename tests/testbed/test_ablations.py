@@ -20,7 +20,11 @@ from testbed.experiments.tracking import shipped_estimator
 def _tiny() -> AblationConfig:
     """The --quick miniature, cut further: one 20 s trial, one vote case on real faults, one scaling point."""
     return dataclasses.replace(
-        AblationConfig.quick_config(), trials=1, trial_seconds=20.0, vote_offsets=(0.8,), scaling_seconds=(20.0,)
+        AblationConfig.quick_config(),
+        trials=1,
+        trial_seconds=20.0,
+        vote_faults=(("offset", 0.8),),
+        scaling_seconds=(20.0,),
     )
 
 
@@ -57,7 +61,7 @@ def test_quick_report_tables_are_complete(tmp_path):
         assert row.count("±") == 3, row
     (row,) = [r for r in rows if r.startswith("| 20 | ")]
     assert row.count("±") == 5 and "6 epochs" in row, row
-    for name in ("ablation_meta_voting", "ablation_imputation", "ablation_scaling"):
+    for name in ("ablation_hold_trial", "ablation_meta_voting", "ablation_imputation", "ablation_scaling"):
         assert (tmp_path / "out" / f"{name}.png").read_bytes()[:4] == b"\x89PNG"
         assert f"]({name}.png)" in text
     stored = json.loads((tmp_path / "out" / "ablations.json").read_text())
