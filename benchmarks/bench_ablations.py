@@ -38,21 +38,21 @@ def summary(data: dict, command: str) -> str:
         "50 steps, mean over trials.",
         "",
         "**Meta-voting, foot held** (`Leg.hold`: PyBullet fixed constraint on the tibia, "
-        f"{cfg['holds_per_trial']} holds of {cfg['hold_seconds'][0]:g}-{cfg['hold_seconds'][1]:g} s per trial):",
+        f"{cfg['holds_per_trial']} holds of {cfg['hold_seconds'][0]:g}-{cfg['hold_seconds'][1]:g} s per trial; "
+        "*shipped*: per-muscle common mode removed first, *paper rule*: per-sensor 3-sigma test). "
+        "Knee RMSE during the holds / outside them (healthy readings zeroed during the holds):",
         "",
-        "| case | detector | RMSE during hold | RMSE outside | healthy zeroed during hold |",
-        "|---|---|---|---|---|",
     ]
+    variants = list(dict.fromkeys(r["variant"] for r in vote))
+    lines += ["| case | " + " | ".join(variants) + " |", "|---|" + "---|" * len(variants)]
     for case in dict.fromkeys(r["case"] for r in vote):
-        for variant in dict.fromkeys(r["variant"] for r in vote):
+        cells = []
+        for variant in variants:
             m = {"case": case, "variant": variant}
-            hold, zero = _mean(vote, "rmse_hold", **m), _mean(vote, "healthy_zeroed_hold", **m)
-            cells = [
-                "—" if not np.isfinite(hold) else f"{hold:.2f}",
-                f"{_mean(vote, 'rmse_outside', **m):.2f}",
-                "—" if not np.isfinite(zero) else f"{100 * zero:.1f} %",
-            ]
-            lines.append(f"| {case} | {variant} | " + " | ".join(cells) + " |")
+            hold, out = _mean(vote, "rmse_hold", **m), _mean(vote, "rmse_outside", **m)
+            zero = _mean(vote, "healthy_zeroed_hold", **m)
+            cells.append(f"{out:.1f}" if not np.isfinite(hold) else f"{hold:.1f} / {out:.1f} ({100 * zero:.0f} %)")
+        lines.append(f"| {case} | " + " | ".join(cells) + " |")
     lines += ["", "**Imputation** (flagged readings zeroed vs replaced by the LSTM's mu, same nets):", ""]
     scen = list(dict.fromkeys(r["scenario"] for r in imp))
     lines += ["| scenario | " + " | ".join(scen) + " |", "|---|" + "---|" * len(scen)]
@@ -71,7 +71,9 @@ def summary(data: dict, command: str) -> str:
     for sec, meta in points.items():
         if not meta.get("trained"):
             per = meta.get("seconds_per_epoch")
-            note = f"not finished: {meta.get('epochs_done')} epochs" + (f" at {per:.0f} s each" if per else "")
+            note = f"not finished: {meta.get('epochs_done')} epochs" + (
+                f", {per:.0f} s per epoch so far" if per else ""
+            )
             lines.append(f"| {sec} | " + " | ".join("—" for _ in SCENARIOS) + f" | {note} |")
             continue
         cells = [f"{_mean(scal, 'rmse', seconds=float(sec), scenario=s):.2f}" for s in SCENARIOS]

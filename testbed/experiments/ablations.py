@@ -591,9 +591,9 @@ def write_report(
                 _ms(_pick(vote, "recall", **m), 1, 3),
             ]
             lines.append(f"| {case} | {variant} | " + " | ".join(cells) + " |")
+    lines += ["", 'Without a hold, "outside hold" is the whole trial.', ""]
+    lines += _vote_findings(vote)
     lines += [
-        "",
-        'Without a hold, "outside hold" is the whole trial.',
         "",
         "## 2. Imputation: zeroing flagged readings against replacing them by the LSTM's μ̂",
         "",
@@ -606,6 +606,7 @@ def write_report(
     for scen in _ordered(r["scenario"] for r in impute):
         z, mu, nofd = (_pick(impute, "rmse", scenario=scen, variant=v) for v in ("zero", "mu", "no detection"))
         lines.append(f"| {scen} | {_ms(z)} | {_ms(mu)} | {_mean(mu) - _mean(z):+.2f} | {_ms(nofd)} |")
+    lines += [""] + _impute_findings(impute)
     scen_names = ["normal", *PAPER_FAULTS]
     lines += [
         "",
@@ -635,11 +636,72 @@ def write_report(
             what += " (the shipped estimator)"
         val = meta.get("tdfnn_val_rmse_deg_clean")
         lines.append(f"| {seconds:g} | " + " | ".join(cells) + f" | {overall:.2f} | {_num(val)} | {what} |")
+    done = [s for s in cfg.scaling_seconds if info.get(f"{s:g}", {}).get("trained")]
+    if len(done) >= 2:
+        lo, hi = done[0], done[-1]
+        parts = [
+            f"{n} {_mean(_pick(scaling, 'rmse', seconds=float(lo), scenario=n)):.2f} -> "
+            f"{_mean(_pick(scaling, 'rmse', seconds=float(hi), scenario=n)):.2f}"
+            for n in scen_names
+        ]
+        lines += ["", f"- From {lo:g} s to {hi:g} s of data (deg): " + "; ".join(parts) + "."]
+    missing = [s for s in cfg.scaling_seconds if s not in done]
+    if missing:
+        lines += [
+            f"- Not trained when this report was written: {', '.join(f'{s:g} s' for s in missing)} (`softleg ablate` "
+            "continues them from their checkpoints; `--no-train` reports without them)."
+        ]
     figures = [*extra_figures, *_figures(cfg, vote, impute, scaling, info, out)]
     lines += [""] + [f"![{p.stem}]({p.name})" for p in figures]
     report = out / "ablations.md"
     atomic_write_text(report, "\n".join(lines) + "\n")
     return report
+
+
+def _vote_findings(vote: list[dict]) -> list[str]:
+    """Sentences computed from the meta-voting rows."""
+    out = []
+    m = lambda field, **k: _mean(_pick(vote, field, **k))  # noqa: E731
+    for det in ("shipped", "paper rule"):
+        a, b = {"case": "hold", "variant": det}, {"case": "hold", "variant": f"{det} + vote"}
+        out.append(
+            f"- Foot held, {det} detector: meta-voting takes the knee RMSE during the holds from "
+            f"{m('rmse_hold', **a):.1f} to {m('rmse_hold', **b):.1f} deg and outside them from "
+            f"{m('rmse_outside', **a):.1f} to {m('rmse_outside', **b):.1f} deg; healthy readings zeroed during "
+            f"the holds {100 * m('healthy_zeroed_hold', **a):.0f} % -> {100 * m('healthy_zeroed_hold', **b):.0f} %. "
+            f"Without detection: {m('rmse_hold', case='hold', variant='no detection'):.1f} deg during the holds."
+        )
+    for case in _ordered(r["case"] for r in vote):
+        if case.startswith("hold"):
+            continue
+        a, b = {"case": case, "variant": "shipped"}, {"case": case, "variant": "shipped + vote"}
+        out.append(
+            f"- {case}, no hold, shipped detector: {m('rmse_outside', **a):.1f} -> {m('rmse_outside', **b):.1f} deg "
+            f"with the vote, which cancels the zeroing on {100 * m('cancelled_outside', **b):.0f} % of the steps; "
+            f"the share of truly faulty readings removed goes from {m('recall', **a):.2f} to {m('recall', **b):.2f}."
+        )
+    out.append(
+        "- By the rule, the vote acts only after 5 consecutive steps with a majority flagged, so the first "
+        "0.5 s of every such episode stay zeroed, and a single step at or below 50 % restarts the count "
+        "(see the held-trial figure: the estimate jumps to a stop at each onset)."
+    )
+    return out
+
+
+def _impute_findings(impute: list[dict]) -> list[str]:
+    scen = _ordered(r["scenario"] for r in impute)
+    diff = {
+        s: _mean(_pick(impute, "rmse", scenario=s, variant="mu"))
+        - _mean(_pick(impute, "rmse", scenario=s, variant="zero"))
+        for s in scen
+    }
+    better = [s for s, d in diff.items() if d < 0]
+    worst = max(diff, key=diff.get)
+    best = min(diff, key=diff.get)
+    return [
+        f"- Replacing by μ̂ lowers the mean RMSE in {len(better)} of {len(scen)} scenarios; the largest gain is "
+        f"{-diff[best]:.2f} deg ({best}), the least favourable change {diff[worst]:+.2f} deg ({worst})."
+    ]
 
 
 def _num(value: Any) -> str:
@@ -678,7 +740,7 @@ def _figures(cfg, vote, impute, scaling, info, out: Path) -> list[Path]:
     axes[1].set_ylabel("healthy readings zeroed [%]")
     axes[1].set_xticks(x, [g[0] for g in groups], fontsize=8)
     axes[0].legend(fontsize=8, ncol=len(VOTE_VARIANTS))
-    axes[0].set_title(f"{cfg.model}: meta-voting with the foot held, and with real Offset faults")
+    axes[0].set_title(f"{cfg.model}: meta-voting with the foot held, and with real faults")
     fig.tight_layout()
     paths.append(_save(fig, out / "ablation_meta_voting.png"))
     plt.close(fig)
