@@ -193,7 +193,10 @@ def train_scaling_point(
     summary = {
         "proprioception_seconds": float(seconds),
         "seconds_data": round(t1 - t0, 1),
-        "seconds_tdfnn": round(t2 - t1, 1),
+        # Summed over the epochs' own timings, so a training resumed after an interruption counts
+        # every epoch once (and the time it was stopped not at all).
+        "seconds_tdfnn": round(sum(h.seconds for h in result.history), 1),
+        "seconds_this_run": round(t2 - t1, 1),
         "tdfnn_epochs": len(result.history),
         "tdfnn_val_rmse_deg_masked": float(np.degrees(best.get("val_rmse", np.nan))),
         "tdfnn_val_rmse_deg_clean": float(np.degrees(best.get("val_rmse_clean", np.nan))),
