@@ -619,7 +619,9 @@ def write_report(
         f"(3:1 split by time), the shipped recipe otherwise (`{cfg.train_config}` configuration, "
         f"+{cfg.fast_seconds:g} s of fast babbling, the paper's mask bank + {cfg.extra_masks} random masks, seed 0, "
         f"{cfg.threads} torch thread), beside the shipped LSTM and its normalization. Scenarios at 30 % of the "
-        "sensors, with fault detection.",
+        "sensors, with fault detection. Val RMSE: on each point's own validation split (the last quarter of "
+        "its runs). TDFNN training: the epochs' wall times summed, on whatever machine load the run had (the "
+        "shipped estimator's on its own training run).",
         "",
         "| proprioception data [s] | " + " | ".join(scen_names) + " | mean | val RMSE, clean | TDFNN training |",
         "|---|" + "---|" * (len(scen_names) + 3),
