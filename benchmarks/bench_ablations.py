@@ -79,6 +79,12 @@ def summary(data: dict, command: str) -> str:
         cells = [f"{_mean(scal, 'rmse', seconds=float(sec), scenario=s):.2f}" for s in SCENARIOS]
         what = f"{meta.get('seconds_tdfnn', float('nan')):.0f} s" + (" (shipped)" if meta.get("shipped") else "")
         lines.append(f"| {sec} | " + " | ".join(cells) + f" | {what} |")
+    lines += [
+        "",
+        "- TDFNN training: the epochs' wall times summed (trainings resumed after interruptions count each epoch "
+        "once), measured on the shared 2-core machine while other jobs ran; the shipped estimator's 349 s is from "
+        "its own training run.",
+    ]
     return "\n".join(lines)
 
 
