@@ -397,13 +397,21 @@ def scaling_study(
             info[f"{seconds:g}"] = {"trained": False, **_checkpoint_progress(point / "checkpoints" / "tdfnn.ckpt")}
             continue
         path, summary = train_scaling_point(cfg, seconds, base, run_dir, progress=progress)
-        est = base if path is None else load_estimator(path, cfg.model)
+        # A point trained before the shipped detector changed still scores with the shipped detector.
+        est = base if path is None else load_estimator(path, cfg.model).with_options(**_detection(base))
         info[f"{seconds:g}"] = {"trained": True, "shipped": path is None, **summary}
         for r in evaluate(est, trials, scenarios, fault_seed=cfg.fault_seed, both=False):
             rows.append(
                 {"seconds": float(seconds), "scenario": r.scenario, "trial": r.trial, "rmse": float(r.rmse_deg[-1])}
             )
     return rows, info
+
+
+def _detection(estimator: Any) -> dict[str, Any]:
+    """The detection options of ``estimator`` (the fields a trained estimator may change)."""
+    from estimators.config import DETECTION_FIELDS
+
+    return {name: getattr(estimator.config, name) for name in DETECTION_FIELDS}
 
 
 def _checkpoint_progress(path: Path) -> dict[str, Any]:
@@ -459,6 +467,7 @@ def run_ablations(
     torch.set_num_threads(cfg.threads)
     out, run_dir = Path(out), Path(run_dir)
     key = {k: v for k, v in dataclasses.asdict(cfg).items() if k != "threads"} | {"estimator": estimator_name}
+    key["detection"] = _detection(estimator)  # a changed detector never reuses old results
     key = json.loads(json.dumps(key))
     trials = build_datasets(
         cfg.eval_dataset(), run_dir / "data", progress=progress, purposes=("evaluation",)
@@ -469,7 +478,8 @@ def run_ablations(
         run_dir / "meta_voting.json", key, lambda: meta_voting_study(cfg, estimator, held, trials, progress=progress)
     )
     steps.update()
-    impute_key = {k: key[k] for k in ("model", "trials", "trial_seconds", "fault_seed", "quick", "estimator")}
+    fields = ("model", "trials", "trial_seconds", "fault_seed", "quick", "estimator", "detection")
+    impute_key = {k: key[k] for k in fields}
     impute = _cached(run_dir / "imputation.json", impute_key, lambda: imputation_study(cfg, estimator, trials))
     steps.update()
     # Scaling points are cached by their own artifacts; only scored points' rows are stored here.
