@@ -39,6 +39,8 @@ class ArtifactError(ValueError):
 def atomic_write(path: str | os.PathLike, writer: Callable[[BinaryIO], None]) -> Path:
     """Call ``writer`` on a temporary file beside ``path`` and move it over ``path`` in one step."""
     path = Path(path)
+    if path.is_dir():
+        raise IsADirectoryError(f"{path} is a folder; give a file name to write")
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     mask = os.umask(0)

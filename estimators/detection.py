@@ -170,12 +170,13 @@ def process_readings(
         The processed rows and masks.
     """
     y = np.asarray(y, dtype=np.float32)
-    if consensus_gate > 0 and groups:
-        finite = np.isfinite(y)
-        z = (np.where(finite, y, mu) - mu) / sigma
-        anomaly = anomaly_coefficient(y, mu + common_mode(z, groups, consensus_gate) * sigma, sigma, n_sigma)
-    else:
-        anomaly = anomaly_coefficient(y, mu, sigma, n_sigma)
+    with np.errstate(over="ignore", invalid="ignore"):  # a reading near float32's limit is flagged, not warned
+        if consensus_gate > 0 and groups:
+            finite = np.isfinite(y)
+            z = (np.where(finite, y, mu) - mu) / sigma
+            anomaly = anomaly_coefficient(y, mu + common_mode(z, groups, consensus_gate) * sigma, sigma, n_sigma)
+        else:
+            anomaly = anomaly_coefficient(y, mu, sigma, n_sigma)
     invalid = invalid_readings(y)
     flagged = (anomaly > 1.0) | invalid
     cancelled = np.zeros(y.shape[0], dtype=bool)

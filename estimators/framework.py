@@ -301,6 +301,15 @@ class GracefulDegradationEstimator:
         self._tdfnn_fast = FrozenTDFNN(self.tdfnn)
         self.reset()
 
+    @property
+    def lstm_state(self) -> list[tuple[np.ndarray, np.ndarray]]:
+        """A copy of the streaming LSTM state: (h, c) of every layer, each (hidden,).
+
+        For monitoring long runs: ``h`` is bounded by 1 (tanh); a cell state ``c`` that keeps growing
+        would push the gates into saturation.
+        """
+        return [(h[0].numpy().copy(), c[0].numpy().copy()) for h, c in self._state]
+
     def reset(self) -> None:
         """Forget the streaming state: LSTM state, TDFNN window and meta-voting run."""
         self._state = self._lstm_step.zero_state()

@@ -110,6 +110,10 @@ def train_policy(
     out.mkdir(parents=True, exist_ok=True)
     torch.set_num_threads(1)
     est = None if estimator_path is None else str(estimator_path)
+    if est is not None:  # fail here, in one line, not inside every subprocess env
+        from testbed.experiments.training import load_estimator
+
+        load_estimator(est, model)
     train_env = make_vec_env(EnvFactory(model, est), n_envs, seed, subprocess)
     eval_env = make_vec_env(EnvFactory(model, est), 1, seed + 10_000, subprocess=False)
     tb = str(out / "tensorboard") if importlib.util.find_spec("tensorboard") else None
@@ -159,12 +163,33 @@ def _TqdmCallback(total: int, desc: str):  # noqa: N802 - a class factory (SB3 i
 
 
 def load_policy(algo: str, model: str, path: str | os.PathLike | None = None):
-    """A saved SB3 policy (default: the shipped one for ``model``), ready for ``predict``."""
+    """A saved SB3 policy (default: the shipped one for ``model``), ready for ``predict``.
+
+    Raises:
+        ValueError: One line naming the file: missing, empty, not an SB3 ``algo`` file (truncated,
+            corrupt or foreign), or a policy whose observation or action shape is not ``model``'s env's.
+    """
+    from testbed.models import load_model
+
     cls = _algo(algo)
     path = Path(path) if path is not None else SHIPPED / f"policy_{algo}_{model}.zip"
     if not path.is_file():
         raise ValueError(f"no {algo} policy at {path}; train one with `softleg train-policy --algo {algo}`")
+    if path.stat().st_size == 0:
+        raise ValueError(f"{path}: file is empty, not a {algo} policy")
     try:
-        return cls.load(path, device="cpu")
+        policy = cls.load(path, device="cpu")
     except Exception as exc:  # noqa: BLE001 - SB3 raises many kinds on a foreign file
-        raise ValueError(f"{path}: not a loadable {algo} policy ({type(exc).__name__}: {exc})") from None
+        lines = str(exc).strip().splitlines()
+        detail = f"{type(exc).__name__}: {lines[0][:200]}" if lines else type(exc).__name__
+        raise ValueError(f"{path}: not a loadable {algo} policy (truncated, corrupt or foreign: {detail})") from None
+    spec = load_model(model)
+    n_joints, n_muscles = len(spec.joints), len(spec.muscle_names)
+    want_obs, want_act = (3 * n_joints + n_muscles + 1,), (n_muscles,)
+    got_obs, got_act = policy.observation_space.shape, policy.action_space.shape
+    if (got_obs, got_act) != (want_obs, want_act):
+        raise ValueError(
+            f"{path}: policy takes observations {got_obs} and gives actions {got_act}, but the {model} "
+            f"env has observations {want_obs} and actions {want_act} (a policy for another model?)"
+        )
+    return policy

@@ -122,6 +122,10 @@ def _train(args: argparse.Namespace) -> int:
         data_seed=args.data_seed,
         seed=args.seed,
         threads=args.threads,
+        lstm_seconds=args.lstm_seconds,
+        proprioception_seconds=args.proprioception_seconds,
+        fast_seconds=args.fast_seconds,
+        extra_masks=args.extra_masks,
     )
     path, summary = train_estimator(cfg, out, data_dir=args.data, resume=args.resume)
     print(f"wrote {path}")
@@ -217,8 +221,35 @@ def _reproduce(args: argparse.Namespace) -> int:
     return 0
 
 
+def _number(kind: type, low: float, strict: bool):
+    """An argparse type: a ``kind`` number above ``low`` (or at least ``low`` if not ``strict``)."""
+
+    def parse(text: str):
+        try:
+            value = kind(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{text!r} is not a{'n integer' if kind is int else ' number'}") from None
+        if not (value > low if strict else value >= low) or value != value:
+            raise argparse.ArgumentTypeError(f"must be {'>' if strict else '>='} {low:g}, got {text}")
+        return value
+
+    parse.__name__ = f"{'positive' if strict else 'non-negative'} {kind.__name__}"
+    return parse
+
+
+_POS_INT, _NONNEG_INT = _number(int, 0, True), _number(int, 0, False)
+_POS_FLOAT, _NONNEG_FLOAT = _number(float, 0.0, True), _number(float, 0.0, False)
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse with a one-line error (argparse prints the whole usage first): exit 2."""
+
+    def error(self, message: str):
+        self.exit(2, f"{self.prog}: error: {message} (see `{self.prog} --help`)\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="softleg", description=__doc__.splitlines()[0])
+    parser = _Parser(prog="softleg", description=__doc__.splitlines()[0])
     parser.add_argument("--debug", action="store_true", help="show tracebacks on errors")
     sub = parser.add_subparsers(dest="command", required=True)
 
@@ -228,7 +259,7 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--plant", action="store_true", help="instead: babble the leg and plot angle and forces")
     demo.add_argument("--no-gif", action="store_true", help="skip the GIF of the leg")
     demo.add_argument("--model", choices=MODELS, default="original")
-    demo.add_argument("--seconds", type=float, default=60.0)
+    demo.add_argument("--seconds", type=_POS_FLOAT, default=60.0)
     demo.add_argument("--seed", type=int, default=0)
     demo.add_argument("--out", default="runs/demo", help="output folder")
     demo.set_defaults(func=_demo)
@@ -238,11 +269,11 @@ def build_parser() -> argparse.ArgumentParser:
         help="record motor babbling with sensors: one run (--seconds) or the paper's datasets (--dataset paper)",
     )
     collect.add_argument("--model", choices=MODELS, default="original")
-    collect.add_argument("--seconds", type=float, help="duration of one recording")
+    collect.add_argument("--seconds", type=_POS_FLOAT, help="duration of one recording")
     collect.add_argument("--dataset", choices=("paper",), help="build the paper's datasets into the --out folder")
     collect.add_argument("--seed", type=int, default=0, help="babbling seed (base seed for --dataset)")
     collect.add_argument("--leg-seed", type=int, default=0, help="the physical leg: fixes its sensors")
-    collect.add_argument("--workers", type=int, default=None, help="processes for --dataset (default: CPUs)")
+    collect.add_argument("--workers", type=_POS_INT, default=None, help="processes for --dataset (default: CPUs)")
     collect.add_argument("--out", required=True, help="output .npz file, or folder with --dataset")
     collect.set_defaults(func=_collect)
 
@@ -252,17 +283,21 @@ def build_parser() -> argparse.ArgumentParser:
     train.add_argument("--leg-seed", type=int, default=0, help="the physical leg whose sensors are learned")
     train.add_argument("--data-seed", type=int, default=0, help="base seed of the babbling runs")
     train.add_argument("--seed", type=int, default=0, help="network initialisation and shuffling")
-    train.add_argument("--threads", type=int, default=2, help="torch threads")
+    train.add_argument("--threads", type=_POS_INT, default=2, help="torch threads")
     train.add_argument("--data", default=None, help="dataset cache folder (default: <out>/data)")
     train.add_argument("--out", default=None, help="run folder (default: runs/train/<model>_<config>_leg<N>)")
     train.add_argument("--resume", action="store_true", help="continue from the run folder's checkpoints")
     train.add_argument(
         "--fast-seconds",
-        type=float,
+        type=_NONNEG_FLOAT,
         default=0.0,
         help="extra fast-babbling seconds per set, for closed-loop use (0: the paper's protocol)",
     )
-    train.add_argument("--extra-masks", type=int, default=0, help="random masks added to the paper's mask bank")
+    train.add_argument("--extra-masks", type=_NONNEG_INT, default=0, help="random masks added to the paper's mask bank")
+    train.add_argument("--lstm-seconds", type=_POS_FLOAT, default=None, help="LSTM set duration (default: 1,600 s)")
+    train.add_argument(
+        "--proprioception-seconds", type=_POS_FLOAT, default=None, help="TDFNN set duration (default: 400 s)"
+    )
     train.set_defaults(func=_train)
 
     from testbed.faults import FAULTS
@@ -273,14 +308,14 @@ def build_parser() -> argparse.ArgumentParser:
     track.add_argument("--estimator", choices=("fd", "nofd", "oracle"), default="fd")
     track.add_argument("--fault", choices=("none", *FAULTS), default="offset")
     track.add_argument("--fraction", type=float, default=0.3)
-    track.add_argument("--onset", type=float, default=10.0, help="fault onset [s]")
+    track.add_argument("--onset", type=_NONNEG_FLOAT, default=10.0, help="fault onset [s]")
     track.add_argument("--target", choices=("steps", "sine", "waypoints"), default="waypoints")
-    track.add_argument("--seconds", type=float, default=30.0)
+    track.add_argument("--seconds", type=_POS_FLOAT, default=30.0)
     track.add_argument("--seed", type=int, default=0)
     track.add_argument("--policy", default=None, help="SB3 policy file (default: the shipped one)")
     track.add_argument("--estimator-path", default=None, help="estimator artifact (default: the shipped one)")
     track.add_argument("--grid", action="store_true", help="run controllers x estimators x faults x seeds")
-    track.add_argument("--seeds", type=int, default=5, help="seeds of the grid")
+    track.add_argument("--seeds", type=_POS_INT, default=5, help="seeds of the grid")
     track.add_argument("--controllers", default="pid,ppo", help="comma-separated controllers of the grid")
     track.add_argument("--policy-dir", default=None, help="folder of policy_<algo>_<model>.zip for the grid")
     track.add_argument("--out", default=None, help="output folder")
@@ -288,7 +323,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     rp = sub.add_parser("reproduce", help="the paper's Tables 2-3 and Figs. 5-7 beside the paper's numbers")
     rp.add_argument("--model", choices=MODELS, default="original")
-    rp.add_argument("--trials", type=int, default=5)
+    rp.add_argument("--trials", type=_POS_INT, default=5)
     rp.add_argument("--quick", action="store_true", help="a miniature of the whole pipeline (2 trials x 30 s)")
     rp.add_argument("--estimator-path", default=None, help="estimator artifact (default: the shipped one)")
     rp.add_argument("--data", default=None, help="evaluation-trial cache (default: runs/data/<model>)")
@@ -298,8 +333,8 @@ def build_parser() -> argparse.ArgumentParser:
     tp = sub.add_parser("train-policy", help="train a stable-baselines3 policy with the estimator in the loop")
     tp.add_argument("--algo", choices=("ppo", "sac"), default="ppo")
     tp.add_argument("--model", choices=MODELS, default="original")
-    tp.add_argument("--timesteps", type=int, default=200_000)
-    tp.add_argument("--envs", type=int, default=2, help="parallel environments (subprocesses)")
+    tp.add_argument("--timesteps", type=_POS_INT, default=200_000)
+    tp.add_argument("--envs", type=_POS_INT, default=2, help="parallel environments (subprocesses)")
     tp.add_argument("--seed", type=int, default=0)
     tp.add_argument("--oracle", action="store_true", help="train on the true angle instead of the estimator")
     tp.add_argument("--estimator-path", default=None, help="estimator artifact (default: the shipped one)")
