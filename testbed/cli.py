@@ -90,7 +90,12 @@ def _collect(args: argparse.Namespace) -> int:
     if args.dataset == "paper":
         from testbed.datasets import DatasetConfig, build_datasets
 
-        config = DatasetConfig(args.model, leg_seed=args.leg_seed, seed=args.seed)
+        sizes = {
+            name: getattr(args, name)
+            for name in ("proprioception_seconds", "lstm_seconds", "run_seconds", "eval_trials", "eval_seconds")
+            if getattr(args, name) is not None
+        }
+        config = DatasetConfig(args.model, leg_seed=args.leg_seed, seed=args.seed, **sizes)
         start = time.perf_counter()
         ds = build_datasets(config, args.out, workers=args.workers)
         print(
@@ -126,6 +131,11 @@ def _train(args: argparse.Namespace) -> int:
         proprioception_seconds=args.proprioception_seconds,
         fast_seconds=args.fast_seconds,
         extra_masks=args.extra_masks,
+        overrides={
+            f"{net}_epochs": getattr(args, f"{net}_epochs")
+            for net in ("lstm", "tdfnn")
+            if getattr(args, f"{net}_epochs") is not None
+        },
     )
     path, summary = train_estimator(cfg, out, data_dir=args.data, resume=args.resume)
     print(f"wrote {path}")
@@ -274,6 +284,11 @@ def build_parser() -> argparse.ArgumentParser:
     collect.add_argument("--seed", type=int, default=0, help="babbling seed (base seed for --dataset)")
     collect.add_argument("--leg-seed", type=int, default=0, help="the physical leg: fixes its sensors")
     collect.add_argument("--workers", type=_POS_INT, default=None, help="processes for --dataset (default: CPUs)")
+    collect.add_argument("--proprioception-seconds", type=_POS_FLOAT, help="--dataset: TDFNN set (400 s)")
+    collect.add_argument("--lstm-seconds", type=_POS_FLOAT, help="--dataset: LSTM set (1,600 s)")
+    collect.add_argument("--run-seconds", type=_POS_FLOAT, help="--dataset: length of each cached run (400 s)")
+    collect.add_argument("--eval-trials", type=_POS_INT, help="--dataset: evaluation trials (5)")
+    collect.add_argument("--eval-seconds", type=_POS_FLOAT, help="--dataset: length of each trial (100 s)")
     collect.add_argument("--out", required=True, help="output .npz file, or folder with --dataset")
     collect.set_defaults(func=_collect)
 
@@ -286,6 +301,8 @@ def build_parser() -> argparse.ArgumentParser:
     train.add_argument("--threads", type=_POS_INT, default=2, help="torch threads")
     train.add_argument("--data", default=None, help="dataset cache folder (default: <out>/data)")
     train.add_argument("--out", default=None, help="run folder (default: runs/train/<model>_<config>_leg<N>)")
+    train.add_argument("--lstm-epochs", type=_POS_INT, default=None, help="override the configuration's LSTM epochs")
+    train.add_argument("--tdfnn-epochs", type=_POS_INT, default=None, help="override the configuration's TDFNN epochs")
     train.add_argument("--resume", action="store_true", help="continue from the run folder's checkpoints")
     train.add_argument(
         "--fast-seconds",

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import concurrent.futures as cf
 import os
+import signal
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -154,6 +155,10 @@ def simulate_run(config: DatasetConfig, run: Run) -> Recording:
     return rec.replace(meta={**rec.meta, "purpose": run.purpose, "run": run.index, "leg_seed": config.leg_seed})
 
 
+def _ignore_sigint() -> None:
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
 def _simulate_to(config: DatasetConfig, run: Run, path: Path) -> Path:
     simulate_run(config, run).save(path)
     return path
@@ -212,12 +217,18 @@ def build_datasets(
                 done[run].save(paths[run])
                 bar.update()
         else:
-            with cf.ProcessPoolExecutor(max_workers=workers) as pool:
+            # Workers ignore Ctrl-C: this process decides. On an interrupt it cancels the runs not yet
+            # started and waits only for the ones being simulated (each is saved whole, atomically), so
+            # Ctrl-C stops the build within one run's time and a rerun resumes from every finished run.
+            pool = cf.ProcessPoolExecutor(max_workers=workers, initializer=_ignore_sigint)
+            try:
                 futures = {pool.submit(_simulate_to, config, run, paths[run]): run for run in todo}
                 for future in cf.as_completed(futures):
                     run = futures[future]
                     done[run] = Recording.load(future.result())
                     bar.update()
+            finally:
+                pool.shutdown(wait=True, cancel_futures=True)
     finally:
         bar.close()
     out = Datasets(config)

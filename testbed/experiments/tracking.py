@@ -9,6 +9,7 @@ it, and with the true angle.
 from __future__ import annotations
 
 import os
+import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -238,6 +239,12 @@ def demo(out: str | os.PathLike = "runs/demo", model: str = "original", seed: in
 GRID_FAULTS = ("none", "lost", "stretch", "offset", "deviation")
 
 
+def _sha1(path: Path | None) -> str | None:
+    import hashlib
+
+    return None if path is None else hashlib.sha1(Path(path).read_bytes()).hexdigest()
+
+
 def run_grid(
     model: str,
     out: str | os.PathLike,
@@ -249,26 +256,65 @@ def run_grid(
     fraction: float = 0.3,
     target: str = "waypoints",
     policy_dir: str | os.PathLike | None = None,
+    seconds: float = 30.0,
+    onset: float = 10.0,
     progress: bool = True,
 ) -> Path:
-    """Controllers x estimator modes x faults x seeds; writes ``report.md``, ``results.json`` and plots."""
+    """Controllers x estimator modes x faults x seeds; writes ``report.md``, ``results.json`` and plots.
+
+    Every finished episode is saved at once under ``<out>/cells`` (atomically), and a rerun into the
+    same folder runs only the episodes not saved yet: an interrupted grid resumes. The folder's
+    ``cells/grid.json`` records what the cells were run with (model, fraction, target, episode length,
+    estimator and policy files); cells of another grid are refused, never mixed in.
+    """
     import json
 
     from tqdm.auto import tqdm
 
     out = Path(out)
+    if not seeds:
+        raise ValueError("the grid needs at least one seed")
     base = shipped_estimator(model)
     variants = {"fd": base, "nofd": base.with_options(fault_detection=False), "oracle": None}
-    ctrls = {}
+    ctrls, policy_files = {}, {}
     for name in controllers:
         path = None if policy_dir is None or name == "pid" else Path(policy_dir) / f"policy_{name}_{model}.zip"
         ctrls[name] = load_controller(name, model, path)
+        if name != "pid":
+            policy_files[name] = _sha1(path if path is not None else SHIPPED / f"policy_{name}_{model}.zip")
+    cells = out / "cells"
+    stamp = {
+        "model": model,
+        "fraction": fraction,
+        "target": target,
+        "seconds": seconds,
+        "onset": onset,
+        "estimator_sha1": _sha1(SHIPPED / f"estimator_{model}.pt"),
+        "policies_sha1": policy_files,
+    }
+    stamp_path = cells / "grid.json"
+    if stamp_path.is_file():
+        try:
+            old = json.loads(stamp_path.read_text())
+        except (json.JSONDecodeError, UnicodeDecodeError):
+            old = None
+        if old != stamp:
+            raise ValueError(
+                f"{cells} holds episodes of another grid ({stamp_path} differs); "
+                "choose another --out or delete that folder to start over"
+            )
+    else:
+        atomic_write_text(stamp_path, json.dumps(stamp, indent=1))
     rows = []
     examples: dict[str, Episode] = {}
     jobs = [(c, e, f, s) for c in controllers for e in estimators for f in faults for s in seeds]
     for c, e, f, s in tqdm(jobs, desc=f"tracking grid {model}", disable=not progress):
-        cfg = TrackConfig(model, c, e, f, fraction, onset=10.0, target=target, seconds=30.0, seed=s)
-        ep = run_episode(cfg, variants[e], ctrls[c])
+        cfg = TrackConfig(model, c, e, f, fraction, onset=onset, target=target, seconds=seconds, seed=s)
+        cell = cells / f"{c}_{e}_{f}_seed{s}.npz"
+        ep = _load_cell(cell, cfg)
+        if ep is None:
+            ep = run_episode(cfg, variants[e], ctrls[c])
+            _save_cell(cell, ep)
         rows.append(
             {
                 "controller": c,
@@ -276,7 +322,7 @@ def run_grid(
                 "fault": f,
                 "seed": s,
                 "rmse_deg": float(ep.rmse_deg()[-1]),
-                "rmse_after_onset_deg": float(ep.rmse_deg(10.0)[-1]),
+                "rmse_after_onset_deg": float(ep.rmse_deg(onset)[-1]),
             }
         )
         if s == seeds[0] and f == "offset":
@@ -290,14 +336,14 @@ def run_grid(
                 plot_episodes(
                     picked,
                     out / f"offset30_{c}_{model}.png",
-                    f"{model}: {c}, Offset on {100 * fraction:.0f} % of sensors from 10 s",
+                    f"{model}: {c}, Offset on {100 * fraction:.0f} % of sensors from {onset:g} s",
                 )
             )
     lines = [
         f"# Closed-loop tracking under sensor faults ({model})",
         "",
-        f"Target: {target}, 30 s episodes; the fault hits {100 * fraction:.0f} % of the sensors at 10 s. "
-        "Tracking RMSE of the true angle against the target after the onset (10-30 s), "
+        f"Target: {target}, {seconds:g} s episodes; the fault hits {100 * fraction:.0f} % of the sensors at "
+        f"{onset:g} s. Tracking RMSE of the true angle against the target after the onset ({onset:g}-{seconds:g} s), "
         f"mean ± std over {len(seeds)} seeds. Command: `softleg track --grid --model {model} --seeds {len(seeds)}`.",
         "",
         "| controller | estimator | " + " | ".join(faults) + " |",
@@ -319,3 +365,25 @@ def run_grid(
     report = out / "report.md"
     atomic_write_text(report, "\n".join(lines) + "\n")
     return report
+
+
+_CELL_FIELDS = ("time", "target", "true", "estimate", "action", "fault_mask", "zeroed")
+
+
+def _save_cell(path: Path, ep: Episode) -> None:
+    arrays = {name: getattr(ep, name) for name in _CELL_FIELDS}
+    atomic_save(path, lambda fh: np.savez(fh, config=np.array(repr(ep.config)), **arrays))
+
+
+def _load_cell(path: Path, cfg: TrackConfig) -> Episode | None:
+    """A saved episode of ``cfg``, or None (missing, unreadable or of another configuration: run it again)."""
+    if not path.is_file():
+        return None
+    try:
+        with np.load(path, allow_pickle=False) as npz:
+            if str(npz["config"]) != repr(cfg):
+                return None
+            arrays = {name: npz[name] for name in _CELL_FIELDS}
+    except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile):
+        return None
+    return Episode(cfg, **arrays)
