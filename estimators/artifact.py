@@ -68,6 +68,8 @@ def _one_line(exc: BaseException) -> str:
 def read_torch_file(path: str | os.PathLike, what: str) -> dict[str, Any]:
     """``torch.load(weights_only=True)`` of a file, any failure as a one-line :class:`ArtifactError`."""
     path = Path(path)
+    if path.is_dir():
+        raise ArtifactError(f"{path}: is a folder, not a {what} file")
     if not path.is_file():
         raise ArtifactError(f"{path}: no such {what} file")
     data = path.read_bytes()

@@ -173,6 +173,8 @@ def load_policy(algo: str, model: str, path: str | os.PathLike | None = None):
 
     cls = _algo(algo)
     path = Path(path) if path is not None else SHIPPED / f"policy_{algo}_{model}.zip"
+    if path.is_dir():
+        raise ValueError(f"{path}: is a folder, not a {algo} policy file")
     if not path.is_file():
         raise ValueError(f"no {algo} policy at {path}; train one with `softleg train-policy --algo {algo}`")
     if path.stat().st_size == 0:

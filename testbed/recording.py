@@ -163,6 +163,8 @@ class Recording:
     def load(cls, path: str | os.PathLike) -> Recording:
         """Read a recording written by :meth:`save`; any problem raises a one-line :class:`RecordingError`."""
         path = Path(path)
+        if path.is_dir():
+            raise RecordingError(f"{path}: is a folder, not a recording file")
         if not path.is_file():
             raise RecordingError(f"{path}: no such recording file")
         data = path.read_bytes()
@@ -179,6 +181,8 @@ class Recording:
             header = json.loads(contents.pop("header").tobytes().decode("utf-8"))
         except (UnicodeDecodeError, json.JSONDecodeError):
             raise RecordingError(f"{path}: corrupt recording header") from None
+        if not isinstance(header, dict):
+            raise RecordingError(f"{path}: corrupt recording header (a {type(header).__name__}, not a mapping)")
         if header.get("format") != FORMAT:
             raise RecordingError(f"{path}: not a softleg recording (format {header.get('format')!r})")
         if header.get("format_version") != FORMAT_VERSION:
@@ -190,6 +194,8 @@ class Recording:
         if missing:
             raise RecordingError(f"{path}: recording lacks field(s) {', '.join(missing)}")
         counts = header.get("sensor_counts")
+        if not isinstance(header.get("meta", {}), dict):
+            raise RecordingError(f"{path}: recording header field 'meta' is not a mapping")
         try:
             return cls(
                 model=str(header["model"]),
@@ -205,3 +211,6 @@ class Recording:
             raise RecordingError(f"{path}: recording header lacks field {exc}") from None
         except RecordingError as exc:
             raise RecordingError(f"{path}: {str(exc).removeprefix('recording: ')}") from None
+        except (TypeError, ValueError, AttributeError) as exc:
+            detail = (str(exc).splitlines() or [""])[0][:200]
+            raise RecordingError(f"{path}: recording header or arrays of the wrong type ({detail})") from None
