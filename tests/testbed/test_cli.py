@@ -36,11 +36,11 @@ def test_bad_flags_exit_2():
 
 
 def test_value_errors_are_one_line_without_traceback(tmp_path, capsys):
-    assert main(["collect", "--seconds", "-1", "--out", str(tmp_path / "x.npz")]) == 1
+    assert main(["track", "--fraction", "2", "--out", str(tmp_path)]) == 1
     err = capsys.readouterr().err
-    assert err.strip() == "softleg collect: error: seconds must be positive, got -1.0"
+    assert err.strip() == "softleg track: error: fraction must lie in [0, 1], got 2.0"
     with pytest.raises(ValueError):
-        main(["--debug", "collect", "--seconds", "-1", "--out", str(tmp_path / "x.npz")])
+        main(["--debug", "track", "--fraction", "2", "--out", str(tmp_path)])
 
 
 def test_closed_loop_demo_prints_three_errors_and_writes_plot_and_gif(tmp_path, capsys):
