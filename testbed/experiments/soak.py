@@ -181,10 +181,12 @@ def soak(
     for sl in windows:
         inside = (rss_steps >= sl.start) & (rss_steps < sl.stop)
         rss_win.append(float(np.nanmax(rss_samples[inside])) if inside.any() else float("nan"))
-    after = rss_steps >= warm_step
-    rss_peak_after = float(np.nanmax(rss_samples[after])) if after.any() else rss_warm
+    after = (rss_steps >= warm_step) & np.isfinite(rss_samples)
+    rss_peak_after = float(np.max(rss_samples[after])) if after.any() else rss_warm
 
     # Drift check: the last stretch again, step by step, from a fresh state of the same networks.
+    fresh_steps = min(fresh_steps, n // 2)
+    fresh_warmup = min(fresh_warmup, fresh_steps // 2)
     lo = first + n - fresh_steps
     fresh_est = estimator.with_options()
     fresh_est.reset()
