@@ -40,6 +40,8 @@ def record(
         raise ValueError(f"seconds must be positive, got {seconds}")
     babbling = babbling or BabblingParams()
     n = int(round(seconds / SAMPLE_DT, 6))
+    if n < 1:
+        raise ValueError(f"seconds must cover at least one {SAMPLE_DT:g} s sample, got {seconds}")
     posture_seq, babble_seq = np.random.SeedSequence(seed).spawn(2)
     own = leg is None
     leg = leg or Leg(model)

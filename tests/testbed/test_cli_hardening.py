@@ -81,6 +81,10 @@ def _missing(tmp_path):
         ),
         "track_folder_as_estimator": (["track", "--estimator-path", str(tmp_path), "--seconds", "1"], "folder"),
         "collect_onto_a_folder": (["collect", "--seconds", "1", "--out", str(tmp_path)], "is a folder"),
+        "collect_less_than_a_sample": (
+            ["collect", "--seconds", "0.04", "--out", str(tmp_path / "r.npz")],
+            "at least one 0.1 s sample",
+        ),
     }
 
 
@@ -93,6 +97,7 @@ def _missing(tmp_path):
         "train_policy_estimator",
         "track_folder_as_estimator",
         "collect_onto_a_folder",
+        "collect_less_than_a_sample",
     ],
 )
 def test_missing_input_exits_1_in_one_line_and_debug_shows_the_traceback(case, tmp_path, capsys):
