@@ -135,7 +135,8 @@ def evaluate(
                             else trial.n_steps
                         )
                         name = "normal" if ev.fault is None else ev.fault.name
-                        seg[name] = rmse_deg(angles[lo:hi], trial.angles[lo:hi], skip=0)
+                        if lo < min(hi, trial.n_steps):  # a short trial ends before the later states
+                            seg[name] = rmse_deg(angles[lo:hi], trial.angles[lo:hi], skip=0)
                 out.append(
                     TrialResult(
                         scenario.name,
