@@ -178,7 +178,9 @@ def _track(args: argparse.Namespace) -> int:
         else:
             estimator = load_estimator(args.estimator_path, args.model)
         estimator = estimator.with_options(fault_detection=args.estimator == "fd")
-    controller = tracking.load_controller(args.controller, args.model, args.policy)
+    controller = tracking.load_controller(
+        args.controller, args.model, args.policy, tracking.feedback_source(args.estimator)
+    )
     episode = tracking.run_episode(cfg, estimator, controller)
     out = Path(args.out or "runs/track")
     png = tracking.plot_episodes(
@@ -200,7 +202,8 @@ def _train_policy(args: argparse.Namespace) -> int:
     estimator = args.estimator_path
     if estimator is None and not args.oracle:
         estimator = str(SHIPPED / f"estimator_{args.model}.pt")
-    out = Path(args.out or f"runs/policy/{args.model}_{args.algo}_seed{args.seed}")
+    name = f"residual_{args.algo}" if args.residual else args.algo
+    out = Path(args.out or f"runs/policy/{args.model}_{name}_seed{args.seed}")
     path = train_policy(
         args.algo,
         args.model,
@@ -209,25 +212,64 @@ def _train_policy(args: argparse.Namespace) -> int:
         seed=args.seed,
         n_envs=args.envs,
         estimator_path=estimator,
+        residual=args.residual,
     )
     print(f"wrote {path}")
     return 0
 
 
-def _reproduce(args: argparse.Namespace) -> int:
-    from testbed.experiments.reproduce import ReproduceConfig, reproduce
-    from testbed.experiments.tracking import shipped_estimator
-    from testbed.experiments.training import load_estimator
+class UsageError(ValueError):
+    """Bad command-line input found after parsing: one line on stderr, exit code 2 (as argparse)."""
 
-    cfg = ReproduceConfig(args.model, trials=args.trials, quick=args.quick)
-    est = (
-        shipped_estimator(args.model)
-        if args.estimator_path is None
-        else load_estimator(args.estimator_path, args.model)
-    )
-    out = Path(args.out or f"results/{args.model}{'_quick' if args.quick else ''}")
-    report = reproduce(cfg, est, out, args.data or f"runs/data/{args.model}")
-    print(f"wrote {report}")
+
+def _reproduce(args: argparse.Namespace) -> int:
+    from testbed.experiments.executors import BACKENDS, make_executor
+    from testbed.experiments.reproduce import ReproduceConfig, reproduce_many
+
+    if args.model != "all" and args.model not in MODELS:
+        raise UsageError(f"unknown model {args.model!r}; valid models: {', '.join(MODELS)}, all")
+    if args.backend not in BACKENDS:
+        raise UsageError(f"unknown backend {args.backend!r}; valid backends: {', '.join(BACKENDS)}")
+    if args.workers is not None and args.workers < 1:
+        raise UsageError(f"--workers must be at least 1, got {args.workers}")
+    if args.address is not None and args.backend != "ray":
+        raise UsageError("--address needs --backend ray")
+    if args.trials < 1:
+        raise UsageError(f"--trials must be at least 1, got {args.trials}")
+    models = list(MODELS) if args.model == "all" else [args.model]
+    paths: dict[str, str] = {}
+    for item in args.estimator_path or []:
+        model, sep, path = item.partition("=")
+        if sep and model in MODELS:
+            if model not in models:
+                raise UsageError(f"--estimator-path {item}: {model} is not among the models run ({args.model})")
+            paths[model] = path
+        elif len(models) == 1:
+            paths[models[0]] = item
+        else:
+            raise UsageError(f"with --model all, give --estimator-path as MODEL=PATH (got {item!r})")
+    quick = "_quick" if args.quick else ""
+    many = len(models) > 1
+    base = Path(args.out or "results")
+
+    def folder(model: str) -> Path:
+        return base / f"{model}{quick}" if many or args.out is None else base
+
+    cfgs = [ReproduceConfig(m, trials=args.trials, quick=args.quick) for m in models]
+    with make_executor(args.backend, args.workers, args.address) as executor:
+        reports = reproduce_many(
+            cfgs,
+            [folder(m) for m in models],
+            [Path(args.data) / m if many and args.data else Path(args.data or f"runs/data/{m}") for m in models],
+            estimator_paths=[paths.get(m) for m in models],
+            executor=executor,
+            run_dirs=[None if args.run_dir is None else Path(args.run_dir) / m for m in models],
+            table4=base / f"table4{quick}.md" if many else None,
+        )
+    for report in reports:
+        print(f"wrote {report}")
+    if many:
+        print(f"wrote {base / f'table4{quick}.md'}")
     return 0
 
 
@@ -321,7 +363,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     track = sub.add_parser("track", help="closed-loop tracking through the estimator, faults switched on mid-episode")
     track.add_argument("--model", choices=MODELS, default="original")
-    track.add_argument("--controller", choices=("pid", "ppo", "sac"), default="pid")
+    track.add_argument("--controller", choices=("pid", "ppo", "sac", "residual_ppo", "residual_sac"), default="pid")
     track.add_argument("--estimator", choices=("fd", "nofd", "oracle"), default="fd")
     track.add_argument("--fault", choices=("none", *FAULTS), default="offset")
     track.add_argument("--fraction", type=float, default=0.3)
@@ -338,13 +380,28 @@ def build_parser() -> argparse.ArgumentParser:
     track.add_argument("--out", default=None, help="output folder")
     track.set_defaults(func=_track)
 
-    rp = sub.add_parser("reproduce", help="the paper's Tables 2-3 and Figs. 5-7 beside the paper's numbers")
-    rp.add_argument("--model", choices=MODELS, default="original")
-    rp.add_argument("--trials", type=_POS_INT, default=5)
+    rp = sub.add_parser("reproduce", help="the paper's Tables 2-4 and Figs. 5-7 beside the paper's numbers")
+    # --model and --backend are checked in _reproduce, so a bad value is one line (exit 2), not the usage.
+    rp.add_argument("--model", default="original", help=f"{', '.join(MODELS)} or all (default: original)")
+    rp.add_argument("--trials", type=int, default=5)
     rp.add_argument("--quick", action="store_true", help="a miniature of the whole pipeline (2 trials x 30 s)")
-    rp.add_argument("--estimator-path", default=None, help="estimator artifact (default: the shipped one)")
+    rp.add_argument(
+        "--estimator-path",
+        action="append",
+        help="estimator artifact (default: the shipped one); MODEL=PATH with --model all, repeatable",
+    )
     rp.add_argument("--data", default=None, help="evaluation-trial cache (default: runs/data/<model>)")
-    rp.add_argument("--out", default=None, help="report folder (default: results/<model>)")
+    rp.add_argument(
+        "--out", default=None, help="report folder (default: results/<model>; with --model all, the parent folder)"
+    )
+    rp.add_argument("--backend", default="local", help="where the grid runs: local (process pool) or ray")
+    rp.add_argument("--workers", type=int, default=None, help="processes (local) or CPUs (local Ray); default: CPUs")
+    rp.add_argument("--address", default=None, help="Ray cluster address (ray://host:10001, auto); needs --backend ray")
+    rp.add_argument(
+        "--run-dir",
+        default=None,
+        help="per-task result cache, so an interrupted run resumes (default: <data>/reproduce)",
+    )
     rp.set_defaults(func=_reproduce)
 
     tp = sub.add_parser("train-policy", help="train a stable-baselines3 policy with the estimator in the loop")
@@ -355,6 +412,9 @@ def build_parser() -> argparse.ArgumentParser:
     tp.add_argument("--seed", type=int, default=0)
     tp.add_argument("--oracle", action="store_true", help="train on the true angle instead of the estimator")
     tp.add_argument("--estimator-path", default=None, help="estimator artifact (default: the shipped one)")
+    tp.add_argument(
+        "--residual", action="store_true", help="learn a correction on top of the tuned PID (residual RL), not u itself"
+    )
     tp.add_argument("--out", default=None, help="run folder")
     tp.set_defaults(func=_train_policy)
     return parser
@@ -368,6 +428,9 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("softleg: interrupted", file=sys.stderr)
         return 130
+    except UsageError as exc:
+        print(f"softleg {args.command}: error: {exc}", file=sys.stderr)
+        return 2
     except (ValueError, OSError) as exc:
         if args.debug:
             raise

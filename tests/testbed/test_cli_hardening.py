@@ -42,7 +42,7 @@ BAD_FLAGS = [
     (["track", "--onset", "-1"], "argument --onset: must be >= 0, got -1"),
     (["track", "--seeds", "0", "--grid"], "argument --seeds: must be > 0, got 0"),
     (["track", "--fault", "melted"], "argument --fault: invalid choice: 'melted'"),
-    (["reproduce", "--trials", "0"], "argument --trials: must be > 0, got 0"),
+    (["reproduce", "--trials", "x"], "argument --trials: invalid int value: 'x'"),
     (["train-policy", "--envs", "0"], "argument --envs: must be > 0, got 0"),
     (["train-policy", "--algo", "dqn"], "argument --algo: invalid choice: 'dqn'"),
     (["fly"], "argument command: invalid choice: 'fly'"),
@@ -111,20 +111,13 @@ def test_missing_input_exits_1_in_one_line_and_debug_shows_the_traceback(case, t
 
 
 def test_missing_input_in_a_real_process_has_no_traceback(tmp_path):
-    proc = subprocess.run(
-        [sys.executable, "-m", "testbed.cli", "reproduce", "--estimator-path", str(tmp_path / "gone.pt")],
-        capture_output=True,
-        text=True,
-    )
+    argv = ["track", "--estimator-path", str(tmp_path / "gone.pt"), "--seconds", "1"]
+    proc = subprocess.run([sys.executable, "-m", "testbed.cli", *argv], capture_output=True, text=True)
     assert proc.returncode == 1 and "Traceback" not in proc.stderr
     assert proc.stderr.strip().splitlines()[-1] == (
-        f"softleg reproduce: error: {tmp_path / 'gone.pt'}: no such softleg estimator artifact file"
+        f"softleg track: error: {tmp_path / 'gone.pt'}: no such softleg estimator artifact file"
     )
-    debug = subprocess.run(
-        [sys.executable, "-m", "testbed.cli", "--debug", "reproduce", "--estimator-path", str(tmp_path / "gone.pt")],
-        capture_output=True,
-        text=True,
-    )
+    debug = subprocess.run([sys.executable, "-m", "testbed.cli", "--debug", *argv], capture_output=True, text=True)
     assert debug.returncode == 1 and "Traceback (most recent call last)" in debug.stderr
 
 
