@@ -7,6 +7,7 @@ from a global random state instead of the seeds would show up as a difference.
 from __future__ import annotations
 
 import hashlib
+import re
 from pathlib import Path
 
 import numpy as np
@@ -32,14 +33,23 @@ def pipeline(root: Path, data_seed: int, seed: int) -> dict:
     )
     artifact, _ = train_estimator(cfg, root / "run", data_dir=root / "data", progress=False)
     est = load_estimator(artifact, "original")
-    report = reproduce(ReproduceConfig("original", quick=True, fault_seed=seed), est, root / "report", root / "eval")
+    cfg = ReproduceConfig("original", quick=True, fault_seed=seed)
+    report = reproduce(cfg, root / "report", root / "eval", estimator_path=artifact, progress=False)
     files = sorted(p for p in (root / "report").iterdir())
     return {
         "data": {p.name: Recording.load(p) for p in sorted((root / "data").glob("*.npz"))},
         "weights": {f"{net}.{k}": v for net in ("lstm", "tdfnn") for k, v in getattr(est, net).state_dict().items()},
-        "report": report.read_text(),
-        "files": {p.name: hashlib.sha256(p.read_bytes()).hexdigest() for p in files},
+        "report": _mask_digests(report.read_text()),
+        "files": {p.name: hashlib.sha256(_mask_digests(p.read_bytes())).hexdigest() for p in files},
     }
+
+
+def _mask_digests(content):
+    """The report names the artifact by its file digest; the artifact's metadata records training wall
+    times, so two identical trainings write different bytes. Everything else must match."""
+    if isinstance(content, bytes):
+        return re.sub(rb"\b[0-9a-f]{12}([0-9a-f]{52})?\b", b"<digest>", content)
+    return re.sub(r"\b[0-9a-f]{12}([0-9a-f]{52})?\b", "<digest>", content)
 
 
 @pytest.fixture(scope="module")
@@ -60,8 +70,8 @@ def test_same_seeds_give_identical_data_weights_and_reports(runs):
     assert a["weights"].keys() == b["weights"].keys()
     assert all(torch.equal(a["weights"][k], b["weights"][k]) for k in a["weights"])
     assert a["report"] == b["report"] and "± " in a["report"]
-    # report.md, results.json and the three figures, byte for byte
-    assert a["files"] == b["files"] and len(a["files"]) == 5
+    # report.md, results.json and the figures, byte for byte
+    assert a["files"] == b["files"] and {"report.md", "results.json"} <= set(a["files"]) and len(a["files"]) >= 5
 
 
 def test_another_seed_gives_other_data_and_another_report(runs):
