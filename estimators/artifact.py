@@ -39,6 +39,8 @@ class ArtifactError(ValueError):
 def atomic_write(path: str | os.PathLike, writer: Callable[[BinaryIO], None]) -> Path:
     """Call ``writer`` on a temporary file beside ``path`` and move it over ``path`` in one step."""
     path = Path(path)
+    if path.is_dir():
+        raise IsADirectoryError(f"{path} is a folder; give a file name to write")
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     mask = os.umask(0)
@@ -66,6 +68,8 @@ def _one_line(exc: BaseException) -> str:
 def read_torch_file(path: str | os.PathLike, what: str) -> dict[str, Any]:
     """``torch.load(weights_only=True)`` of a file, any failure as a one-line :class:`ArtifactError`."""
     path = Path(path)
+    if path.is_dir():
+        raise ArtifactError(f"{path}: is a folder, not a {what} file")
     if not path.is_file():
         raise ArtifactError(f"{path}: no such {what} file")
     data = path.read_bytes()

@@ -44,6 +44,8 @@ def record(
         raise ValueError(f"seconds must be positive, got {seconds}")
     babbling = babbling or BabblingParams()
     n = int(round(seconds / SAMPLE_DT, 6))
+    if n < 1:
+        raise ValueError(f"seconds must cover at least one {SAMPLE_DT:g} s sample, got {seconds}")
     holds = [(float(a), float(b)) for a, b in holds]
     if any(not (np.isfinite(a) and np.isfinite(b) and 0.0 <= a < b) for a, b in holds):
         raise ValueError(f"holds must be (start, end) intervals with 0 <= start < end, got {holds}")
