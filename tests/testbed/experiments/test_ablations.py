@@ -106,7 +106,7 @@ def test_meta_voting_cancels_exactly_after_the_window_of_majorities():
 @pytest.mark.parametrize(
     "argv, message",
     [
-        (["ablate", "--trials", "0"], "must be at least 1"),
+        (["ablate", "--trials", "0"], "must be > 0"),
         (["ablate", "--estimator-path", "/nonexistent/estimator.pt"], "no estimator artifact"),
         (["ablate", "--model", "octopus"], "invalid choice"),
     ],
