@@ -430,11 +430,78 @@ def _write_report(p: _Prepared, results: list[TrialResult]) -> Path:
     ]
     for s in main + sweep:
         lines.append(f"| {s.name} | " + " | ".join(_detection_cells(results, s.name)) + " |")
+    lines += goal_lines(cfg.model, tables, segments, results)
     figures = _figures(p, tables, sweep)
     lines += [""] + [f"![{f.stem}]({f.name})" for f in figures]
     report = out / "report.md"
     atomic_write_text(report, "\n".join(lines) + "\n")
     return report
+
+
+SCENARIOS_30 = ("lost", "stretch", "offset", "deviation")
+
+
+def goal_lines(model: str, tables: dict, segments: dict, results: list[TrialResult]) -> list[str]:
+    """The issue's accuracy goals, checked against this run's tables (met / missed with the numbers).
+
+    ``original``: Normal with detection at most 3.0 deg and at most 0.3 above Normal without; every 30 %
+    scenario (Separate and the Consecutive states) at most 1.0 above Normal; Offset without detection at
+    least 5 above Normal; the sweep's 50 % / 80 % points at most 1.5 / 4 above 0 %; Offset's F1 at least
+    0.95 and healthy false alarms under 1 %. Other models: every 30 % scenario at most 2.0 above Normal,
+    per joint. Points a quick run lacks are skipped.
+    """
+
+    def verdict(ok: bool) -> str:
+        return "met" if ok else "**missed**"
+
+    def mean(table: dict, key: tuple[str, bool]) -> float:
+        return table.get(key, (np.nan, np.nan))[0]
+
+    lines = ["", "## Goals (issue 5)", ""]
+    if model == "original":
+        t, seg = tables[next(iter(tables))], segments[next(iter(segments))]
+        normal, normal_nofd = mean(t, ("normal", True)), mean(t, ("normal", False))
+        lines.append(
+            f"- Normal with fault detection {normal:.2f} deg, {normal - normal_nofd:+.2f} against without "
+            f"(at most 3.0 and +0.3): {verdict(normal <= 3.0 and normal - normal_nofd <= 0.3)}."
+        )
+        cells = [(f"{n} Separate", mean(t, (n, True))) for n in SCENARIOS_30]
+        cells += [(f"{n} Consecutive", mean(seg, (n, True))) for n in SCENARIOS_30]
+        cells = [(n, v) for n, v in cells if np.isfinite(v)]
+        worst = max(cells, key=lambda c: c[1])
+        lines.append(
+            "- Every 30 % scenario with fault detection at most +1.0 above Normal: "
+            + ", ".join(f"{n} {v - normal:+.2f}" for n, v in cells)
+            + f"; worst {worst[0]} {worst[1] - normal:+.2f}: {verdict(worst[1] - normal <= 1.0)}."
+        )
+        off = mean(t, ("offset", False)) - normal_nofd
+        lines.append(
+            f"- Offset 30 % without fault detection {off:+.2f} above Normal (at least +5): {verdict(off >= 5)}."
+        )
+        zero = mean(t, ("offset_0", True))
+        for pct, bound in ((50, 1.5), (80, 4.0)):
+            v = mean(t, (f"offset_{pct}", True))
+            if np.isfinite(v) and np.isfinite(zero):
+                lines.append(
+                    f"- Sweep with fault detection, {pct} %: {v - zero:+.2f} above 0 % (at most +{bound:g}): "
+                    f"{verdict(v - zero <= bound)}."
+                )
+        det = [r.detection for r in results if r.scenario == "offset" and r.fault_detection]
+        if det:
+            f1 = float(np.nanmean([d["f1"] for d in det]))
+            fa = float(np.nanmean([d["false_alarm_rate"] for d in det]))
+            lines.append(f"- Offset 30 %: detector F1 {f1:.3f} (at least 0.95): {verdict(f1 >= 0.95)}; healthy false "
+                         f"alarms {100 * fa:.2f} % (under 1 %): {verdict(fa < 0.01)}.")  # fmt: skip
+    else:
+        for j, t in tables.items():
+            normal = mean(t, ("normal", True))
+            cells = [(n, mean(t, (n, True)) - normal) for n in SCENARIOS_30]
+            worst = max(cells, key=lambda c: c[1])
+            lines.append(
+                f"- {j}: every 30 % scenario (Separate) with fault detection at most +2.0 above Normal "
+                f"({normal:.2f}): " + ", ".join(f"{n} {d:+.2f}" for n, d in cells) + f": {verdict(worst[1] <= 2.0)}."
+            )
+    return lines
 
 
 def _write_table4(path: Path, per_model: dict[str, tuple[_Prepared, list[TrialResult]]]) -> None:

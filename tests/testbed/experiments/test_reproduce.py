@@ -138,3 +138,26 @@ def test_missing_estimator_is_a_clear_error(tmp_path, capsys):
     args = ["reproduce", "--quick", "--estimator-path", str(tmp_path / "none.pt"), "--out", str(tmp_path)]
     assert main(args) == 1
     assert "none.pt does not exist" in capsys.readouterr().err
+
+
+def test_goal_lines_check_the_issue_goals_against_the_tables():
+    from testbed.experiments.reproduce import goal_lines
+
+    t = {("normal", True): (2.5, 0.1), ("normal", False): (2.3, 0.1), ("offset", False): (9.0, 1.0),
+         ("offset_0", True): (2.5, 0.1), ("offset_50", True): (3.5, 0.1), ("offset_80", True): (7.0, 0.1)}  # fmt: skip
+    for name, v in (("lost", 3.0), ("stretch", 3.4), ("offset", 4.0), ("deviation", 3.1)):
+        t[(name, True)] = (v, 0.1)
+    seg = {("lost", True): (2.9, 0.1)}
+    text = "\n".join(goal_lines("original", {"knee": t}, {"knee": seg}, []))
+    assert "Normal with fault detection 2.50 deg, +0.20 against without (at most 3.0 and +0.3): met" in text
+    assert "worst offset Separate +1.50: **missed**" in text and "lost Consecutive +0.40" in text
+    assert "Offset 30 % without fault detection +6.70 above Normal (at least +5): met" in text
+    assert (
+        "50 %: +1.00 above 0 % (at most +1.5): met" in text and "80 %: +4.50 above 0 % (at most +4): **missed**" in text
+    )
+    two = {"hip": dict(t), "knee": {**t, ("offset", True): (4.4, 0.1)}}
+    lines = goal_lines("six_muscle", two, {}, [])
+    assert lines[-2].startswith("- hip:") and lines[-2].endswith(": met.")
+    assert lines[-1].startswith("- knee:") and "offset +1.90" in lines[-1] and lines[-1].endswith(": met.")
+    two["knee"][("offset", True)] = (4.6, 0.1)
+    assert goal_lines("six_muscle", two, {}, [])[-1].endswith(": **missed**.")
