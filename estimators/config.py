@@ -234,6 +234,12 @@ DEFAULT = EstimatorConfig(
     consensus_gate=1000.0,
     common_mode="consensus",
     consensus_prior=4.0,
+    # Flagged readings replaced by the LSTM's mu instead of zeroed (the paper): same nets, better in all
+    # 16 open-loop scenarios (`softleg ablate`; Offset 30 %: 6.90 -> 3.96 deg) and on the validation trials
+    # of new seeds (original Offset 8.29 -> 6.88, Deviation 12.98 -> 8.75; six_muscle Lost 6.24 -> 6.46, the
+    # one loss); in the PID loop on the tuning seeds the 30 % faults cost 12.3 / 11.6 / 13.7 / 12.0 deg
+    # zeroed and 8.3 / 8.9 / 9.2 / 8.7 imputed (Lost / Stretch / Offset / Deviation; healthy 9.2 / 9.7).
+    replace="mu",
     extra={"preset": "default"},
 )
 
