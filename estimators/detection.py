@@ -42,16 +42,23 @@ def common_mode(z: np.ndarray, groups: list[slice], gate: float, min_count: int 
     Returns:
         (T, S) the common mode of each sensor's muscle.
     """
+    return _per_muscle(z, groups, lambda block: _gated_median(block, gate, min_count))
+
+
+def _per_muscle(z: np.ndarray, groups: list[slice], reduce) -> np.ndarray:
+    """Apply ``reduce`` ((T, G, n) residuals -> (T, G) values) per muscle and spread each value over its sensors.
+
+    Equal, contiguous groups (the usual layout) go through one vectorized pass over all muscles; any
+    other layout one muscle at a time.
+    """
     sizes = {sl.stop - sl.start for sl in groups}
     contiguous = all(a.stop == b.start for a, b in zip(groups, groups[1:], strict=False))
     if len(sizes) == 1 and contiguous and groups[0].start == 0 and groups[-1].stop == z.shape[1]:
-        # Equal, contiguous groups (the usual layout): one vectorized pass over all muscles.
         n = sizes.pop()
-        med = _gated_median(z.reshape(len(z), len(groups), n), gate, min_count)
-        return np.repeat(med, n, axis=1)
+        return np.repeat(reduce(z.reshape(len(z), len(groups), n)), n, axis=1)
     out = np.zeros_like(z)
     for sl in groups:
-        out[:, sl] = _gated_median(z[:, None, sl], gate, min_count)
+        out[:, sl] = reduce(z[:, None, sl])
     return out
 
 
@@ -107,16 +114,7 @@ def consensus_mode(
     Returns:
         (T, S) the common mode of each sensor's muscle.
     """
-    sizes = {sl.stop - sl.start for sl in groups}
-    contiguous = all(a.stop == b.start for a, b in zip(groups, groups[1:], strict=False))
-    if len(sizes) == 1 and contiguous and groups[0].start == 0 and groups[-1].stop == z.shape[1]:
-        n = sizes.pop()
-        mode = _consensus_block(z.reshape(len(z), len(groups), n), width, prior, gate, min_count)
-        return np.repeat(mode, n, axis=1)
-    out = np.zeros_like(z)
-    for sl in groups:
-        out[:, sl] = _consensus_block(z[:, None, sl], width, prior, gate, min_count)
-    return out
+    return _per_muscle(z, groups, lambda block: _consensus_block(block, width, prior, gate, min_count))
 
 
 def _consensus_block(block: np.ndarray, width: float, prior: float, gate: float, min_count: int) -> np.ndarray:
