@@ -14,13 +14,14 @@ Typical use::
     save_artifact("estimator.pt", est, {"data_seed": 1})
     est = load_artifact("estimator.pt", expected_layout=layout)
     result = est.estimate(u_test, y_test)      # or est.step(u_t, y_t) in a control loop
+    legs = est.batch(16)                       # 16 legs' streams: legs.step(u (16, M), y (16, S))
 """
 
 from estimators.artifact import FORMAT_VERSION, ArtifactError, load_artifact, save_artifact
 from estimators.augmentation import mask_bank_size, paper_mask_bank
 from estimators.config import EstimatorConfig, get_config
 from estimators.detection import anomaly_coefficient, meta_vote, process_readings
-from estimators.framework import Estimate, GracefulDegradationEstimator
+from estimators.framework import Estimate, EstimatorBatch, GracefulDegradationEstimator
 from estimators.layout import SensorLayout
 from estimators.lstm import StochasticLSTM, stochastic_nll
 from estimators.normalization import Normalizer
@@ -33,6 +34,7 @@ __all__ = [
     "ArtifactError",
     "EpochReport",
     "Estimate",
+    "EstimatorBatch",
     "EstimatorConfig",
     "GracefulDegradationEstimator",
     "Normalizer",

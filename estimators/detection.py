@@ -1,7 +1,10 @@
 """Fault detection: the anomaly test of eq. 1, the zeroing rule and meta-voting (pure numpy functions).
 
 All functions work on arrays of shape (T, S) (or (1, S) for one streaming step) in normalised reading
-units; the ratio A does not depend on the units.
+units; the ratio A does not depend on the units. Axes between the first (time) and the last (sensors)
+are independent streams: (1, N, S) is one step of N legs, and the streaming state (the meta-voting
+``run``) then has the shape of those axes, (N,). Every per-stream state is carried that way, so a
+single leg's step is a batch of one.
 """
 
 from __future__ import annotations
@@ -34,31 +37,31 @@ def common_mode(z: np.ndarray, groups: list[slice], gate: float, min_count: int 
     muscle's sensors may fail without dragging it); with fewer than ``min_count`` such sensors it is 0.
 
     Args:
-        z: (T, S) standardized residuals (finite).
+        z: (T, ..., S) standardized residuals (finite).
         groups: One slice of sensor indices per muscle.
         gate: Residuals at or above this size take no part in the median.
         min_count: Fewest plausible sensors for a common mode.
 
     Returns:
-        (T, S) the common mode of each sensor's muscle.
+        (T, ..., S) the common mode of each sensor's muscle.
     """
     return _per_muscle(z, groups, lambda block: _gated_median(block, gate, min_count))
 
 
 def _per_muscle(z: np.ndarray, groups: list[slice], reduce) -> np.ndarray:
-    """Apply ``reduce`` ((T, G, n) residuals -> (T, G) values) per muscle and spread each value over its sensors.
+    """Apply ``reduce`` ((..., G, n) residuals -> (..., G) values) per muscle and spread each over its sensors.
 
     Equal, contiguous groups (the usual layout) go through one vectorized pass over all muscles; any
     other layout one muscle at a time.
     """
     sizes = {sl.stop - sl.start for sl in groups}
     contiguous = all(a.stop == b.start for a, b in zip(groups, groups[1:], strict=False))
-    if len(sizes) == 1 and contiguous and groups[0].start == 0 and groups[-1].stop == z.shape[1]:
+    if len(sizes) == 1 and contiguous and groups[0].start == 0 and groups[-1].stop == z.shape[-1]:
         n = sizes.pop()
-        return np.repeat(reduce(z.reshape(len(z), len(groups), n)), n, axis=1)
+        return np.repeat(reduce(z.reshape(*z.shape[:-1], len(groups), n)), n, axis=-1)
     out = np.zeros_like(z)
     for sl in groups:
-        out[:, sl] = reduce(z[:, None, sl])
+        out[..., sl] = reduce(z[..., None, sl])
     return out
 
 
@@ -104,7 +107,7 @@ def consensus_mode(
     only one muscle's readings can tell that case from a model error).
 
     Args:
-        z: (T, S) standardized residuals (non-finite entries never vote).
+        z: (T, ..., S) standardized residuals (non-finite entries never vote).
         groups: One slice of sensor indices per muscle.
         width: Residuals within this distance of a candidate support it (the test's ``n_sigma``).
         prior: Sigmas of common mode that cost one vote (> 0; ``inf`` only breaks ties).
@@ -112,13 +115,13 @@ def consensus_mode(
         min_count: Fewest supporters for a common mode; with fewer it is 0.
 
     Returns:
-        (T, S) the common mode of each sensor's muscle.
+        (T, ..., S) the common mode of each sensor's muscle.
     """
     return _per_muscle(z, groups, lambda block: _consensus_block(block, width, prior, gate, min_count))
 
 
 def _consensus_block(block: np.ndarray, width: float, prior: float, gate: float, min_count: int) -> np.ndarray:
-    """:func:`consensus_mode` of (T, G, n) residuals -> (T, G)."""
+    """:func:`consensus_mode` of (..., G, n) residuals -> (..., G)."""
     with np.errstate(invalid="ignore"):
         ok = np.abs(block) < gate  # False for NaN
         support = (np.abs(block[..., :, None] - block[..., None, :]) <= width) & ok[..., None, :] & ok[..., :, None]
@@ -138,8 +141,8 @@ def invalid_readings(y: np.ndarray) -> np.ndarray:
 
 
 def meta_vote(
-    flagged_fraction: np.ndarray, vote_fraction: float, vote_window: int, run: int = 0
-) -> tuple[np.ndarray, int]:
+    flagged_fraction: np.ndarray, vote_fraction: float, vote_window: int, run: int | np.ndarray = 0
+) -> tuple[np.ndarray, int | np.ndarray]:
     """Meta-voting (paper §4.2): cancel the zeroing once many sensors have been flagged for a while.
 
     At step t the zeroing is cancelled if more than ``vote_fraction`` of the sensors were flagged at
@@ -148,25 +151,35 @@ def meta_vote(
     zeroing: an online estimator cannot undo the past.
 
     Args:
-        flagged_fraction: (T,) fraction of sensors flagged at each step.
+        flagged_fraction: (T,) fraction of sensors flagged at each step, or (T, ...) for independent
+            streams (time first).
         vote_fraction: Threshold fraction (strictly exceeded).
         vote_window: Consecutive steps needed.
-        run: Consecutive over-threshold steps before the first one (streaming state).
+        run: Consecutive over-threshold steps before the first one (streaming state): an int, or an
+            int array of the stream axes' shape.
 
     Returns:
-        (T,) bool, True where the zeroing is cancelled, and the run length after the last step.
+        (T, ...) bool, True where the zeroing is cancelled, and the run length after the last step
+        (an int for an int ``run`` and one stream, else an array of the stream axes' shape).
     """
     over = np.asarray(flagged_fraction) > vote_fraction
     cancel = np.zeros(over.shape, dtype=bool)
+    if over.ndim == 1 and np.ndim(run) == 0:  # one stream: plain ints (long recordings loop fast)
+        run = int(run)
+        for t, o in enumerate(over):
+            run = run + 1 if o else 0
+            cancel[t] = run >= vote_window
+        return cancel, run
+    runs = np.broadcast_to(np.asarray(run, dtype=np.int64), over.shape[1:]).copy()
     for t, o in enumerate(over):
-        run = run + 1 if o else 0
-        cancel[t] = run >= vote_window
-    return cancel, run
+        runs = np.where(o, runs + 1, 0)
+        cancel[t] = runs >= vote_window
+    return cancel, runs
 
 
 @dataclass(frozen=True)
 class Processed:
-    """The outcome of fault processing for a block of steps (arrays (T, S) unless noted).
+    """The outcome of fault processing for a block of steps (arrays (T, ..., S) unless noted).
 
     Attributes:
         rows: Readings for the proprioception net, normalised, with removed readings zeroed (or
@@ -174,8 +187,9 @@ class Processed:
         zeroed: True where a reading was removed (zeroed, or replaced by mu).
         anomaly: The anomaly coefficient A (inf for non-finite readings).
         flagged: The detector's verdict, A > 1 or an invalid reading, whatever was done with it.
-        cancelled: (T,) True where meta-voting cancelled the zeroing.
-        run: Meta-voting run length after the last step (streaming state).
+        cancelled: (T, ...) True where meta-voting cancelled the zeroing.
+        run: Meta-voting run length after the last step (streaming state; per stream, see the module
+            docstring).
     """
 
     rows: np.ndarray
@@ -183,7 +197,7 @@ class Processed:
     anomaly: np.ndarray
     flagged: np.ndarray
     cancelled: np.ndarray
-    run: int
+    run: int | np.ndarray
 
 
 def process_readings(
@@ -197,7 +211,7 @@ def process_readings(
     vote_fraction: float = 0.5,
     vote_window: int = 5,
     replace: str = "zero",
-    run: int = 0,
+    run: int | np.ndarray = 0,
     groups: list[slice] | None = None,
     consensus_gate: float = 0.0,
     common_mode_method: str = "median",
@@ -206,16 +220,18 @@ def process_readings(
     """Apply the anomaly test and the zeroing rule to normalised readings.
 
     Args:
-        y: (T, S) normalised readings (may hold NaN, inf or negative values).
-        mu: (T, S) predicted healthy means (normalised).
-        sigma: (T, S) predicted healthy standard deviations (normalised).
+        y: (T, S) normalised readings (may hold NaN, inf or negative values), or (T, ..., S) for
+            independent streams (time first; see the module docstring).
+        mu: Predicted healthy means (normalised), shaped like ``y``.
+        sigma: Predicted healthy standard deviations (normalised), shaped like ``y``.
         n_sigma: Width of the acceptance band in sigmas (paper: 3).
         fault_detection: False removes only invalid readings (non-finite or negative).
         meta_voting: Cancel the anomaly-test zeroing by meta-voting; invalid readings stay removed.
         vote_fraction: Meta-voting threshold (fraction of all sensors).
         vote_window: Meta-voting consecutive steps.
         replace: ``zero`` sets removed readings to 0; ``mu`` replaces them with ``mu``.
-        run: Meta-voting state carried over from the previous step.
+        run: Meta-voting state carried over from the previous step (per stream: an int array of the
+            stream axes' shape).
         groups: Sensor slices per muscle, for ``consensus_gate``.
         consensus_gate: If > 0, subtract each muscle's common-mode residual before the n-sigma test;
             residuals at or above this size take no part in it (may be ``inf``). 0 is the paper's test of
@@ -240,12 +256,12 @@ def process_readings(
             anomaly = anomaly_coefficient(y, mu, sigma, n_sigma)
     invalid = invalid_readings(y)
     flagged = (anomaly > 1.0) | invalid
-    cancelled = np.zeros(y.shape[0], dtype=bool)
+    cancelled = np.zeros(y.shape[:-1], dtype=bool)
     if fault_detection:
         zeroed = flagged
         if meta_voting:
-            cancelled, run = meta_vote(flagged.mean(axis=1), vote_fraction, vote_window, run)
-            zeroed = np.where(cancelled[:, None], invalid, flagged)
+            cancelled, run = meta_vote(flagged.mean(axis=-1), vote_fraction, vote_window, run)
+            zeroed = np.where(cancelled[..., None], invalid, flagged)
     else:
         zeroed = invalid
     fill = np.float32(0.0) if replace == "zero" else mu

@@ -145,10 +145,6 @@ class GracefulDegradationEstimator:
             raise ValueError(f"angle_limits must have one (low, high) row per joint ({tdfnn.n_outputs})")
         self._n_inputs = lstm.n_inputs
         self._mu_scale = normalizer.y_scale
-        # Streaming state; a buffer of 2W feature rows written twice, so rows [i + 1, i + 1 + W) are
-        # always the current window in time order without copying.
-        w, f = tdfnn.window, tdfnn.features_per_step
-        self._ring = torch.zeros(2 * w, f)
         self.refresh()
 
     # ----------------------------------------------------------------------------------- properties
@@ -301,7 +297,14 @@ class GracefulDegradationEstimator:
         self.tdfnn.eval()
         self._lstm_step = FrozenLSTM(self.lstm)
         self._tdfnn_fast = FrozenTDFNN(self.tdfnn)
-        self.reset()
+        self._stream = EstimatorBatch(self, 1)
+
+    def batch(self, n: int) -> EstimatorBatch:
+        """``n`` independent streams of this estimator, stepped together (see :class:`EstimatorBatch`).
+
+        The batch shares this estimator's weight snapshot; build a new one after :meth:`refresh`.
+        """
+        return EstimatorBatch(self, n)
 
     @property
     def lstm_state(self) -> list[tuple[np.ndarray, np.ndarray]]:
@@ -310,16 +313,16 @@ class GracefulDegradationEstimator:
         For monitoring long runs: ``h`` is bounded by 1 (tanh); a cell state ``c`` that keeps growing
         would push the gates into saturation.
         """
-        return [(h[0].numpy().copy(), c[0].numpy().copy()) for h, c in self._state]
+        return [(h[0].copy(), c[0].copy()) for h, c in self._stream.lstm_state]
 
     def reset(self) -> None:
         """Forget the streaming state: LSTM state, TDFNN window and meta-voting run."""
-        self._state = self._lstm_step.zero_state()
-        self._t = 0
-        self._run = 0
+        self._stream.reset()
 
     def step(self, u_t: Any, y_t: Any) -> Estimate:
         """Estimate one step, continuing from the previous call (or from rest after :meth:`reset`).
+
+        One step is a batch of one stream (:class:`EstimatorBatch`): the same code steps one leg or many.
 
         Args:
             u_t: (M,) control input of this step; must be finite.
@@ -332,31 +335,184 @@ class GracefulDegradationEstimator:
             ValueError: On wrong shapes (the message names the expected shape) or non-finite ``u_t``.
         """
         u, y = self._check(u_t, y_t, single=True)
-        fast = self._tdfnn_fast
+        out = self._stream._step(u, y, None)
+        return Estimate(
+            angles=out.angles[0],
+            zeroed=out.zeroed[0],
+            anomaly=out.anomaly[0],
+            mu=out.mu[0],
+            sigma=out.sigma[0],
+            flagged=out.flagged[0],
+            flagged_fraction=float(out.flagged_fraction[0]),
+            zeroed_fraction=float(out.zeroed_fraction[0]),
+            vote_cancelled=bool(out.vote_cancelled[0]),
+        )
+
+
+class EstimatorBatch:
+    """``n`` independent streams of one estimator (one per leg), stepped together.
+
+    Each stream has its own LSTM state, TDFNN window and meta-voting run, exactly as its own
+    :class:`GracefulDegradationEstimator` would; a step of all streams is one LSTM call, one detection
+    call and one TDFNN call over ``n`` rows. Streams may be reset and stepped alone or in any subset
+    (``index``), so a leg can restart (and warm up) while the others wait.
+
+    A single estimator's :meth:`GracefulDegradationEstimator.step` is a batch of one, so both run the
+    same code. A stream in a batch of ``n`` > 1 agrees with its own stream to float32 rounding, not
+    bit for bit: the matrix products run over ``n`` rows at once and the BLAS kernel (and with it the
+    summation order) depends on the row count (a few float32 ulps per step; the LSTM does not amplify
+    them). A reading within that rounding of the n-sigma boundary can therefore be flagged in one and
+    not the other.
+
+    Build with :meth:`GracefulDegradationEstimator.batch`; the batch shares that estimator's weight
+    snapshot (build a new batch after :meth:`GracefulDegradationEstimator.refresh`).
+
+    Args:
+        estimator: The estimator whose networks, normalizer and detection options every stream uses.
+        n: Number of streams (>= 1).
+    """
+
+    def __init__(self, estimator: GracefulDegradationEstimator, n: int) -> None:
+        if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 1:
+            raise ValueError(f"a batch needs n >= 1 streams, got {n!r}")
+        self.estimator = estimator
+        self.n = int(n)
+        self._lstm = estimator._lstm_step
+        self._tdfnn = estimator._tdfnn_fast
+        w, f = self._tdfnn.window, self._tdfnn.features_per_step
+        # Per stream, 2W feature rows written twice, so rows [i + 1, i + 1 + W) are the current window
+        # in time order.
+        self._ring = np.zeros((self.n, 2 * w, f), dtype=np.float32)
+        self._offsets = np.arange(1, w + 1)
+        self._all = np.arange(self.n)
+        self._state = [(torch.zeros(self.n, self._lstm.hidden_size), torch.zeros(self.n, self._lstm.hidden_size))
+                       for _ in self._lstm.layers]  # fmt: skip
+        self._t = np.zeros(self.n, dtype=np.int64)  # steps since each stream's reset
+        self._run = np.zeros(self.n, dtype=np.int64)  # meta-voting runs
+        self.reset()
+
+    @property
+    def layout(self) -> SensorLayout:
+        """The sensor layout every stream expects."""
+        return self.estimator.layout
+
+    @property
+    def joint_names(self) -> tuple[str, ...]:
+        """Names of the estimated joints, the columns of ``Estimate.angles``."""
+        return self.estimator.joint_names
+
+    @property
+    def lstm_state(self) -> list[tuple[np.ndarray, np.ndarray]]:
+        """A copy of every stream's LSTM state: (h, c) of every layer, each (n, hidden)."""
+        return [(h.numpy().copy(), c.numpy().copy()) for h, c in self._state]
+
+    def _index(self, index: Any) -> np.ndarray | None:
+        """None (all streams) or distinct stream indices as an int array (a bool mask is allowed)."""
+        if index is None:
+            return None
+        idx = np.asarray(index)
+        if idx.dtype == bool:
+            if idx.shape != (self.n,):
+                raise ValueError(f"a stream mask must have shape ({self.n},), got {idx.shape}")
+            return np.flatnonzero(idx)
+        idx = idx.reshape(-1)
+        if idx.size and not np.issubdtype(idx.dtype, np.integer):
+            raise ValueError(f"stream indices must be ints, got {index!r}")
+        idx = idx.astype(np.int64)
+        if idx.size and (idx.min() < 0 or idx.max() >= self.n):
+            raise ValueError(f"stream indices must lie in [0, {self.n}), got {idx.tolist()}")
+        if np.unique(idx).size != idx.size:
+            raise ValueError(f"stream indices repeat: {idx.tolist()}")
+        return idx
+
+    def reset(self, index: Any = None) -> None:
+        """Forget the state of some streams (default all): LSTM state, TDFNN window and meta-voting run.
+
+        Args:
+            index: None for all streams, a stream index, a sequence of them or an (n,) bool mask.
+        """
+        idx = self._index(index)
+        rows = slice(None) if idx is None else torch.from_numpy(idx)
+        with torch.inference_mode():  # the state tensors come out of inference-mode steps
+            for h, c in self._state:
+                h[rows] = 0.0
+                c[rows] = 0.0
+        sel = slice(None) if idx is None else idx
+        self._t[sel] = 0
+        self._run[sel] = 0
+
+    def step(self, u: Any, y: Any, index: Any = None) -> Estimate:
+        """Estimate one step of some streams (default all), each continuing from its previous step.
+
+        Args:
+            u: (k, M) control inputs, one row per stepped stream; must be finite.
+            y: (k, S) readings in reading units, one row per stepped stream; any value is allowed.
+            index: The k streams these rows belong to (None: all n, in order; an index, a sequence of
+                distinct indices or an (n,) bool mask). The other streams keep their state.
+
+        Returns:
+            An :class:`Estimate` with a leading axis of k rows (fractions and ``vote_cancelled`` (k,)).
+
+        Raises:
+            ValueError: On wrong shapes (the message names the expected shape), non-finite ``u`` or a
+                bad ``index``.
+        """
+        idx = self._index(index)
+        k = self.n if idx is None else idx.size
+        m, s = self.estimator.n_inputs, self.layout.n_sensors
+        u = np.asarray(u, dtype=np.float32)
+        y = np.asarray(y, dtype=np.float32)
+        if u.shape != (k, m):
+            raise ValueError(f"u must have shape ({k}, {m}) (stepped streams x control inputs), got {u.shape}")
+        if y.shape != (k, s):
+            raise ValueError(f"y must have shape ({k}, {s}) (stepped streams x sensors), got {y.shape}")
+        bad = ~np.isfinite(u).all(axis=1)
+        if bad.any():
+            raise ValueError(f"u contains non-finite control inputs for stream(s) {np.flatnonzero(bad).tolist()}")
+        return self._step(u, y, idx)
+
+    def _step(self, u: np.ndarray, y: np.ndarray, idx: np.ndarray | None) -> Estimate:
+        """:meth:`step` on checked float32 arrays; ``idx`` None (all streams) or int indices."""
+        est, fast = self.estimator, self._tdfnn
         w = fast.window
         with torch.inference_mode():
-            x = torch.from_numpy(self.normalizer.normalize_u(u))
-            mu_t, logvar_t, self._state = self._lstm_step.step(x, self._state)
-            mu, logvar = mu_t.numpy(), logvar_t.numpy()
-            p, sigma = self._process(y, mu, logvar, run=self._run)
-            self._run = p.run
-            f = fast.step_features(torch.from_numpy(p.rows))[0]
-            i = self._t % w
-            if self._t == 0:
-                self._ring[:] = f  # pad the first window with the first row (see window_index)
+            x = torch.from_numpy(est.normalizer.normalize_u(u))
+            if idx is None:
+                mu_t, logvar_t, self._state = self._lstm.step(x, self._state)
+                rows = self._all
             else:
-                self._ring[i] = f
-                self._ring[i + w] = f
-            angles = self._clip(fast.head(self._ring[i + 1 : i + 1 + w].reshape(1, -1))[0].numpy())
-        self._t += 1
+                sel = torch.from_numpy(idx)
+                mu_t, logvar_t, new = self._lstm.step(x, [(h[sel], c[sel]) for h, c in self._state])
+                for (h, c), (h_new, c_new) in zip(self._state, new, strict=True):
+                    h[sel] = h_new
+                    c[sel] = c_new
+                rows = idx
+            mu, logvar = mu_t.numpy(), logvar_t.numpy()
+            p, sigma = est._process(y[None], mu[None], logvar[None], run=self._run[rows])
+            self._run[rows] = p.run
+            feats = fast.step_features(torch.from_numpy(p.rows[0])).numpy()
+            t = self._t[rows]
+            i = t % w
+            fresh = t == 0
+            if fresh.any():  # pad a stream's first window with its first row (see window_index)
+                self._ring[rows[fresh]] = feats[fresh][:, None, :]
+            old = ~fresh
+            if old.any():
+                r, f, j = rows[old], feats[old], i[old]
+                self._ring[r, j] = f
+                self._ring[r, j + w] = f
+            windows = self._ring[rows[:, None], i[:, None] + self._offsets]
+            angles = fast.head(torch.from_numpy(windows.reshape(len(rows), -1))).numpy()
+        self._t[rows] = t + 1
+        zeroed, flagged = p.zeroed[0], p.flagged[0]
         return Estimate(
-            angles=angles,
-            zeroed=p.zeroed[0],
+            angles=est._clip(angles),
+            zeroed=zeroed,
             anomaly=p.anomaly[0],
-            mu=mu[0] * self._mu_scale,
-            sigma=sigma[0] * self._mu_scale,
-            flagged=p.flagged[0],
-            flagged_fraction=float(p.flagged[0].mean()),
-            zeroed_fraction=float(p.zeroed[0].mean()),
-            vote_cancelled=bool(p.cancelled[0]),
+            mu=mu * est._mu_scale,
+            sigma=sigma[0] * est._mu_scale,
+            flagged=flagged,
+            flagged_fraction=flagged.mean(axis=-1),
+            zeroed_fraction=zeroed.mean(axis=-1),
+            vote_cancelled=p.cancelled[0],
         )
