@@ -34,103 +34,151 @@ def _grid(spec: ModelSpec) -> list[tuple[float, float, int]]:
     return [g if g is not None else (0.0, 1.0, 0) for g in out]
 
 
-def build_kernel(spec: ModelSpec, n_substeps: int, fine_every: int) -> Kernel:
-    """Compile the inner loop for ``spec``.
+def build_kernel(spec: ModelSpec, n_substeps: int, fine_every: int, n_legs: int = 1) -> Kernel:
+    """Compile the inner loop for ``spec``, for one leg or for ``n_legs`` legs of one PyBullet body.
 
     The returned function ``kernel(body, cid, jids, u, alpha, a, fine_out)`` runs ``n_substeps``
     physics steps with excitations ``u`` held, activation decay factors ``alpha`` and starting
     activations ``a`` (lists of floats), writes the muscle lengths at every ``fine_every``-th step
     into the rows of ``fine_out`` (the last row: after the last step) and returns the final
     activations.
+
+    With ``n_legs`` > 1 the legs are branches of one body (see :class:`testbed.plant.LegBatch`):
+    ``jids`` lists every leg's joints leg after leg, ``u``, ``alpha`` and ``a`` every leg's muscles
+    leg after leg, ``fine_out`` is (n_legs, K, M), and each 1 ms step reads all legs' joint states
+    in one call, applies all torques in one call and steps the world once. Each leg's arithmetic is
+    the one-leg code with its own variable names, so its numbers are those of a leg alone.
     """
-    m, nj, nm = spec.muscles, len(spec.joints), spec.muscles.n_muscles
     grid = _grid(spec)
     tables: dict[str, list[float]] = {}
+    for k, path in enumerate(spec.paths):
+        for c in range(len(path.joints)):
+            tables[f"L{k}_{c}"] = path.lengths[c].tolist()
+            tables[f"R{k}_{c}"] = path.arms[c].tolist()
+    legs = [_LegNames(spec, leg, n_legs) for leg in range(n_legs)]
+    nm = spec.muscles.n_muscles
     lines = [
         "def kernel(body, cid, jids, u, alpha, a, fine_out):",
         "    get_state = _p.getJointState; get_states = _p.getJointStates",
         "    set_control = _p.setJointMotorControlArray",
         "    step_sim = _p.stepSimulation; exp = _exp; TORQUE = _p.TORQUE_CONTROL",
     ]
-    lines += [f"    u{k} = u[{k}]; al{k} = alpha[{k}]; a{k} = a[{k}]" for k in range(nm)]
-    lines += [f"    L{k} = 0.0" for k in range(nm)]
+    for leg in legs:
+        lines += [f"    {leg.u(k)} = u[{leg.m0 + k}]; {leg.al(k)} = alpha[{leg.m0 + k}]; {leg.a(k)} = a[{leg.m0 + k}]"
+                  for k in range(nm)]  # fmt: skip
+    for leg in legs:
+        lines += [f"    {leg.L(k)} = 0.0" for k in range(nm)]
     lines += [
         f"    LT{k}_{c}, RT{k}_{c} = _T['L{k}_{c}'], _T['R{k}_{c}']"
         for k, path in enumerate(spec.paths)
         for c in range(len(path.joints))
     ]
-    lines += [
-        f"    for k in range({n_substeps}):",
-        f"        if k and k % {fine_every} == 0:",
-        f"            fine_out[k // {fine_every} - 1] = ({', '.join(f'L{k}' for k in range(nm))},)",
-    ]
-
-    def read_state(indent: str) -> list[str]:
-        """Lines that read the joint states and locate each angle on its table grid."""
-        out = [
-            f"{indent}s = (get_state(body, jids[0], cid),)" if nj == 1 else f"{indent}s = get_states(body, jids, cid)"
-        ]
-        for j in range(nj):
-            start, inv_h, kmax = float(grid[j][0]), float(grid[j][1]), int(grid[j][2])
-            out += [
-                f"{indent}q{j} = s[{j}][0]; w{j} = s[{j}][1]",
-                f"{indent}x = (q{j} - {start!r}) * {inv_h!r}; i{j} = int(x)",
-                f"{indent}if i{j} < 0: i{j} = 0",
-                f"{indent}elif i{j} > {kmax}: i{j} = {kmax}",
-                f"{indent}f{j} = x - i{j}; n{j} = i{j} + 1",
-            ]
-        return out
-
-    lengths = []  # per muscle, the expression of its length at the current state
-    for k, path in enumerate(spec.paths):
-        terms = [repr(float(path.constant))]
-        for c, joint in enumerate(path.joints):
-            i, f = f"i{joint}", f"f{joint}"
-            terms.append(f"LT{k}_{c}[{i}] + {f} * (LT{k}_{c}[n{joint}] - LT{k}_{c}[{i}])")
-        lengths.append(" + ".join(terms))
+    lines += [f"    for k in range({n_substeps}):", f"        if k and k % {fine_every} == 0:"]
+    lines += [f"            {leg.fine('k // ' + str(fine_every) + ' - 1')} = ({leg.all_lengths()},)" for leg in legs]
     # positional arguments throughout: PyBullet parses keywords slowly
-    lines += read_state("        ")
-    for j in range(nj):
-        stiff, neutral, damp = (float(v[j]) for v in (spec.joint_stiffness, spec.joint_neutral, spec.joint_damping))
-        lines.append(f"        t{j} = {-stiff!r} * (q{j} - {neutral!r}) - {damp!r} * w{j}")
-    for k, path in enumerate(spec.paths):
-        lines.append(f"        a{k} = u{k} + (a{k} - u{k}) * al{k}")
-        vel_terms = []
-        for c, joint in enumerate(path.joints):
-            tables[f"L{k}_{c}"] = path.lengths[c].tolist()
-            tables[f"R{k}_{c}"] = path.arms[c].tolist()
-            i, f = f"i{joint}", f"f{joint}"
-            lines.append(f"        r{k}_{c} = RT{k}_{c}[{i}] + {f} * (RT{k}_{c}[n{joint}] - RT{k}_{c}[{i}])")
-            vel_terms.append(f"r{k}_{c} * w{joint}")
-        inv_l, inv_v, inv_w = (1.0 / float(v[k]) for v in (m.l_ref, m.v_ref, m.fl_width))
-        ecc, slope = float(m.fv_eccentric[k]), float(m.fv_slope[k])
-        lines += [
-            f"        L{k} = {lengths[k]}",
-            f"        lh = L{k} * {inv_l!r}",
-            f"        vh = -({' + '.join(vel_terms)}) * {inv_v!r}",
-            f"        x = (lh - 1.0) * {inv_w!r}",
-            f"        F = a{k} * exp(-x * x) * {ecc!r} / (1.0 + {ecc - 1.0!r} * exp({-slope!r} * vh))"
-            f" + {float(m.damping[k])!r} * vh",
-            "        if lh > 1.0:",
-            f"            F += {float(m.passive_stiffness[k])!r} * (lh - 1.0) * (lh - 1.0)",
-            "        if F > 0.0:",
-            f"            F *= {float(m.f_max[k])!r}",
-        ]
-        lines += [f"            t{joint} += r{k}_{c} * F" for c, joint in enumerate(path.joints)]
+    lines += _read_states(spec, grid, legs, "        ")
+    for leg in legs:
+        lines += _muscle_lines(spec, leg, "        ")
+    torques = ", ".join(leg.t(j) for leg in legs for j in range(len(spec.joints)))
     lines += [
-        f"        set_control(body, jids, TORQUE, forces=({', '.join(f't{j}' for j in range(nj))},),"
-        " physicsClientId=cid)",
+        f"        set_control(body, jids, TORQUE, forces=({torques},), physicsClientId=cid)",
         "        step_sim(cid)",
     ]
     # The lengths at the end of the interval, after the last step: the sample the sensors report.
-    lines += read_state("    ")
-    lines += [
-        f"    fine_out[-1] = ({', '.join(lengths)},)",
-        f"    return [{', '.join(f'a{k}' for k in range(nm))}]",
-    ]
+    lines += _read_states(spec, grid, legs, "    ")
+    lines += [f"    {leg.fine('-1')} = ({', '.join(_length_expr(spec, leg, k) for k in range(nm))},)" for leg in legs]
+    lines += [f"    return [{', '.join(leg.a(k) for leg in legs for k in range(nm))}]"]
     namespace = {"_p": p, "_exp": math.exp, "_T": tables}
-    exec(compile("\n".join(lines), f"<softleg kernel {spec.name}>", "exec"), namespace)  # noqa: S102
+    name = spec.name if n_legs == 1 else f"{spec.name} x{n_legs}"
+    exec(compile("\n".join(lines), f"<softleg kernel {name}>", "exec"), namespace)  # noqa: S102
     return namespace["kernel"]
+
+
+class _LegNames:
+    """The generated code's variable names for one leg of a kernel (plain names for a one-leg kernel)."""
+
+    def __init__(self, spec: ModelSpec, leg: int, n_legs: int) -> None:
+        self.leg, self.n_legs = leg, n_legs
+        self.sfx = "" if n_legs == 1 else f"_{leg}"
+        self.m0, self.j0 = leg * spec.muscles.n_muscles, leg * len(spec.joints)
+        self.n_muscles = spec.muscles.n_muscles
+
+    def __getattr__(self, kind: str):
+        if kind in ("u", "al", "a", "L", "q", "w", "i", "f", "n", "t"):
+            return lambda k: f"{kind}{k}{self.sfx}"
+        raise AttributeError(kind)
+
+    def r(self, k: int, c: int) -> str:
+        return f"r{k}_{c}{self.sfx}"
+
+    def fine(self, row: str) -> str:
+        return f"fine_out[{row}]" if self.n_legs == 1 else f"fine_out[{self.leg}, {row}]"
+
+    def all_lengths(self) -> str:
+        return ", ".join(self.L(k) for k in range(self.n_muscles))
+
+
+def _read_states(spec: ModelSpec, grid: list, legs: list[_LegNames], indent: str) -> list[str]:
+    """Lines that read the joint states and locate each angle on its table grid."""
+    nj = len(spec.joints)
+    one = nj == 1 and len(legs) == 1
+    out = [f"{indent}s = (get_state(body, jids[0], cid),)" if one else f"{indent}s = get_states(body, jids, cid)"]
+    for leg in legs:
+        for j in range(nj):
+            start, inv_h, kmax = float(grid[j][0]), float(grid[j][1]), int(grid[j][2])
+            q, w, i, f, n = leg.q(j), leg.w(j), leg.i(j), leg.f(j), leg.n(j)
+            out += [
+                f"{indent}{q} = s[{leg.j0 + j}][0]; {w} = s[{leg.j0 + j}][1]",
+                f"{indent}x = ({q} - {start!r}) * {inv_h!r}; {i} = int(x)",
+                f"{indent}if {i} < 0: {i} = 0",
+                f"{indent}elif {i} > {kmax}: {i} = {kmax}",
+                f"{indent}{f} = x - {i}; {n} = {i} + 1",
+            ]
+    return out
+
+
+def _length_expr(spec: ModelSpec, leg: _LegNames, k: int) -> str:
+    """The expression of muscle ``k``'s length at the current state of ``leg``."""
+    path = spec.paths[k]
+    terms = [repr(float(path.constant))]
+    for c, joint in enumerate(path.joints):
+        i, f, n = leg.i(joint), leg.f(joint), leg.n(joint)
+        terms.append(f"LT{k}_{c}[{i}] + {f} * (LT{k}_{c}[{n}] - LT{k}_{c}[{i}])")
+    return " + ".join(terms)
+
+
+def _muscle_lines(spec: ModelSpec, leg: _LegNames, indent: str) -> list[str]:
+    """One leg's joint torques for this 1 ms step: passive joint terms plus every muscle's pull."""
+    m = spec.muscles
+    lines = []
+    for j in range(len(spec.joints)):
+        stiff, neutral, damp = (float(v[j]) for v in (spec.joint_stiffness, spec.joint_neutral, spec.joint_damping))
+        # An external per-joint torque on this leg (a load) belongs in this sum.
+        lines.append(f"{indent}{leg.t(j)} = {-stiff!r} * ({leg.q(j)} - {neutral!r}) - {damp!r} * {leg.w(j)}")
+    for k, path in enumerate(spec.paths):
+        a, u = leg.a(k), leg.u(k)
+        lines.append(f"{indent}{a} = {u} + ({a} - {u}) * {leg.al(k)}")
+        vel_terms = []
+        for c, joint in enumerate(path.joints):
+            i, f, n, r = leg.i(joint), leg.f(joint), leg.n(joint), leg.r(k, c)
+            lines.append(f"{indent}{r} = RT{k}_{c}[{i}] + {f} * (RT{k}_{c}[{n}] - RT{k}_{c}[{i}])")
+            vel_terms.append(f"{r} * {leg.w(joint)}")
+        inv_l, inv_v, inv_w = (1.0 / float(v[k]) for v in (m.l_ref, m.v_ref, m.fl_width))
+        ecc, slope = float(m.fv_eccentric[k]), float(m.fv_slope[k])
+        lines += [
+            f"{indent}{leg.L(k)} = {_length_expr(spec, leg, k)}",
+            f"{indent}lh = {leg.L(k)} * {inv_l!r}",
+            f"{indent}vh = -({' + '.join(vel_terms)}) * {inv_v!r}",
+            f"{indent}x = (lh - 1.0) * {inv_w!r}",
+            f"{indent}F = {a} * exp(-x * x) * {ecc!r} / (1.0 + {ecc - 1.0!r} * exp({-slope!r} * vh))"
+            f" + {float(m.damping[k])!r} * vh",
+            f"{indent}if lh > 1.0:",
+            f"{indent}    F += {float(m.passive_stiffness[k])!r} * (lh - 1.0) * (lh - 1.0)",
+            f"{indent}if F > 0.0:",
+            f"{indent}    F *= {float(m.f_max[k])!r}",
+        ]
+        lines += [f"{indent}    {leg.t(joint)} += {leg.r(k, c)} * F" for c, joint in enumerate(path.joints)]
+    return lines
 
 
 def reference_kernel(spec: ModelSpec, n_substeps: int, fine_every: int) -> Kernel:

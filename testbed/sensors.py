@@ -279,6 +279,8 @@ def check_lengths(
     muscles: Sequence[str] | None = None,
 ) -> None:
     """Raise :class:`SensorError` if any length is NaN/inf or more than the tolerance below ``l_min``."""
+    if ((lengths >= l_min - params.length_tolerance) & (lengths < np.inf)).all():  # one pass when all is well
+        return
     finite = np.isfinite(lengths)
     if not finite.all():
         where = np.argwhere(~finite)[0]
@@ -452,16 +454,162 @@ class SensorOutput:
 
 @dataclass(eq=False)
 class _ChainState:
-    """Everything that carries over from one sample to the next."""
+    """Everything that carries over from one sample to the next, for L legs (one row each).
 
-    e: np.ndarray  # (S,) delayed strain
-    v: np.ndarray  # (S,) its rate
-    u_prev: np.ndarray  # (S,) strain at the last fine instant
-    noise_rng: np.random.Generator
-    faults: FaultState | None
-    k: int = 0  # samples done
-    zf: np.ndarray | None = None  # (order, S) filter state, set at the first sample
-    mask: np.ndarray | None = None  # (S,) fault mask of the last sample
+    One leg's :class:`SensorArray` is a batch of one: the same code steps one leg or many.
+    """
+
+    e: np.ndarray  # (L, S) delayed strain
+    v: np.ndarray  # (L, S) its rate
+    u_prev: np.ndarray  # (L, S) strain at the last fine instant
+    noise_rng: list[np.random.Generator]  # per leg
+    faults: list[FaultState | None]  # per leg
+    k: np.ndarray  # (L,) samples done
+    zf: np.ndarray  # (order, L, S) filter state, set at a leg's first sample
+    fresh: np.ndarray  # (L,) bool: no sample yet since the reset (the filter starts at the first)
+    mask: np.ndarray  # (L, S) fault mask of the last sample
+
+    @classmethod
+    def empty(cls, n_legs: int, n_sensors: int, order: int) -> _ChainState:
+        z = np.zeros((n_legs, n_sensors))
+        return cls(
+            e=z.copy(), v=z.copy(), u_prev=z.copy(), noise_rng=[None] * n_legs, faults=[None] * n_legs,
+            k=np.zeros(n_legs, dtype=np.int64), zf=np.zeros((order, n_legs, n_sensors)),
+            fresh=np.ones(n_legs, dtype=bool), mask=np.zeros((n_legs, n_sensors), dtype=bool),
+        )  # fmt: skip
+
+    def put(self, i: int, other: _ChainState) -> None:
+        """Make leg ``i`` the (one-leg) state ``other``."""
+        self.e[i], self.v[i], self.u_prev[i] = other.e[0], other.v[0], other.u_prev[0]
+        self.noise_rng[i], self.faults[i] = other.noise_rng[0], other.faults[0]
+        self.k[i], self.fresh[i], self.mask[i] = 0, True, False
+
+
+@dataclass(frozen=True, eq=False)
+class _Chains:
+    """The constants of L legs' sensor chains, stacked on a leading leg axis (the delay blocks per K)."""
+
+    arrays: tuple[SensorArray, ...]
+    b_quad: np.ndarray  # (L, S)
+    r_baseline: np.ndarray  # (L, S)
+    blocks: dict[int, tuple[list, list]] = dataclasses.field(default_factory=dict)
+
+    @classmethod
+    def of(cls, arrays: Sequence[SensorArray]) -> _Chains:
+        return cls(
+            tuple(arrays),
+            np.stack([a.coefficients.b_quad for a in arrays]),
+            np.stack([a.coefficients.r_baseline for a in arrays]),
+        )
+
+    def block(self, k: int) -> tuple[np.ndarray, np.ndarray]:
+        """Each leg's own :class:`BlockDelay`, stacked and split for the hot loop of :func:`_advance`.
+
+        Returns:
+            ``psi`` as [[p00, p01], [p10, p11]], each (L, S), and ``gains`` (2, K + 1, L, S): the gains
+            of the K + 1 strains on the delayed strain and on its rate.
+        """
+        if k not in self.blocks:
+            own = [a._block(k) for a in self.arrays]
+            psi = np.stack([b.psi for b in own], axis=2)
+            gains = np.ascontiguousarray(np.stack([b.gains for b in own], axis=2).transpose(1, 0, 2, 3))
+            self.blocks[k] = ([[psi[0, 0], psi[0, 1]], [psi[1, 0], psi[1, 1]]], gains)
+        return self.blocks[k]
+
+
+def _advance(
+    chains: _Chains, state: _ChainState, rows: slice | np.ndarray, lengths: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Run ``n`` sample intervals of some legs: (L, n, K, M) lengths -> (L, n, S) raw and mask.
+
+    ``rows`` picks the legs' rows of ``state`` and ``chains`` (``slice(None)``: all of them, without
+    copies), and those rows of ``state`` are updated. Each leg's arithmetic is elementwise over its
+    own coefficients, so a leg gets the same numbers in a batch as alone; its faults and noise
+    stream are its own. Samples of all legs are stacked as rows (leg after leg): numpy's cost per
+    call grows with the number of axes, and this runs at every 10 Hz step.
+    """
+    first = chains.arrays[0]
+    nl, n, k, _ = lengths.shape
+    p, mos = first.params, first._mos
+    check_lengths(lengths[0] if nl == 1 else lengths, first.l_min, p, "lengths", first.layout.muscles)
+    legs = range(nl) if isinstance(rows, slice) else rows.tolist()
+    t = (state.k[rows][:, None] + 1 + np.arange(n)) / p.sample_rate  # (L, n)
+    faulty = [(j, state.faults[i]) for j, i in enumerate(legs) if state.faults[i] is not None]
+
+    def per_row(x: np.ndarray) -> np.ndarray:
+        """Per-leg (L, S) values against the (L * n, S) rows."""
+        return x if n == 1 or nl == 1 else np.repeat(x, n, axis=0)
+
+    # Sensor length → strain at the fine instants; length faults act on the sensor length.
+    ls = sensor_length(lengths.reshape(nl * n, k, -1), first.l_min, p)
+    eps = strain(ls, p)[..., mos]  # (L * n, K, S)
+    for j, f in faulty:
+        if f.has_stage("length"):
+            lj = ls[j * n : (j + 1) * n][..., mos].reshape(n * k, -1)
+            t_fine = (t[j][:, None] - (k - 1 - np.arange(k)) * (p.dt / k)).reshape(-1)
+            f.apply("length", lj, t_fine)
+            eps[j * n : (j + 1) * n] = strain(lj, p).reshape(n, k, -1)
+
+    # Second-order delay, one block map per sample interval.
+    psi, gains = chains.block(k)
+    if not isinstance(rows, slice):
+        psi, gains = [[x[rows] for x in row] for row in psi], gains[:, :, rows]
+    if n > 1 and nl > 1:
+        gains = np.repeat(gains, n, axis=2)
+    last = eps[:, -1].reshape(nl, n, -1)
+    u_first = np.concatenate([state.u_prev[rows][:, None], last[:, :-1]], axis=1).reshape(1, nl * n, -1)
+    if n == 1:  # streaming: one reduction instead of 2K small products (numpy's cost is per call)
+        strains = np.concatenate([u_first, eps.transpose(1, 0, 2)])  # (K + 1, L, S)
+        # A sum along a leading axis is added in order: the same numbers as the loop below.
+        w_e, w_v = np.add.reduce(gains * strains, axis=1)
+    else:  # long blocks: the loop keeps the temporaries small
+        w_e, w_v = gains[0, 0] * u_first[0], gains[1, 0] * u_first[0]
+        for i in range(1, k + 1):
+            w_e += gains[0, i] * eps[:, i - 1]
+            w_v += gains[1, i] * eps[:, i - 1]
+    # Step the samples in order, all legs' sensors side by side as one flat (L * S) vector (1-D rows
+    # keep numpy's per-call cost down over long blocks).
+    (p00, p01), (p10, p11) = ([x.reshape(-1) for x in row] for row in psi)
+    e, v = state.e[rows].reshape(-1), state.v[rows].reshape(-1)
+    w_e, w_v = (w.reshape(nl, n, -1).transpose(1, 0, 2).reshape(n, -1) for w in (w_e, w_v))
+    eps_d = np.empty(w_e.shape)
+    for r in range(n):
+        e, v = p00 * e + p01 * v + w_e[r], p10 * e + p11 * v + w_v[r]
+        eps_d[r] = e
+    e, v = e.reshape(nl, -1), v.reshape(nl, -1)
+    if isinstance(rows, slice):
+        state.e, state.v, state.u_prev = e, v, last[:, -1].copy()
+    else:
+        state.e[rows], state.v[rows], state.u_prev[rows] = e, v, last[:, -1]
+    eps_d = eps_d.reshape(n, nl, -1).transpose(1, 0, 2).reshape(nl * n, -1)
+
+    # Resistance; parameter faults act on b_quad and the baseline.
+    b_quad, r_base = chains.b_quad[rows], chains.r_baseline[rows]
+    own = [(j, f) for j, f in faulty if f.has_stage("params")]
+    r = np.empty(eps_d.shape) if len(own) == nl else resistance(eps_d, per_row(b_quad), per_row(r_base))
+    for j, f in own:  # a leg with parameter faults gets its resistance from its faulty parameters only
+        shape = (n, eps_d.shape[1])
+        coeffs = ResistanceParams(np.broadcast_to(b_quad[j], shape).copy(), np.broadcast_to(r_base[j], shape).copy())
+        f.apply("params", coeffs, t[j])
+        r[j * n : (j + 1) * n] = resistance(eps_d[j * n : (j + 1) * n], coeffs.b_quad, coeffs.r_baseline)
+
+    # Noise: one draw per sensor and sample for every sensor, so faults never shift others' noise.
+    if nl == 1:
+        z = state.noise_rng[legs[0]].standard_normal(r.shape)
+    else:
+        z = np.concatenate([state.noise_rng[i].standard_normal((n, r.shape[1])) for i in legs])
+    raw = r + p.noise * r * z
+    for j, f in faulty:
+        if f.has_stage("reading"):
+            f.apply("reading", raw[j * n : (j + 1) * n], t[j])
+    if nl == 1 and faulty:
+        mask = faulty[0][1].mask(t[0])
+    else:
+        mask = np.zeros(raw.shape, dtype=bool)
+        for j, f in faulty:
+            mask[j * n : (j + 1) * n] = f.mask(t[j])
+    state.k[rows] += n
+    return raw.reshape(nl, n, -1), mask.reshape(nl, n, -1)
 
 
 class SensorArray:
@@ -469,7 +617,8 @@ class SensorArray:
 
     Streaming (``reset`` then ``step`` per 0.1 s interval) and batch (``simulate``) run the same code on
     blocks of different size and give the same numbers; both build a fresh noise stream and fault state,
-    so ``reset`` followed by T steps equals ``simulate`` over those T intervals.
+    so ``reset`` followed by T steps equals ``simulate`` over those T intervals. Several legs' arrays
+    step together as a :class:`SensorBatch`, through the same code.
 
     Args:
         layout: Which muscle each sensor sits on.
@@ -499,6 +648,7 @@ class SensorArray:
         self._b, self._a = lowpass(self.params)
         self._zi = scipy.signal.lfilter_zi(self._b, self._a)
         self._blocks: dict[int, BlockDelay] = {}
+        self._chains = _Chains.of([self])
         self._state: _ChainState | None = None
 
     @property
@@ -508,14 +658,14 @@ class SensorArray:
     @property
     def faults(self) -> FaultState | None:
         """The live fault state of the streaming run (chosen sensors, per-event draws), or None."""
-        return None if self._state is None else self._state.faults
+        return None if self._state is None else self._state.faults[0]
 
     @property
     def fault_mask(self) -> np.ndarray:
         """(S,) bool: which sensors were under a fault at the last ``step``."""
-        if self._state is None or self._state.mask is None:
+        if self._state is None or self._state.fresh[0]:
             raise SensorError("no step taken yet; call reset() and step() first")
-        return self._state.mask
+        return self._state.mask[0]
 
     # ----------------------------------------------------------------------------------- streaming
     def reset(
@@ -547,8 +697,7 @@ class SensorArray:
             ``(raw, filtered)``, each (S,) in kOhm, at the end of the interval. The fault mask of this
             sample is :attr:`fault_mask`.
         """
-        state = self._state
-        if state is None:
+        if self._state is None:
             raise SensorError("call reset(lengths0) before step()")
         block = np.asarray(lengths_block, dtype=float)
         if block.ndim != 2 or block.shape[1] != self.layout.n_muscles or block.shape[0] < 1:
@@ -556,18 +705,8 @@ class SensorArray:
                 f"lengths_block has shape {block.shape}, expected (K, {self.layout.n_muscles}) "
                 "(K fine instants by muscles)"
             )
-        raw, mask = self._advance(state, block[None])
-        raw = raw[0]
-        b, a = self._b, self._a
-        if state.zf is None:
-            state.zf = self._zi[:, None] * raw
-        z = state.zf
-        out = b[0] * raw + z[0]
-        for i in range(len(z) - 1):
-            z[i] = b[i + 1] * raw + z[i + 1] - a[i + 1] * out
-        z[-1] = b[-1] * raw - a[-1] * out
-        state.mask = mask[0]
-        return raw, out
+        raw, out = _stream_step(self._chains, self._state, _ONE, block[None])
+        return raw[0], out[0]
 
     # --------------------------------------------------------------------------------------- batch
     def simulate(
@@ -603,8 +742,10 @@ class SensorArray:
         raw = np.empty((n, self.n_sensors))
         mask = np.empty((n, self.n_sensors), dtype=bool)
         for lo in range(0, n, _CHUNK):
-            raw[lo : lo + _CHUNK], mask[lo : lo + _CHUNK] = self._advance(state, lengths_fine[lo : lo + _CHUNK])
-        return SensorOutput(raw=raw, readings=filter_readings(raw, self.params), fault_mask=mask, faults=state.faults)
+            r, mk = _advance(self._chains, state, _ONE, lengths_fine[None, lo : lo + _CHUNK])
+            raw[lo : lo + _CHUNK], mask[lo : lo + _CHUNK] = r[0], mk[0]
+        readings = filter_readings(raw, self.params)
+        return SensorOutput(raw=raw, readings=readings, fault_mask=mask, faults=state.faults[0])
 
     # ------------------------------------------------------------------------------------ internal
     def _start(
@@ -614,6 +755,7 @@ class SensorArray:
         fault_seed: int | np.random.Generator | None,
         noise_seed: int | None,
     ) -> _ChainState:
+        """A fresh one-leg state: the delay at rest at the strain of ``lengths0``."""
         lengths0 = np.asarray(lengths0, dtype=float)
         if lengths0.shape != (self.layout.n_muscles,):
             raise SensorError(f"lengths0 has shape {lengths0.shape}, expected ({self.layout.n_muscles},)")
@@ -628,13 +770,10 @@ class SensorArray:
         if faults is not None and faults.has_stage("length"):
             faults.apply("length", ls0, np.zeros(1))
         eps0 = strain(ls0[0], self.params)
-        return _ChainState(
-            e=eps0.copy(),
-            v=np.zeros_like(eps0),
-            u_prev=eps0,
-            noise_rng=np.random.default_rng(entropy),
-            faults=faults,
-        )
+        state = _ChainState.empty(1, self.n_sensors, len(self._b) - 1)
+        state.e[0], state.u_prev[0] = eps0, eps0
+        state.noise_rng[0], state.faults[0] = np.random.default_rng(entropy), faults
+        return state
 
     def _block(self, k: int) -> BlockDelay:
         if k not in self._blocks:
@@ -642,60 +781,156 @@ class SensorArray:
             self._blocks[k] = lift_delay(discretize_delay(self.coefficients.zeta, self.coefficients.omega_n, h), k)
         return self._blocks[k]
 
-    def _advance(self, state: _ChainState, lengths: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Run ``n`` sample intervals, (n, K, M) lengths → (n, S) raw and mask; updates ``state``."""
-        n, k, _ = lengths.shape
-        p, c, faults = self.params, self.coefficients, state.faults
-        check_lengths(lengths, self.l_min, p, "lengths", self.layout.muscles)
-        t = (state.k + 1 + np.arange(n)) / p.sample_rate
 
-        # Sensor length → strain at the fine instants; length faults act on the sensor length.
-        ls = sensor_length(lengths, self.l_min, p)
-        if faults is not None and faults.has_stage("length"):
-            ls = ls[..., self._mos].reshape(n * k, -1)
-            t_fine = (t[:, None] - (k - 1 - np.arange(k)) * (p.dt / k)).reshape(-1)
-            faults.apply("length", ls, t_fine)
-            eps = strain(ls, p).reshape(n, k, -1)
-        else:
-            eps = strain(ls, p)[..., self._mos]
+_ONE = slice(None)  # the rows of a one-leg state: all of them
 
-        # Second-order delay, one block map per sample interval.
-        block = self._block(k)
-        u_first = np.concatenate([state.u_prev[None], eps[:-1, -1]], axis=0)
-        w_e, w_v = block.gains[0, 0] * u_first, block.gains[0, 1] * u_first
-        for i in range(1, k + 1):
-            w_e += block.gains[i, 0] * eps[:, i - 1]
-            w_v += block.gains[i, 1] * eps[:, i - 1]
-        (p00, p01), (p10, p11) = block.psi
-        e, v = state.e, state.v
-        eps_d = np.empty((n, self.n_sensors))
-        for r in range(n):
-            e, v = p00 * e + p01 * v + w_e[r], p10 * e + p11 * v + w_v[r]
-            eps_d[r] = e
-        state.e, state.v, state.u_prev = e, v, eps[-1, -1].copy()
 
-        # Resistance; parameter faults act on b_quad and the baseline.
-        if faults is not None and faults.has_stage("params"):
-            coeffs = ResistanceParams(
-                b_quad=np.broadcast_to(c.b_quad, eps_d.shape).copy(),
-                r_baseline=np.broadcast_to(c.r_baseline, eps_d.shape).copy(),
+def _stream_step(
+    chains: _Chains, state: _ChainState, rows: slice | np.ndarray, lengths: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """One sample interval of the legs ``rows`` ((L, K, M) lengths): (L, S) raw and filtered readings."""
+    raw, mask = _advance(chains, state, rows, lengths[:, None])
+    raw = raw[:, 0]
+    first = chains.arrays[0]
+    b, a = first._b, first._a
+    z = state.zf[:, rows]
+    fresh = state.fresh[rows]
+    if fresh.any():  # the filter starts at the steady state of a leg's first raw sample
+        z[:, fresh] = first._zi[:, None, None] * raw[fresh]
+    out = b[0] * raw + z[0]
+    for i in range(len(z) - 1):
+        z[i] = b[i + 1] * raw + z[i + 1] - a[i + 1] * out
+    z[-1] = b[-1] * raw - a[-1] * out
+    if not isinstance(rows, slice):
+        state.zf[:, rows] = z
+    state.fresh[rows] = False
+    state.mask[rows] = mask[:, 0]
+    return raw, out
+
+
+class SensorBatch:
+    """The sensor arrays of n legs stepped as one; each leg's readings are those of its own array, bit for bit.
+
+    The chain's arithmetic runs once over all legs (every stage is elementwise over each leg's own
+    coefficients); the fault state and the noise stream stay per leg, as in :class:`SensorArray`.
+    Legs are reset one by one (each with its own schedule and seeds) and may be stepped in any subset.
+
+    Args:
+        arrays: One :class:`SensorArray` per leg, with the same layout, parameters and ``l_min``.
+    """
+
+    def __init__(self, arrays: Sequence[SensorArray]) -> None:
+        arrays = tuple(arrays)
+        if not arrays:
+            raise SensorError("a SensorBatch needs at least one SensorArray")
+        first = arrays[0]
+        for i, a in enumerate(arrays):
+            same = a.layout == first.layout and a.params == first.params and np.array_equal(a.l_min, first.l_min)
+            if not same:
+                raise SensorError(
+                    f"sensor array {i} differs from array 0 in layout, params or l_min; a batch shares them"
+                )
+        self.arrays = arrays
+        self._chains = _Chains.of(arrays)
+        self._state = _ChainState.empty(len(arrays), first.n_sensors, len(first._b) - 1)
+        self._ready = np.zeros(len(arrays), dtype=bool)
+
+    @classmethod
+    def for_seeds(
+        cls,
+        layout: SensorLayout,
+        l_min: Sequence[float] | np.ndarray,
+        seeds: Sequence[int],
+        params: SensorParams | None = None,
+    ) -> SensorBatch:
+        """One array per leg seed (the same seed is the same physical sensors as ``SensorArray(..., seed)``)."""
+        return cls([SensorArray(layout, l_min, s, params) for s in seeds])
+
+    @property
+    def n(self) -> int:
+        return len(self.arrays)
+
+    @property
+    def layout(self) -> SensorLayout:
+        return self.arrays[0].layout
+
+    @property
+    def faults(self) -> list[FaultState | None]:
+        """Each leg's live fault state, or None."""
+        return list(self._state.faults)
+
+    @property
+    def fault_mask(self) -> np.ndarray:
+        """(n, S) bool: which sensors were under a fault at each leg's last step (False before the first)."""
+        return self._state.mask
+
+    def _index(self, index: Any) -> np.ndarray:
+        if index is None:
+            return np.arange(self.n)
+        idx = np.asarray(index)
+        if idx.dtype == bool:
+            if idx.shape != (self.n,):
+                raise SensorError(f"a leg mask must have shape ({self.n},), got {idx.shape}")
+            return np.flatnonzero(idx)
+        idx = idx.reshape(-1)
+        if idx.size and (not np.issubdtype(idx.dtype, np.integer) or idx.min() < 0 or idx.max() >= self.n):
+            raise SensorError(f"leg indices must be ints in [0, {self.n}), got {index!r}")
+        if np.unique(idx).size != idx.size:
+            raise SensorError(f"leg indices repeat: {idx.tolist()}")
+        return idx.astype(np.int64)
+
+    def reset(
+        self,
+        index: Any,
+        lengths0: np.ndarray,
+        schedules: Sequence[FaultSchedule | None] | None = None,
+        fault_seeds: Sequence[Any] | None = None,
+        noise_seeds: Sequence[int | None] | None = None,
+    ) -> None:
+        """Start a streaming run for some legs, each as :meth:`SensorArray.reset` would.
+
+        Args:
+            index: Which legs (None for all; see :meth:`step`).
+            lengths0: (k, M) muscle lengths at time 0 of the k reset legs.
+            schedules: None, or one schedule (or None) per reset leg.
+            fault_seeds: None, or one fault seed per reset leg (needed where a schedule is given).
+            noise_seeds: None, or one noise seed (or None) per reset leg.
+        """
+        idx = self._index(index)
+        lengths0 = np.asarray(lengths0, dtype=float)
+        if lengths0.shape != (idx.size, self.layout.n_muscles):
+            raise SensorError(f"lengths0 has shape {lengths0.shape}, expected ({idx.size}, {self.layout.n_muscles})")
+        per_leg = {"schedules": schedules, "fault_seeds": fault_seeds, "noise_seeds": noise_seeds}
+        for name, values in per_leg.items():
+            if values is not None and len(values) != idx.size:
+                raise SensorError(f"{name} has {len(values)} entries for {idx.size} reset legs")
+        for j, i in enumerate(idx):
+            pick = [None if v is None else v[j] for v in per_leg.values()]
+            self._state.put(i, self.arrays[i]._start(lengths0[j], *pick))
+            self._ready[i] = True
+
+    def step(self, lengths_block: np.ndarray, index: Any = None) -> tuple[np.ndarray, np.ndarray]:
+        """Advance one sample interval of some legs (default all).
+
+        Args:
+            lengths_block: (k, K, M) muscle lengths of the k stepped legs at the K fine instants.
+            index: None (all legs in order), a leg index, distinct indices or an (n,) bool mask.
+
+        Returns:
+            ``(raw, filtered)``, each (k, S) in kOhm; the fault masks are :attr:`fault_mask`.
+        """
+        idx = self._index(index)
+        if not self._ready[idx].all():
+            raise SensorError(f"leg(s) {idx[~self._ready[idx]].tolist()} were never reset; call reset() first")
+        block = np.asarray(lengths_block, dtype=float)
+        m = self.layout.n_muscles
+        if block.ndim != 3 or block.shape[0] != idx.size or block.shape[2] != m or block.shape[1] < 1:
+            raise SensorError(
+                f"lengths_block has shape {block.shape}, expected ({idx.size}, K, {m}) "
+                "(legs by fine instants by muscles)"
             )
-            faults.apply("params", coeffs, t)
-            r = resistance(eps_d, coeffs.b_quad, coeffs.r_baseline)
-        else:
-            r = resistance(eps_d, c.b_quad, c.r_baseline)
-
-        # Noise: one draw per sensor and sample for every sensor, so faults never shift others' noise.
-        z = state.noise_rng.standard_normal(r.shape)
-        raw = r + p.noise * r * z
-        if faults is not None:
-            if faults.has_stage("reading"):
-                faults.apply("reading", raw, t)
-            mask = faults.mask(t)
-        else:
-            mask = np.zeros(raw.shape, dtype=bool)
-        state.k += n
-        return raw, mask
+        rows = slice(None) if index is None else idx
+        return _stream_step(self._chains, self._state, rows, block)
 
 
 # ------------------------------------------------------------------------------------- recordings
