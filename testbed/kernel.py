@@ -53,8 +53,10 @@ def build_kernel(spec: ModelSpec, n_substeps: int, fine_every: int, n_legs: int 
     tables: dict[str, list[float]] = {}
     for k, path in enumerate(spec.paths):
         for c in range(len(path.joints)):
-            tables[f"L{k}_{c}"] = path.lengths[c].tolist()
-            tables[f"R{k}_{c}"] = path.arms[c].tolist()
+            for kind, table in (("L", path.lengths[c]), ("R", path.arms[c])):
+                tables[f"{kind}{k}_{c}"] = table.tolist()
+                # The step to the next grid point, the same subtraction the interpolation needs.
+                tables[f"D{kind}{k}_{c}"] = (table[1:] - table[:-1]).tolist()
     legs = [_LegNames(spec, leg, n_legs) for leg in range(n_legs)]
     nm = spec.muscles.n_muscles
     lines = [
@@ -62,6 +64,9 @@ def build_kernel(spec: ModelSpec, n_substeps: int, fine_every: int, n_legs: int 
         "    get_state = _p.getJointState; get_states = _p.getJointStates",
         "    set_control = _p.setJointMotorControlArray",
         "    step_sim = _p.stepSimulation; exp = _exp; TORQUE = _p.TORQUE_CONTROL",
+        # setJointMotorControlArray takes its arguments positionally only with all of them (keywords
+        # cost PyBullet twice the time); targets and gains are ignored under torque control.
+        f"    Z = (0.0,) * {len(spec.joints) * n_legs}",
     ]
     for leg in legs:
         lines += [f"    {leg.u(k)} = u[{leg.m0 + k}]; {leg.al(k)} = alpha[{leg.m0 + k}]; {leg.a(k)} = a[{leg.m0 + k}]"
@@ -69,9 +74,10 @@ def build_kernel(spec: ModelSpec, n_substeps: int, fine_every: int, n_legs: int 
     for leg in legs:
         lines += [f"    {leg.L(k)} = 0.0" for k in range(nm)]
     lines += [
-        f"    LT{k}_{c}, RT{k}_{c} = _T['L{k}_{c}'], _T['R{k}_{c}']"
+        f"    {kind}T{k}_{c}, D{kind}{k}_{c} = _T['{kind}{k}_{c}'], _T['D{kind}{k}_{c}']"
         for k, path in enumerate(spec.paths)
         for c in range(len(path.joints))
+        for kind in ("L", "R")
     ]
     lines += [f"    for k in range({n_substeps}):", f"        if k and k % {fine_every} == 0:"]
     lines += [f"            {leg.fine('k // ' + str(fine_every) + ' - 1')} = ({leg.all_lengths()},)" for leg in legs]
@@ -81,7 +87,7 @@ def build_kernel(spec: ModelSpec, n_substeps: int, fine_every: int, n_legs: int 
         lines += _muscle_lines(spec, leg, "        ")
     torques = ", ".join(leg.t(j) for leg in legs for j in range(len(spec.joints)))
     lines += [
-        f"        set_control(body, jids, TORQUE, forces=({torques},), physicsClientId=cid)",
+        f"        set_control(body, jids, TORQUE, Z, Z, ({torques},), Z, Z, cid)",
         "        step_sim(cid)",
     ]
     # The lengths at the end of the interval, after the last step: the sample the sensors report.
@@ -104,7 +110,7 @@ class _LegNames:
         self.n_muscles = spec.muscles.n_muscles
 
     def __getattr__(self, kind: str):
-        if kind in ("u", "al", "a", "L", "q", "w", "i", "f", "n", "t"):
+        if kind in ("u", "al", "a", "L", "q", "w", "i", "f", "t"):
             return lambda k: f"{kind}{k}{self.sfx}"
         raise AttributeError(kind)
 
@@ -126,13 +132,13 @@ def _read_states(spec: ModelSpec, grid: list, legs: list[_LegNames], indent: str
     for leg in legs:
         for j in range(nj):
             start, inv_h, kmax = float(grid[j][0]), float(grid[j][1]), int(grid[j][2])
-            q, w, i, f, n = leg.q(j), leg.w(j), leg.i(j), leg.f(j), leg.n(j)
+            q, w, i, f = leg.q(j), leg.w(j), leg.i(j), leg.f(j)
             out += [
                 f"{indent}{q} = s[{leg.j0 + j}][0]; {w} = s[{leg.j0 + j}][1]",
                 f"{indent}x = ({q} - {start!r}) * {inv_h!r}; {i} = int(x)",
                 f"{indent}if {i} < 0: {i} = 0",
                 f"{indent}elif {i} > {kmax}: {i} = {kmax}",
-                f"{indent}{f} = x - {i}; {n} = {i} + 1",
+                f"{indent}{f} = x - {i}",
             ]
     return out
 
@@ -142,8 +148,8 @@ def _length_expr(spec: ModelSpec, leg: _LegNames, k: int) -> str:
     path = spec.paths[k]
     terms = [repr(float(path.constant))]
     for c, joint in enumerate(path.joints):
-        i, f, n = leg.i(joint), leg.f(joint), leg.n(joint)
-        terms.append(f"LT{k}_{c}[{i}] + {f} * (LT{k}_{c}[{n}] - LT{k}_{c}[{i}])")
+        i, f = leg.i(joint), leg.f(joint)
+        terms.append(f"LT{k}_{c}[{i}] + {f} * DL{k}_{c}[{i}]")
     return " + ".join(terms)
 
 
@@ -160,8 +166,8 @@ def _muscle_lines(spec: ModelSpec, leg: _LegNames, indent: str) -> list[str]:
         lines.append(f"{indent}{a} = {u} + ({a} - {u}) * {leg.al(k)}")
         vel_terms = []
         for c, joint in enumerate(path.joints):
-            i, f, n, r = leg.i(joint), leg.f(joint), leg.n(joint), leg.r(k, c)
-            lines.append(f"{indent}{r} = RT{k}_{c}[{i}] + {f} * (RT{k}_{c}[{n}] - RT{k}_{c}[{i}])")
+            i, f, r = leg.i(joint), leg.f(joint), leg.r(k, c)
+            lines.append(f"{indent}{r} = RT{k}_{c}[{i}] + {f} * DR{k}_{c}[{i}]")
             vel_terms.append(f"{r} * {leg.w(joint)}")
         inv_l, inv_v, inv_w = (1.0 / float(v[k]) for v in (m.l_ref, m.v_ref, m.fl_width))
         ecc, slope = float(m.fv_eccentric[k]), float(m.fv_slope[k])
