@@ -37,17 +37,20 @@ def _grid(spec: ModelSpec) -> list[tuple[float, float, int]]:
 def build_kernel(spec: ModelSpec, n_substeps: int, fine_every: int, n_legs: int = 1) -> Kernel:
     """Compile the inner loop for ``spec``, for one leg or for ``n_legs`` legs of one PyBullet body.
 
-    The returned function ``kernel(body, cid, jids, u, alpha, a, fine_out)`` runs ``n_substeps``
-    physics steps with excitations ``u`` held, activation decay factors ``alpha`` and starting
-    activations ``a`` (lists of floats), writes the muscle lengths at every ``fine_every``-th step
-    into the rows of ``fine_out`` (the last row: after the last step) and returns the final
-    activations.
+    The returned function ``kernel(body, cid, jids, u, alpha, a, fine_out, ext=None)`` runs
+    ``n_substeps`` physics steps with excitations ``u`` held, activation decay factors ``alpha`` and
+    starting activations ``a`` (lists of floats), writes the muscle lengths at every ``fine_every``-th
+    step into the rows of ``fine_out`` (the last row: after the last step) and returns the final
+    activations. ``ext`` is a list of one external joint torque [N m] per joint (the world pushing the
+    leg, :meth:`testbed.plant.Leg.apply_load`), added to the muscles' torques at every step; None is
+    no load.
 
     With ``n_legs`` > 1 the legs are branches of one body (see :class:`testbed.plant.LegBatch`):
     ``jids`` lists every leg's joints leg after leg, ``u``, ``alpha`` and ``a`` every leg's muscles
-    leg after leg, ``fine_out`` is (n_legs, K, M), and each 1 ms step reads all legs' joint states
-    in one call, applies all torques in one call and steps the world once. Each leg's arithmetic is
-    the one-leg code with its own variable names, so its numbers are those of a leg alone.
+    (and ``ext`` every leg's joints) leg after leg, ``fine_out`` is (n_legs, K, M), and each 1 ms
+    step reads all legs' joint states in one call, applies all torques in one call and steps the
+    world once. Each leg's arithmetic is the one-leg code with its own variable names, so its
+    numbers are those of a leg alone.
     """
     grid = _grid(spec)
     tables: dict[str, list[float]] = {}
@@ -60,7 +63,7 @@ def build_kernel(spec: ModelSpec, n_substeps: int, fine_every: int, n_legs: int 
     legs = [_LegNames(spec, leg, n_legs) for leg in range(n_legs)]
     nm = spec.muscles.n_muscles
     lines = [
-        "def kernel(body, cid, jids, u, alpha, a, fine_out):",
+        "def kernel(body, cid, jids, u, alpha, a, fine_out, ext=None):",
         "    get_state = _p.getJointState; get_states = _p.getJointStates",
         "    set_control = _p.setJointMotorControlArray",
         "    step_sim = _p.stepSimulation; exp = _exp; TORQUE = _p.TORQUE_CONTROL",
@@ -73,6 +76,8 @@ def build_kernel(spec: ModelSpec, n_substeps: int, fine_every: int, n_legs: int 
                   for k in range(nm)]  # fmt: skip
     for leg in legs:
         lines += [f"    {leg.L(k)} = 0.0" for k in range(nm)]
+    for leg in legs:
+        lines += [f"    {leg.e(j)} = 0.0 if ext is None else float(ext[{leg.j0 + j}])" for j in range(len(spec.joints))]
     lines += [
         f"    {kind}T{k}_{c}, D{kind}{k}_{c} = _T['{kind}{k}_{c}'], _T['D{kind}{k}_{c}']"
         for k, path in enumerate(spec.paths)
@@ -110,7 +115,7 @@ class _LegNames:
         self.n_muscles = spec.muscles.n_muscles
 
     def __getattr__(self, kind: str):
-        if kind in ("u", "al", "a", "L", "q", "w", "i", "f", "t"):
+        if kind in ("u", "al", "a", "L", "q", "w", "i", "f", "t", "e"):
             return lambda k: f"{kind}{k}{self.sfx}"
         raise AttributeError(kind)
 
@@ -159,8 +164,9 @@ def _muscle_lines(spec: ModelSpec, leg: _LegNames, indent: str) -> list[str]:
     lines = []
     for j in range(len(spec.joints)):
         stiff, neutral, damp = (float(v[j]) for v in (spec.joint_stiffness, spec.joint_neutral, spec.joint_damping))
-        # An external per-joint torque on this leg (a load) belongs in this sum.
-        lines.append(f"{indent}{leg.t(j)} = {-stiff!r} * ({leg.q(j)} - {neutral!r}) - {damp!r} * {leg.w(j)}")
+        lines.append(
+            f"{indent}{leg.t(j)} = {leg.e(j)} + {-stiff!r} * ({leg.q(j)} - {neutral!r}) - {damp!r} * {leg.w(j)}"
+        )
     for k, path in enumerate(spec.paths):
         a, u = leg.a(k), leg.u(k)
         lines.append(f"{indent}{a} = {u} + ({a} - {u}) * {leg.al(k)}")
@@ -190,8 +196,9 @@ def _muscle_lines(spec: ModelSpec, leg: _LegNames, indent: str) -> list[str]:
 def reference_kernel(spec: ModelSpec, n_substeps: int, fine_every: int) -> Kernel:
     """The same loop written plainly with numpy: slow, and the definition the generated kernel meets."""
 
-    def kernel(body, cid, jids, u, alpha, a, fine_out):
+    def kernel(body, cid, jids, u, alpha, a, fine_out, ext=None):
         u, alpha, a = np.array(u), np.array(alpha), np.array(a)
+        load = np.zeros(len(jids)) if ext is None else np.asarray(ext, dtype=float)
         lengths = np.zeros(len(u))
         for k in range(n_substeps):
             if k and k % fine_every == 0:
@@ -203,7 +210,7 @@ def reference_kernel(spec: ModelSpec, n_substeps: int, fine_every: int) -> Kerne
             lengths = spec.muscle_lengths(q)
             arms = spec.moment_arms(q)
             force = muscle_force(lengths, -arms @ qd, a, spec.muscles)
-            tau = force @ arms - spec.joint_stiffness * (q - spec.joint_neutral) - spec.joint_damping * qd
+            tau = force @ arms - spec.joint_stiffness * (q - spec.joint_neutral) - spec.joint_damping * qd + load
             p.setJointMotorControlArray(body, jids, p.TORQUE_CONTROL, forces=tau.tolist(), physicsClientId=cid)
             p.stepSimulation(physicsClientId=cid)
         states = p.getJointStates(body, jids, physicsClientId=cid)

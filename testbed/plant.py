@@ -13,6 +13,10 @@ The constraint is solved with the contacts and joint limits inside ``stepSimulat
 kernel does not change; the muscles still read their lengths from the (now fixed) joint angles and
 still apply their torques, which the constraint absorbs. :meth:`Leg.release` removes it.
 
+:meth:`Leg.apply_load` makes the world push the leg instead of stopping it: an external torque on each
+joint (a weight carried, a hand or a wall pushing the foot), held until changed, added to the muscles'
+joint torques at every 1 ms step inside the kernel.
+
 One :class:`Leg` owns one PyBullet client, so several legs in one process never share a world.
 """
 
@@ -125,6 +129,7 @@ class Leg:
         self._a = [0.0] * self._n_muscles
         self.lengths_fine = np.zeros((FINE_STEPS, self._n_muscles))
         self._hold: int | None = None
+        self._load = [0.0] * len(self._joint_ids)
         self.reset()
 
     # ----------------------------------------------------------------------------------- lifecycle
@@ -186,6 +191,7 @@ class Leg:
         else:
             q0 = self.spec.reference_posture.copy()
         self.release()
+        self.apply_load(0.0)
         for jid, q in zip(self._joint_ids, q0, strict=True):
             p.resetJointState(self._body, jid, float(q), 0.0, physicsClientId=self._client)
         self.time = 0.0
@@ -228,6 +234,34 @@ class Leg:
             p.removeConstraint(self._hold, physicsClientId=self._client)
             self._hold = None
 
+    # ----------------------------------------------------------------------------------------- load
+    @property
+    def load(self) -> np.ndarray:
+        """(J,) the external joint torques [N m] the world applies now (zeros: none)."""
+        return np.array(self._load)
+
+    def apply_load(self, torque: float | np.ndarray) -> None:
+        """Apply an external torque to the joints from the next step on, until changed (0 removes it).
+
+        Args:
+            torque: [N m], positive drives the joint angle up (flexes the knee, as the moment arms'
+                sign). A number loads the knee (the last joint) alone; a (J,) array loads every joint.
+
+        Raises:
+            ValueError: For a wrong length or a non-finite torque.
+        """
+        arr = np.asarray(torque, dtype=float)
+        if arr.ndim == 0:
+            arr = np.zeros(self.n_joints) + np.eye(self.n_joints)[-1] * float(arr)
+        if arr.shape != (self.n_joints,):
+            raise ValueError(
+                f"a load is one torque (the knee) or one per joint ({self.n_joints}: "
+                f"{', '.join(self.spec.joint_names)}); got shape {arr.shape}"
+            )
+        if not np.all(np.isfinite(arr)):
+            raise ValueError(f"load torques must be finite, got {arr}")
+        self._load = [float(x) for x in arr]
+
     # ---------------------------------------------------------------------------------------- step
     def step(self, u: np.ndarray) -> None:
         """Hold excitations ``u`` (M,) for one 10 Hz sample (100 physics steps of 1 ms).
@@ -243,7 +277,10 @@ class Leg:
             math.exp(-PHYSICS_DT / (spec.tau_act if ui > ai else spec.tau_deact))
             for ui, ai in zip(u.tolist(), self._a, strict=True)
         ]
-        self._a = self._kernel(self._body, self._client, self._joint_ids, u.tolist(), alpha, self._a, self.lengths_fine)
+        ext = self._load if any(self._load) else None
+        self._a = self._kernel(
+            self._body, self._client, self._joint_ids, u.tolist(), alpha, self._a, self.lengths_fine, ext
+        )
         self.time += SAMPLE_DT
 
     def check_excitation(self, u: np.ndarray) -> np.ndarray:
@@ -500,6 +537,28 @@ class LegBatch:
         for i in self._index(index):
             self._legs[i].release()
 
+    # ----------------------------------------------------------------------------------------- load
+    @property
+    def load(self) -> np.ndarray:
+        """(n, J) the external joint torques [N m] on every leg (:meth:`Leg.apply_load`)."""
+        return np.array([leg._load for leg in self._legs])
+
+    def apply_load(self, torque: float | np.ndarray, index: Any = None) -> None:
+        """Apply an external joint torque to some legs (default all) from their next step on.
+
+        Args:
+            torque: As :meth:`Leg.apply_load` for every chosen leg (a number loads the knee, a (J,)
+                array every joint), or (k, J): one row per chosen leg.
+            index: Which legs (see :meth:`step`).
+        """
+        idx = self._index(index)
+        arr = np.asarray(torque, dtype=float)
+        rows = arr if arr.ndim == 2 else np.broadcast_to(arr, (len(idx), *arr.shape))
+        if len(rows) != len(idx):
+            raise ValueError(f"give one load row per chosen leg ({len(idx)}), got {len(rows)}")
+        for i, row in zip(idx, rows, strict=True):
+            self._legs[i].apply_load(row)
+
     # ---------------------------------------------------------------------------------------- step
     def step(self, u: np.ndarray, index: Any = None) -> None:
         """Hold excitations for one 10 Hz sample on some legs (default all), as :meth:`Leg.step` each.
@@ -547,7 +606,9 @@ class LegBatch:
             if len(world.legs) == 1
             else self.lengths_fine[world.legs.start : world.legs.stop]
         )
-        out = world.kernel(world.body, world.client, world.joint_ids, u, alpha, a, fine)
+        loads = [x for i in world.legs for x in self._legs[i]._load]
+        ext = loads if any(loads) else None
+        out = world.kernel(world.body, world.client, world.joint_ids, u, alpha, a, fine, ext)
         for k, i in enumerate(world.legs):
             if i in rows:
                 leg = self._legs[i]

@@ -13,6 +13,7 @@ from testbed.sensors import SensorArray, SensorBatch, SensorError, SensorLayout
 
 WAIT = range(10, 16)  # leg 1 sits out these steps (a subset step), as a resetting leg's neighbours do
 HOLD = range(20, 35)  # the even legs' feet are held here
+LOAD = (5, 2, 0.4)  # from step 5 on, leg 2 carries 0.4 N m on its last joint
 
 
 def _plan(n: int, t: int, m: int):
@@ -31,6 +32,8 @@ def _alone(model: str, u: np.ndarray, active) -> list[dict]:
                 if i not in active[k]:
                     continue
                 leg.hold() if k in HOLD and i % 2 == 0 else leg.release()
+                if (k, i) == LOAD[:2]:
+                    leg.apply_load(LOAD[2])
                 leg.step(u[k, i])
                 rows["q"].append(leg.joint_angles())
                 rows["fine"].append(leg.lengths_fine.copy())
@@ -53,6 +56,8 @@ def test_a_leg_batch_gives_each_leg_its_numbers_alone(model, n, per):
         for k in range(len(u)):
             even = np.arange(n) % 2 == 0
             legs.hold(even) if k in HOLD else legs.release(even)
+            if k == LOAD[0]:
+                legs.apply_load(LOAD[2], index=[LOAD[1]])
             legs.step(u[k, active[k]], index=active[k])
             q, a = legs.joint_angles(), legs.activations()
             for i in active[k]:
@@ -60,6 +65,7 @@ def test_a_leg_batch_gives_each_leg_its_numbers_alone(model, n, per):
                 got[i]["fine"].append(legs.lengths_fine[i].copy())
                 got[i]["a"].append(a[i])
         assert legs.held.tolist() == [False] * n
+        assert legs.load[LOAD[1], -1] == LOAD[2] and not np.delete(legs.load, LOAD[1], axis=0).any()
         steps = [sum(i in act for act in active) for i in range(n)]
         np.testing.assert_allclose(legs.time, np.array(steps) * 0.1, atol=1e-9)
     for i in range(n):
