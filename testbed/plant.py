@@ -18,6 +18,8 @@ joint (a weight carried, a hand or a wall pushing the foot), held until changed,
 joint torques at every 1 ms step inside the kernel.
 
 One :class:`Leg` owns one PyBullet client, so several legs in one process never share a world.
+:class:`LegBatch` steps many legs together, as branches of shared bodies where that leaves each
+leg's numbers those of a leg alone (see there).
 """
 
 from __future__ import annotations

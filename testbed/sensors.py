@@ -536,10 +536,6 @@ def _advance(
     t = (state.k[rows][:, None] + 1 + np.arange(n)) / p.sample_rate  # (L, n)
     faulty = [(j, state.faults[i]) for j, i in enumerate(legs) if state.faults[i] is not None]
 
-    def per_row(x: np.ndarray) -> np.ndarray:
-        """Per-leg (L, S) values against the (L * n, S) rows."""
-        return x if n == 1 or nl == 1 else np.repeat(x, n, axis=0)
-
     # Sensor length → strain at the fine instants; length faults act on the sensor length.
     ls = sensor_length(lengths.reshape(nl * n, k, -1), first.l_min, p)
     eps = strain(ls, p)[..., mos]  # (L * n, K, S)
@@ -549,8 +545,45 @@ def _advance(
             t_fine = (t[j][:, None] - (k - 1 - np.arange(k)) * (p.dt / k)).reshape(-1)
             f.apply("length", lj, t_fine)
             eps[j * n : (j + 1) * n] = strain(lj, p).reshape(n, k, -1)
+    eps_d = _delay(chains, state, rows, eps, nl)
 
-    # Second-order delay, one block map per sample interval.
+    # Resistance; parameter faults act on b_quad and the baseline.
+    b_quad, r_base = chains.b_quad[rows], chains.r_baseline[rows]
+    own = [(j, f) for j, f in faulty if f.has_stage("params")]
+    if len(own) < nl:
+        rep = n > 1 and nl > 1  # per-leg coefficients against the (L * n) rows
+        r = resistance(eps_d, np.repeat(b_quad, n, 0) if rep else b_quad, np.repeat(r_base, n, 0) if rep else r_base)
+    else:
+        r = np.empty(eps_d.shape)
+    for j, f in own:  # a leg with parameter faults gets its resistance from its faulty parameters only
+        shape = (n, eps_d.shape[1])
+        coeffs = ResistanceParams(np.broadcast_to(b_quad[j], shape).copy(), np.broadcast_to(r_base[j], shape).copy())
+        f.apply("params", coeffs, t[j])
+        r[j * n : (j + 1) * n] = resistance(eps_d[j * n : (j + 1) * n], coeffs.b_quad, coeffs.r_baseline)
+
+    # Noise: one draw per sensor and sample for every sensor, so faults never shift others' noise.
+    if nl == 1:
+        z = state.noise_rng[legs[0]].standard_normal(r.shape)
+    else:
+        z = np.concatenate([state.noise_rng[i].standard_normal((n, r.shape[1])) for i in legs])
+    raw = r + p.noise * r * z
+    for j, f in faulty:
+        if f.has_stage("reading"):
+            f.apply("reading", raw[j * n : (j + 1) * n], t[j])
+    if nl == 1 and faulty:
+        mask = faulty[0][1].mask(t[0])
+    else:
+        mask = np.zeros(raw.shape, dtype=bool)
+        for j, f in faulty:
+            mask[j * n : (j + 1) * n] = f.mask(t[j])
+    state.k[rows] += n
+    return raw.reshape(nl, n, -1), mask.reshape(nl, n, -1)
+
+
+def _delay(chains: _Chains, state: _ChainState, rows: slice | np.ndarray, eps: np.ndarray, nl: int) -> np.ndarray:
+    """The second-order delay of L legs' strains (L * n, K, S), one block map per sample: (L * n, S)."""
+    k = eps.shape[1]
+    n = eps.shape[0] // nl
     psi, gains = chains.block(k)
     if not isinstance(rows, slice):
         psi, gains = [[x[rows] for x in row] for row in psi], gains[:, :, rows]
@@ -581,35 +614,7 @@ def _advance(
         state.e, state.v, state.u_prev = e, v, last[:, -1].copy()
     else:
         state.e[rows], state.v[rows], state.u_prev[rows] = e, v, last[:, -1]
-    eps_d = eps_d.reshape(n, nl, -1).transpose(1, 0, 2).reshape(nl * n, -1)
-
-    # Resistance; parameter faults act on b_quad and the baseline.
-    b_quad, r_base = chains.b_quad[rows], chains.r_baseline[rows]
-    own = [(j, f) for j, f in faulty if f.has_stage("params")]
-    r = np.empty(eps_d.shape) if len(own) == nl else resistance(eps_d, per_row(b_quad), per_row(r_base))
-    for j, f in own:  # a leg with parameter faults gets its resistance from its faulty parameters only
-        shape = (n, eps_d.shape[1])
-        coeffs = ResistanceParams(np.broadcast_to(b_quad[j], shape).copy(), np.broadcast_to(r_base[j], shape).copy())
-        f.apply("params", coeffs, t[j])
-        r[j * n : (j + 1) * n] = resistance(eps_d[j * n : (j + 1) * n], coeffs.b_quad, coeffs.r_baseline)
-
-    # Noise: one draw per sensor and sample for every sensor, so faults never shift others' noise.
-    if nl == 1:
-        z = state.noise_rng[legs[0]].standard_normal(r.shape)
-    else:
-        z = np.concatenate([state.noise_rng[i].standard_normal((n, r.shape[1])) for i in legs])
-    raw = r + p.noise * r * z
-    for j, f in faulty:
-        if f.has_stage("reading"):
-            f.apply("reading", raw[j * n : (j + 1) * n], t[j])
-    if nl == 1 and faulty:
-        mask = faulty[0][1].mask(t[0])
-    else:
-        mask = np.zeros(raw.shape, dtype=bool)
-        for j, f in faulty:
-            mask[j * n : (j + 1) * n] = f.mask(t[j])
-    state.k[rows] += n
-    return raw.reshape(nl, n, -1), mask.reshape(nl, n, -1)
+    return eps_d.reshape(n, nl, -1).transpose(1, 0, 2).reshape(nl * n, -1)
 
 
 class SensorArray:
