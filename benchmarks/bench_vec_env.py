@@ -124,17 +124,25 @@ def rate(thing, seconds: float) -> float:
             return steps * thing.n / elapsed
 
 
-def measure(configs: dict[str, Callable[[], object]], seconds: float, rounds: int) -> dict[str, float]:
-    """Median rate of every configuration over interleaved rounds (each built once)."""
+def measure(configs: dict[str, Callable[[], object]], singles: dict, seconds: float, rounds: int) -> dict[str, float]:
+    """Median rate of every configuration over interleaved rounds, and median per-round ratios.
+
+    Each round also times the single envs, so a stack's speed-up is taken against the env measured
+    minutes, not tens of minutes, apart (``full/env``: the full stack against the env with the
+    estimator; ``plant+sensors/oracle``: the estimator-free stack against the oracle env).
+    """
     built = {name: make() for name, make in configs.items()}
-    runs: dict[str, list[float]] = {name: [] for name in configs}
+    runs: dict[str, list[float]] = {name: [] for name in [*configs, *singles]}
     for r in range(rounds):
-        for name, thing in built.items():
+        for name, thing in [*built.items(), *singles.items()]:
             runs[name].append(rate(thing, seconds))
         print(f"  round {r + 1}: " + ", ".join(f"{k} {v[-1]:.0f}" for k, v in runs.items()), flush=True)
     for thing in built.values():
         thing.close()
-    return {name: float(np.median(v)) for name, v in runs.items()}
+    out = {name: float(np.median(v)) for name, v in runs.items()}
+    out["full/env"] = float(np.median(np.divide(runs["full"], runs["env"])))
+    out["plant+sensors/oracle"] = float(np.median(np.divide(runs["plant+sensors"], runs["oracle env"])))
+    return out
 
 
 def stack_rss(n: int, model: str) -> float:
@@ -192,7 +200,7 @@ def report(args, ns, table, single, mem, pinned) -> str:
     env, oracle = single["env"], single["oracle env"]
     rows = [
         f"| {n} | {t['separate']:.0f} | {t['plant']:.0f} | {t['plant+sensors']:.0f} | {t['full']:.0f} "
-        f"| {t['full'] / env:.2f}x | {t['plant+sensors'] / oracle:.2f}x |"
+        f"| {t['env']:.0f} / {t['oracle env']:.0f} | **{t['full/env']:.2f}x** | {t['plant+sensors/oracle']:.2f}x |"
         for n, t in ((n, table[n]) for n in ns)
     ]
     big = max(ns)
@@ -206,14 +214,15 @@ def report(args, ns, table, single, mem, pinned) -> str:
             "within the run are what to read.",
             f"- Command: `python benchmarks/bench_vec_env.py --model {model} --legs {args.legs} "
             f"--seconds {args.seconds:g} --rounds {args.rounds}`",
-            f"- One `KneeTrackingEnv` (`{model}`, Offset on 30 % from 0 s, random actions, one long episode): "
-            f"**{env:.0f} steps/s** with the shipped estimator, **{oracle:.0f} steps/s** in oracle mode.",
+            f"- One `KneeTrackingEnv` (`{model}`, Offset on 30 % from 0 s, random actions, one long episode), "
+            f"timed in every round next to the stacks: median **{env:.0f} steps/s** with the shipped estimator, "
+            f"**{oracle:.0f} steps/s** in oracle mode. The speed-ups are medians of the per-round ratios.",
             f"- Leg-steps per second of N legs stepped together (plant: `LegBatch`, {per} legs per PyBullet body; "
             "sensors: `SensorBatch` with the same faults; estimator: `EstimatorBatch` of the shipped one):",
             "",
-            "| N | N plain `Leg`s | `LegBatch` | + sensors | + sensors + estimator "
+            "| N | N plain `Leg`s | `LegBatch` | + sensors | + sensors + estimator | one env (estimator / oracle) "
             "| full stack / env with estimator | plant + sensors / oracle env |",
-            "|---|---|---|---|---|---|---|",
+            "|---|---|---|---|---|---|---|---|",
             *rows,
             "",
             f"- Memory per leg: **{mem[0]:.2f} MB** (RSS of a fresh process after building and stepping the "
@@ -242,10 +251,7 @@ def main() -> None:
     ns = [int(x) for x in args.legs.split(",")]
     model = args.model
     est = shipped_estimator(model)
-    print("single env", flush=True)
-    single = measure(
-        {"env": lambda: SingleEnv(est, model), "oracle env": lambda: SingleEnv(None, model)}, args.seconds, args.rounds
-    )
+    singles = {"env": SingleEnv(est, model), "oracle env": SingleEnv(None, model)}
     table = {}
     for n in ns:
         print(f"N = {n}", flush=True)
@@ -256,9 +262,11 @@ def main() -> None:
                 "plant+sensors": lambda n=n: Stack(n, True, None, model),
                 "full": lambda n=n: Stack(n, True, est, model),
             },
+            singles,
             args.seconds,
             args.rounds,
         )
+    single = {k: float(np.median([table[n][k] for n in ns])) for k in singles}
     mem = memory_per_leg(max(ns), model)
     body = report(args, ns, table, single, mem, pinned)
     print(body)
