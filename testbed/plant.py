@@ -376,13 +376,16 @@ class LegBatch:
     space: they have no collision shapes), and each 1 ms step of all of them is one joint-state read,
     one torque write and one ``stepSimulation`` (:func:`testbed.kernel.build_kernel` with ``n_legs``).
     The fixed root decouples the branches' dynamics and each leg runs the one-leg arithmetic, so the
-    muscle lengths (and everything the sensors see) are bit for bit those of a leg alone; only a knee
-    resting on its joint stop can differ by an ulp of its angle (below 1e-19 rad measured), because
-    the joint-limit rows of all branches are solved together and the solver stops iterating when all
-    of them have converged. A leg with two or more joints has rows that need several iterations, and
-    there the shared solve changes its numbers at float rounding, growing to 1e-3 rad within seconds
-    (measured on ``six_muscle``): such legs each get their own client (``legs_per_world=1``, a plain
-    :class:`Leg` each), which gives bit-identical numbers for any model.
+    muscle lengths (and everything the sensors see) are bit for bit those of a leg alone (16 legs over
+    3000 steps of strong babbling: no difference at all). The constraint rows of all branches are
+    solved together, and the solver iterates until all of them have converged; a one-joint leg's
+    joint-limit row settles in its first iteration, so extra iterations leave it alone, but a held
+    foot's constraint needs several, and while a leg of the body is held a knee resting on its stop
+    elsewhere in the body can differ by an ulp of its angle (below 1e-19 rad measured; its muscle
+    lengths stayed identical). A leg with two or more joints has rows of its own that need several
+    iterations, and there the shared solve changes its numbers at float rounding, growing to 1e-2 rad
+    within 100 s (measured on ``six_muscle``): such legs each get their own client
+    (``legs_per_world=1``, a plain :class:`Leg` each), which gives bit-identical numbers for any model.
 
     Every leg can be reset, held and released on its own, and :meth:`step` may advance any subset;
     a leg left out keeps its state exactly (in a shared body its joint state is put back afterwards).

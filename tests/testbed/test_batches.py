@@ -22,7 +22,7 @@ def _plan(n: int, t: int, m: int):
     return u, active
 
 
-def _alone(model: str, u: np.ndarray, active) -> list[dict]:
+def _alone(model: str, u: np.ndarray, active, hold=HOLD) -> list[dict]:
     out = []
     for i in range(u.shape[1]):
         with Leg(model) as leg:
@@ -31,7 +31,7 @@ def _alone(model: str, u: np.ndarray, active) -> list[dict]:
             for k in range(len(u)):
                 if i not in active[k]:
                     continue
-                leg.hold() if k in HOLD and i % 2 == 0 else leg.release()
+                leg.hold() if k in hold and i % 2 == 0 else leg.release()
                 if (k, i) == LOAD[:2]:
                     leg.apply_load(LOAD[2])
                 leg.step(u[k, i])
@@ -43,19 +43,22 @@ def _alone(model: str, u: np.ndarray, active) -> list[dict]:
 
 
 @pytest.mark.parametrize(
-    ("model", "n", "per"), [("original", 6, 4), ("rflb", 3, 2), ("six_muscle", 3, 1)], ids=["original", "rflb", "six"]
+    ("model", "n", "per", "hold"),
+    [("original", 6, 4, HOLD), ("original", 5, 5, ()), ("rflb", 3, 2, HOLD), ("six_muscle", 3, 1, HOLD)],
+    ids=["original", "original-no-hold", "rflb", "six"],
 )
-def test_a_leg_batch_gives_each_leg_its_numbers_alone(model, n, per):
-    """Muscle lengths and activations bit for bit; angles too, up to an ulp at a joint stop (shared bodies)."""
+def test_a_leg_batch_gives_each_leg_its_numbers_alone(model, n, per, hold):
+    """Muscle lengths and activations bit for bit; angles too, but for an ulp at a joint stop while a
+    leg of the same body is held (its constraint makes the shared solve iterate longer)."""
     m = load_model(model).muscles.n_muscles
     u, active = _plan(n, 45, m)
-    want = _alone(model, u, active)
+    want = _alone(model, u, active, hold)
     got = [{"q": [], "fine": [], "a": []} for _ in range(n)]
     with LegBatch(model, n, legs_per_world=per) as legs:
         legs.reset(seed=list(range(n)))
         for k in range(len(u)):
             even = np.arange(n) % 2 == 0
-            legs.hold(even) if k in HOLD else legs.release(even)
+            legs.hold(even) if k in hold else legs.release(even)
             if k == LOAD[0]:
                 legs.apply_load(LOAD[2], index=[LOAD[1]])
             legs.step(u[k, active[k]], index=active[k])
@@ -71,7 +74,7 @@ def test_a_leg_batch_gives_each_leg_its_numbers_alone(model, n, per):
     for i in range(n):
         assert np.array_equal(np.array(got[i]["fine"]), want[i]["fine"]), i
         assert np.array_equal(np.array(got[i]["a"]), want[i]["a"]), i
-        q_tol = 0.0 if per == 1 else 1e-15
+        q_tol = 0.0 if per == 1 or not hold else 1e-15
         np.testing.assert_allclose(np.array(got[i]["q"]), want[i]["q"], rtol=0, atol=q_tol, err_msg=str(i))
     assert np.ptp(want[0]["q"]) > 0.1  # the legs really moved
 
