@@ -5,13 +5,13 @@ from __future__ import annotations
 import dataclasses
 
 import numpy as np
-from tqdm.auto import tqdm
 
 from testbed import __version__
 from testbed.babbling import BabblingParams, babble
 from testbed.models import check_model_name
-from testbed.plant import FINE_STEPS, SAMPLE_DT, Leg
+from testbed.plant import SAMPLE_DT, Leg
 from testbed.recording import Recording
+from testbed.sensed import SensedLeg, held_samples
 
 
 def record(
@@ -25,6 +25,9 @@ def record(
     holds: list[tuple[float, float]] | tuple = (),
 ) -> Recording:
     """Babble the leg for ``seconds`` and return the 10 Hz recording (mechanical columns only).
+
+    The leg is driven through a bare :class:`testbed.sensed.SensedLeg` (no sensors); add them with
+    :func:`testbed.sensors.add_sensors` (the same numbers as a :class:`SensedLeg` with sensors).
 
     Args:
         model: Model name.
@@ -49,68 +52,23 @@ def record(
     holds = [(float(a), float(b)) for a, b in holds]
     if any(not (np.isfinite(a) and np.isfinite(b) and 0.0 <= a < b) for a, b in holds):
         raise ValueError(f"holds must be (start, end) intervals with 0 <= start < end, got {holds}")
-    held = _held_samples(holds, n)
     posture_seq, babble_seq = np.random.SeedSequence(seed).spawn(2)
-    own = leg is None
-    leg = leg or Leg(model)
-    if leg.model != model:
+    if leg is not None and leg.model != model:
         raise ValueError(f"leg is a {leg.model} leg, asked to record {model}")
-    try:
-        leg.reset(seed=int(posture_seq.generate_state(1)[0]))
-        lengths0 = leg.muscle_lengths()
-        u = babble(leg.n_muscles, n, np.random.default_rng(babble_seq), babbling) * leg.spec.babbling_max
-        M, J = leg.n_muscles, leg.n_joints
-        angles, velocities = np.empty((n, J)), np.empty((n, J))
-        lengths, rates = np.empty((n, M)), np.empty((n, M))
-        fine = np.empty((n, FINE_STEPS, M))
-        for k in tqdm(range(n), desc=f"babbling {model}", unit="sample", disable=not progress, leave=False):
-            if held[k]:
-                leg.hold()
-            else:
-                leg.release()
-            leg.step(u[k])
-            angles[k], velocities[k] = leg.joint_angles(), leg.joint_velocities()
-            fine[k] = leg.lengths_fine
-            lengths[k], rates[k] = leg.lengths_fine[-1], leg.muscle_velocities()
-    finally:
-        leg.release()
-        if own:
-            leg.close()
-    spec = leg.spec
-    return Recording(
-        model=model,
-        dt=SAMPLE_DT,
-        muscles=spec.muscle_names,
-        joints=spec.joint_names,
-        time=(np.arange(n) + 1) * SAMPLE_DT,
-        u=u,
-        angles=angles,
-        velocities=velocities,
-        lengths=lengths,
-        length_rates=rates,
-        lengths_fine=fine,
-        meta={
-            "seed": int(seed),
-            "softleg_version": __version__,
-            "babbling": {k: list(v) for k, v in dataclasses.asdict(babbling).items()},
-            "l_min": spec.l_min.tolist(),
-            "l_max": spec.l_max.tolist(),
-            "lengths0": lengths0.tolist(),
-            **({"holds": [list(h) for h in holds]} if holds else {}),
-        },
-    )
-
-
-def _held_samples(holds: list[tuple[float, float]], n: int, start: np.ndarray | None = None) -> np.ndarray:
-    """(n,) bool: sample k (the interval from ``start[k]``, default k * dt) starts inside a hold."""
-    start = np.arange(n) * SAMPLE_DT if start is None else start
-    out = np.zeros(n, dtype=bool)
-    for a, b in holds:
-        out |= (start >= a - 1e-9) & (start < b - 1e-9)
-    return out
+    with SensedLeg(model, sensor_seed=None, leg=leg) as sensed:
+        sensed.reset(seed=int(posture_seq.generate_state(1)[0]))
+        u = babble(sensed.n_muscles, n, np.random.default_rng(babble_seq), babbling) * sensed.spec.babbling_max
+        rec = sensed.simulate(u, holds=holds, progress=progress, desc=f"babbling {model}")
+    meta = {
+        "seed": int(seed),
+        "softleg_version": __version__,
+        "babbling": {k: list(v) for k, v in dataclasses.asdict(babbling).items()},
+        **rec.meta,
+    }
+    return rec.replace(meta=meta)
 
 
 def hold_mask(recording: Recording) -> np.ndarray:
     """(T,) bool, True at the samples of ``recording`` during which the foot was held."""
     holds = [tuple(h) for h in recording.meta.get("holds", [])]
-    return _held_samples(holds, recording.n_steps, np.asarray(recording.time) - recording.dt)
+    return held_samples(holds, recording.n_steps, np.asarray(recording.time) - recording.dt)

@@ -46,8 +46,9 @@ from gymnasium import spaces
 from testbed.babbling import BabblingParams, babble
 from testbed.faults import FaultSchedule
 from testbed.models import load_model
-from testbed.plant import SAMPLE_DT, Leg
-from testbed.sensors import SensorArray, SensorLayout
+from testbed.plant import SAMPLE_DT
+from testbed.sensed import SensedLeg
+from testbed.sensors import SensorLayout
 
 TARGET_KINDS = ("steps", "sine", "waypoints")
 
@@ -146,12 +147,12 @@ class KneeTrackingEnv(gym.Env):
         self.spec_model = load_model(model)
         self.model = model
         self.render_mode = render_mode
-        self.leg = Leg(model, gui=render_mode == "human")
         self.layout = SensorLayout.for_model(model)
         if estimator is not None:
             _check_layout(estimator, self.layout)
+        self.sensed = SensedLeg(self.spec_model, leg_seed, gui=render_mode == "human")
+        self.leg = self.sensed.leg
         self.estimator = estimator
-        self.sensors = SensorArray(self.layout, self.spec_model.l_min, leg_seed)
         self.target_kind = target
         self.faults = faults
         self.episode_steps = int(round(episode_seconds / SAMPLE_DT))
@@ -181,13 +182,10 @@ class KneeTrackingEnv(gym.Env):
                 raise ValueError(f"target array must have shape (n, {J}), got {given.shape}")
             idx = np.minimum(np.arange(self.episode_steps + 1), len(given) - 1)
             self._targets = given[idx]
-        self.leg.reset(seed=episode_seed)
         warm_seconds = self.warmup_steps * SAMPLE_DT
         faults = self.faults(rng) if callable(self.faults) else self.faults
         schedule = None if faults is None else faults.shifted(warm_seconds)
-        self.sensors.reset(
-            self.leg.muscle_lengths(), schedule=schedule, fault_seed=episode_seed, noise_seed=episode_seed
-        )
+        self.sensed.reset(episode_seed, schedule, fault_seed=episode_seed, noise_seed=episode_seed)
         if self.estimator is not None:
             self.estimator.reset()
         warm = babble(M, self.warmup_steps, rng, BabblingParams()) * self.spec_model.babbling_max
@@ -223,12 +221,11 @@ class KneeTrackingEnv(gym.Env):
         return None
 
     def close(self) -> None:
-        self.leg.close()
+        self.sensed.close()
 
     # ------------------------------------------------------------------------------------ inner
     def _sense(self, u: np.ndarray) -> None:
-        self.leg.step(u)
-        _, y = self.sensors.step(self.leg.lengths_fine)
+        y = self.sensed.step(u).readings
         if self.estimator is None:
             self._estimate = self.leg.joint_angles()
         else:
@@ -262,7 +259,7 @@ class KneeTrackingEnv(gym.Env):
             "reward_tracking": tracking,
             "reward_effort": effort,
             "readings": self._y.copy(),
-            "fault_mask": self.sensors.fault_mask.copy(),
+            "fault_mask": self.sensed.fault_mask().copy(),
             "zeroed": self._zeroed.copy(),
             "zeroed_fraction": float(self._zeroed.mean()),
         }

@@ -59,7 +59,7 @@ from typing import Any, ClassVar, Literal
 import numpy as np
 
 from testbed.recording import Recording
-from testbed.sensors import ResistanceParams, run_sensors, sensor_config
+from testbed.sensors import ResistanceParams, SensorConfig, sense_recording
 
 Stage = Literal["length", "params", "reading"]
 STAGES: tuple[str, ...] = ("length", "params", "reading")
@@ -631,20 +631,8 @@ def apply_faults(
         The recording with faulty ``raw`` and ``readings``, ``fault_mask`` (T, S), and ``meta['faults']``
         describing the schedule, the seed and the chosen sensors.
     """
-    config = sensor_config(recording, sensor_seed, l_min=l_min, counts=counts, noise_seed=noise_seed)
-    out = run_sensors(recording, config, schedule=schedule, fault_seed=seed)
-    faults = {
-        "seed": int(seed) if isinstance(seed, (int, np.integer)) else None,
-        "schedule": schedule.to_dict(),
-        "events": out.faults.to_dict(),
-    }
-    return recording.replace(
-        raw=out.raw,
-        readings=out.readings,
-        fault_mask=out.fault_mask,
-        sensor_counts=tuple(config["counts"]),
-        meta={**recording.meta, "sensors": config, "faults": faults},
-    )
+    config = SensorConfig.for_recording(recording, sensor_seed, l_min=l_min, counts=counts, noise_seed=noise_seed)
+    return sense_recording(recording, config, schedule, seed)
 
 
 # ---------------------------------------------------------------------------------- augmentation

@@ -96,6 +96,11 @@ class ModelSpec:
         return self.muscles.names
 
     @property
+    def sensor_counts(self) -> tuple[int, ...]:
+        """Sensors on each muscle, in muscle order (the sensors of one muscle are contiguous)."""
+        return (self.sensors_per_muscle,) * len(self.muscle_names)
+
+    @property
     def limits(self) -> np.ndarray:
         """(J, 2) lower and upper joint limits [rad]."""
         return np.array([[j.lower, j.upper] for j in self.joints])

@@ -30,8 +30,14 @@ Decisions (SPEC §2 leaves these open):
   briefly take ε_d below zero; eq. 6 then still gives ΔR = b·ε_d² >= 0, as in the paper's model.
 
 Faults act at their physical place in this chain (sensor length, resistance parameters, raw reading)
-through a fault state object built by :meth:`testbed.faults.FaultSchedule.start`; this module needs no
-import of :mod:`testbed.faults` (the schedule is passed in and asked to ``start``).
+through a fault state object built by :meth:`testbed.faults.FaultSchedule.start`. This module never
+imports :mod:`testbed.faults` (which imports this one): a schedule is passed in as any object with the
+:class:`FaultSource` methods and asked to ``start``.
+
+A recording's sensors are described by a :class:`SensorConfig` (the leg's seed, sensors per muscle,
+shortest muscle lengths, starting lengths, noise seed, model numbers), stored as a plain dict in
+``meta["sensors"]`` so that any recording can be recomputed, with or without faults, from the file
+alone; :func:`sense_recording` is the one function that runs it over a recording.
 """
 
 from __future__ import annotations
@@ -39,7 +45,7 @@ from __future__ import annotations
 import dataclasses
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any
+from typing import Any, Protocol
 
 import numpy as np
 import scipy.linalg
@@ -47,9 +53,6 @@ import scipy.signal
 
 from testbed.models import load_model
 from testbed.recording import Recording
-
-if TYPE_CHECKING:  # only for annotations: testbed.faults imports this module
-    from testbed.faults import FaultSchedule, FaultState
 
 # Fixed tags that separate this module's random streams from any other use of the leg's seed.
 _PARAMS_TAG = 0x53454E53  # "SENS"
@@ -61,6 +64,26 @@ _CHUNK = 2048
 
 class SensorError(ValueError):
     """Input the sensor chain cannot use; the message names the argument and the expected shape."""
+
+
+class FaultState(Protocol):
+    """What the chain asks of a running fault schedule (:class:`testbed.faults.FaultState` is one)."""
+
+    def has_stage(self, stage: str) -> bool: ...
+
+    def apply(self, stage: str, values: Any, t: np.ndarray) -> None: ...
+
+    def mask(self, t: np.ndarray) -> np.ndarray: ...
+
+    def to_dict(self) -> list[dict[str, Any]]: ...
+
+
+class FaultSource(Protocol):
+    """What the chain asks of a fault schedule (:class:`testbed.faults.FaultSchedule` is one)."""
+
+    def start(self, n_sensors: int, seed: int | np.random.Generator) -> FaultState: ...
+
+    def to_dict(self) -> dict[str, Any]: ...
 
 
 # --------------------------------------------------------------------------------------- parameters
@@ -521,7 +544,7 @@ class SensorArray:
     def reset(
         self,
         lengths0: Sequence[float] | np.ndarray,
-        schedule: FaultSchedule | None = None,
+        schedule: FaultSource | None = None,
         fault_seed: int | np.random.Generator | None = None,
         noise_seed: int | None = None,
     ) -> None:
@@ -574,7 +597,7 @@ class SensorArray:
         self,
         lengths_fine: np.ndarray,
         lengths0: Sequence[float] | np.ndarray | None = None,
-        schedule: FaultSchedule | None = None,
+        schedule: FaultSource | None = None,
         fault_seed: int | np.random.Generator | None = None,
         noise_seed: int | None = None,
     ) -> SensorOutput:
@@ -610,7 +633,7 @@ class SensorArray:
     def _start(
         self,
         lengths0: Sequence[float] | np.ndarray,
-        schedule: FaultSchedule | None,
+        schedule: FaultSource | None,
         fault_seed: int | np.random.Generator | None,
         noise_seed: int | None,
     ) -> _ChainState:
@@ -699,72 +722,185 @@ class SensorArray:
 
 
 # ------------------------------------------------------------------------------------- recordings
-def sensor_config(
+def _floats(values: Any, name: str) -> tuple[float, ...]:
+    arr = np.asarray(values, dtype=float).reshape(-1)
+    if not np.isfinite(arr).all():
+        raise SensorError(f"SensorConfig.{name} contains NaN or infinite values")
+    return tuple(float(x) for x in arr)
+
+
+@dataclass(frozen=True)
+class SensorConfig:
+    """Everything that fixes the sensor readings of one leg over one recording (``meta["sensors"]``).
+
+    Attributes:
+        seed: The leg's seed: the sensors' drawn parameters and their default noise stream.
+        counts: Sensors on each muscle, in the muscle order of the plant.
+        l_min: (M,) each muscle's shortest length over the range of motion, m.
+        lengths0: (M,) muscle lengths at time 0, where the delay starts at rest; None: the first fine
+            lengths of the recording.
+        noise_seed: Extra seed of the noise stream (for example the trial or episode), or None.
+        params: The sensor model's numbers.
+    """
+
+    seed: int
+    counts: tuple[int, ...]
+    l_min: tuple[float, ...]
+    lengths0: tuple[float, ...] | None = None
+    noise_seed: int | None = None
+    params: SensorParams = SensorParams()
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "seed", _check_seed(self.seed))
+        if self.noise_seed is not None:
+            object.__setattr__(self, "noise_seed", _check_seed(self.noise_seed, "noise_seed"))
+        counts = tuple(self.counts)
+        if not counts or any(isinstance(c, bool) or not isinstance(c, (int, np.integer)) or c < 1 for c in counts):
+            raise SensorError(f"SensorConfig.counts must be ints >= 1, one per muscle, got {self.counts!r}")
+        object.__setattr__(self, "counts", tuple(int(c) for c in counts))
+        object.__setattr__(self, "l_min", _floats(self.l_min, "l_min"))
+        if len(self.l_min) != len(self.counts):
+            raise SensorError(f"l_min has shape ({len(self.l_min)},), expected ({len(self.counts)},) (one per muscle)")
+        if self.lengths0 is not None:
+            object.__setattr__(self, "lengths0", _floats(self.lengths0, "lengths0"))
+        if not isinstance(self.params, SensorParams):
+            raise SensorError(f"SensorConfig.params must be a SensorParams, got {type(self.params).__name__}")
+
+    @property
+    def n_sensors(self) -> int:
+        return int(sum(self.counts))
+
+    def replace(self, **changes: Any) -> SensorConfig:
+        """A copy with some fields changed."""
+        return dataclasses.replace(self, **changes)
+
+    def to_dict(self) -> dict[str, Any]:
+        """The JSON-serializable form stored in ``meta["sensors"]`` (read back by :meth:`from_dict`)."""
+        return {
+            "seed": self.seed,
+            "noise_seed": self.noise_seed,
+            "counts": list(self.counts),
+            "l_min": list(self.l_min),
+            "lengths0": None if self.lengths0 is None else list(self.lengths0),
+            "params": dataclasses.asdict(self.params),
+        }
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> SensorConfig:
+        """A configuration from :meth:`to_dict`'s form (``meta["sensors"]`` of any softleg recording)."""
+        try:
+            return cls(
+                seed=data["seed"],
+                counts=tuple(data["counts"]),
+                l_min=tuple(data["l_min"]),
+                lengths0=None if data.get("lengths0") is None else tuple(data["lengths0"]),
+                noise_seed=data.get("noise_seed"),
+                params=SensorParams(**data["params"]) if "params" in data else SensorParams(),
+            )
+        except (KeyError, TypeError) as exc:
+            raise SensorError(f"not a sensor configuration ({type(exc).__name__}: {exc})") from None
+
+    @classmethod
+    def for_recording(
+        cls,
+        recording: Recording,
+        seed: int | None = None,
+        *,
+        l_min: Sequence[float] | np.ndarray | None = None,
+        counts: int | Sequence[int] | None = None,
+        params: SensorParams | None = None,
+        noise_seed: int | None = None,
+    ) -> SensorConfig:
+        """The sensors of a recording: explicit arguments first, then ``meta['sensors']``, then defaults.
+
+        Defaults: ``l_min`` and ``lengths0`` from the recording's metadata (as :func:`testbed.collect.record`
+        writes them), the model's sensors per muscle, :class:`SensorParams`.
+        """
+        stored = dict(recording.meta.get("sensors", {}))
+        if seed is None:
+            seed = stored.get("seed")
+        if seed is None:
+            raise SensorError("no sensor seed: pass seed (the leg's seed) or use a recording made by add_sensors")
+        if l_min is None:
+            l_min = stored.get("l_min", recording.meta.get("l_min"))
+        if l_min is None:
+            raise SensorError(
+                "no l_min: pass l_min (each muscle's shortest length over the range of motion) or store it in "
+                "recording.meta['l_min']"
+            )
+        if counts is None:
+            counts = stored.get("counts", recording.sensor_counts)
+        if counts is None:
+            counts = load_model(recording.model).sensor_counts
+        if isinstance(counts, (int, np.integer)):
+            counts = (int(counts),) * len(recording.muscles)
+        if params is None:
+            params = SensorParams(**stored["params"]) if "params" in stored else SensorParams()
+        if noise_seed is None:
+            noise_seed = stored.get("noise_seed")
+        lengths0 = stored.get("lengths0", recording.meta.get("lengths0"))
+        return cls(
+            seed=seed,
+            counts=tuple(counts),
+            l_min=l_min,
+            lengths0=lengths0,
+            noise_seed=noise_seed,
+            params=params,
+        )
+
+    def array(self, muscles: Sequence[str]) -> SensorArray:
+        """The :class:`SensorArray` these settings describe, on the plant's ``muscles``."""
+        if len(muscles) != len(self.counts):
+            raise SensorError(f"{len(muscles)} muscles {list(muscles)} for {len(self.counts)} sensor counts")
+        return SensorArray(SensorLayout(tuple(muscles), self.counts), self.l_min, self.seed, self.params)
+
+    def simulate(
+        self, recording: Recording, schedule: FaultSource | None = None, fault_seed: Any = None
+    ) -> SensorOutput:
+        """Run these sensors (and the faults of ``schedule``) over a recording's fine muscle lengths."""
+        if abs(recording.dt - self.params.dt) > 1e-9:
+            raise SensorError(f"recording dt is {recording.dt} s but the sensors sample every {self.params.dt} s")
+        return self.array(recording.muscles).simulate(
+            recording.lengths_fine,
+            self.lengths0,
+            schedule=schedule,
+            fault_seed=fault_seed,
+            noise_seed=self.noise_seed,
+        )
+
+
+def sense_recording(
     recording: Recording,
-    seed: int | None = None,
-    *,
-    l_min: Sequence[float] | np.ndarray | None = None,
-    counts: int | Sequence[int] | None = None,
-    params: SensorParams | None = None,
-    noise_seed: int | None = None,
-) -> dict[str, Any]:
-    """The sensor settings of a recording: explicit arguments first, then ``meta['sensors']``, then defaults.
+    config: SensorConfig,
+    schedule: FaultSource | None = None,
+    fault_seed: int | np.random.Generator | None = None,
+) -> Recording:
+    """Fill a recording's sensor columns by running ``config`` (and the faults of ``schedule``) over it.
+
+    The one place a recording gets its readings: :func:`add_sensors`, :func:`testbed.faults.apply_faults`
+    and :meth:`testbed.sensed.SensedLeg.simulate` all come here.
 
     Returns:
-        A JSON-serializable dict with ``seed``, ``noise_seed``, ``counts``, ``l_min``, ``lengths0`` and
-        ``params`` (what :func:`add_sensors` stores in ``meta['sensors']``).
+        The recording with ``raw``, ``readings``, ``fault_mask`` and ``sensor_counts``;
+        ``meta['sensors']`` is ``config.to_dict()``, and ``meta['faults']`` describes the schedule, its
+        seed and the chosen sensors (removed for a healthy run).
     """
-    stored = dict(recording.meta.get("sensors", {}))
-    if seed is None:
-        seed = stored.get("seed")
-    if seed is None:
-        raise SensorError("no sensor seed: pass seed (the leg's seed) or use a recording made by add_sensors")
-    if l_min is None:
-        l_min = stored.get("l_min", recording.meta.get("l_min"))
-    if l_min is None:
-        raise SensorError(
-            "no l_min: pass l_min (each muscle's shortest length over the range of motion) or store it in "
-            "recording.meta['l_min']"
-        )
-    if counts is None:
-        counts = stored.get("counts", recording.sensor_counts)
-    if counts is None:
-        counts = SensorLayout.for_model(recording.model).counts
-    if isinstance(counts, (int, np.integer)):
-        counts = (int(counts),) * len(recording.muscles)
-    if params is None:
-        params = SensorParams(**stored["params"]) if "params" in stored else SensorParams()
-    if noise_seed is None:
-        noise_seed = stored.get("noise_seed")
-    lengths0 = stored.get("lengths0", recording.meta.get("lengths0"))
-    return {
-        "seed": _check_seed(seed),
-        "noise_seed": None if noise_seed is None else _check_seed(noise_seed, "noise_seed"),
-        "counts": [int(x) for x in counts],
-        "l_min": [float(x) for x in np.asarray(l_min, dtype=float).reshape(-1)],
-        "lengths0": None if lengths0 is None else [float(x) for x in np.asarray(lengths0, dtype=float).reshape(-1)],
-        "params": dataclasses.asdict(params),
-    }
-
-
-def run_sensors(
-    recording: Recording,
-    config: dict[str, Any],
-    schedule: FaultSchedule | None = None,
-    fault_seed: Any = None,
-) -> SensorOutput:
-    """Run the sensor array described by ``config`` (see :func:`sensor_config`) over a recording."""
-    params = SensorParams(**config["params"])
-    if abs(recording.dt - params.dt) > 1e-9:
-        raise SensorError(f"recording dt is {recording.dt} s but the sensors sample every {params.dt} s")
-    layout = SensorLayout(recording.muscles, tuple(config["counts"]))
-    array = SensorArray(layout, config["l_min"], config["seed"], params)
-    return array.simulate(
-        recording.lengths_fine,
-        config["lengths0"],
-        schedule=schedule,
-        fault_seed=fault_seed,
-        noise_seed=config["noise_seed"],
+    out = config.simulate(recording, schedule=schedule, fault_seed=fault_seed)
+    meta = {**recording.meta, "sensors": config.to_dict()}
+    if schedule is None:
+        meta.pop("faults", None)
+    else:
+        meta["faults"] = {
+            "seed": int(fault_seed) if isinstance(fault_seed, (int, np.integer)) else None,
+            "schedule": schedule.to_dict(),
+            "events": out.faults.to_dict(),
+        }
+    return recording.replace(
+        raw=out.raw,
+        readings=out.readings,
+        fault_mask=out.fault_mask,
+        sensor_counts=config.counts,
+        meta=meta,
     )
 
 
@@ -790,17 +926,10 @@ def add_sensors(
     Returns:
         The recording with ``raw``, ``readings``, ``fault_mask`` (all False) and ``sensor_counts`` filled,
         and ``meta['sensors']`` holding everything needed to recompute it (as
-        :func:`testbed.faults.apply_faults` does). The delay starts at rest at ``meta['lengths0']`` if
-        present, else at ``lengths_fine[0, 0]``.
+        :func:`testbed.faults.apply_faults` does; :meth:`SensorConfig.from_dict` reads it). The delay
+        starts at rest at ``meta['lengths0']`` if present, else at ``lengths_fine[0, 0]``.
     """
-    config = sensor_config(recording, seed, l_min=l_min, counts=counts, params=params, noise_seed=noise_seed)
-    out = run_sensors(recording, config)
-    meta = {**recording.meta, "sensors": config}
-    meta.pop("faults", None)
-    return recording.replace(
-        raw=out.raw,
-        readings=out.readings,
-        fault_mask=out.fault_mask,
-        sensor_counts=tuple(config["counts"]),
-        meta=meta,
+    config = SensorConfig.for_recording(
+        recording, seed, l_min=l_min, counts=counts, params=params, noise_seed=noise_seed
     )
+    return sense_recording(recording, config)

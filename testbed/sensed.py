@@ -1,0 +1,362 @@
+"""One physical leg with its soft sensors: the plant, the sensor array and the faults of a run.
+
+:class:`SensedLeg` is what every user of the chain holds (dm_control's ``Physics``): the tracking env,
+:func:`testbed.collect.record`, closed-loop data collection and the soak all drive the leg through it,
+and nothing else wires a :class:`testbed.plant.Leg` to a :class:`testbed.sensors.SensorArray`::
+
+    leg = SensedLeg("original", sensor_seed=0)          # the leg of seed 0: its sensors, for good
+    leg.reset(seed=3, schedule=FaultSchedule([(10.0, "offset", 0.3)]))
+    reading = leg.step(u)                               # raw, filtered readings, true fault mask
+    leg.reset(seed=4)
+    rec = leg.simulate(u_all)                           # the same chain over a whole run: a Recording
+
+One seed per run: :meth:`SensedLeg.reset` draws the starting posture from ``seed`` and, unless told
+otherwise, seeds the fault draws and the sensor noise with it too. Streaming (:meth:`~SensedLeg.step`)
+and batch (:meth:`~SensedLeg.simulate`) run the same sensor code; a recording is sensed in batch, as
+:func:`testbed.sensors.add_sensors` and :func:`testbed.faults.apply_faults` sense one from its file.
+
+A leg made with ``sensor_seed=None`` has no sensors (the bare plant): its readings are empty and
+:meth:`~SensedLeg.simulate` returns the mechanical columns only (what :func:`testbed.collect.record`
+returns; add the sensors later with :func:`testbed.sensors.add_sensors`).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from tqdm.auto import tqdm
+
+from testbed.faults import FaultSchedule
+from testbed.models import ModelSpec, load_model
+from testbed.plant import FINE_STEPS, SAMPLE_DT, Leg
+from testbed.recording import Recording
+from testbed.sensors import SensorConfig, SensorParams, sense_recording
+
+_EMPTY = np.zeros(0)
+
+
+class SensedLegError(ValueError):
+    """A call the sensed leg cannot serve in its current state, or bad input; the message says which."""
+
+
+@dataclass(frozen=True, eq=False)
+class Reading:
+    """What the sensors said at the end of one 0.1 s step.
+
+    Attributes:
+        time: Time since the last reset, s (the sample instant).
+        raw: (S,) raw resistance after noise and faults, kOhm.
+        readings: (S,) causally low-pass filtered resistance, kOhm (what an estimator reads).
+        fault_mask: (S,) bool, True where a sensor is under a fault at this sample.
+    """
+
+    time: float
+    raw: np.ndarray
+    readings: np.ndarray
+    fault_mask: np.ndarray
+
+
+def held_samples(holds: Sequence[tuple[float, float]], n: int, start: np.ndarray | None = None) -> np.ndarray:
+    """(n,) bool: sample k (the interval from ``start[k]``, default k * dt) starts inside a hold."""
+    start = np.arange(n) * SAMPLE_DT if start is None else start
+    out = np.zeros(n, dtype=bool)
+    for a, b in holds:
+        out |= (start >= a - 1e-9) & (start < b - 1e-9)
+    return out
+
+
+def _check_holds(holds: Sequence[tuple[float, float]]) -> list[tuple[float, float]]:
+    out = [(float(a), float(b)) for a, b in holds]
+    if any(not (np.isfinite(a) and np.isfinite(b) and 0.0 <= a < b) for a, b in out):
+        raise ValueError(f"holds must be (start, end) intervals with 0 <= start < end, got {out}")
+    return out
+
+
+class SensedLeg:
+    """A leg, its sensors (drawn once from ``sensor_seed``) and the faults of the current run.
+
+    Args:
+        model: Model name or a loaded :class:`testbed.models.ModelSpec`.
+        sensor_seed: The physical leg: fixes every sensor's parameters (use an estimator's training
+            leg). None: no sensors (the bare plant).
+        counts: Sensors per muscle (default: the model's ``sensors_per_muscle`` on every muscle).
+        params: The sensor model's numbers (default :class:`testbed.sensors.SensorParams`).
+        gui: Open the PyBullet GUI (needs a display).
+        leg: An existing :class:`Leg` of the same model to drive instead of a new one (not closed by
+            :meth:`close`).
+
+    The getters (:meth:`joint_angles`, :meth:`muscle_lengths`, ...) read the plant's current state;
+    a task reads the leg through them only.
+    """
+
+    def __init__(
+        self,
+        model: str | ModelSpec = "original",
+        sensor_seed: int | None = 0,
+        *,
+        counts: Sequence[int] | None = None,
+        params: SensorParams | None = None,
+        gui: bool = False,
+        leg: Leg | None = None,
+    ) -> None:
+        spec = model if isinstance(model, ModelSpec) else load_model(model)
+        if leg is not None and leg.model != spec.name:
+            raise SensedLegError(f"leg is a {leg.model} leg, asked for a sensed {spec.name} leg")
+        self.spec = spec
+        self.config: SensorConfig | None = None
+        self.sensors = None
+        if sensor_seed is not None:
+            self.config = SensorConfig(
+                seed=sensor_seed,
+                counts=spec.sensor_counts if counts is None else tuple(counts),
+                l_min=spec.l_min,
+                params=SensorParams() if params is None else params,
+            )
+            self.sensors = self.config.array(spec.muscle_names)
+        self._own = leg is None
+        self.leg = Leg(spec, gui=gui) if leg is None else leg
+        self._run: dict[str, Any] | None = None  # what the last reset started
+        self._closed = False
+        self._k = 0
+        self._last: Reading | None = None
+
+    # ---------------------------------------------------------------------------------- lifecycle
+    @property
+    def model(self) -> str:
+        return self.spec.name
+
+    @property
+    def n_muscles(self) -> int:
+        return self.leg.n_muscles
+
+    @property
+    def n_joints(self) -> int:
+        return self.leg.n_joints
+
+    @property
+    def n_sensors(self) -> int:
+        return 0 if self.config is None else self.config.n_sensors
+
+    @property
+    def sensor_counts(self) -> tuple[int, ...]:
+        """Sensors on each muscle (empty for the bare plant)."""
+        return () if self.config is None else self.config.counts
+
+    @property
+    def time(self) -> float:
+        """Time since the last reset, s."""
+        return self._k * SAMPLE_DT
+
+    @property
+    def last(self) -> Reading | None:
+        """The reading of the last :meth:`step` (None right after a reset)."""
+        return self._last
+
+    @property
+    def faults(self) -> Any:
+        """The fault state of the run (chosen sensors, per-event draws), or None without a schedule."""
+        return None if self.sensors is None else self.sensors.faults
+
+    def close(self) -> None:
+        """Disconnect the plant's PyBullet client (idempotent; a borrowed ``leg`` is left open)."""
+        if self._own:
+            self.leg.close()
+        self._run = None
+        self._closed = True
+
+    @property
+    def closed(self) -> bool:
+        """True after :meth:`close`."""
+        return self._closed
+
+    def __enter__(self) -> SensedLeg:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def __deepcopy__(self, memo: dict) -> SensedLeg:
+        raise TypeError(
+            "a SensedLeg cannot be copied: it owns a PyBullet world that a copy would share; "
+            "make another SensedLeg with the same model and sensor_seed"
+        )
+
+    def __reduce__(self):
+        raise TypeError(
+            "a SensedLeg cannot be pickled: it owns a PyBullet world; pickle what builds it (model, "
+            "sensor_seed) and make it again in the other process"
+        )
+
+    # ------------------------------------------------------------------------------------- a run
+    def reset(
+        self,
+        seed: int | None = None,
+        schedule: FaultSchedule | None = None,
+        *,
+        fault_seed: int | np.random.Generator | None = None,
+        noise_seed: int | None = None,
+        angles: np.ndarray | None = None,
+    ) -> None:
+        """Start a run: the leg at rest, the sensors' delay at rest at its muscle lengths.
+
+        Args:
+            seed: Draws the starting posture (uniform in the middle 80 % of each joint's range; see
+                :meth:`testbed.plant.Leg.reset`); None starts at the reference posture.
+            schedule: Faults switched on during the run (times in s from this reset), or None.
+            fault_seed: Seed of the fault draws (which sensors, per-sensor factors); default ``seed``.
+            noise_seed: Extra seed of the sensor noise (fresh noise per run of one leg); None: the
+                leg's own noise stream.
+            angles: (J,) starting joint angles instead of a drawn posture.
+        """
+        if self.closed:
+            raise SensedLegError("this SensedLeg is closed; make a new one")
+        if schedule is not None and not isinstance(schedule, FaultSchedule):
+            raise TypeError(f"schedule must be a FaultSchedule or None, got {type(schedule).__name__}")
+        if schedule is not None and self.sensors is None:
+            raise SensedLegError("a fault schedule needs sensors; this leg has none (sensor_seed=None)")
+        if fault_seed is None:
+            fault_seed = seed
+        self.leg.reset(seed=seed, angles=angles)
+        lengths0 = self.leg.muscle_lengths()
+        if self.sensors is not None:
+            self.sensors.reset(lengths0, schedule=schedule, fault_seed=fault_seed, noise_seed=noise_seed)
+        self._run = {"lengths0": lengths0, "schedule": schedule, "fault_seed": fault_seed, "noise_seed": noise_seed}
+        self._k = 0
+        self._last = None
+
+    def step(self, u: np.ndarray) -> Reading:
+        """Hold excitations ``u`` (M,) for one 0.1 s sample and read the sensors at its end.
+
+        ``u`` is validated and clipped to [0, 1] as :meth:`testbed.plant.Leg.step` does.
+        """
+        self._check_run("step")
+        self.leg.step(u)
+        self._k += 1
+        if self.sensors is None:
+            reading = Reading(self.time, _EMPTY, _EMPTY, np.zeros(0, dtype=bool))
+        else:
+            raw, filtered = self.sensors.step(self.leg.lengths_fine)
+            reading = Reading(self.time, raw, filtered, self.sensors.fault_mask)
+        self._last = reading
+        return reading
+
+    def simulate(
+        self,
+        u: np.ndarray,
+        *,
+        holds: Sequence[tuple[float, float]] = (),
+        progress: bool = False,
+        desc: str | None = None,
+    ) -> Recording:
+        """Drive the leg from the last reset through every row of ``u`` and record it at 10 Hz.
+
+        Args:
+            u: (T, M) excitations, one row per 0.1 s sample.
+            holds: (start, end) intervals [s] during which the foot is held fixed (:meth:`Leg.hold`)
+                while the excitations go on; a sample whose interval starts inside one is held.
+                Stored in ``meta["holds"]``.
+            progress: Show a progress bar.
+            desc: The progress bar's label.
+
+        Returns:
+            The :class:`Recording`: mechanical columns, and with sensors the readings and fault mask of
+            the run's schedule (sensed in batch: the same numbers as stepping). ``meta`` holds
+            ``l_min``, ``l_max``, ``lengths0`` (and ``holds``, ``sensors``, ``faults``). Call
+            :meth:`reset` before the next run.
+        """
+        run = self._check_run("simulate")
+        if self._k:
+            raise SensedLegError("simulate runs a whole recording from reset(); call reset() first")
+        u = np.asarray(u, dtype=float)
+        if u.ndim != 2 or u.shape[1] != self.n_muscles or u.shape[0] < 1:
+            raise SensedLegError(f"u has shape {u.shape}, expected (T, {self.n_muscles}) with T >= 1")
+        holds = _check_holds(holds)
+        rec = self._drive(u, holds, progress, desc or f"simulating {self.model}")
+        self._run = None  # the streaming sensor state is still at time 0: a new run needs a reset
+        if self.config is None:
+            return rec
+        config = self.config.replace(lengths0=tuple(run["lengths0"]), noise_seed=run["noise_seed"])
+        return sense_recording(rec, config, run["schedule"], run["fault_seed"] if run["schedule"] else None)
+
+    def _drive(self, u: np.ndarray, holds: list[tuple[float, float]], progress: bool, desc: str) -> Recording:
+        leg, n = self.leg, u.shape[0]
+        held = held_samples(holds, n)
+        lengths0 = self._run["lengths0"]
+        M, J = leg.n_muscles, leg.n_joints
+        angles, velocities = np.empty((n, J)), np.empty((n, J))
+        lengths, rates = np.empty((n, M)), np.empty((n, M))
+        fine = np.empty((n, FINE_STEPS, M))
+        try:
+            for k in tqdm(range(n), desc=desc, unit="sample", disable=not progress, leave=False):
+                if held[k]:
+                    leg.hold()
+                else:
+                    leg.release()
+                leg.step(u[k])
+                angles[k], velocities[k] = leg.joint_angles(), leg.joint_velocities()
+                fine[k] = leg.lengths_fine
+                lengths[k], rates[k] = leg.lengths_fine[-1], leg.muscle_velocities()
+        finally:
+            leg.release()
+        spec = self.spec
+        meta: dict[str, Any] = {
+            "l_min": spec.l_min.tolist(),
+            "l_max": spec.l_max.tolist(),
+            "lengths0": lengths0.tolist(),
+            **({"holds": [list(h) for h in holds]} if holds else {}),
+        }
+        return Recording(
+            model=spec.name,
+            dt=SAMPLE_DT,
+            muscles=spec.muscle_names,
+            joints=spec.joint_names,
+            time=(np.arange(n) + 1) * SAMPLE_DT,
+            u=u,
+            angles=angles,
+            velocities=velocities,
+            lengths=lengths,
+            length_rates=rates,
+            lengths_fine=fine,
+            meta=meta,
+        )
+
+    def _check_run(self, what: str) -> dict[str, Any]:
+        if self.closed:
+            raise SensedLegError(f"{what}() on a closed SensedLeg; make a new one")
+        if self._run is None:
+            raise SensedLegError(f"call reset() before {what}()")
+        return self._run
+
+    # -------------------------------------------------------------------------------------- getters
+    def joint_angles(self) -> np.ndarray:
+        """(J,) joint angles [rad], in the model's joint order."""
+        return self.leg.joint_angles()
+
+    def joint_velocities(self) -> np.ndarray:
+        """(J,) joint angular velocities [rad/s]."""
+        return self.leg.joint_velocities()
+
+    def muscle_lengths(self) -> np.ndarray:
+        """(M,) muscle-tendon path lengths [m]."""
+        return self.leg.muscle_lengths()
+
+    def muscle_velocities(self) -> np.ndarray:
+        """(M,) lengthening velocities [m/s]."""
+        return self.leg.muscle_velocities()
+
+    def excitations(self) -> np.ndarray:
+        """(M,) excitations held during the last step."""
+        return self.leg.excitations()
+
+    def fault_mask(self) -> np.ndarray:
+        """(S,) bool: the true fault mask of the last step (all False before the first step)."""
+        if self._last is None:
+            return np.zeros(self.n_sensors, dtype=bool)
+        return self._last.fault_mask
+
+    def render_rgb(self, width: int = 320, height: int = 320) -> np.ndarray:
+        """An (height, width, 3) uint8 side view of the leg."""
+        return self.leg.render_rgb(width, height)
