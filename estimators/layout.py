@@ -76,7 +76,7 @@ class SensorLayout:
         """Build a layout from any layout-like object.
 
         Accepted: a :class:`SensorLayout`; any object with ``muscles`` and ``counts`` attributes (for
-        example the simulator's own layout type) or with ``muscles`` and ``sensor_counts`` (a
+        example another library's layout type) or with ``muscles`` and ``sensor_counts`` (a
         recording); a mapping ``{"muscles": [...], "counts": [...]}``; or an ordered mapping
         ``{muscle: count}``.
 

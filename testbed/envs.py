@@ -48,7 +48,6 @@ from testbed.faults import FaultSchedule
 from testbed.models import load_model
 from testbed.plant import SAMPLE_DT
 from testbed.sensed import SensedLeg
-from testbed.sensors import SensorLayout
 
 TARGET_KINDS = ("steps", "sine", "waypoints")
 
@@ -147,9 +146,8 @@ class KneeTrackingEnv(gym.Env):
         self.spec_model = load_model(model)
         self.model = model
         self.render_mode = render_mode
-        self.layout = SensorLayout.for_model(model)
         if estimator is not None:
-            _check_layout(estimator, self.layout)
+            _check_layout(estimator, self.spec_model.muscle_names, self.spec_model.sensor_counts)
         self.sensed = SensedLeg(self.spec_model, leg_seed, gui=render_mode == "human")
         self.leg = self.sensed.leg
         self.estimator = estimator
@@ -190,8 +188,8 @@ class KneeTrackingEnv(gym.Env):
             self.estimator.reset()
         warm = babble(M, self.warmup_steps, rng, BabblingParams()) * self.spec_model.babbling_max
         self._estimate = self.leg.joint_angles()
-        self._zeroed = np.zeros(self.layout.n_sensors, bool)
-        self._y = np.zeros(self.layout.n_sensors)
+        self._zeroed = np.zeros(self.sensed.n_sensors, bool)
+        self._y = np.zeros(self.sensed.n_sensors)
         for u in warm:
             self._sense(u)
         self._prev_estimate = self._estimate.copy()
@@ -265,13 +263,13 @@ class KneeTrackingEnv(gym.Env):
         }
 
 
-def _check_layout(estimator: Any, layout: SensorLayout) -> None:
+def _check_layout(estimator: Any, muscles: tuple[str, ...], counts: tuple[int, ...]) -> None:
     theirs = getattr(estimator, "layout", None)
     if theirs is None:
         raise ValueError("the estimator has no 'layout'; it must say which sensors it was trained on")
-    muscles, counts = tuple(getattr(theirs, "muscles", ())), tuple(getattr(theirs, "counts", ()))
-    if (muscles, counts) != (layout.muscles, layout.counts):
+    theirs_m, theirs_c = tuple(getattr(theirs, "muscles", ())), tuple(getattr(theirs, "counts", ()))
+    if (theirs_m, theirs_c) != (muscles, counts):
         raise ValueError(
-            f"estimator layout {dict(zip(muscles, counts, strict=False))} does not match the env's sensors "
-            f"{dict(zip(layout.muscles, layout.counts, strict=True))}"
+            f"estimator layout {dict(zip(theirs_m, theirs_c, strict=False))} does not match the env's sensors "
+            f"{dict(zip(muscles, counts, strict=True))}"
         )

@@ -148,76 +148,28 @@ class SensorParams:
         return 1.0 / self.sample_rate
 
 
-@dataclass(frozen=True)
-class SensorLayout:
-    """Which muscle each sensor sits on; the sensors of one muscle are contiguous, in muscle order.
+def check_counts(muscles: Sequence[str], counts: Sequence[int]) -> tuple[tuple[str, ...], tuple[int, ...]]:
+    """Validate which muscle each sensor sits on: one count >= 1 per unique muscle name.
 
-    Attributes:
-        muscles: Muscle names, in the order of the plant's muscle columns.
-        counts: Number of sensors on each muscle (same order).
+    The sensors of one muscle are contiguous, in muscle order (the estimator library's
+    ``estimators.SensorLayout`` is the same description as a class; the core keeps it as plain data).
+
+    Returns:
+        ``(muscles, counts)`` as tuples.
     """
-
-    muscles: tuple[str, ...]
-    counts: tuple[int, ...]
-
-    def __post_init__(self) -> None:
-        object.__setattr__(self, "muscles", tuple(self.muscles))
-        object.__setattr__(self, "counts", tuple(self.counts))
-        if not self.muscles:
-            raise SensorError("SensorLayout needs at least one muscle")
-        if len(self.counts) != len(self.muscles):
-            raise SensorError(
-                f"SensorLayout has {len(self.counts)} counts for {len(self.muscles)} muscles "
-                f"{list(self.muscles)}; give one count per muscle"
-            )
-        if len(set(self.muscles)) != len(self.muscles) or not all(isinstance(m, str) and m for m in self.muscles):
-            raise SensorError(f"SensorLayout muscles must be unique non-empty names, got {list(self.muscles)}")
-        for muscle, count in zip(self.muscles, self.counts, strict=True):
-            if not (isinstance(count, (int, np.integer)) and not isinstance(count, bool) and count >= 1):
-                raise SensorError(f"SensorLayout count for muscle {muscle!r} must be an int >= 1, got {count!r}")
-        object.__setattr__(self, "counts", tuple(int(c) for c in self.counts))
-
-    @classmethod
-    def uniform(cls, muscles: Sequence[str], per_muscle: int) -> SensorLayout:
-        """The same number of sensors on every muscle."""
-        return cls(tuple(muscles), (per_muscle,) * len(muscles))
-
-    @classmethod
-    def for_model(cls, model: str) -> SensorLayout:
-        """The layout of a named model: its muscles, ``sensors_per_muscle`` each (from its data file)."""
-        spec = load_model(model)
-        return cls.uniform(spec.muscle_names, spec.sensors_per_muscle)
-
-    @classmethod
-    def from_recording(cls, recording: Recording) -> SensorLayout:
-        """The layout of a recording that has sensors."""
-        if recording.sensor_counts is None:
-            raise SensorError("recording has no sensors (sensor_counts is None); run add_sensors first")
-        return cls(recording.muscles, recording.sensor_counts)
-
-    @property
-    def n_muscles(self) -> int:
-        return len(self.muscles)
-
-    @property
-    def n_sensors(self) -> int:
-        return int(sum(self.counts))
-
-    @property
-    def muscle_of_sensor(self) -> np.ndarray:
-        """(S,) int: the muscle index of each sensor."""
-        return np.repeat(np.arange(self.n_muscles), self.counts)
-
-    def slices(self) -> tuple[slice, ...]:
-        """One slice per muscle selecting its sensors' columns."""
-        stops = np.cumsum(self.counts)
-        return tuple(slice(int(stop - n), int(stop)) for stop, n in zip(stops, self.counts, strict=True))
-
-    def slice_of(self, muscle: str) -> slice:
-        """The sensor columns of one muscle, by name."""
-        if muscle not in self.muscles:
-            raise SensorError(f"no muscle {muscle!r} in layout; muscles: {', '.join(self.muscles)}")
-        return self.slices()[self.muscles.index(muscle)]
+    muscles, counts = tuple(muscles), tuple(counts)
+    if not muscles:
+        raise SensorError("sensors need at least one muscle")
+    if len(counts) != len(muscles):
+        raise SensorError(
+            f"{len(counts)} sensor counts for {len(muscles)} muscles {list(muscles)}; give one count per muscle"
+        )
+    if len(set(muscles)) != len(muscles) or not all(isinstance(m, str) and m for m in muscles):
+        raise SensorError(f"muscles must be unique non-empty names, got {list(muscles)}")
+    for muscle, count in zip(muscles, counts, strict=True):
+        if not (isinstance(count, (int, np.integer)) and not isinstance(count, bool) and count >= 1):
+            raise SensorError(f"sensor count for muscle {muscle!r} must be an int >= 1, got {count!r}")
+    return muscles, tuple(int(c) for c in counts)
 
 
 @dataclass(frozen=True, eq=False)
@@ -495,7 +447,8 @@ class SensorArray:
     so ``reset`` followed by T steps equals ``simulate`` over those T intervals.
 
     Args:
-        layout: Which muscle each sensor sits on.
+        muscles: Muscle names, in the plant's muscle order.
+        counts: Sensors on each muscle (the sensors of one muscle are contiguous, in muscle order).
         l_min: (M,) each muscle's shortest length over the range of motion, m.
         seed: The leg's seed (non-negative int); fixes the sensors' parameters and the noise stream.
         params: The sensor model's numbers.
@@ -503,30 +456,35 @@ class SensorArray:
 
     def __init__(
         self,
-        layout: SensorLayout,
+        muscles: Sequence[str],
+        counts: Sequence[int],
         l_min: Sequence[float] | np.ndarray,
         seed: int,
         params: SensorParams | None = None,
     ) -> None:
-        self.layout = layout
+        self.muscles, self.counts = check_counts(muscles, counts)
         self.params = SensorParams() if params is None else params
         self.seed = _check_seed(seed)
         l_min = np.asarray(l_min, dtype=float)
-        if l_min.shape != (layout.n_muscles,):
-            raise SensorError(f"l_min has shape {l_min.shape}, expected ({layout.n_muscles},) (one per muscle)")
+        if l_min.shape != (self.n_muscles,):
+            raise SensorError(f"l_min has shape {l_min.shape}, expected ({self.n_muscles},) (one per muscle)")
         if not np.isfinite(l_min).all():
             raise SensorError("l_min contains NaN or infinite values")
         self.l_min = l_min
-        self.coefficients = draw_coefficients(layout.n_sensors, self.seed, self.params)
-        self._mos = layout.muscle_of_sensor
+        self.coefficients = draw_coefficients(self.n_sensors, self.seed, self.params)
+        self._mos = np.repeat(np.arange(self.n_muscles), self.counts)
         self._b, self._a = lowpass(self.params)
         self._zi = scipy.signal.lfilter_zi(self._b, self._a)
         self._blocks: dict[int, BlockDelay] = {}
         self._state: _ChainState | None = None
 
     @property
+    def n_muscles(self) -> int:
+        return len(self.muscles)
+
+    @property
     def n_sensors(self) -> int:
-        return self.layout.n_sensors
+        return int(sum(self.counts))
 
     @property
     def faults(self) -> FaultState | None:
@@ -574,10 +532,9 @@ class SensorArray:
         if state is None:
             raise SensorError("call reset(lengths0) before step()")
         block = np.asarray(lengths_block, dtype=float)
-        if block.ndim != 2 or block.shape[1] != self.layout.n_muscles or block.shape[0] < 1:
+        if block.ndim != 2 or block.shape[1] != self.n_muscles or block.shape[0] < 1:
             raise SensorError(
-                f"lengths_block has shape {block.shape}, expected (K, {self.layout.n_muscles}) "
-                "(K fine instants by muscles)"
+                f"lengths_block has shape {block.shape}, expected (K, {self.n_muscles}) (K fine instants by muscles)"
             )
         raw, mask = self._advance(state, block[None])
         raw = raw[0]
@@ -616,7 +573,7 @@ class SensorArray:
             Raw and filtered readings, the fault mask and the fault state that ran.
         """
         lengths_fine = np.asarray(lengths_fine, dtype=float)
-        m = self.layout.n_muscles
+        m = self.n_muscles
         if lengths_fine.ndim != 3 or lengths_fine.shape[2] != m or 0 in lengths_fine.shape[:2]:
             raise SensorError(f"lengths_fine has shape {lengths_fine.shape}, expected (T, K, {m}) with T, K >= 1")
         if lengths0 is None:
@@ -638,9 +595,9 @@ class SensorArray:
         noise_seed: int | None,
     ) -> _ChainState:
         lengths0 = np.asarray(lengths0, dtype=float)
-        if lengths0.shape != (self.layout.n_muscles,):
-            raise SensorError(f"lengths0 has shape {lengths0.shape}, expected ({self.layout.n_muscles},)")
-        check_lengths(lengths0, self.l_min, self.params, "lengths0", self.layout.muscles)
+        if lengths0.shape != (self.n_muscles,):
+            raise SensorError(f"lengths0 has shape {lengths0.shape}, expected ({self.n_muscles},)")
+        check_lengths(lengths0, self.l_min, self.params, "lengths0", self.muscles)
         faults = None
         if schedule is not None:
             if fault_seed is None:
@@ -669,7 +626,7 @@ class SensorArray:
         """Run ``n`` sample intervals, (n, K, M) lengths → (n, S) raw and mask; updates ``state``."""
         n, k, _ = lengths.shape
         p, c, faults = self.params, self.coefficients, state.faults
-        check_lengths(lengths, self.l_min, p, "lengths", self.layout.muscles)
+        check_lengths(lengths, self.l_min, p, "lengths", self.muscles)
         t = (state.k + 1 + np.arange(n)) / p.sample_rate
 
         # Sensor length → strain at the fine instants; length faults act on the sensor length.
@@ -850,9 +807,7 @@ class SensorConfig:
 
     def array(self, muscles: Sequence[str]) -> SensorArray:
         """The :class:`SensorArray` these settings describe, on the plant's ``muscles``."""
-        if len(muscles) != len(self.counts):
-            raise SensorError(f"{len(muscles)} muscles {list(muscles)} for {len(self.counts)} sensor counts")
-        return SensorArray(SensorLayout(tuple(muscles), self.counts), self.l_min, self.seed, self.params)
+        return SensorArray(muscles, self.counts, self.l_min, self.seed, self.params)
 
     def simulate(
         self, recording: Recording, schedule: FaultSource | None = None, fault_seed: Any = None

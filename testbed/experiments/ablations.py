@@ -152,9 +152,9 @@ def train_scaling_point(
 
     import estimators
     from estimators import GracefulDegradationEstimator, save_artifact
+    from testbed.experiments.artifacts import layout_for_model
     from testbed.experiments.training import load_estimator
     from testbed.models import load_model
-    from testbed.sensors import SensorLayout
 
     tcfg = cfg.train_config_for(seconds)
     if _trained_with(base, tcfg):
@@ -166,7 +166,7 @@ def train_scaling_point(
         est = load_estimator(artifact, cfg.model)
         return artifact, dict(est.metadata.get("summary", {}))
     torch.set_num_threads(cfg.threads)
-    layout = SensorLayout.for_model(cfg.model)
+    layout = layout_for_model(cfg.model)
     spec = load_model(cfg.model)
     t0 = time.perf_counter()
     purposes = ("proprioception",) + (("proprioception_fast",) if tcfg.fast_seconds > 0 else ())

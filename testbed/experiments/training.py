@@ -25,11 +25,18 @@ import numpy as np
 import torch
 
 import estimators
-from estimators import GracefulDegradationEstimator, get_config, load_artifact, paper_mask_bank, save_artifact
+from estimators import (
+    GracefulDegradationEstimator,
+    SensorLayout,
+    get_config,
+    load_artifact,
+    paper_mask_bank,
+    save_artifact,
+)
 from testbed import __version__
 from testbed.datasets import DatasetConfig, build_datasets
+from testbed.experiments.artifacts import layout_for_model
 from testbed.models import load_model
-from testbed.sensors import SensorLayout
 
 
 @dataclasses.dataclass(frozen=True)
@@ -169,7 +176,7 @@ def train_estimator(
     checkpoints.mkdir(parents=True, exist_ok=True)
     torch.set_num_threads(cfg.threads)
     spec = load_model(cfg.model)
-    layout = SensorLayout.for_model(cfg.model)
+    layout = layout_for_model(cfg.model)
     est_config = cfg.estimator_config()
 
     t0 = time.perf_counter()
@@ -256,4 +263,4 @@ def train_estimator(
 
 def load_estimator(path: str | os.PathLike, model: str) -> GracefulDegradationEstimator:
     """Load an artifact for ``model``; a layout other than the model's sensors is a clear error."""
-    return load_artifact(path, expected_layout=SensorLayout.for_model(model))
+    return load_artifact(path, expected_layout=layout_for_model(model))

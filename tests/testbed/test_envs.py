@@ -6,9 +6,9 @@ from stable_baselines3.common.env_checker import check_env as sb3_check_env
 
 import testbed
 from testbed.envs import KneeTrackingEnv, make_targets
+from testbed.experiments.artifacts import layout_for_model
 from testbed.faults import FaultSchedule
 from testbed.models import load_model
-from testbed.sensors import SensorLayout
 
 
 @pytest.mark.parametrize("env_id", sorted(testbed.ENV_IDS.values()))
@@ -82,7 +82,7 @@ class Dummy:
 
 
 def test_env_uses_the_estimator_and_reports_its_mask():
-    est = Dummy(SensorLayout.for_model("original"))
+    est = Dummy(layout_for_model("original"))
     env = KneeTrackingEnv("original", estimator=est, warmup_steps=5, episode_seconds=1.0)
     obs, _ = env.reset(seed=0)
     assert est.calls == 5
@@ -95,7 +95,7 @@ def test_env_uses_the_estimator_and_reports_its_mask():
 
 def test_mismatched_estimator_layout_is_refused():
     with pytest.raises(ValueError, match=r"estimator layout \{'RF': 20, 'LB': 20\} does not match"):
-        KneeTrackingEnv("original", estimator=Dummy(SensorLayout.for_model("rflb")))
+        KneeTrackingEnv("original", estimator=Dummy(layout_for_model("rflb")))
 
 
 def test_reward_terms_in_info():

@@ -8,6 +8,7 @@ from typing import ClassVar
 import numpy as np
 import pytest
 
+from estimators import SensorLayout
 from testbed.faults import (
     FAULTS,
     Fault,
@@ -18,11 +19,11 @@ from testbed.faults import (
     make_fault,
 )
 from testbed.recording import Recording
-from testbed.sensors import SensorArray, SensorLayout, SensorParams, add_sensors
+from testbed.sensors import SensorArray, SensorParams, add_sensors
 
 MUSCLES = ("RF", "LB", "VI", "SB")
 L_MIN = np.array([0.40, 0.38, 0.22, 0.23])
-LAYOUT = SensorLayout.uniform(MUSCLES, 10)
+LAYOUT = SensorLayout(MUSCLES, (10,) * 4)
 S = 40
 K = 10
 QUIET = SensorParams(noise=0.0)
@@ -58,7 +59,7 @@ def plant_recording(n_steps: int, moving: bool = True) -> Recording:
 
 HEALTHY = add_sensors(plant_recording(400), seed=LEG)
 HEALTHY_QUIET = add_sensors(plant_recording(400), seed=LEG, params=QUIET)
-COEFFS = SensorArray(LAYOUT, L_MIN, LEG).coefficients
+COEFFS = SensorArray(MUSCLES, LAYOUT.counts, L_MIN, LEG).coefficients
 STAGES = {
     "lost": "reading",
     "stretch": "length",
@@ -213,7 +214,7 @@ def test_stretch_recomputes_through_the_delay_with_the_longer_sensor():
         s = np.array(rec.meta["faults"]["events"][0]["memory"]["stretch"])
         assert ((s >= 0) & (s <= 0.25)).all()
         p = SensorParams()
-        muscle = LAYOUT.muscle_of_sensor[idx]
+        muscle = np.array(LAYOUT.sensor_muscle())[idx]
         ls = (p.rest_length + p.prestrain + (still.lengths[0] - L_MIN))[muscle] * (1 + s)
         eps = 100 * (ls - p.rest_length) / p.rest_length
         settled = COEFFS.b_quad[idx] * eps**2 + COEFFS.r_baseline[idx]
@@ -340,7 +341,7 @@ def test_streaming_with_a_schedule_equals_apply_faults():
     )
     rec = HEALTHY.slice(0, 150)
     batch = apply_faults(rec, schedule, seed=9)
-    array = SensorArray(LAYOUT, L_MIN, LEG)
+    array = SensorArray(MUSCLES, LAYOUT.counts, L_MIN, LEG)
     array.reset(rec.lengths_fine[0, 0], schedule=schedule, fault_seed=9)
     raw, filtered, mask = [], [], []
     for block in rec.lengths_fine:
@@ -363,7 +364,7 @@ def test_faulty_recording_round_trips_through_its_file(tmp_path):
     np.testing.assert_array_equal(loaded.fault_mask, rec.fault_mask)
     np.testing.assert_array_equal(loaded.readings, rec.readings)
     assert loaded.meta["faults"] == rec.meta["faults"]
-    assert SensorLayout.from_recording(loaded) == LAYOUT
+    assert SensorLayout.coerce(loaded) == LAYOUT
     again = apply_faults(loaded, schedule, seed=2)  # the file alone is enough to recompute it
     np.testing.assert_array_equal(again.raw, rec.raw)
 
@@ -386,4 +387,4 @@ def test_apply_faults_on_a_plant_recording_needs_the_legs_seed():
     via = apply_faults(HEALTHY.slice(0, 100), FaultSchedule.separate("lost", 0.3), seed=1)
     np.testing.assert_array_equal(direct.raw, via.raw)
     with pytest.raises(ValueError, match="fault_seed"):
-        SensorArray(LAYOUT, L_MIN, LEG).reset(L_MIN, schedule=FaultSchedule.consecutive())
+        SensorArray(MUSCLES, LAYOUT.counts, L_MIN, LEG).reset(L_MIN, schedule=FaultSchedule.consecutive())

@@ -8,13 +8,14 @@ import numpy as np
 import pytest
 import scipy.signal
 
+from testbed.models import load_model
 from testbed.recording import Recording
 from testbed.sensors import (
     SensorArray,
     SensorError,
-    SensorLayout,
     SensorParams,
     add_sensors,
+    check_counts,
     delay_response,
     draw_coefficients,
     filter_readings,
@@ -24,7 +25,7 @@ from testbed.sensors import (
 
 MUSCLES = ("RF", "LB", "VI", "SB")
 L_MIN = np.array([0.40, 0.38, 0.22, 0.23])
-LAYOUT = SensorLayout.uniform(MUSCLES, 10)
+COUNTS = (10,) * 4
 QUIET = SensorParams(noise=0.0)
 K = 10
 
@@ -77,17 +78,12 @@ def step_response(t: np.ndarray, zeta: float, omega_n: float) -> np.ndarray:
 
 
 # ------------------------------------------------------------------------------------------ layout
-def test_layout_counts_slices_and_muscle_of_sensor():
-    layout = SensorLayout(("A", "B", "C"), (3, 5, 2))
-    assert layout.n_sensors == 10
-    np.testing.assert_array_equal(layout.muscle_of_sensor, [0, 0, 0, 1, 1, 1, 1, 1, 2, 2])
-    assert layout.slices() == (slice(0, 3), slice(3, 8), slice(8, 10))
-    assert layout.slice_of("B") == slice(3, 8)
-    assert SensorLayout.for_model("rflb").counts == (20, 20)
-    assert SensorLayout.for_model("six_muscle").n_sensors == 60
-    assert SensorLayout.for_model("original").muscles == ("RF", "LB", "VI", "SB")
-    with pytest.raises(ValueError, match="valid models"):
-        SensorLayout.for_model("octopus")
+def test_sensors_sit_on_their_muscles_in_contiguous_blocks():
+    array = SensorArray(("A", "B", "C"), (3, 5, 2), [0.2, 0.2, 0.2], seed=0)
+    assert array.n_sensors == 10 and array.n_muscles == 3 and array.counts == (3, 5, 2)
+    np.testing.assert_array_equal(array._mos, [0, 0, 0, 1, 1, 1, 1, 1, 2, 2])
+    assert load_model("rflb").sensor_counts == (20, 20)
+    assert sum(load_model("six_muscle").sensor_counts) == 60
 
 
 @pytest.mark.parametrize(
@@ -100,9 +96,9 @@ def test_layout_counts_slices_and_muscle_of_sensor():
         ((), (), "at least one"),
     ],
 )
-def test_layout_rejects_bad_input(muscles, counts, message):
+def test_sensor_counts_reject_bad_input(muscles, counts, message):
     with pytest.raises(SensorError, match=message):
-        SensorLayout(muscles, counts)
+        check_counts(muscles, counts)
 
 
 def test_params_validate():
@@ -124,13 +120,13 @@ def test_strain_is_never_negative_over_any_length_above_l_min():
     assert eps.min() >= 100 * p.prestrain / p.rest_length - 1e-12  # 5 %, never slack
     np.testing.assert_allclose(eps[0], 5.0, rtol=1e-12)
     # ... and at the end of the chain the resistance never goes below the baseline (noise off).
-    array = SensorArray(LAYOUT, L_MIN, seed=1, params=QUIET)
+    array = SensorArray(MUSCLES, COUNTS, L_MIN, seed=1, params=QUIET)
     out = array.simulate(sinusoid_lengths(300, amplitude=0.06))
     assert (out.raw >= array.coefficients.r_baseline - 1e-12).all()
 
 
 def test_lengths_below_l_min_nan_and_wrong_shapes_are_clear_errors():
-    array = SensorArray(LAYOUT, L_MIN, seed=1)
+    array = SensorArray(MUSCLES, COUNTS, L_MIN, seed=1)
     lengths = sinusoid_lengths(20)
     within = lengths.copy()
     within[5, 3, 2] = L_MIN[2] - 0.5 * SensorParams().length_tolerance  # soft joint limit: allowed
@@ -146,18 +142,18 @@ def test_lengths_below_l_min_nan_and_wrong_shapes_are_clear_errors():
     with pytest.raises(SensorError, match=r"expected \(T, K, 4\)"):
         array.simulate(lengths[:, -1])
     with pytest.raises(SensorError, match=r"expected \(4,\)"):
-        SensorArray(LAYOUT, L_MIN[:3], seed=1)
+        SensorArray(MUSCLES, COUNTS, L_MIN[:3], seed=1)
     with pytest.raises(SensorError, match=r"expected \(4,\)"):
         array.reset(L_MIN[:2])
     with pytest.raises(SensorError, match="before step"):
-        SensorArray(LAYOUT, L_MIN, seed=1).step(lengths[0])
+        SensorArray(MUSCLES, COUNTS, L_MIN, seed=1).step(lengths[0])
     array.reset(L_MIN)
     with pytest.raises(SensorError, match=r"expected \(K, 4\)"):
         array.step(lengths[0, 0])
     with pytest.raises(SensorError, match="NaN"):
         array.step(nan[7])
     with pytest.raises(SensorError, match="seed"):
-        SensorArray(LAYOUT, L_MIN, seed=-3)
+        SensorArray(MUSCLES, COUNTS, L_MIN, seed=-3)
 
 
 # ------------------------------------------------------------------------------------------- delay
@@ -188,8 +184,7 @@ def test_fine_step_response_is_the_analytic_second_order_response():
 
 
 def test_chain_step_response_through_resistance_at_10_hz():
-    layout = SensorLayout(("SB",), (1,))
-    array = SensorArray(layout, [0.25], seed=4, params=QUIET)
+    array = SensorArray(("SB",), (1,), [0.25], seed=4, params=QUIET)
     c = array.coefficients
     n = 80
     lengths = np.full((n, K, 1), 0.25 + 0.05)  # step of +0.05 m at t = 0 from l_min
@@ -202,8 +197,7 @@ def test_chain_step_response_through_resistance_at_10_hz():
 
 
 def test_sinusoid_gain_and_phase_match_the_analytic_frequency_response():
-    layout = SensorLayout(("RF",), (12,))
-    array = SensorArray(layout, [0.40], seed=9, params=QUIET)
+    array = SensorArray(("RF",), (12,), [0.40], seed=9, params=QUIET)
     c = array.coefficients
     f, n = 0.5, 400
     t_fine = (np.arange(n * K) + 1) / 100.0
@@ -227,8 +221,8 @@ def test_sinusoid_gain_and_phase_match_the_analytic_frequency_response():
 def test_noise_is_gaussian_with_std_0_4_percent_of_the_resistance():
     n = 2000
     lengths = np.broadcast_to(L_MIN + 0.05, (n, K, 4)).copy()
-    clean = SensorArray(LAYOUT, L_MIN, seed=2, params=QUIET).simulate(lengths).raw
-    noisy = SensorArray(LAYOUT, L_MIN, seed=2).simulate(lengths).raw
+    clean = SensorArray(MUSCLES, COUNTS, L_MIN, seed=2, params=QUIET).simulate(lengths).raw
+    noisy = SensorArray(MUSCLES, COUNTS, L_MIN, seed=2).simulate(lengths).raw
     rel = noisy / clean - 1
     count = rel.size
     assert abs(rel.std() / 0.004 - 1) < 4 / np.sqrt(2 * count)
@@ -256,25 +250,25 @@ def test_each_sensor_has_its_own_parameters_within_20_percent():
 
 def test_same_seed_same_arrays_and_length_does_not_change_the_sensors():
     lengths = sinusoid_lengths(500)
-    a = SensorArray(LAYOUT, L_MIN, seed=5).simulate(lengths)
-    b = SensorArray(LAYOUT, L_MIN, seed=5).simulate(lengths)
+    a = SensorArray(MUSCLES, COUNTS, L_MIN, seed=5).simulate(lengths)
+    b = SensorArray(MUSCLES, COUNTS, L_MIN, seed=5).simulate(lengths)
     np.testing.assert_array_equal(a.raw, b.raw)
     np.testing.assert_array_equal(a.readings, b.readings)
-    short = SensorArray(LAYOUT, L_MIN, seed=5).simulate(lengths[:200])
+    short = SensorArray(MUSCLES, COUNTS, L_MIN, seed=5).simulate(lengths[:200])
     np.testing.assert_array_equal(short.raw, a.raw[:200])  # a longer recording only adds samples
-    other_leg = SensorArray(LAYOUT, L_MIN, seed=6).simulate(lengths)
+    other_leg = SensorArray(MUSCLES, COUNTS, L_MIN, seed=6).simulate(lengths)
     assert not np.allclose(other_leg.raw, a.raw)
-    trial = SensorArray(LAYOUT, L_MIN, seed=5, params=QUIET)
+    trial = SensorArray(MUSCLES, COUNTS, L_MIN, seed=5, params=QUIET)
     np.testing.assert_array_equal(
         trial.simulate(lengths, noise_seed=1).raw, trial.simulate(lengths, noise_seed=2).raw
     )  # without noise the trials' seeds change nothing: same sensors
-    fresh = SensorArray(LAYOUT, L_MIN, seed=5).simulate(lengths, noise_seed=1)
+    fresh = SensorArray(MUSCLES, COUNTS, L_MIN, seed=5).simulate(lengths, noise_seed=1)
     assert not np.array_equal(fresh.raw, a.raw)
 
 
 def test_streaming_equals_batch():
     lengths = sinusoid_lengths(300)
-    array = SensorArray(LAYOUT, L_MIN, seed=8)
+    array = SensorArray(MUSCLES, COUNTS, L_MIN, seed=8)
     batch = array.simulate(lengths, noise_seed=3)
     array.reset(lengths[0, 0], noise_seed=3)
     steps = [array.step(block) for block in lengths]
@@ -323,7 +317,7 @@ def test_add_sensors_fills_the_recording(tmp_path):
     assert out.raw.shape == out.readings.shape == out.fault_mask.shape == (120, 40)
     assert not out.fault_mask.any()
     np.testing.assert_array_equal(out.readings, filter_readings(out.raw))
-    direct = SensorArray(LAYOUT, L_MIN, seed=3).simulate(rec.lengths_fine)
+    direct = SensorArray(MUSCLES, COUNTS, L_MIN, seed=3).simulate(rec.lengths_fine)
     np.testing.assert_array_equal(out.raw, direct.raw)
     assert out.meta["sensors"]["seed"] == 3 and out.meta["sensors"]["l_min"] == list(L_MIN)
     loaded = Recording.load(out.save(tmp_path / "rec.npz"))
