@@ -32,31 +32,9 @@ SEEDS = (100, 101, 102)
 FREQS = (0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.85, 1.0, 1.5)
 
 
-class _Shadow:
-    """Runs the estimator on every (u, y) but hands the env the true angle (the oracle loop)."""
-
-    def __init__(self, estimator, env: KneeTrackingEnv):
-        self.estimator, self.env, self.log = estimator, env, []
-        self.layout = estimator.layout
-
-    def reset(self) -> None:
-        self.estimator.reset()
-        self.log = []
-
-    def step(self, u, y):
-        est = self.estimator.step(u, y)
-        self.log.append(float(np.asarray(est.angles).ravel()[0]))
-        truth = self.env.leg.joint_angles()
-
-        class Out:
-            angles, zeroed = truth, np.asarray(est.zeroed)
-
-        return Out
-
-
 def closed_loop(estimator, seed: int, source: str, shadow: bool) -> dict:
-    env = KneeTrackingEnv("original", None, target="waypoints")
-    env.estimator = _Shadow(estimator, env) if shadow else estimator
+    # shadow: the controller is shown the true angle while the estimator runs on every step.
+    env = KneeTrackingEnv("original", estimator, target="waypoints", feedback="truth" if shadow else "estimate")
     pid = PIDController("original", source=source)
     obs, _ = env.reset(seed=seed)
     rows = []
@@ -65,8 +43,6 @@ def closed_loop(estimator, seed: int, source: str, shadow: bool) -> dict:
         rows.append((info["target"][0], info["true_angles"][0], info["estimated_angles"][0]))
     env.close()
     target, true, est = np.degrees(np.array(rows)).T
-    if shadow:
-        est = np.degrees(np.array(env.estimator.log[-len(true) :]))
     keep = slice(50, None)  # after the first 5 s
     err = (est - true)[keep]
     f = np.fft.rfftfreq(len(err), 0.1)

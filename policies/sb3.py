@@ -23,13 +23,12 @@ from pathlib import Path
 
 import numpy as np
 
-from testbed import DATA_DIR
-from testbed.envs import KneeTrackingEnv
+from testbed.artifacts import artifact_path
 from testbed.faults import FaultSchedule
+from testbed.registration import ENV_IDS
 
 ALGOS = ("ppo", "sac")
 TRAIN_FAULTS = ("lost", "stretch", "offset", "deviation")
-SHIPPED = DATA_DIR
 
 
 def _algo(name: str):
@@ -52,7 +51,11 @@ def random_faults(rng: np.random.Generator, episode_seconds: float = 30.0, p_fau
 
 @dataclass(frozen=True)
 class EnvFactory:
-    """Picklable env constructor for subprocess vector envs (each process loads its own estimator)."""
+    """Picklable env constructor for subprocess vector envs (each process loads its own estimator).
+
+    The env is the registered id's (``gym.make``), which resolves ``estimator_path`` (a path or
+    ``"shipped"``; None: the oracle) and sets the time limit from ``episode_seconds``.
+    """
 
     model: str
     estimator_path: str | None
@@ -62,25 +65,18 @@ class EnvFactory:
     residual: bool = False
 
     def __call__(self):
-        from gymnasium.wrappers import TimeLimit
+        import gymnasium as gym
+        import torch
         from stable_baselines3.common.monitor import Monitor
 
-        estimator = None
-        if self.estimator_path is not None:
-            import torch
-
-            from testbed.experiments.training import load_estimator
-
-            torch.set_num_threads(1)
-            estimator = load_estimator(self.estimator_path, self.model)
-        env = KneeTrackingEnv(
-            self.model,
-            estimator,
+        torch.set_num_threads(1)
+        wrapped = gym.make(
+            ENV_IDS[self.model],
+            estimator=self.estimator_path,
             target=self.target,
             faults=random_faults if self.faults else None,
             episode_seconds=self.episode_seconds,
         )
-        wrapped = TimeLimit(env, max_episode_steps=env.episode_steps)
         if self.residual:
             from policies.residual import ResidualPIDEnv
 
@@ -125,12 +121,10 @@ def train_policy(
     out.mkdir(parents=True, exist_ok=True)
     torch.set_num_threads(1)
     est = None if estimator_path is None else str(estimator_path)
-    if est is not None:  # fail here, in one line, not inside every subprocess env
-        from testbed.experiments.training import load_estimator
-
-        load_estimator(est, model)
-    train_env = make_vec_env(EnvFactory(model, est, residual=residual), n_envs, seed, subprocess)
+    # The in-process eval env first: a missing or mismatched artifact fails here, in one line, not
+    # inside every subprocess env.
     eval_env = make_vec_env(EnvFactory(model, est, residual=residual), 1, seed + 10_000, subprocess=False)
+    train_env = make_vec_env(EnvFactory(model, est, residual=residual), n_envs, seed, subprocess)
     tb = str(out / "tensorboard") if importlib.util.find_spec("tensorboard") else None
     kwargs = {"n_steps": 512, "batch_size": 256} if algo == "ppo" else {"learning_starts": 1_000, "train_freq": 4}
     if residual:
@@ -193,12 +187,9 @@ def load_policy(algo: str, model: str, path: str | os.PathLike | None = None, *,
 
     cls = _algo(algo)
     name = f"residual_{algo}" if residual else algo
-    path = Path(path) if path is not None else SHIPPED / f"policy_{name}_{model}.zip"
+    path = artifact_path(path, model, "policy", name=name)
     if path.is_dir():
         raise ValueError(f"{path}: is a folder, not a {algo} policy file")
-    if not path.is_file():
-        flag = " --residual" if residual else ""
-        raise ValueError(f"no {name} policy at {path}; train one with `softleg train-policy --algo {algo}{flag}`")
     if path.stat().st_size == 0:
         raise ValueError(f"{path}: file is empty, not a {algo} policy")
     try:

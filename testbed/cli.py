@@ -156,6 +156,10 @@ def _track(args: argparse.Namespace) -> int:
             target=args.target,
             controllers=tuple(args.controllers.split(",")),
             policy_dir=args.policy_dir,
+            fraction=args.fraction,
+            onset=args.onset,
+            seconds=args.seconds,
+            estimator_path=args.estimator_path,
         )
         print(f"wrote {report}")
         return 0
@@ -172,13 +176,9 @@ def _track(args: argparse.Namespace) -> int:
     )
     estimator = None
     if args.estimator != "oracle":
-        from testbed.experiments.training import load_estimator
+        from testbed.experiments.artifacts import load_estimator
 
-        if args.estimator_path is None:
-            estimator = tracking.shipped_estimator(args.model)
-        else:
-            estimator = load_estimator(args.estimator_path, args.model)
-        estimator = estimator.with_options(fault_detection=args.estimator == "fd")
+        estimator = load_estimator(args.estimator_path, args.model, fault_detection=args.estimator == "fd")
     controller = tracking.load_controller(
         args.controller, args.model, args.policy, tracking.feedback_source(args.estimator)
     )
@@ -198,11 +198,10 @@ def _track(args: argparse.Namespace) -> int:
 
 def _train_policy(args: argparse.Namespace) -> int:
     from policies.sb3 import train_policy
-    from testbed.experiments.tracking import SHIPPED
 
-    estimator = args.estimator_path
-    if estimator is None and not args.oracle:
-        estimator = str(SHIPPED / f"estimator_{args.model}.pt")
+    if args.oracle and args.estimator_path is not None:
+        raise UsageError("--oracle trains on the true angle; it takes no --estimator-path")
+    estimator = None if args.oracle else (args.estimator_path or "shipped")
     name = f"residual_{args.algo}" if args.residual else args.algo
     out = Path(args.out or f"runs/policy/{args.model}_{name}_seed{args.seed}")
     path = train_policy(
@@ -276,8 +275,7 @@ def _reproduce(args: argparse.Namespace) -> int:
 
 def _ablate(args: argparse.Namespace) -> int:
     from testbed.experiments.ablations import AblationConfig, run_ablations
-    from testbed.experiments.tracking import shipped_estimator
-    from testbed.experiments.training import load_estimator
+    from testbed.experiments.artifacts import load_estimator
 
     if args.estimator_path is not None and not Path(args.estimator_path).is_file():
         print(f"softleg ablate: error: no estimator artifact at {args.estimator_path}", file=sys.stderr)
@@ -285,7 +283,7 @@ def _ablate(args: argparse.Namespace) -> int:
     cfg = AblationConfig.quick_config(args.model) if args.quick else AblationConfig(args.model)
     cfg = dataclasses.replace(cfg, threads=args.threads, **({} if args.trials is None else {"trials": args.trials}))
     if args.estimator_path is None:
-        est, name = shipped_estimator(args.model), "shipped"
+        est, name = load_estimator("shipped", args.model), "shipped"
     else:
         est, name = load_estimator(args.estimator_path, args.model), str(Path(args.estimator_path).resolve())
     suffix = "_quick" if args.quick else ""

@@ -5,10 +5,19 @@ leg moves, its soft sensors are read (with whatever faults the schedule has swit
 estimator handed to the env turns control input and readings into an angle estimate. The reward is
 computed from the true angle.
 
-Registered ids (on ``import testbed``):
+:class:`KneeTrackingEnv` = a :class:`testbed.sensed.SensedLeg` (the leg, its sensors, the run's
+faults) + a :class:`testbed.tasks.TrackingTask` (targets, observation, reward) + an estimator object.
+
+Registered ids (on ``import testbed``), made by :func:`testbed.experiments.envs.make_env`:
 
 - ``softleg/KneeTracking-v0`` (``original``), ``softleg/KneeTrackingRFLB-v0`` (``rflb``): the knee;
 - ``softleg/HipKneeTracking-v0`` (``six_muscle``): hip and knee.
+
+``gym.make(id, estimator=...)`` takes an estimator object, an artifact path or ``"shipped"`` (the
+model's shipped estimator), ``fault_detection=True/False`` switches its detector, and
+``episode_seconds`` sets the time limit (30 s: 300 steps). The id fixes the model (``model=`` is
+refused). Constructing :class:`KneeTrackingEnv` directly takes an estimator *object* only: finding
+an artifact needs :mod:`estimators`, which this core module never imports.
 
 Observation (float32, every entry scaled to roughly [-1, 1]), for J tracked joints and M muscles:
 
@@ -22,34 +31,58 @@ slice           size   content
 ``[3J+M]``      1      fraction of sensors the detector currently zeroes (0 in oracle mode)
 ==============  =====  =================================================================
 
-Action: muscle excitations, ``Box(0, 1, (M,), float32)``.
+Action: muscle excitations, ``Box(0, 1, (M,), float32)``. Finite values outside [0, 1] are clipped
+(a muscle's drive saturates); NaN or infinite entries are a ``ValueError``. For SB3 algorithms that
+expect actions in [-1, 1] (SAC's tanh squashing), wrap the env in
+``gymnasium.wrappers.RescaleAction(env, np.float32(-1), np.float32(1))`` (float32 bounds keep the
+space float32); ``-1`` is then no excitation, ``1`` full excitation.
 
 Reward: ``-tracking - effort`` with ``tracking = mean_j |q_j - q*_j| / range_j`` (true angles) and
-``effort = ctrl_cost_weight * mean(u^2)``; both terms (negated, as added to the reward) and the
-tracking error in degrees are in ``info`` together with the true angle, the estimate, the sensor
-readings, the true fault mask and the detector's zeroing mask.
+``effort = ctrl_cost_weight * mean(u^2)``. ``info`` of a step holds both terms (negated, as added to
+the reward), ``tracking_error_deg`` and ``target``, the target that error was measured against (the
+observation already shows the next one), the true angle, the estimate, the sensor readings, the true
+fault mask, the detector's zeroing mask and the zeroed fraction. ``info`` of a reset has the same keys
+(``target`` is the first step's, errors and terms are 0).
 
-Each episode starts with a warm-up of ``warmup_steps`` babbling steps (not part of the episode) so
-that the estimator's LSTM state has forgotten its initial condition, as the paper's evaluation
-ignores the first 50 steps. Fault times are measured from the end of the warm-up.
+Each episode starts with a warm-up of ``warmup_steps`` babbling steps (not part of the episode; 0 is
+allowed) so that the estimator's LSTM state has forgotten its initial condition, as the paper's
+evaluation ignores the first 50 steps. Fault times are measured from the end of the warm-up.
+
+Random streams: ``reset(seed=...)`` seeds the env's generator; each episode draws, in this order, its
+episode seed (starting posture, which sensors fail, sensor noise), its targets, its faults (if
+``faults`` is a callable) and its warm-up babbling.
+
+``reset(options=...)`` accepts ``{"target": ..., "faults": ...}`` for this episode only (a target kind
+or array; a :class:`testbed.faults.FaultSchedule` or None); any other key is a ``ValueError``.
+
+An estimator object is deep-copied into each env (``env.unwrapped.estimator`` is the copy in the loop),
+so the sub-envs of ``gym.make_vec(..., vectorization_mode="sync")`` or SB3's ``DummyVecEnv`` never
+share a recurrent state. The env owns a PyBullet world: ``copy.deepcopy(env)`` and ``pickle.dumps(env)``
+raise ``TypeError`` (make another env with the same arguments, ``env.spec.make()``).
 """
 
 from __future__ import annotations
 
+import copy
+import os
+import sys
 from collections.abc import Callable
 from typing import Any, Protocol
 
 import gymnasium as gym
 import numpy as np
-from gymnasium import spaces
 
 from testbed.babbling import BabblingParams, babble
 from testbed.faults import FaultSchedule
-from testbed.models import load_model
+from testbed.models import check_model_name, load_model
 from testbed.plant import SAMPLE_DT
-from testbed.sensed import SensedLeg
+from testbed.sensed import Reading, SensedLeg
+from testbed.tasks import TARGET_KINDS, TrackingTask, make_targets
 
-TARGET_KINDS = ("steps", "sine", "waypoints")
+__all__ = ["FEEDBACK", "TARGET_KINDS", "Estimator", "EstimatorInLoop", "KneeTrackingEnv", "make_targets"]
+
+FEEDBACK = ("estimate", "truth")
+RESET_OPTIONS = ("target", "faults")
 
 
 class Estimator(Protocol):
@@ -64,43 +97,78 @@ class Estimator(Protocol):
         ...
 
 
-def make_targets(
-    kind: str, n_steps: int, limits: np.ndarray, rng: np.random.Generator, margin_deg: float = 10.0
-) -> np.ndarray:
-    """Target angles (n_steps, J) [rad] inside ``limits`` (J, 2), ``margin_deg`` away from the stops.
+def has_display() -> bool:
+    """Whether a window can open here (always assumed off Linux; on Linux, DISPLAY or WAYLAND_DISPLAY)."""
+    if not sys.platform.startswith("linux"):
+        return True
+    return bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
 
-    ``steps``: random levels held 3-6 s; ``sine``: a random-amplitude, random-frequency (0.05-0.2 Hz)
-    sinusoid about the middle of the range; ``waypoints``: random points 2-5 s apart joined by
-    smooth (cosine) transitions.
+
+class EstimatorInLoop:
+    """The estimator the env runs every step (or the oracle), and what the controller is shown.
+
+    Args:
+        estimator: The estimator object, or None (oracle: the true angle is the estimate).
+        n_muscles: Excitations per step.
+        n_sensors: Readings per step.
+        feedback: ``estimate`` shows the controller the estimate; ``truth`` shows the true angle while
+            the estimator still runs on every step (its output stays in ``info``): the loop closed
+            through the true angle with the estimator in its shadow.
     """
-    if kind not in TARGET_KINDS:
-        raise ValueError(f"unknown target {kind!r}; valid targets: {', '.join(TARGET_KINDS)}")
-    margin = np.radians(margin_deg)
-    lo, hi = limits[:, 0] + margin, limits[:, 1] - margin
-    t = np.arange(n_steps) * SAMPLE_DT
-    out = np.empty((n_steps, len(limits)))
-    for j in range(len(limits)):
-        if kind == "sine":
-            mid, half = (lo[j] + hi[j]) / 2, (hi[j] - lo[j]) / 2
-            amp = rng.uniform(0.4, 1.0) * half
-            freq, phase = rng.uniform(0.05, 0.2), rng.uniform(0, 2 * np.pi)
-            out[:, j] = mid + amp * np.sin(2 * np.pi * freq * t + phase)
-            continue
-        hold = (3.0, 6.0) if kind == "steps" else (2.0, 5.0)
-        knots_t, knots_v = [0.0], [rng.uniform(lo[j], hi[j])]
-        horizon = t[-1] if n_steps else 0.0
-        while knots_t[-1] <= horizon:
-            knots_t.append(knots_t[-1] + rng.uniform(*hold))
-            knots_v.append(rng.uniform(lo[j], hi[j]))
-        idx = np.searchsorted(knots_t, t, side="right") - 1
-        if kind == "steps":
-            out[:, j] = np.asarray(knots_v)[idx]
+
+    def __init__(self, estimator: Estimator | None, n_muscles: int, n_sensors: int, feedback: str) -> None:
+        self.estimator = estimator
+        self.feedback = feedback
+        self.n_muscles, self.n_sensors = n_muscles, n_sensors
+        self.output: Any = None
+
+    def reset(self, leg: SensedLeg) -> None:
+        """A new episode: the estimator's state reset, the estimate at the leg's true angle."""
+        if self.estimator is not None:
+            self.estimator.reset()
+        self._estimate = leg.joint_angles()
+        self._shown = self._estimate
+        self._previous = self._shown.copy()
+        self._zeroed = np.zeros(self.n_sensors, bool)
+        self._u = np.zeros(self.n_muscles)
+        self._y = np.zeros(self.n_sensors)
+        self.output = None
+
+    def update(self, u: np.ndarray, reading: Reading, leg: SensedLeg) -> None:
+        """One step's excitations and readings in: the new estimate."""
+        if self.estimator is None:
+            self._estimate = leg.joint_angles()
         else:
-            k0 = np.clip(idx, 0, len(knots_t) - 2)
-            t0, t1 = np.asarray(knots_t)[k0], np.asarray(knots_t)[k0 + 1]
-            w = 0.5 - 0.5 * np.cos(np.pi * np.clip((t - t0) / (t1 - t0), 0, 1))
-            out[:, j] = np.asarray(knots_v)[k0] * (1 - w) + np.asarray(knots_v)[k0 + 1] * w
-    return out
+            self.output = self.estimator.step(u, reading.readings)
+            self._estimate = np.asarray(self.output.angles, dtype=float).reshape(-1)
+            self._zeroed = np.asarray(self.output.zeroed, dtype=bool).reshape(-1)
+        self._shown = leg.joint_angles() if self.feedback == "truth" and self.estimator is not None else self._estimate
+        self._u, self._y = u, reading.readings
+
+    def mark(self) -> None:
+        """Remember the shown angle as the previous one (before a step, and at the end of a reset)."""
+        self._previous = self._shown.copy()
+
+    # ------------------------------------------------------------------------------- getters
+    def angles(self) -> np.ndarray:
+        return self._shown
+
+    def previous_angles(self) -> np.ndarray:
+        return self._previous
+
+    def previous_action(self) -> np.ndarray:
+        return self._u
+
+    def zeroed(self) -> np.ndarray:
+        return self._zeroed
+
+    def estimate(self) -> np.ndarray:
+        """(J,) the estimator's angle (the true angle in oracle mode), whatever is shown."""
+        return self._estimate
+
+    def readings(self) -> np.ndarray:
+        """(S,) the last readings the estimator got (zeros before the first step)."""
+        return self._y
 
 
 class KneeTrackingEnv(gym.Env):
@@ -108,18 +176,21 @@ class KneeTrackingEnv(gym.Env):
 
     Args:
         model: Leg model name.
-        estimator: An object with ``reset()``, ``step(u, y)`` and ``layout``; None runs in oracle mode
-            (the controller sees the true angles).
+        estimator: An object with ``reset()``, ``step(u, y)`` and ``layout`` (deep-copied into this
+            env); None runs in oracle mode (the controller sees the true angles). Paths and
+            ``"shipped"`` are resolved by ``gym.make`` (:func:`testbed.experiments.envs.make_env`).
         target: ``steps``, ``sine`` or ``waypoints`` (drawn per episode from its seed), or an array
             (n, J) of target angles [rad] used as given (held at its last row past the end).
         faults: A :class:`testbed.faults.FaultSchedule` (times from the episode start), a callable
             that draws one per episode from the episode's ``numpy.random.Generator`` (for training
             under random faults), or None.
-        episode_seconds: Episode length (the registered ids set ``max_episode_steps`` to match).
+        episode_seconds: Episode length (``gym.make`` sets the time limit to match).
         leg_seed: The physical leg (fixes its sensors; use the estimator's training leg).
         ctrl_cost_weight: Weight of the effort cost.
-        warmup_steps: Babbling steps before each episode so the estimator's state settles.
-        render_mode: ``"human"`` (PyBullet GUI) or ``"rgb_array"``.
+        warmup_steps: Babbling steps before each episode so the estimator's state settles (>= 0).
+        render_mode: ``"human"`` (PyBullet GUI; needs a display) or ``"rgb_array"``.
+        feedback: ``estimate`` (default) or ``truth``: the observation shows the true angle while the
+            estimator runs in the shadow (see :class:`EstimatorInLoop`).
     """
 
     metadata = {"render_modes": ["human", "rgb_array"], "render_fps": int(round(1 / SAMPLE_DT))}
@@ -136,131 +207,176 @@ class KneeTrackingEnv(gym.Env):
         ctrl_cost_weight: float = 0.05,
         warmup_steps: int = 50,
         render_mode: str | None = None,
+        feedback: str = "estimate",
     ):
-        if isinstance(target, str) and target not in TARGET_KINDS:
-            raise ValueError(f"unknown target {target!r}; valid targets: {', '.join(TARGET_KINDS)}")
-        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
-            raise ValueError(f"unknown render_mode {render_mode!r}; valid: human, rgb_array")
-        if faults is not None and not (isinstance(faults, FaultSchedule) or callable(faults)):
-            raise TypeError(f"faults must be a FaultSchedule, a callable or None, got {type(faults).__name__}")
-        self.spec_model = load_model(model)
+        self.spec_model = load_model(check_model_name(model))
         self.model = model
-        self.render_mode = render_mode
-        if estimator is not None:
-            _check_layout(estimator, self.spec_model.muscle_names, self.spec_model.sensor_counts)
+        self.episode_steps = _episode_steps(episode_seconds)
+        self.task = TrackingTask(
+            self.spec_model, target, episode_steps=self.episode_steps, ctrl_cost_weight=ctrl_cost_weight
+        )
+        self.target_kind, self.ctrl_cost_weight = target, self.task.ctrl_cost_weight
+        self.faults = _check_faults(faults)
+        if isinstance(warmup_steps, bool) or not isinstance(warmup_steps, (int, np.integer)) or warmup_steps < 0:
+            raise ValueError(f"warmup_steps must be an int >= 0, got {warmup_steps!r}")
+        self.warmup_steps = int(warmup_steps)
+        if feedback not in FEEDBACK:
+            raise ValueError(f"unknown feedback {feedback!r}; valid: {', '.join(FEEDBACK)}")
+        self.render_mode = _check_render_mode(render_mode)
+        self.metadata = {**self.metadata, "render_modes": ["human", "rgb_array"] if has_display() else ["rgb_array"]}
+        self.estimator = _own_copy(estimator, self.spec_model)
         self.sensed = SensedLeg(self.spec_model, leg_seed, gui=render_mode == "human")
         self.leg = self.sensed.leg
-        self.estimator = estimator
-        self.target_kind = target
-        self.faults = faults
-        self.episode_steps = int(round(episode_seconds / SAMPLE_DT))
-        self.ctrl_cost_weight = float(ctrl_cost_weight)
-        self.warmup_steps = int(warmup_steps)
-        limits = self.spec_model.limits
-        self._mid = limits.mean(axis=1)
-        self._half = (limits[:, 1] - limits[:, 0]) / 2
-        J, M = self.leg.n_joints, self.leg.n_muscles
-        self.action_space = spaces.Box(0.0, 1.0, (M,), np.float32)
-        high = np.full(3 * J + M + 1, 5.0, np.float32)
-        self.observation_space = spaces.Box(-high, high, dtype=np.float32)
-        self._targets = np.zeros((self.episode_steps + 1, J))
-        self._k = 0
+        self.loop = EstimatorInLoop(self.estimator, self.sensed.n_muscles, self.sensed.n_sensors, feedback)
+        self.action_space = self.task.action_space()
+        self.observation_space = self.task.observation_space()
+        self._k: int | None = None  # steps into the episode; None before the first reset
+        self._closed = False
 
     # ---------------------------------------------------------------------------------- gym API
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        self._check_open("reset")
+        target, faults = _reset_options(options, self.faults)
         super().reset(seed=seed)
         rng = self.np_random
         episode_seed = int(rng.integers(2**31))
-        J, M = self.leg.n_joints, self.leg.n_muscles
-        if isinstance(self.target_kind, str):
-            self._targets = make_targets(self.target_kind, self.episode_steps + 1, self.spec_model.limits, rng)
-        else:
-            given = np.asarray(self.target_kind, dtype=float).reshape(len(self.target_kind), -1)
-            if given.shape[1] != J:
-                raise ValueError(f"target array must have shape (n, {J}), got {given.shape}")
-            idx = np.minimum(np.arange(self.episode_steps + 1), len(given) - 1)
-            self._targets = given[idx]
-        warm_seconds = self.warmup_steps * SAMPLE_DT
-        faults = self.faults(rng) if callable(self.faults) else self.faults
-        schedule = None if faults is None else faults.shifted(warm_seconds)
+        self.task.reset(rng, target)
+        faults = faults(rng) if callable(faults) else faults
+        schedule = None if faults is None else faults.shifted(self.warmup_steps * SAMPLE_DT)
         self.sensed.reset(episode_seed, schedule, fault_seed=episode_seed, noise_seed=episode_seed)
-        if self.estimator is not None:
-            self.estimator.reset()
-        warm = babble(M, self.warmup_steps, rng, BabblingParams()) * self.spec_model.babbling_max
-        self._estimate = self.leg.joint_angles()
-        self._zeroed = np.zeros(self.sensed.n_sensors, bool)
-        self._y = np.zeros(self.sensed.n_sensors)
+        self.loop.reset(self.sensed)
+        warm = babble(self.sensed.n_muscles, self.warmup_steps, rng, BabblingParams()) * self.spec_model.babbling_max
         for u in warm:
-            self._sense(u)
-        self._prev_estimate = self._estimate.copy()
-        self._prev_u = warm[-1] if len(warm) else np.zeros(M)
+            self.loop.update(u, self.sensed.step(u), self.sensed)
+        self.loop.mark()
         self._k = 0
-        return self._obs(), self._info(np.zeros(J), 0.0, 0.0)
+        return self.task.observation(0, self.loop), self._info(self.task.target(0), self.task.zero_terms())
 
     def step(self, action):
-        u = np.clip(np.asarray(action, dtype=float).reshape(-1), 0.0, 1.0)
-        if u.shape != (self.leg.n_muscles,) or not np.all(np.isfinite(u)):
-            raise ValueError(f"action must be {self.leg.n_muscles} finite excitations, got {action}")
-        target = self._target()
-        self._prev_estimate = self._estimate.copy()
-        self._sense(u)
-        self._prev_u = u
+        if self._k is None:
+            self._check_open("step")
+            raise gym.error.ResetNeeded("call reset() before step()")
+        self._check_open("step")
+        u = np.asarray(action, dtype=float).reshape(-1)
+        if u.shape != (self.sensed.n_muscles,) or not np.all(np.isfinite(u)):
+            raise ValueError(f"action must be {self.sensed.n_muscles} finite excitations, got {action}")
+        u = np.clip(u, 0.0, 1.0)
+        target = self.task.target(self._k)
+        self.loop.mark()
+        self.loop.update(u, self.sensed.step(u), self.sensed)
         self._k += 1
-        true = self.leg.joint_angles()
-        error = true - target
-        tracking = float(np.mean(np.abs(error) / (2 * self._half)))
-        effort = self.ctrl_cost_weight * float(np.mean(u**2))
-        reward = -tracking - effort
-        return self._obs(), reward, False, False, self._info(error, -tracking, -effort)
+        reward, terms = self.task.reward(self.sensed, target, u)
+        return self.task.observation(self._k, self.loop), reward, False, False, self._info(target, terms)
 
     def render(self):
+        self._check_open("render")
         if self.render_mode == "rgb_array":
-            return self.leg.render_rgb()
+            return self.sensed.render_rgb()
         return None
 
     def close(self) -> None:
+        """Disconnect the PyBullet world (idempotent); the env cannot be used afterwards."""
         self.sensed.close()
+        self._closed = True
+
+    @property
+    def last_estimate(self) -> Any:
+        """What the estimator's ``step`` returned last (None in oracle mode or before the first step)."""
+        return self.loop.output
+
+    def __deepcopy__(self, memo: dict) -> KneeTrackingEnv:
+        raise TypeError(
+            "KneeTrackingEnv cannot be deep-copied: it owns a PyBullet world that the copy would share; "
+            "make another env with the same arguments (env.unwrapped.spec.make() for a registered id)"
+        )
+
+    def __reduce__(self):
+        raise TypeError(
+            "KneeTrackingEnv cannot be pickled: it owns a PyBullet world; pickle a factory instead (the env "
+            "id and its keyword arguments, as gymnasium's and SB3's subprocess vector envs do)"
+        )
 
     # ------------------------------------------------------------------------------------ inner
-    def _sense(self, u: np.ndarray) -> None:
-        y = self.sensed.step(u).readings
-        if self.estimator is None:
-            self._estimate = self.leg.joint_angles()
-        else:
-            est = self.estimator.step(u, y)
-            self._estimate = np.asarray(est.angles, dtype=float).reshape(-1)
-            self._zeroed = np.asarray(est.zeroed, dtype=bool).reshape(-1)
-        self._y = y
+    def _check_open(self, what: str) -> None:
+        if self._closed:
+            raise gym.error.ClosedEnvironmentError(f"{what}() on a closed KneeTrackingEnv; make a new env")
 
-    def _target(self) -> np.ndarray:
-        """The target of the coming step (held at the last one past ``episode_seconds``)."""
-        return self._targets[min(self._k, len(self._targets) - 1)]
-
-    def _obs(self) -> np.ndarray:
-        target = self._target()
-        parts = [
-            (target - self._mid) / self._half,
-            (self._estimate - self._mid) / self._half,
-            (self._estimate - self._prev_estimate) / self._half,
-            self._prev_u,
-            [self._zeroed.mean()],
-        ]
-        return np.clip(np.concatenate(parts), -5.0, 5.0).astype(np.float32)
-
-    def _info(self, error: np.ndarray, tracking: float, effort: float) -> dict[str, Any]:
+    def _info(self, target: np.ndarray, terms: dict[str, Any]) -> dict[str, Any]:
+        zeroed = self.loop.zeroed()
         return {
             "time": self._k * SAMPLE_DT,
-            "target": self._target().copy(),
-            "true_angles": self.leg.joint_angles(),
-            "estimated_angles": self._estimate.copy(),
-            "tracking_error_deg": np.degrees(np.abs(error)),
-            "reward_tracking": tracking,
-            "reward_effort": effort,
-            "readings": self._y.copy(),
+            "target": target.copy(),
+            "true_angles": self.sensed.joint_angles(),
+            "estimated_angles": self.loop.estimate().copy(),
+            **terms,
+            "readings": self.loop.readings().copy(),
             "fault_mask": self.sensed.fault_mask().copy(),
-            "zeroed": self._zeroed.copy(),
-            "zeroed_fraction": float(self._zeroed.mean()),
+            "zeroed": zeroed.copy(),
+            "zeroed_fraction": float(zeroed.mean()),
         }
+
+
+def _episode_steps(seconds: Any) -> int:
+    try:
+        value = float(seconds)
+    except (TypeError, ValueError):
+        value = float("nan")
+    steps = int(round(value / SAMPLE_DT)) if np.isfinite(value) else 0
+    if isinstance(seconds, bool) or steps < 1:
+        raise ValueError(
+            f"episode_seconds must be a positive number of seconds (at least one {SAMPLE_DT:g} s step), got {seconds!r}"
+        )
+    return steps
+
+
+def _check_faults(faults: Any) -> Any:
+    if faults is not None and not (isinstance(faults, FaultSchedule) or callable(faults)):
+        raise TypeError(f"faults must be a FaultSchedule, a callable or None, got {type(faults).__name__}")
+    return faults
+
+
+def _check_render_mode(render_mode: str | None) -> str | None:
+    if render_mode is not None and render_mode not in KneeTrackingEnv.metadata["render_modes"]:
+        raise ValueError(f"unknown render_mode {render_mode!r}; valid: human, rgb_array")
+    if render_mode == "human" and not has_display():
+        raise ValueError(
+            "render_mode='human' opens the PyBullet GUI, which needs a display, and none is set (DISPLAY and "
+            "WAYLAND_DISPLAY are empty); on a headless machine use render_mode='rgb_array' and save the frames"
+        )
+    return render_mode
+
+
+def _reset_options(options: dict[str, Any] | None, faults: Any) -> tuple[Any, Any]:
+    """``(target, faults)`` of this episode from ``reset(options=...)`` (None: the constructor's)."""
+    if options is None:
+        return None, faults
+    if not isinstance(options, dict):
+        raise TypeError(f"reset options must be a dict or None, got {type(options).__name__}")
+    unknown = sorted(set(options) - set(RESET_OPTIONS))
+    if unknown:
+        raise ValueError(f"unknown reset option(s) {', '.join(map(repr, unknown))}; valid: {', '.join(RESET_OPTIONS)}")
+    return options.get("target"), _check_faults(options["faults"]) if "faults" in options else faults
+
+
+def _own_copy(estimator: Any, spec: Any) -> Any:
+    """The env's own deep copy of an estimator object, after checking it fits the model's sensors."""
+    if estimator is None:
+        return None
+    if isinstance(estimator, (str, os.PathLike)):
+        raise TypeError(
+            f"KneeTrackingEnv takes an estimator object, got {estimator!r}; for an artifact path or 'shipped' "
+            "use gym.make(env_id, estimator=...) or testbed.experiments.envs.make_env"
+        )
+    if not (callable(getattr(estimator, "reset", None)) and callable(getattr(estimator, "step", None))):
+        raise TypeError(f"the estimator needs reset() and step(u, y) methods; got a {type(estimator).__name__}")
+    _check_layout(estimator, spec.muscle_names, spec.sensor_counts)
+    try:
+        return copy.deepcopy(estimator)
+    except Exception as exc:  # noqa: BLE001 - any object may refuse to be copied
+        raise TypeError(
+            f"the estimator ({type(estimator).__name__}) cannot be deep-copied ({type(exc).__name__}: {exc}); "
+            "the env keeps its own copy so that vector envs never share an estimator's state"
+        ) from None
 
 
 def _check_layout(estimator: Any, muscles: tuple[str, ...], counts: tuple[int, ...]) -> None:

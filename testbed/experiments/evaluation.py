@@ -23,6 +23,7 @@ from typing import Any
 
 import numpy as np
 
+from testbed.artifacts import SHIPPED_PREFIX, artifact_path  # noqa: F401 - SHIPPED_PREFIX re-exported
 from testbed.datasets import DatasetConfig, simulate_run
 from testbed.faults import FaultSchedule, apply_faults
 from testbed.recording import Recording, RecordingError
@@ -205,7 +206,6 @@ def score(
 
 
 # ------------------------------------------------------------------------------- the grid's tasks
-SHIPPED_PREFIX = "shipped:"
 CACHE_VERSION = 1  # bump when a change here alters the numbers, so cached task results are not reused
 
 
@@ -275,12 +275,8 @@ def code_digest() -> str:
 
 
 def resolve_estimator_path(ref: str) -> Path:
-    """The artifact path of an :class:`EvalTask` estimator reference."""
-    if ref.startswith(SHIPPED_PREFIX):
-        from testbed import DATA_DIR
-
-        return DATA_DIR / f"estimator_{ref[len(SHIPPED_PREFIX) :]}.pt"
-    return Path(ref)
+    """The artifact path of an :class:`EvalTask` estimator reference (:func:`testbed.artifacts.artifact_path`)."""
+    return artifact_path(ref, None, check=False)
 
 
 _WORKER_ESTIMATORS: dict[tuple[str, str, bool], Any] = {}

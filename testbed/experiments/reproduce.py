@@ -160,18 +160,15 @@ def estimator_ref(model: str, estimator_path: str | os.PathLike | None) -> str:
     Raises:
         ValueError: If the artifact does not exist.
     """
+    from testbed.artifacts import artifact_path
+
     if estimator_path is None:
-        ref = f"{SHIPPED_PREFIX}{model}"
-        if not resolve_estimator_path(ref).is_file():
-            raise ValueError(
-                f"no shipped estimator for {model!r} ({resolve_estimator_path(ref)}); train one with "
-                f"`softleg train --model {model}` and pass --estimator-path (or {model}=PATH with --model all)"
-            )
-        return ref
-    path = Path(estimator_path).resolve()
-    if not path.is_file():
-        raise ValueError(f"estimator artifact {estimator_path} does not exist")
-    return str(path)
+        try:
+            artifact_path(None, model)
+        except ValueError as exc:
+            raise ValueError(f"{exc} and pass --estimator-path (or {model}=PATH with --model all)") from None
+        return f"{SHIPPED_PREFIX}{model}"
+    return str(artifact_path(estimator_path, model).resolve())
 
 
 def _prepare(cfg, estimator, out, data_dir, run_dir, progress) -> _Prepared:

@@ -135,8 +135,10 @@ def soak(
     from testbed.envs import KneeTrackingEnv
 
     schedule = soak_schedule(seconds, period, seed)
-    watch = _Watch(estimator, int(round(seconds * 10)) + 1000)
-    env = KneeTrackingEnv(model, watch, target="waypoints", faults=schedule, episode_seconds=seconds)
+    env = KneeTrackingEnv(model, estimator, target="waypoints", faults=schedule, episode_seconds=seconds)
+    # The env runs its own copy of the estimator; watch that one.
+    env.loop.estimator = watch = _Watch(env.estimator, int(round(seconds * 10)) + 1000)
+    estimator = env.estimator
     pid = PIDController(model)
     n = env.episode_steps
     J = env.leg.n_joints
@@ -152,10 +154,9 @@ def soak(
         pid.reset()
         first = watch.calls  # the env's own warm-up steps came before the episode
         for k in tqdm(range(n), desc="soak", unit="step", disable=not progress, mininterval=5.0):
-            target = env._target().copy()
             action, _ = pid.predict(obs)
             obs, reward, _, _, info = env.step(action)
-            true_all[k], est_all[k], target_all[k] = info["true_angles"], info["estimated_angles"], target
+            true_all[k], est_all[k], target_all[k] = info["true_angles"], info["estimated_angles"], info["target"]
             zeroed_all[k] = info["zeroed_fraction"]
             state = estimator.lstm_state
             h_all[k] = max(float(np.abs(h).max()) for h, _ in state)

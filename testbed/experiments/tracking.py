@@ -16,7 +16,6 @@ from typing import Any
 
 import numpy as np
 
-from testbed import DATA_DIR
 from testbed.envs import TARGET_KINDS, KneeTrackingEnv
 from testbed.faults import FAULTS, FaultSchedule
 from testbed.io import atomic_save, atomic_write_text
@@ -25,7 +24,6 @@ from testbed.models import MODELS
 CONTROLLERS = ("pid", "ppo", "sac", "residual_ppo", "residual_sac")
 ESTIMATOR_MODES = ("fd", "nofd", "oracle")
 FAULT_CHOICES = ("none", *FAULTS)
-SHIPPED = DATA_DIR
 
 
 @dataclass(frozen=True)
@@ -133,10 +131,9 @@ def run_episode(cfg: TrackConfig, estimator: Any | None, controller: Any, *, fra
         frames = []
         for k in range(env.episode_steps):
             action, _ = controller.predict(obs, deterministic=True)
-            target = env._target().copy()
             obs, _, _, _, info = env.step(action)
             rows["time"].append(info["time"])
-            rows["target"].append(target)
+            rows["target"].append(info["target"])
             rows["true"].append(info["true_angles"])
             rows["estimate"].append(info["estimated_angles"])
             rows["action"].append(np.asarray(action, dtype=float))
@@ -210,13 +207,10 @@ def save_gif(frames: list[np.ndarray], path: str | os.PathLike, fps: int = 5) ->
 
 
 def shipped_estimator(model: str):
-    """The committed estimator artifact of ``model``."""
-    from testbed.experiments.training import load_estimator
+    """The committed estimator artifact of ``model`` (``load_estimator("shipped", model)``)."""
+    from testbed.experiments.artifacts import load_estimator
 
-    path = SHIPPED / f"estimator_{model}.pt"
-    if not path.is_file():
-        raise ValueError(f"no shipped estimator for {model!r} ({path}); train one with `softleg train --model {model}`")
-    return load_estimator(path, model)
+    return load_estimator("shipped", model)
 
 
 def demo(out: str | os.PathLike = "runs/demo", model: str = "original", seed: int = 0, gif: bool = True) -> dict:
@@ -268,8 +262,11 @@ def run_grid(
     seconds: float = 30.0,
     onset: float = 10.0,
     progress: bool = True,
+    estimator_path: str | os.PathLike | None = None,
 ) -> Path:
     """Controllers x estimator modes x faults x seeds; writes ``report.md``, ``results.json`` and plots.
+
+    ``estimator_path``: the estimator artifact of the fd and nofd rows (default: the shipped one).
 
     Every finished episode is saved at once under ``<out>/cells`` (atomically), and a rerun into the
     same folder runs only the episodes not saved yet: an interrupted grid resumes. The folder's
@@ -283,7 +280,10 @@ def run_grid(
     out = Path(out)
     if not seeds:
         raise ValueError("the grid needs at least one seed")
-    base = shipped_estimator(model)
+    from testbed.artifacts import artifact_path
+    from testbed.experiments.artifacts import load_estimator
+
+    base = load_estimator(estimator_path, model)
     variants = {"fd": base, "nofd": base.with_options(fault_detection=False), "oracle": None}
     ctrls, policy_files = {}, {}
     for name in controllers:
@@ -291,7 +291,7 @@ def run_grid(
         for e in estimators:
             ctrls[name, e] = load_controller(name, model, path, feedback_source(e))
         if name != "pid":
-            policy_files[name] = _sha1(path if path is not None else SHIPPED / f"policy_{name}_{model}.zip")
+            policy_files[name] = _sha1(artifact_path(path, model, "policy", name=name))
     cells = out / "cells"
     stamp = {
         "model": model,
@@ -299,7 +299,7 @@ def run_grid(
         "target": target,
         "seconds": seconds,
         "onset": onset,
-        "estimator_sha1": _sha1(SHIPPED / f"estimator_{model}.pt"),
+        "estimator_sha1": _sha1(artifact_path(estimator_path, model)),
         "policies_sha1": policy_files,
     }
     stamp_path = cells / "grid.json"

@@ -29,12 +29,12 @@ from estimators import (
     GracefulDegradationEstimator,
     SensorLayout,
     get_config,
-    load_artifact,
     paper_mask_bank,
     save_artifact,
 )
 from testbed import __version__
 from testbed.datasets import DatasetConfig, build_datasets
+from testbed.experiments import artifacts
 from testbed.experiments.artifacts import layout_for_model
 from testbed.models import load_model
 
@@ -262,5 +262,8 @@ def train_estimator(
 
 
 def load_estimator(path: str | os.PathLike, model: str) -> GracefulDegradationEstimator:
-    """Load an artifact for ``model``; a layout other than the model's sensors is a clear error."""
-    return load_artifact(path, expected_layout=layout_for_model(model))
+    """Load an artifact for ``model``; a layout other than the model's sensors is a clear error.
+
+    The same as :func:`testbed.experiments.artifacts.load_estimator` (``path`` may be ``"shipped"``).
+    """
+    return artifacts.load_estimator(path, model)

@@ -28,7 +28,13 @@ def test_fault_onset_reaches_the_episode():
     ep = run_episode(cfg, est, load_controller("pid", "original"))
     counts = ep.fault_mask.sum(axis=1)
     assert np.all(counts[ep.time < 3.0 - 1e-9] == 0) and np.all(counts[ep.time >= 3.0 - 1e-9] == 12)
-    assert ep.zeroed[ep.time > 4.0].sum(axis=1).min() >= 10  # the detector removes the lost sensors
+    # From a second after the onset the detector removes exactly the lost sensors (a Lost reading is
+    # 0 kOhm, far outside any 3-sigma band): every one of them, and at most two healthy ones per step.
+    after = ep.time > 4.0
+    truth, zeroed = ep.fault_mask[after], ep.zeroed[after]
+    assert zeroed[truth].all()
+    assert (zeroed & ~truth).sum(axis=1).max() <= 2
+    assert ep.zeroed[ep.time < 3.0 - 1e-9].sum(axis=1).max() <= 2  # no fault yet, (almost) nothing removed
 
 
 @pytest.mark.parametrize(

@@ -1,0 +1,100 @@
+"""The registered tracking envs' entry points: estimator specs resolved, the time limit set.
+
+``gym.make("softleg/KneeTracking-v0", estimator="shipped", fault_detection=False)`` comes here: the
+core env (:class:`testbed.envs.KneeTrackingEnv`) takes estimator *objects* only, because finding and
+loading an artifact needs :mod:`estimators`, which the core never imports. This layer resolves
+``estimator=`` (an object, an artifact path, ``"shipped"``; see :mod:`testbed.artifacts`), applies
+``fault_detection=``, and wraps the env in ``TimeLimit`` for ``episode_seconds``::
+
+    env = gym.make("softleg/KneeTracking-v0", estimator="shipped", episode_seconds=60)  # 600 steps
+    vec = gym.make_vec("softleg/KneeTracking-v0", 4, vectorization_mode="sync", estimator=my_estimator)
+
+Each env deep-copies the estimator it is given (a loaded artifact is cached per process and copied),
+so sub-envs never share a recurrent state. Every id fixes its model: ``model=`` is refused.
+"""
+
+from __future__ import annotations
+
+import functools
+import os
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+
+from testbed.artifacts import artifact_path, is_shipped
+from testbed.envs import KneeTrackingEnv
+from testbed.experiments.artifacts import load_estimator, with_detection
+from testbed.registration import ENV_IDS
+
+
+def resolve_estimator(estimator: Any, model: str, fault_detection: bool | None = None) -> Any:
+    """An estimator object from a spec: None (oracle), an object, an artifact path or ``"shipped"``.
+
+    Raises:
+        ValueError: A missing artifact or one for other sensors; ``fault_detection`` without estimator.
+    """
+    if estimator is None:
+        if fault_detection is not None:
+            raise ValueError("fault_detection= needs an estimator (estimator=None is the oracle: the true angle)")
+        return None
+    if isinstance(estimator, (str, os.PathLike)):
+        path = artifact_path(estimator, model, check=is_shipped(estimator))
+        stamp = path.stat().st_mtime_ns if path.is_file() else 0  # a missing file: the loader names it
+        estimator = _cached_artifact(str(path.resolve()), stamp, model)
+    return estimator if fault_detection is None else with_detection(estimator, fault_detection)
+
+
+@functools.lru_cache(maxsize=8)
+def _cached_artifact(path: str, mtime_ns: int, model: str) -> Any:
+    """One load per file version and process; every env deep-copies what it gets."""
+    del mtime_ns  # part of the cache key: a rewritten file is loaded again
+    return load_estimator(Path(path), model)
+
+
+def make_env(
+    model: str,
+    *,
+    estimator: Any = None,
+    fault_detection: bool | None = None,
+    episode_seconds: float = 30.0,
+    **kwargs: Any,
+) -> gym.Env:
+    """A tracking env for ``model`` with its estimator resolved, in a ``TimeLimit`` of ``episode_seconds``.
+
+    Args:
+        model: Leg model.
+        estimator: None (oracle), an estimator object, an artifact path, or ``"shipped"``.
+        fault_detection: Switch the estimator's detector on (True) or off (False); None keeps it.
+        episode_seconds: Episode length; the time limit is ``round(episode_seconds / 0.1)`` steps.
+        **kwargs: The rest of :class:`testbed.envs.KneeTrackingEnv`'s keywords.
+    """
+    env = KneeTrackingEnv(
+        model, resolve_estimator(estimator, model, fault_detection), episode_seconds=episode_seconds, **kwargs
+    )
+    return gym.wrappers.TimeLimit(env, max_episode_steps=env.episode_steps)
+
+
+def _registered(model: str, kwargs: dict[str, Any]) -> gym.Env:
+    if "model" in kwargs and kwargs["model"] != model:
+        raise ValueError(
+            f"{ENV_IDS[model]} is the {model} leg; model={kwargs['model']!r} is not an option of this id "
+            f"(use {ENV_IDS.get(kwargs['model'], 'one of ' + ', '.join(ENV_IDS.values()))})"
+        )
+    kwargs.pop("model", None)
+    return make_env(model, **kwargs)
+
+
+def knee_tracking(**kwargs: Any) -> gym.Env:
+    """Entry point of ``softleg/KneeTracking-v0`` (the ``original`` leg)."""
+    return _registered("original", kwargs)
+
+
+def knee_tracking_rflb(**kwargs: Any) -> gym.Env:
+    """Entry point of ``softleg/KneeTrackingRFLB-v0`` (the ``rflb`` leg)."""
+    return _registered("rflb", kwargs)
+
+
+def hip_knee_tracking(**kwargs: Any) -> gym.Env:
+    """Entry point of ``softleg/HipKneeTracking-v0`` (the ``six_muscle`` leg)."""
+    return _registered("six_muscle", kwargs)
