@@ -26,7 +26,8 @@ import torch
 from _results import machine, today, update_section
 from policies.pid import PIDController, muscle_map
 from testbed.envs import KneeTrackingEnv
-from testbed.experiments.tracking import shipped_estimator
+from testbed.experiments.artifacts import load_estimator
+from testbed.experiments.rollout import OpenLoop, rollout
 
 SEEDS = (100, 101, 102)
 FREQS = (0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.85, 1.0, 1.5)
@@ -35,14 +36,11 @@ FREQS = (0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.85, 1.0, 1.5)
 def closed_loop(estimator, seed: int, source: str, shadow: bool) -> dict:
     # shadow: the controller is shown the true angle while the estimator runs on every step.
     env = KneeTrackingEnv("original", estimator, target="waypoints", feedback="truth" if shadow else "estimate")
-    pid = PIDController("original", source=source)
-    obs, _ = env.reset(seed=seed)
-    rows = []
-    for _ in range(env.episode_steps):
-        obs, _, _, _, info = env.step(pid.act(obs))
-        rows.append((info["target"][0], info["true_angles"][0], info["estimated_angles"][0]))
-    env.close()
-    target, true, est = np.degrees(np.array(rows)).T
+    try:
+        r = rollout(env, PIDController("original", source=source), seed=seed)
+    finally:
+        env.close()
+    target, true, est = (np.degrees(a[:, 0]) for a in (r.target, r.true, r.estimate))
     keep = slice(50, None)  # after the first 5 s
     err = (est - true)[keep]
     f = np.fft.rfftfreq(len(err), 0.1)
@@ -60,16 +58,12 @@ def frequency_response(estimator, f: float, seconds: float = 40.0) -> tuple[floa
     """Gain and phase [deg] of estimate / true at ``f`` Hz, and the true angle's amplitude [deg]."""
     w = muscle_map("original")[:, 0]
     env = KneeTrackingEnv("original", estimator, target="waypoints", episode_seconds=seconds)
-    env.reset(seed=200)
-    n = int(seconds * 10)
-    true, est = [], []
-    for k in range(n):
-        c = 0.25 * np.sin(2 * np.pi * f * k * 0.1) + 0.05
-        _, _, _, _, info = env.step(np.clip(0.25 + w * c, 0.0, 1.0))
-        true.append(info["true_angles"][0])
-        est.append(info["estimated_angles"][0])
-    env.close()
-    true, est = np.degrees(true)[100:], np.degrees(est)[100:]
+    c = 0.25 * np.sin(2 * np.pi * f * np.arange(int(seconds * 10)) * 0.1) + 0.05
+    try:
+        r = rollout(env, OpenLoop(np.clip(0.25 + w * c[:, None], 0.0, 1.0)), seed=200)
+    finally:
+        env.close()
+    true, est = np.degrees(r.true[:, 0])[100:], np.degrees(r.estimate[:, 0])[100:]
     z = np.exp(-2j * np.pi * f * np.arange(len(true)) * 0.1)
     T, E = (true - true.mean()) @ z, (est - est.mean()) @ z
     return float(abs(E / T)), float(np.degrees(np.angle(E / T))), float(2 * abs(T) / len(true))
@@ -80,7 +74,7 @@ def main() -> None:
     parser.add_argument("--no-write", action="store_true")
     args = parser.parse_args()
     torch.set_num_threads(1)
-    estimator = shipped_estimator("original")
+    estimator = load_estimator("shipped", "original")
     runs = {
         "PID on the true angle (oracle gains), estimator in the shadow": ("oracle", True),
         "PID on the estimate, oracle gains (kp 6)": ("oracle", False),

@@ -28,7 +28,8 @@ import numpy as np
 
 from policies.pid import GAINS_FILE, PIDController, PIDGains, measure_feedforward
 from testbed.envs import KneeTrackingEnv
-from testbed.experiments.tracking import shipped_estimator
+from testbed.experiments.artifacts import load_estimator
+from testbed.experiments.rollout import rollout
 
 TUNING_SEEDS = (1000, 1001, 1002, 1003)
 FF_ANGLES = tuple(float(a) for a in range(0, 145, 5))
@@ -48,17 +49,12 @@ def score(model: str, estimator, gains: PIDGains, seeds=TUNING_SEEDS, skip_secon
     out = []
     for seed in seeds:
         env = KneeTrackingEnv(model, estimator, target="waypoints")
-        pid = PIDController(model, gains)
         try:
-            obs, _ = env.reset(seed=seed)
-            errors = []
-            for _ in range(env.episode_steps):
-                obs, _, _, _, info = env.step(pid.act(obs))
-                errors.append(info["tracking_error_deg"])
+            errors = rollout(env, PIDController(model, gains), seed=seed, fields=("tracking_error_deg",))
         finally:
             env.close()
         keep = int(round(skip_seconds * 10))
-        out.append(float(np.sqrt(np.mean(np.square(errors[keep:])))))
+        out.append(float(np.sqrt(np.mean(np.square(errors["tracking_error_deg"][keep:])))))
     return float(np.mean(out))
 
 
@@ -128,7 +124,7 @@ def main(argv=None) -> int:
     t0 = time.perf_counter()
     feedforward = {co: measure_feedforward(args.model, np.array(FF_ANGLES), co) for co in CANDIDATES["co_contraction"]}
     print(f"feedforward tables measured in {time.perf_counter() - t0:.0f} s", flush=True)
-    estimator = shipped_estimator(args.model)
+    estimator = load_estimator("shipped", args.model)
     best = dict(START)
     cache: dict[tuple, float] = {}
 

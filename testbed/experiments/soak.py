@@ -114,8 +114,8 @@ def soak(
     """Run the closed loop for ``seconds`` of simulated time (see the module docstring).
 
     Args:
-        estimator: A ``GracefulDegradationEstimator`` (its streaming state is used and never reset
-            after the episode starts).
+        estimator: A ``GracefulDegradationEstimator``; the env runs its own copy, whose streaming state
+            is never reset after the episode starts.
         model: Leg model.
         seconds: Simulated time (3,600 s: 36,000 steps).
         period: A new fault every ``period`` s.
@@ -129,124 +129,115 @@ def soak(
     """
     import time
 
-    from tqdm.auto import tqdm
-
     from policies.pid import PIDController
     from testbed.envs import KneeTrackingEnv
+    from testbed.experiments.rollout import rollout
 
     schedule = soak_schedule(seconds, period, seed)
     env = KneeTrackingEnv(model, estimator, target="waypoints", faults=schedule, episode_seconds=seconds)
-    # The env runs its own copy of the estimator; watch that one.
-    env.loop.estimator = watch = _Watch(env.estimator, int(round(seconds * 10)) + 1000)
-    estimator = env.estimator
-    pid = PIDController(model)
     n = env.episode_steps
-    J = env.leg.n_joints
-    # Filled (not just allocated) before the warm-up ends, so their pages do not count as growth.
-    true_all, est_all, target_all = np.full((n, J), np.nan), np.full((n, J), np.nan), np.full((n, J), np.nan)
-    zeroed_all, h_all, c_all = np.full(n, np.nan), np.full(n, np.nan), np.full(n, np.nan)
-    rss_samples = np.full(n // rss_every + 1, np.nan)
-    warm_step = min(n, max(1, int(round(warmup_seconds * 10))))
-    finite, rss_warm = True, float("nan")
+    watch = _Watch(env, n, rss_every, warm_step=min(n, max(1, int(round(warmup_seconds * 10)))))
     start = time.perf_counter()
     try:
-        obs, _ = env.reset(seed=seed)
-        pid.reset()
-        first = watch.calls  # the env's own warm-up steps came before the episode
-        for k in tqdm(range(n), desc="soak", unit="step", disable=not progress, mininterval=5.0):
-            action, _ = pid.predict(obs)
-            obs, reward, _, _, info = env.step(action)
-            true_all[k], est_all[k], target_all[k] = info["true_angles"], info["estimated_angles"], info["target"]
-            zeroed_all[k] = info["zeroed_fraction"]
-            state = estimator.lstm_state
-            h_all[k] = max(float(np.abs(h).max()) for h, _ in state)
-            c_all[k] = max(float(np.abs(c).max()) for _, c in state)
-            finite = finite and bool(np.isfinite(obs).all() and np.isfinite(reward))
-            if k % rss_every == 0:
-                rss_samples[k // rss_every] = rss_mb()
-            if k + 1 == warm_step:
-                rss_warm = rss_mb()
+        r = rollout(env, PIDController(model), seed=seed, fields=_FIELDS, on_step=watch, progress=progress and "soak")
     finally:
         env.close()
     wall = time.perf_counter() - start
+    true_all, est_all = r.true, r.estimate
+    finite = bool(np.isfinite(r["obs"]).all() and np.isfinite(r["reward"]).all())
     finite = finite and bool(np.isfinite(est_all).all() and np.isfinite(true_all).all())
-
     w = int(round(window_seconds * 10))
     windows = [slice(i, min(i + w, n)) for i in range(0, n, w)]
-
-    def rmse(a, b):
-        return float(np.degrees(np.sqrt(np.nanmean((a - b) ** 2))))
-
-    rss_steps = np.arange(len(rss_samples)) * rss_every
-    rss_win = []
-    for sl in windows:
-        inside = (rss_steps >= sl.start) & (rss_steps < sl.stop)
-        rss_win.append(float(np.nanmax(rss_samples[inside])) if inside.any() else float("nan"))
-    after = (rss_steps >= warm_step) & np.isfinite(rss_samples)
-    rss_peak_after = float(np.max(rss_samples[after])) if after.any() else rss_warm
-
-    # Drift check: the last stretch again, step by step, from a fresh state of the same networks.
-    fresh_steps = min(fresh_steps, n // 2)
-    fresh_warmup = min(fresh_warmup, fresh_steps // 2)
-    lo = first + n - fresh_steps
-    fresh_est = estimator.with_options()
-    fresh_est.reset()
-    fresh_angles, fresh_mu = np.empty((fresh_steps, J)), np.empty((fresh_steps, watch.mu.shape[1]))
-    for i in range(fresh_steps):
-        out = fresh_est.step(watch.u[lo + i], watch.y[lo + i])
-        fresh_angles[i], fresh_mu[i] = out.angles, out.mu
-    cmp = slice(fresh_warmup, None)
-    long_angles, long_mu = watch.angles[lo : lo + fresh_steps][cmp], watch.mu[lo : lo + fresh_steps][cmp]
-    fresh_diff = float(np.degrees(np.max(np.abs(long_angles - fresh_angles[cmp]))))
-    mu_diff = float(np.max(np.abs(long_mu - fresh_mu[cmp])))
-    truth = true_all[n - fresh_steps :][cmp]
-
-    per_fault: dict[str, list[np.ndarray]] = {}
-    step_time = (np.arange(n) + 1) / 10.0
-    for event in schedule.events:
-        name = "none" if event.fault is None else event.fault.name
-        sel = (step_time > event.start) & (step_time <= event.start + period)
-        per_fault.setdefault(name, []).append(est_all[sel] - true_all[sel])
+    fresh = _fresh_check(estimator, r, watch.mu, fresh_steps, fresh_warmup)
+    rss_win, rss_peak_after = watch.rss_windows(windows)
     return SoakResult(
         steps=n,
         window_steps=w,
         finite=finite,
-        estimate_rmse_deg=np.array([rmse(est_all[sl], true_all[sl]) for sl in windows]),
-        tracking_rmse_deg=np.array([rmse(true_all[sl], target_all[sl]) for sl in windows]),
-        zeroed_fraction=np.array([float(np.mean(zeroed_all[sl])) for sl in windows]),
-        lstm_h_max=np.array([float(np.max(h_all[sl])) for sl in windows]),
-        lstm_c_max=np.array([float(np.max(c_all[sl])) for sl in windows]),
+        estimate_rmse_deg=np.array([_rmse(est_all[sl], true_all[sl]) for sl in windows]),
+        tracking_rmse_deg=np.array([_rmse(true_all[sl], r.target[sl]) for sl in windows]),
+        zeroed_fraction=np.array([float(np.mean(r["zeroed_fraction"][sl])) for sl in windows]),
+        lstm_h_max=np.array([float(np.max(watch.h[sl])) for sl in windows]),
+        lstm_c_max=np.array([float(np.max(watch.c[sl])) for sl in windows]),
         rss_mb=np.array(rss_win),
-        rss_after_warmup_mb=float(rss_warm),
+        rss_after_warmup_mb=float(watch.rss_warm),
         rss_peak_after_warmup_mb=rss_peak_after,
-        fresh_max_diff_deg=fresh_diff,
-        fresh_mu_max_diff=mu_diff,
-        fresh_rmse_deg=(rmse(long_angles, truth), rmse(fresh_angles[cmp], truth)),
-        per_fault_estimate_rmse_deg={
-            k: float(np.degrees(np.sqrt(np.mean(np.concatenate(v) ** 2)))) for k, v in per_fault.items()
-        },
+        per_fault_estimate_rmse_deg=_per_fault(schedule, period, est_all, true_all),
         seconds=wall,
+        **fresh,
     )
 
 
+_FIELDS = ("target", "true_angles", "estimated_angles", "readings", "zeroed_fraction")
+
+
+def _rmse(a: np.ndarray, b: np.ndarray) -> float:
+    return float(np.degrees(np.sqrt(np.nanmean((a - b) ** 2))))
+
+
+def _fresh_check(estimator: Any, r: Any, mu: np.ndarray, fresh_steps: int, fresh_warmup: int) -> dict[str, Any]:
+    """The last stretch again, step by step, from a fresh state of the same networks (the drift check)."""
+    n = len(r)
+    fresh_steps = min(fresh_steps, n // 2)
+    fresh_warmup = min(fresh_warmup, fresh_steps // 2)
+    lo = n - fresh_steps
+    fresh_est = estimator.with_options()
+    fresh_est.reset()
+    fresh_angles, fresh_mu = np.empty((fresh_steps, r.true.shape[1])), np.empty((fresh_steps, mu.shape[1]))
+    for i in range(fresh_steps):
+        out = fresh_est.step(r.action[lo + i], r["readings"][lo + i])
+        fresh_angles[i], fresh_mu[i] = out.angles, out.mu
+    cmp = slice(fresh_warmup, None)
+    long_angles, long_mu = r.estimate[lo:][cmp], mu[lo:][cmp]
+    truth = r.true[lo:][cmp]
+    return {
+        "fresh_max_diff_deg": float(np.degrees(np.max(np.abs(long_angles - fresh_angles[cmp])))),
+        "fresh_mu_max_diff": float(np.max(np.abs(long_mu - fresh_mu[cmp]))),
+        "fresh_rmse_deg": (_rmse(long_angles, truth), _rmse(fresh_angles[cmp], truth)),
+    }
+
+
+def _per_fault(schedule: FaultSchedule, period: float, est: np.ndarray, true: np.ndarray) -> dict[str, float]:
+    per_fault: dict[str, list[np.ndarray]] = {}
+    step_time = (np.arange(len(est)) + 1) / 10.0
+    for event in schedule.events:
+        name = "none" if event.fault is None else event.fault.name
+        sel = (step_time > event.start) & (step_time <= event.start + period)
+        per_fault.setdefault(name, []).append(est[sel] - true[sel])
+    return {k: float(np.degrees(np.sqrt(np.mean(np.concatenate(v) ** 2)))) for k, v in per_fault.items()}
+
+
 class _Watch:
-    """Passes the env's estimator calls through and keeps what the estimator saw and said."""
+    """Per step of the rollout: the in-loop estimator's LSTM state and predicted readings, and memory.
 
-    def __init__(self, estimator: Any, capacity: int) -> None:
-        self.estimator = estimator
-        self.layout = estimator.layout
-        m, s, j = estimator.n_inputs, estimator.layout.n_sensors, len(estimator.joint_names)
-        self.u, self.y = np.full((capacity, m), np.nan), np.full((capacity, s), np.nan)
-        self.mu, self.angles = np.full((capacity, s), np.nan), np.full((capacity, j), np.nan)
-        self.calls = 0
+    Its arrays are filled (not just allocated) before the warm-up ends, so their pages do not count as growth.
+    """
 
-    def reset(self) -> None:
-        self.estimator.reset()
+    def __init__(self, env: Any, n: int, rss_every: int, warm_step: int) -> None:
+        self.env, self.rss_every, self.warm_step = env, rss_every, warm_step
+        est = env.estimator  # the env's own copy: the one in the loop
+        self.h, self.c = np.full(n, np.nan), np.full(n, np.nan)
+        self.mu = np.full((n, est.layout.n_sensors), np.nan)
+        self.rss = np.full(n // rss_every + 1, np.nan)
+        self.rss_warm = float("nan")
 
-    def step(self, u_t: np.ndarray, y_t: np.ndarray) -> Any:
-        out = self.estimator.step(u_t, y_t)
-        k = self.calls
-        if k < len(self.u):
-            self.u[k], self.y[k], self.mu[k], self.angles[k] = u_t, y_t, out.mu, out.angles
-        self.calls += 1
-        return out
+    def __call__(self, k: int, obs: np.ndarray, reward: float, info: dict[str, Any]) -> None:
+        est = self.env.estimator
+        self.mu[k] = self.env.last_estimate.mu
+        state = est.lstm_state
+        self.h[k] = max(float(np.abs(h).max()) for h, _ in state)
+        self.c[k] = max(float(np.abs(c).max()) for _, c in state)
+        if k % self.rss_every == 0:
+            self.rss[k // self.rss_every] = rss_mb()
+        if k + 1 == self.warm_step:
+            self.rss_warm = rss_mb()
+
+    def rss_windows(self, windows: list[slice]) -> tuple[list[float], float]:
+        """The largest sampled memory per window, and after the warm-up."""
+        steps = np.arange(len(self.rss)) * self.rss_every
+        out = []
+        for sl in windows:
+            inside = (steps >= sl.start) & (steps < sl.stop)
+            out.append(float(np.nanmax(self.rss[inside])) if inside.any() else float("nan"))
+        after = (steps >= self.warm_step) & np.isfinite(self.rss)
+        return out, float(np.max(self.rss[after])) if after.any() else self.rss_warm

@@ -17,6 +17,7 @@ from typing import Any
 import numpy as np
 
 from testbed.envs import TARGET_KINDS, KneeTrackingEnv
+from testbed.experiments.rollout import rollout
 from testbed.faults import FAULTS, FaultSchedule
 from testbed.io import atomic_save, atomic_write_text
 from testbed.models import MODELS
@@ -114,7 +115,7 @@ def load_controller(name: str, model: str, path: str | os.PathLike | None = None
 
 
 def run_episode(cfg: TrackConfig, estimator: Any | None, controller: Any, *, frames_every: int = 0) -> Episode:
-    """Run one episode; ``estimator`` None means oracle."""
+    """Run one episode (:func:`testbed.experiments.rollout.rollout`); ``estimator`` None means oracle."""
     env = KneeTrackingEnv(
         cfg.model,
         None if cfg.estimator == "oracle" else estimator,
@@ -124,27 +125,13 @@ def run_episode(cfg: TrackConfig, estimator: Any | None, controller: Any, *, fra
         render_mode="rgb_array" if frames_every else None,
     )
     try:
-        obs, _ = env.reset(seed=cfg.seed)
-        if hasattr(controller, "reset"):
-            controller.reset()
-        rows: dict[str, list] = {k: [] for k in ("time", "target", "true", "estimate", "action", "mask", "zeroed")}
-        frames = []
-        for k in range(env.episode_steps):
-            action, _ = controller.predict(obs, deterministic=True)
-            obs, _, _, _, info = env.step(action)
-            rows["time"].append(info["time"])
-            rows["target"].append(info["target"])
-            rows["true"].append(info["true_angles"])
-            rows["estimate"].append(info["estimated_angles"])
-            rows["action"].append(np.asarray(action, dtype=float))
-            rows["mask"].append(info["fault_mask"])
-            rows["zeroed"].append(info["zeroed"])
-            if frames_every and k % frames_every == 0:
-                frames.append(env.render())
+        r = rollout(env, controller, seed=cfg.seed, fields=_EPISODE_FIELDS, frames_every=frames_every)
     finally:
         env.close()
-    a = {k: np.array(v) for k, v in rows.items()}
-    return Episode(cfg, a["time"], a["target"], a["true"], a["estimate"], a["action"], a["mask"], a["zeroed"], frames)
+    return Episode(cfg, r.time, r.target, r.true, r.estimate, r.action, r["fault_mask"], r["zeroed"], r.frames)
+
+
+_EPISODE_FIELDS = ("time", "target", "true_angles", "estimated_angles", "fault_mask", "zeroed")
 
 
 def plot_episodes(episodes: dict[str, Episode], path: str | os.PathLike, title: str) -> Path:

@@ -115,6 +115,7 @@ def collect_closed_loop(model: str, seconds: float, seed: int, leg_seed: int = 0
     """
     from policies.pid import PIDController, PIDGains
     from testbed.envs import TARGET_KINDS, KneeTrackingEnv
+    from testbed.experiments.rollout import rollout
 
     rng = np.random.default_rng([seed, 77])
     episodes, n_episodes = [], max(1, int(round(seconds / 30.0)))
@@ -127,19 +128,27 @@ def collect_closed_loop(model: str, seconds: float, seed: int, leg_seed: int = 0
             tuple(rng.uniform(0.0, 1.5, J)),
             float(rng.uniform(0.1, 0.4)),
         )
-        pid = PIDController(model, gains)
-        noise = rng.uniform(0.0, 0.15)
-        obs, _ = env.reset(seed=int(rng.integers(2**31)))
-        u, y, q = [], [], []
-        for _ in range(env.episode_steps):
-            a = np.clip(pid.act(obs) + rng.normal(0.0, noise, env.leg.n_muscles), 0.0, 1.0)
-            obs, _, _, _, info = env.step(a)
-            u.append(a)
-            y.append(info["readings"])
-            q.append(info["true_angles"])
-        env.close()
-        episodes.append(Episode(np.array(u), np.array(y), np.array(q)))
+        explore = _Exploring(PIDController(model, gains), rng, noise=rng.uniform(0.0, 0.15))
+        try:
+            r = rollout(env, explore, seed=int(rng.integers(2**31)), fields=("readings", "true_angles"))
+        finally:
+            env.close()
+        episodes.append(Episode(r.action, r["readings"], r.true))
     return episodes
+
+
+class _Exploring:
+    """A PID whose excitations get Gaussian exploration noise (drawn from ``rng`` after each action)."""
+
+    def __init__(self, pid: Any, rng: np.random.Generator, noise: float) -> None:
+        self.pid, self.rng, self.noise = pid, rng, float(noise)
+
+    def reset(self) -> None:
+        self.pid.reset()
+
+    def predict(self, obs: np.ndarray, state: Any = None, episode_start: Any = None, deterministic: bool = True):
+        u = self.pid.act(obs) + self.rng.normal(0.0, self.noise, self.pid.n_muscles)
+        return np.clip(u, 0.0, 1.0), state
 
 
 def _arrays(recordings, name: str) -> list[np.ndarray]:
