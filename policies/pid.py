@@ -17,7 +17,7 @@ which is what the estimated-angle loop needs: the estimate resonates near 0.65 H
 phase -90 deg against the true angle), so a stiff loop through it oscillates.
 
 Gains are tuned per model and per feedback source (``estimate`` or ``oracle``) and stored in
-``policies/pid_gains.toml`` (written by ``python -m policies.tune_pid``). The controller has the
+``policies/pid_gains.toml`` (written by ``python benchmarks/tune_pid.py``). The controller has the
 stable-baselines3 ``predict`` signature, so evaluation code treats it like a trained policy.
 """
 
