@@ -8,10 +8,10 @@ import numpy as np
 
 from testbed import __version__
 from testbed.babbling import BabblingParams, babble
-from testbed.models import check_model_name
+from testbed.models import check_model_name, load_model
 from testbed.plant import SAMPLE_DT, Leg
 from testbed.recording import Recording
-from testbed.sensed import SensedLeg, held_samples
+from testbed.sensed import SensedLeg, check_holds, check_loads, held_samples, load_per_sample
 
 
 def record(
@@ -23,6 +23,7 @@ def record(
     leg: Leg | None = None,
     progress: bool = False,
     holds: list[tuple[float, float]] | tuple = (),
+    loads: list[tuple[float, float, float | list[float]]] | tuple = (),
 ) -> Recording:
     """Babble the leg for ``seconds`` and return the 10 Hz recording (mechanical columns only).
 
@@ -41,6 +42,11 @@ def record(
         holds: (start, end) intervals [s] during which the foot is held fixed (:meth:`Leg.hold`)
             while the babbling goes on; a sample whose 0.1 s interval starts inside one is held.
             Stored in ``meta["holds"]``; :func:`hold_mask` gives the held samples.
+        loads: (start, end, torque) intervals [s] during which the world applies an external torque
+            [N m] (:meth:`Leg.apply_load`: a number loads the knee, a list one torque per joint;
+            overlapping loads add up); a sample whose interval starts inside one is loaded. Stored in
+            ``meta["loads"]``; :func:`load_mask` gives the loaded samples, :func:`load_torques` the
+            torque of every sample.
     """
     check_model_name(model)
     if not np.isfinite(seconds) or seconds <= 0:
@@ -49,16 +55,15 @@ def record(
     n = int(round(seconds / SAMPLE_DT, 6))
     if n < 1:
         raise ValueError(f"seconds must cover at least one {SAMPLE_DT:g} s sample, got {seconds}")
-    holds = [(float(a), float(b)) for a, b in holds]
-    if any(not (np.isfinite(a) and np.isfinite(b) and 0.0 <= a < b) for a, b in holds):
-        raise ValueError(f"holds must be (start, end) intervals with 0 <= start < end, got {holds}")
+    holds, loads = check_holds(holds), check_loads(loads)
+    load_per_sample(loads, n, load_model(model))  # a load that does not fit the model fails before any world
     posture_seq, babble_seq = np.random.SeedSequence(seed).spawn(2)
     if leg is not None and leg.model != model:
         raise ValueError(f"leg is a {leg.model} leg, asked to record {model}")
     with SensedLeg(model, sensor_seed=None, leg=leg) as sensed:
         sensed.reset(seed=int(posture_seq.generate_state(1)[0]))
         u = babble(sensed.n_muscles, n, np.random.default_rng(babble_seq), babbling) * sensed.spec.babbling_max
-        rec = sensed.simulate(u, holds=holds, progress=progress, desc=f"babbling {model}")
+        rec = sensed.simulate(u, holds=holds, loads=loads, progress=progress, desc=f"babbling {model}")
     meta = {
         "seed": int(seed),
         "softleg_version": __version__,
@@ -72,3 +77,15 @@ def hold_mask(recording: Recording) -> np.ndarray:
     """(T,) bool, True at the samples of ``recording`` during which the foot was held."""
     holds = [tuple(h) for h in recording.meta.get("holds", [])]
     return held_samples(holds, recording.n_steps, np.asarray(recording.time) - recording.dt)
+
+
+def load_torques(recording: Recording) -> np.ndarray:
+    """(T, J) external joint torque [N m] the world applied during each sample of ``recording``."""
+    loads = [tuple(x) for x in recording.meta.get("loads", [])]
+    start = np.asarray(recording.time) - recording.dt
+    return load_per_sample(loads, recording.n_steps, load_model(recording.model), start)
+
+
+def load_mask(recording: Recording) -> np.ndarray:
+    """(T,) bool, True at the samples of ``recording`` during which a load was applied."""
+    return np.any(load_torques(recording) != 0.0, axis=1)

@@ -68,10 +68,43 @@ def held_samples(holds: Sequence[tuple[float, float]], n: int, start: np.ndarray
     return out
 
 
-def _check_holds(holds: Sequence[tuple[float, float]]) -> list[tuple[float, float]]:
+def check_holds(holds: Sequence[tuple[float, float]]) -> list[tuple[float, float]]:
+    """Holds as (start, end) with plain floats, ``0 <= start < end``."""
     out = [(float(a), float(b)) for a, b in holds]
     if any(not (np.isfinite(a) and np.isfinite(b) and 0.0 <= a < b) for a, b in out):
         raise ValueError(f"holds must be (start, end) intervals with 0 <= start < end, got {out}")
+    return out
+
+
+def check_loads(loads: Sequence[Any]) -> list[tuple[float, float, float | list[float]]]:
+    """Loads as (start, end, torque) with plain floats (a list of floats for one torque per joint)."""
+    out = []
+    for item in loads:
+        try:
+            a, b, t = item
+        except (TypeError, ValueError):
+            raise ValueError(f"loads must be (start, end, torque) triples, got {item!r}") from None
+        a, b = float(a), float(b)
+        if not (np.isfinite(a) and np.isfinite(b) and 0.0 <= a < b):
+            raise ValueError(f"loads must be (start, end, torque) intervals with 0 <= start < end, got {item!r}")
+        torque = np.asarray(t, dtype=float)
+        if torque.ndim > 1 or not np.all(np.isfinite(torque)):
+            raise ValueError(f"a load's torque must be a finite number or one per joint, got {t!r}")
+        out.append((a, b, float(torque) if torque.ndim == 0 else torque.tolist()))
+    return out
+
+
+def load_per_sample(loads: Sequence[Any], n: int, spec: ModelSpec, start: np.ndarray | None = None) -> np.ndarray:
+    """(n, J) external torque of every sample: the sum of the loads whose interval holds its start."""
+    joints = len(spec.joints)
+    out = np.zeros((n, joints))
+    for a, b, t in loads:
+        torque = np.asarray(t, dtype=float)
+        if torque.ndim == 0:
+            torque = np.eye(joints)[-1] * float(torque)
+        if torque.shape != (joints,):
+            raise ValueError(f"a load of {t!r} on the {spec.name} model, which has {joints} joint(s)")
+        out[held_samples([(a, b)], n, start)] += torque
     return out
 
 
@@ -248,6 +281,7 @@ class SensedLeg:
         u: np.ndarray,
         *,
         holds: Sequence[tuple[float, float]] = (),
+        loads: Sequence[Any] = (),
         progress: bool = False,
         desc: str | None = None,
     ) -> Recording:
@@ -258,13 +292,17 @@ class SensedLeg:
             holds: (start, end) intervals [s] during which the foot is held fixed (:meth:`Leg.hold`)
                 while the excitations go on; a sample whose interval starts inside one is held.
                 Stored in ``meta["holds"]``.
+            loads: (start, end, torque) intervals [s] during which the world applies an external
+                torque [N m] (:meth:`Leg.apply_load`: a number loads the knee, a list one torque per
+                joint; overlapping loads add up); a sample whose interval starts inside one is loaded.
+                Stored in ``meta["loads"]``.
             progress: Show a progress bar.
             desc: The progress bar's label.
 
         Returns:
             The :class:`Recording`: mechanical columns, and with sensors the readings and fault mask of
             the run's schedule (sensed in batch: the same numbers as stepping). ``meta`` holds
-            ``l_min``, ``l_max``, ``lengths0`` (and ``holds``, ``sensors``, ``faults``). Call
+            ``l_min``, ``l_max``, ``lengths0`` (and ``holds``, ``loads``, ``sensors``, ``faults``). Call
             :meth:`reset` before the next run.
         """
         run = self._check_run("simulate")
@@ -273,16 +311,20 @@ class SensedLeg:
         u = np.asarray(u, dtype=float)
         if u.ndim != 2 or u.shape[1] != self.n_muscles or u.shape[0] < 1:
             raise SensedLegError(f"u has shape {u.shape}, expected (T, {self.n_muscles}) with T >= 1")
-        holds = _check_holds(holds)
-        rec = self._drive(u, holds, progress, desc or f"simulating {self.model}")
+        holds, loads = check_holds(holds), check_loads(loads)
+        applied = load_per_sample(loads, u.shape[0], self.spec)
+        rec = self._drive(u, holds, (loads, applied), progress, desc or f"simulating {self.model}")
         self._run = None  # the streaming sensor state is still at time 0: a new run needs a reset
         if self.config is None:
             return rec
         config = self.config.replace(lengths0=tuple(run["lengths0"]), noise_seed=run["noise_seed"])
         return sense_recording(rec, config, run["schedule"], run["fault_seed"] if run["schedule"] else None)
 
-    def _drive(self, u: np.ndarray, holds: list[tuple[float, float]], progress: bool, desc: str) -> Recording:
+    def _drive(
+        self, u: np.ndarray, holds: list, loads: tuple[list, np.ndarray], progress: bool, desc: str
+    ) -> Recording:
         leg, n = self.leg, u.shape[0]
+        loads, applied = loads
         held = held_samples(holds, n)
         lengths0 = self._run["lengths0"]
         M, J = leg.n_muscles, leg.n_joints
@@ -295,18 +337,22 @@ class SensedLeg:
                     leg.hold()
                 else:
                     leg.release()
+                if loads:
+                    leg.apply_load(applied[k])
                 leg.step(u[k])
                 angles[k], velocities[k] = leg.joint_angles(), leg.joint_velocities()
                 fine[k] = leg.lengths_fine
                 lengths[k], rates[k] = leg.lengths_fine[-1], leg.muscle_velocities()
         finally:
             leg.release()
+            leg.apply_load(0.0)
         spec = self.spec
         meta: dict[str, Any] = {
             "l_min": spec.l_min.tolist(),
             "l_max": spec.l_max.tolist(),
             "lengths0": lengths0.tolist(),
             **({"holds": [list(h) for h in holds]} if holds else {}),
+            **({"loads": [[a, b, t] for a, b, t in loads]} if loads else {}),
         }
         return Recording(
             model=spec.name,
