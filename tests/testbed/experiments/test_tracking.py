@@ -86,3 +86,17 @@ def test_shipped_estimators_match_their_models():
     assert six.layout.muscles == ("RF", "LB", "VI", "SB", "IL", "GM") and six.joint_names == ("hip", "knee")
     with pytest.raises(ValueError, match="no shipped estimator for 'nonexistent'"):
         shipped_estimator("nonexistent")
+
+
+def test_grid_cli_passes_fraction_onset_seconds_and_estimator_to_the_grid(tmp_path, capsys, monkeypatch):
+    from testbed.experiments import tracking
+
+    seen = {}
+    monkeypatch.setattr(tracking, "run_grid", lambda model, out, **kw: seen.update(kw) or tmp_path / "report.md")
+    argv = ["track", "--grid", "--seconds", "12", "--onset", "2.5", "--fraction", "0.2", "--estimator-path", "e.pt"]
+    assert main([*argv, "--out", str(tmp_path)]) == 0
+    assert (seen["seconds"], seen["onset"], seen["fraction"], seen["estimator_path"]) == (12.0, 2.5, 0.2, "e.pt")
+    monkeypatch.undo()
+    capsys.readouterr()
+    assert main(["track", "--grid", "--estimator-path", str(tmp_path / "none.pt"), "--out", str(tmp_path / "x")]) == 1
+    assert "none.pt: no such softleg estimator artifact file" in capsys.readouterr().err
