@@ -38,13 +38,13 @@ def _verdict(ok: bool) -> str:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--model", default="original")
-    parser.add_argument("--artifact", default=None)
+    parser.add_argument("--artifact", default=None, help="estimator artifact (default: the shipped one)")
     parser.add_argument("--data", default="runs/data/original")
     parser.add_argument("--no-write", action="store_true")
     args = parser.parse_args()
-    artifact = args.artifact or f"testbed/data/estimator_{args.model}.pt"
     torch.set_num_threads(2)
-    est = load_estimator(artifact, args.model)
+    artifact = args.artifact or f"testbed/data/estimator_{args.model}.pt"  # how the report names it
+    est = load_estimator(args.artifact or "shipped", args.model)  # the shipped one, wherever installed
     trials = build_datasets(DatasetConfig(args.model), args.data, progress=False, purposes=("evaluation",)).evaluation
     scenarios = paper_scenarios() + sweep_scenarios(fractions=(0.5, 0.8))
     results = evaluate(est, trials, scenarios)

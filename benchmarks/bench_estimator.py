@@ -26,13 +26,13 @@ from testbed.experiments.training import load_estimator
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--model", default="original")
-    parser.add_argument("--artifact", default=None)
+    parser.add_argument("--artifact", default=None, help="estimator artifact (default: the shipped one)")
     parser.add_argument("--data", default="runs/data/original", help="dataset cache")
     parser.add_argument("--no-write", action="store_true")
     args = parser.parse_args()
-    artifact = args.artifact or f"testbed/data/estimator_{args.model}.pt"
     torch.set_num_threads(1)
-    est = load_estimator(artifact, args.model)
+    artifact = args.artifact or f"testbed/data/estimator_{args.model}.pt"  # how the report names it
+    est = load_estimator(args.artifact or "shipped", args.model)  # the shipped one, wherever installed
     data = build_datasets(DatasetConfig(args.model), args.data, progress=False, purposes=("evaluation",))
     trial = data.evaluation[0]
 
