@@ -111,7 +111,9 @@ def main() -> None:
             "where the estimate over-reads the true angle (gain above 1, growing phase lag: the sensors' "
             "second-order delay, which the TDFNN does not invert). A large second row against a small first one "
             "means the tracking error is loop instability, not estimation error; the third row is the loop with "
-            "the gains and feedforward of `policies/pid_gains.toml` for the estimate.",
+            "the gains and feedforward of `policies/pid_gains.toml` for the estimate. Tracking RMSE is measured "
+            "against each step's own target (runs before 2026-12-15 used the next step's, one step ahead, which "
+            "read about 1 deg high on the first row).",
         ]
     )
     print(body)
