@@ -11,6 +11,11 @@ loading an artifact needs :mod:`estimators`, which the core never imports. This 
 
 Each env deep-copies the estimator it is given (a loaded artifact is cached per process and copied),
 so sub-envs never share a recurrent state. Every id fixes its model: ``model=`` is refused.
+
+With an estimator, ``vectorization_mode="async"`` needs ``vector_kwargs={"context": "spawn"}`` (as SB3
+training uses ``start_method="spawn"``): the parent builds one env to read the spaces, which starts
+torch's thread pool, and a pool started before ``fork`` hangs the forked sub-envs (measured: no step
+within 300 s with the default fork context; spawn, or ``torch.set_num_threads(1)`` first, works).
 """
 
 from __future__ import annotations
