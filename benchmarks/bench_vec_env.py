@@ -32,7 +32,7 @@ from testbed.faults import FaultSchedule
 from testbed.io import atomic_save
 from testbed.models import load_model
 from testbed.plant import LEGS_PER_BODY, Leg, LegBatch
-from testbed.sensors import SensorBatch, SensorLayout
+from testbed.sensors import SensorBatch
 
 MODEL = "original"  # the default; --model picks another
 FAULTS = FaultSchedule([(0.0, "offset", 0.3)])
@@ -57,7 +57,8 @@ class Stack:
         self.legs.reset(seed=list(range(n)))
         self.sensors = None
         if sensors:
-            self.sensors = SensorBatch.for_seeds(SensorLayout.for_model(model), spec.l_min, [0] * n)
+            counts = (spec.sensors_per_muscle,) * spec.muscles.n_muscles
+            self.sensors = SensorBatch.for_seeds(spec.muscle_names, counts, spec.l_min, [0] * n)
             self.sensors.reset(None, self.legs.muscle_lengths(), [FAULTS] * n, list(range(n)), list(range(n)))
         self.estimator = None if estimator is None else estimator.batch(n)
         self.rng = np.random.default_rng(0)

@@ -16,8 +16,8 @@ from typing import Any
 
 import numpy as np
 
-from testbed import DATA_DIR
 from testbed.envs import TARGET_KINDS, KneeTrackingEnv
+from testbed.experiments.rollout import rollout
 from testbed.faults import FAULTS, FaultSchedule
 from testbed.io import atomic_save, atomic_write_text
 from testbed.models import MODELS
@@ -25,7 +25,6 @@ from testbed.models import MODELS
 CONTROLLERS = ("pid", "ppo", "sac", "residual_ppo", "residual_sac")
 ESTIMATOR_MODES = ("fd", "nofd", "oracle")
 FAULT_CHOICES = ("none", *FAULTS)
-SHIPPED = DATA_DIR
 
 
 @dataclass(frozen=True)
@@ -116,7 +115,7 @@ def load_controller(name: str, model: str, path: str | os.PathLike | None = None
 
 
 def run_episode(cfg: TrackConfig, estimator: Any | None, controller: Any, *, frames_every: int = 0) -> Episode:
-    """Run one episode; ``estimator`` None means oracle."""
+    """Run one episode (:func:`testbed.experiments.rollout.rollout`); ``estimator`` None means oracle."""
     env = KneeTrackingEnv(
         cfg.model,
         None if cfg.estimator == "oracle" else estimator,
@@ -126,28 +125,13 @@ def run_episode(cfg: TrackConfig, estimator: Any | None, controller: Any, *, fra
         render_mode="rgb_array" if frames_every else None,
     )
     try:
-        obs, _ = env.reset(seed=cfg.seed)
-        if hasattr(controller, "reset"):
-            controller.reset()
-        rows: dict[str, list] = {k: [] for k in ("time", "target", "true", "estimate", "action", "mask", "zeroed")}
-        frames = []
-        for k in range(env.episode_steps):
-            action, _ = controller.predict(obs, deterministic=True)
-            target = env._target().copy()
-            obs, _, _, _, info = env.step(action)
-            rows["time"].append(info["time"])
-            rows["target"].append(target)
-            rows["true"].append(info["true_angles"])
-            rows["estimate"].append(info["estimated_angles"])
-            rows["action"].append(np.asarray(action, dtype=float))
-            rows["mask"].append(info["fault_mask"])
-            rows["zeroed"].append(info["zeroed"])
-            if frames_every and k % frames_every == 0:
-                frames.append(env.render())
+        r = rollout(env, controller, seed=cfg.seed, fields=_EPISODE_FIELDS, frames_every=frames_every)
     finally:
         env.close()
-    a = {k: np.array(v) for k, v in rows.items()}
-    return Episode(cfg, a["time"], a["target"], a["true"], a["estimate"], a["action"], a["mask"], a["zeroed"], frames)
+    return Episode(cfg, r.time, r.target, r.true, r.estimate, r.action, r["fault_mask"], r["zeroed"], r.frames)
+
+
+_EPISODE_FIELDS = ("time", "target", "true_angles", "estimated_angles", "fault_mask", "zeroed")
 
 
 def plot_episodes(episodes: dict[str, Episode], path: str | os.PathLike, title: str) -> Path:
@@ -210,13 +194,10 @@ def save_gif(frames: list[np.ndarray], path: str | os.PathLike, fps: int = 5) ->
 
 
 def shipped_estimator(model: str):
-    """The committed estimator artifact of ``model``."""
-    from testbed.experiments.training import load_estimator
+    """The committed estimator artifact of ``model`` (``load_estimator("shipped", model)``)."""
+    from testbed.experiments.artifacts import load_estimator
 
-    path = SHIPPED / f"estimator_{model}.pt"
-    if not path.is_file():
-        raise ValueError(f"no shipped estimator for {model!r} ({path}); train one with `softleg train --model {model}`")
-    return load_estimator(path, model)
+    return load_estimator("shipped", model)
 
 
 def demo(out: str | os.PathLike = "runs/demo", model: str = "original", seed: int = 0, gif: bool = True) -> dict:
@@ -268,8 +249,11 @@ def run_grid(
     seconds: float = 30.0,
     onset: float = 10.0,
     progress: bool = True,
+    estimator_path: str | os.PathLike | None = None,
 ) -> Path:
     """Controllers x estimator modes x faults x seeds; writes ``report.md``, ``results.json`` and plots.
+
+    ``estimator_path``: the estimator artifact of the fd and nofd rows (default: the shipped one).
 
     Every finished episode is saved at once under ``<out>/cells`` (atomically), and a rerun into the
     same folder runs only the episodes not saved yet: an interrupted grid resumes. The folder's
@@ -283,7 +267,10 @@ def run_grid(
     out = Path(out)
     if not seeds:
         raise ValueError("the grid needs at least one seed")
-    base = shipped_estimator(model)
+    from testbed.artifacts import artifact_path
+    from testbed.experiments.artifacts import load_estimator
+
+    base = load_estimator(estimator_path, model)
     variants = {"fd": base, "nofd": base.with_options(fault_detection=False), "oracle": None}
     ctrls, policy_files = {}, {}
     for name in controllers:
@@ -291,7 +278,7 @@ def run_grid(
         for e in estimators:
             ctrls[name, e] = load_controller(name, model, path, feedback_source(e))
         if name != "pid":
-            policy_files[name] = _sha1(path if path is not None else SHIPPED / f"policy_{name}_{model}.zip")
+            policy_files[name] = _sha1(artifact_path(path, model, "policy", name=name))
     cells = out / "cells"
     stamp = {
         "model": model,
@@ -299,7 +286,7 @@ def run_grid(
         "target": target,
         "seconds": seconds,
         "onset": onset,
-        "estimator_sha1": _sha1(SHIPPED / f"estimator_{model}.pt"),
+        "estimator_sha1": _sha1(artifact_path(estimator_path, model)),
         "policies_sha1": policy_files,
     }
     stamp_path = cells / "grid.json"

@@ -9,7 +9,7 @@ from testbed.babbling import babble
 from testbed.faults import FaultSchedule
 from testbed.models import load_model
 from testbed.plant import Leg, LegBatch
-from testbed.sensors import SensorArray, SensorBatch, SensorError, SensorLayout
+from testbed.sensors import SensorArray, SensorBatch, SensorError
 
 WAIT = range(10, 16)  # leg 1 sits out these steps (a subset step), as a resetting leg's neighbours do
 HOLD = range(20, 35)  # the even legs' feet are held here
@@ -117,8 +117,9 @@ def test_leg_batch_refuses_bad_input():
 
 
 # ---------------------------------------------------------------------------------------- sensors
-LAYOUT = SensorLayout.for_model("original")
-L_MIN = load_model("original").l_min
+SPEC = load_model("original")
+MUSCLES, COUNTS = SPEC.muscle_names, (SPEC.sensors_per_muscle,) * SPEC.muscles.n_muscles
+L_MIN = SPEC.l_min
 SCHEDULES = [
     None,
     FaultSchedule([(0.5, "stretch", 0.2), (0.5, "offset", 0.2), (2.0, "drift", 0.1)]),
@@ -139,11 +140,12 @@ def _lengths(n_legs: int, t: int) -> np.ndarray:
 def test_a_sensor_batch_gives_each_leg_its_own_arrays_readings():
     n, t = 4, 50
     lengths = _lengths(n, t)
-    batch = SensorBatch.for_seeds(LAYOUT, L_MIN, [7, 8, 9, 10])
+    batch = SensorBatch.for_seeds(MUSCLES, COUNTS, L_MIN, [7, 8, 9, 10])
     batch.reset(None, lengths[0, :, 0], SCHEDULES, fault_seeds=[1, 2, 3, 4], noise_seeds=[5, None, 6, 7])
-    alone = [SensorArray(LAYOUT, L_MIN, 7 + i) for i in range(n)]
+    alone = [SensorArray(MUSCLES, COUNTS, L_MIN, 7 + i) for i in range(n)]
     for i, a in enumerate(alone):
         a.reset(lengths[0, i, 0], SCHEDULES[i], fault_seed=i + 1, noise_seed=[5, None, 6, 7][i])
+    handed_out, expected = [], []  # fault masks as returned (no copy): later steps must not change them
     for k in range(t):
         if k == 25:  # leg 2 starts over with other faults, the others carry on
             batch.reset([2], lengths[k, 2:3, 0], [SCHEDULES[1]], fault_seeds=[9])
@@ -154,6 +156,9 @@ def test_a_sensor_batch_gives_each_leg_its_own_arrays_readings():
             r, f = alone[i].step(lengths[k, i])
             assert np.array_equal(raw[j], r) and np.array_equal(filtered[j], f), (k, i)
             assert np.array_equal(batch.fault_mask[i], alone[i].fault_mask), (k, i)
+        handed_out.append(batch.fault_mask)
+        expected.append(batch.fault_mask.copy())
+    assert all(np.array_equal(a, b) for a, b in zip(handed_out, expected, strict=True))
     assert batch.fault_mask[1:].any() and not batch.fault_mask[0].any()
     assert batch.faults[0] is None and batch.faults[2].to_dict() == alone[2].faults.to_dict()
 
@@ -161,7 +166,7 @@ def test_a_sensor_batch_gives_each_leg_its_own_arrays_readings():
 def test_streaming_raw_readings_equal_the_batch_run_bit_for_bit():
     """One sample at a time and 2048 at a time sum the delay's inputs differently in code, not in numbers."""
     lengths = _lengths(1, 60)[:, 0]
-    array = SensorArray(LAYOUT, L_MIN, 3)
+    array = SensorArray(MUSCLES, COUNTS, L_MIN, 3)
     out = array.simulate(lengths, schedule=SCHEDULES[2], fault_seed=1, noise_seed=2)
     array.reset(lengths[0, 0], SCHEDULES[2], fault_seed=1, noise_seed=2)
     raw = np.array([array.step(block)[0] for block in lengths])
@@ -170,8 +175,8 @@ def test_streaming_raw_readings_equal_the_batch_run_bit_for_bit():
 
 def test_sensor_batch_refuses_bad_input():
     with pytest.raises(SensorError, match="differs from array 0"):
-        SensorBatch([SensorArray(LAYOUT, L_MIN, 0), SensorArray(SensorLayout.uniform(LAYOUT.muscles, 5), L_MIN, 0)])
-    batch = SensorBatch.for_seeds(LAYOUT, L_MIN, [0, 1])
+        SensorBatch([SensorArray(MUSCLES, COUNTS, L_MIN, 0), SensorArray(MUSCLES, (5,) * len(MUSCLES), L_MIN, 0)])
+    batch = SensorBatch.for_seeds(MUSCLES, COUNTS, L_MIN, [0, 1])
     lengths = _lengths(2, 2)
     with pytest.raises(SensorError, match=r"leg\(s\) \[0, 1\] were never reset"):
         batch.step(lengths[0])
