@@ -67,6 +67,7 @@ import copy
 import os
 import sys
 from collections.abc import Callable
+from dataclasses import dataclass
 from typing import Any, Protocol
 
 import gymnasium as gym
@@ -76,7 +77,7 @@ from testbed.babbling import BabblingParams, babble
 from testbed.faults import FaultSchedule
 from testbed.models import check_model_name, load_model
 from testbed.plant import SAMPLE_DT
-from testbed.sensed import Reading, SensedLeg
+from testbed.sensed import SensedLeg
 from testbed.tasks import TARGET_KINDS, TrackingTask, make_targets
 
 __all__ = ["FEEDBACK", "TARGET_KINDS", "Estimator", "EstimatorInLoop", "KneeTrackingEnv", "make_targets"]
@@ -86,7 +87,11 @@ RESET_OPTIONS = ("target", "faults")
 
 
 class Estimator(Protocol):
-    """What the env needs of an estimator (``estimators.GracefulDegradationEstimator`` is one)."""
+    """What the env needs of an estimator (``estimators.GracefulDegradationEstimator`` is one).
+
+    A vector env (:mod:`testbed.vector`) also uses ``batch(n)`` where the estimator has one (n
+    independent streams stepped in one call, :class:`Streams`); without it, it steps n copies.
+    """
 
     layout: Any
 
@@ -97,6 +102,65 @@ class Estimator(Protocol):
         ...
 
 
+class Streams(Protocol):
+    """n independent estimator streams (``estimators.EstimatorBatch`` is one), each reset and stepped
+    in any subset: ``index`` None is all n in order, else the int indices of the rows given."""
+
+    def reset(self, index: Any = None) -> None: ...
+
+    def step(self, u: np.ndarray, y: np.ndarray, index: Any = None) -> Any:
+        """Return an object with ``angles`` (k, J) and ``zeroed`` (k, S) for the k stepped streams."""
+        ...
+
+
+class StreamRows:
+    """What the loop reads of k streams' step: ``angles`` (k, J) and ``zeroed`` (k, S) bool."""
+
+    def __init__(self, angles: np.ndarray, zeroed: np.ndarray) -> None:
+        self.angles, self.zeroed = angles, zeroed
+
+
+class OneStream:
+    """One estimator as a batch of one stream: what a single env runs (``output`` is its own step's result)."""
+
+    def __init__(self, estimator: Estimator) -> None:
+        self.estimator = estimator
+        self.output: Any = None
+
+    def reset(self, index: Any = None) -> None:
+        self.estimator.reset()
+        self.output = None
+
+    def step(self, u: np.ndarray, y: np.ndarray, index: Any = None) -> StreamRows:
+        self.output = self.estimator.step(u[0], y[0])
+        angles = np.asarray(self.output.angles, dtype=float).reshape(1, -1)
+        return StreamRows(angles, np.asarray(self.output.zeroed, dtype=bool).reshape(1, -1))
+
+
+class CopiedStreams:
+    """n deep copies of an estimator that has no ``batch(n)``, stepped one after another."""
+
+    def __init__(self, estimator: Estimator, n: int) -> None:
+        self.copies = [OneStream(copy.deepcopy(estimator)) for _ in range(n)]
+
+    def _rows(self, index: Any) -> list[int]:
+        return list(range(len(self.copies))) if index is None else [int(i) for i in np.atleast_1d(index)]
+
+    def reset(self, index: Any = None) -> None:
+        for i in self._rows(index):
+            self.copies[i].reset()
+
+    def step(self, u: np.ndarray, y: np.ndarray, index: Any = None) -> StreamRows:
+        out = [self.copies[i].step(u[k : k + 1], y[k : k + 1]) for k, i in enumerate(self._rows(index))]
+        return StreamRows(np.concatenate([o.angles for o in out]), np.concatenate([o.zeroed for o in out]))
+
+
+def estimator_streams(estimator: Estimator, n: int) -> Streams:
+    """n independent streams of ``estimator``: its ``batch(n)`` (one call for all) or n copies of it."""
+    batch = getattr(estimator, "batch", None)
+    return batch(n) if callable(batch) else CopiedStreams(estimator, n)
+
+
 def has_display() -> bool:
     """Whether a window can open here (always assumed off Linux; on Linux, DISPLAY or WAYLAND_DISPLAY)."""
     if not sys.platform.startswith("linux"):
@@ -105,70 +169,110 @@ def has_display() -> bool:
 
 
 class EstimatorInLoop:
-    """The estimator the env runs every step (or the oracle), and what the controller is shown.
+    """The estimator the env runs every step (or the oracle), and what the controller is shown, for n legs.
+
+    One env is the case n = 1 (its estimator as a :class:`OneStream`); a vector env steps its legs'
+    rows in any subset. ``rows`` is None (every leg) or an int array of legs, and every array handed
+    in has one row per leg in ``rows``. The arrays (``estimate``, ``shown``, ``previous``, ``zeroed``,
+    ``u``, ``y``: one row per leg) are what the task observes.
 
     Args:
-        estimator: The estimator object, or None (oracle: the true angle is the estimate).
-        n_muscles: Excitations per step.
-        n_sensors: Readings per step.
+        streams: The estimator streams (:class:`Streams`), or None (oracle: the true angle is the estimate).
+        n: Legs.
+        n_joints, n_muscles, n_sensors: Sizes of the angles, excitations and readings.
         feedback: ``estimate`` shows the controller the estimate; ``truth`` shows the true angle while
             the estimator still runs on every step (its output stays in ``info``): the loop closed
             through the true angle with the estimator in its shadow.
     """
 
-    def __init__(self, estimator: Estimator | None, n_muscles: int, n_sensors: int, feedback: str) -> None:
-        self.estimator = estimator
+    def __init__(
+        self, streams: Streams | None, n: int, n_joints: int, n_muscles: int, n_sensors: int, feedback: str
+    ) -> None:
+        self.streams = streams
         self.feedback = feedback
-        self.n_muscles, self.n_sensors = n_muscles, n_sensors
-        self.output: Any = None
+        self.estimate = np.zeros((n, n_joints))
+        self.shown = np.zeros((n, n_joints))
+        self.previous = np.zeros((n, n_joints))
+        self.zeroed = np.zeros((n, n_sensors), dtype=bool)
+        self.u = np.zeros((n, n_muscles))
+        self.y = np.zeros((n, n_sensors))
 
-    def reset(self, leg: SensedLeg) -> None:
-        """A new episode: the estimator's state reset, the estimate at the leg's true angle."""
-        if self.estimator is not None:
-            self.estimator.reset()
-        self._estimate = leg.joint_angles()
-        self._shown = self._estimate
-        self._previous = self._shown.copy()
-        self._zeroed = np.zeros(self.n_sensors, bool)
-        self._u = np.zeros(self.n_muscles)
-        self._y = np.zeros(self.n_sensors)
-        self.output = None
+    def reset(self, rows: np.ndarray | None, true_angles: np.ndarray) -> None:
+        """New episodes: the streams' state reset, the estimate at the legs' true angles."""
+        sel = slice(None) if rows is None else rows
+        if self.streams is not None:
+            self.streams.reset(rows)
+        self.estimate[sel] = true_angles
+        self.shown[sel] = true_angles
+        self.previous[sel] = true_angles
+        self.zeroed[sel] = False
+        self.u[sel] = 0.0
+        self.y[sel] = 0.0
 
-    def update(self, u: np.ndarray, reading: Reading, leg: SensedLeg) -> None:
-        """One step's excitations and readings in: the new estimate."""
-        if self.estimator is None:
-            self._estimate = leg.joint_angles()
+    def update(self, rows: np.ndarray | None, u: np.ndarray, readings: np.ndarray, true_angles: np.ndarray) -> None:
+        """One step's excitations and readings in: the new estimates."""
+        sel = slice(None) if rows is None else rows
+        if self.streams is None:
+            self.estimate[sel] = true_angles
         else:
-            self.output = self.estimator.step(u, reading.readings)
-            self._estimate = np.asarray(self.output.angles, dtype=float).reshape(-1)
-            self._zeroed = np.asarray(self.output.zeroed, dtype=bool).reshape(-1)
-        self._shown = leg.joint_angles() if self.feedback == "truth" and self.estimator is not None else self._estimate
-        self._u, self._y = u, reading.readings
+            out = self.streams.step(u, readings, rows)
+            self.estimate[sel] = out.angles
+            self.zeroed[sel] = out.zeroed
+        self.shown[sel] = true_angles if self.feedback == "truth" and self.streams is not None else self.estimate[sel]
+        self.u[sel] = u
+        self.y[sel] = readings
 
-    def mark(self) -> None:
-        """Remember the shown angle as the previous one (before a step, and at the end of a reset)."""
-        self._previous = self._shown.copy()
+    def mark(self, rows: np.ndarray | None) -> None:
+        """Remember the shown angles as the previous ones (before a step, and at the end of a reset)."""
+        sel = slice(None) if rows is None else rows
+        self.previous[sel] = self.shown[sel]
 
-    # ------------------------------------------------------------------------------- getters
-    def angles(self) -> np.ndarray:
-        return self._shown
 
-    def previous_angles(self) -> np.ndarray:
-        return self._previous
+@dataclass(frozen=True)
+class EpisodeDraw:
+    """What an episode's generator draws at its reset, in this order (see :func:`draw_episode`).
 
-    def previous_action(self) -> np.ndarray:
-        return self._u
+    Attributes:
+        seed: The episode seed (starting posture, which sensors fail, sensor noise).
+        targets: (episode_steps + 1, J) target angles [rad].
+        schedule: The episode's faults, shifted by the warm-up (times from the reset), or None.
+        warmup: (warmup_steps, M) babbling excitations of the warm-up.
+    """
 
-    def zeroed(self) -> np.ndarray:
-        return self._zeroed
+    seed: int
+    targets: np.ndarray
+    schedule: FaultSchedule | None
+    warmup: np.ndarray
 
-    def estimate(self) -> np.ndarray:
-        """(J,) the estimator's angle (the true angle in oracle mode), whatever is shown."""
-        return self._estimate
 
-    def readings(self) -> np.ndarray:
-        """(S,) the last readings the estimator got (zeros before the first step)."""
-        return self._y
+def draw_episode(
+    rng: np.random.Generator, task: TrackingTask, faults: Any, target: Any, warmup_steps: int
+) -> EpisodeDraw:
+    """Draw one episode from its env's generator: episode seed, targets, faults (a callable draws), warm-up.
+
+    Every tracking env (one env or a vector env's sub-env) starts its episodes here, so the same
+    generator state gives the same episode.
+    """
+    seed = int(rng.integers(2**31))
+    targets = task.draw_targets(rng, target)
+    if callable(faults) and not isinstance(faults, FaultSchedule):
+        faults = faults(rng)
+        if faults is not None and not isinstance(faults, FaultSchedule):
+            raise TypeError(f"the faults callable must return a FaultSchedule or None, got {type(faults).__name__}")
+    schedule = None if faults is None else faults.shifted(warmup_steps * SAMPLE_DT)
+    warm = babble(task.n_muscles, warmup_steps, rng, BabblingParams()) * task.spec.babbling_max
+    return EpisodeDraw(seed, targets, schedule, warm)
+
+
+def check_actions(action: Any, n_muscles: int, n: int | None = None) -> np.ndarray:
+    """Excitations as float64 clipped to [0, 1]: (M,) for one env, (n, M) for n; NaN or inf is a ValueError."""
+    u = np.asarray(action, dtype=float)
+    shape = (n_muscles,) if n is None else (n, n_muscles)
+    u = u.reshape(-1) if n is None else u
+    if u.shape != shape or not np.all(np.isfinite(u)):
+        what = f"{n_muscles} finite excitations" if n is None else f"shape {shape} (envs x muscles), finite"
+        raise ValueError(f"action must be {what}, got {action}")
+    return np.clip(u, 0.0, 1.0)
 
 
 class KneeTrackingEnv(gym.Env):
@@ -211,23 +315,22 @@ class KneeTrackingEnv(gym.Env):
     ):
         self.spec_model = load_model(check_model_name(model))
         self.model = model
-        self.episode_steps = _episode_steps(episode_seconds)
+        self.episode_steps = episode_steps(episode_seconds)
         self.task = TrackingTask(
             self.spec_model, target, episode_steps=self.episode_steps, ctrl_cost_weight=ctrl_cost_weight
         )
         self.target_kind, self.ctrl_cost_weight = target, self.task.ctrl_cost_weight
-        self.faults = _check_faults(faults)
-        if isinstance(warmup_steps, bool) or not isinstance(warmup_steps, (int, np.integer)) or warmup_steps < 0:
-            raise ValueError(f"warmup_steps must be an int >= 0, got {warmup_steps!r}")
-        self.warmup_steps = int(warmup_steps)
-        if feedback not in FEEDBACK:
-            raise ValueError(f"unknown feedback {feedback!r}; valid: {', '.join(FEEDBACK)}")
+        self.faults = check_faults(faults)
+        self.warmup_steps = check_warmup(warmup_steps)
+        check_feedback(feedback)
         self.render_mode = _check_render_mode(render_mode)
         self.metadata = {**self.metadata, "render_modes": ["human", "rgb_array"] if has_display() else ["rgb_array"]}
-        self.estimator = _own_copy(estimator, self.spec_model)
+        self.estimator = own_copy(estimator, self.spec_model)
         self.sensed = SensedLeg(self.spec_model, leg_seed, gui=render_mode == "human")
         self.leg = self.sensed.leg
-        self.loop = EstimatorInLoop(self.estimator, self.sensed.n_muscles, self.sensed.n_sensors, feedback)
+        streams = None if self.estimator is None else OneStream(self.estimator)
+        sizes = (self.sensed.n_joints, self.sensed.n_muscles, self.sensed.n_sensors)
+        self.loop = EstimatorInLoop(streams, 1, *sizes, feedback)
         self.action_space = self.task.action_space()
         self.observation_space = self.task.observation_space()
         self._k: int | None = None  # steps into the episode; None before the first reset
@@ -236,37 +339,32 @@ class KneeTrackingEnv(gym.Env):
     # ---------------------------------------------------------------------------------- gym API
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         self._check_open("reset")
-        target, faults = _reset_options(options, self.faults)
+        target, faults = reset_options(options, self.faults)
         super().reset(seed=seed)
-        rng = self.np_random
-        episode_seed = int(rng.integers(2**31))
-        self.task.reset(rng, target)
-        faults = faults(rng) if callable(faults) else faults
-        schedule = None if faults is None else faults.shifted(self.warmup_steps * SAMPLE_DT)
-        self.sensed.reset(episode_seed, schedule, fault_seed=episode_seed, noise_seed=episode_seed)
-        self.loop.reset(self.sensed)
-        warm = babble(self.sensed.n_muscles, self.warmup_steps, rng, BabblingParams()) * self.spec_model.babbling_max
-        for u in warm:
-            self.loop.update(u, self.sensed.step(u), self.sensed)
-        self.loop.mark()
+        draw = draw_episode(self.np_random, self.task, faults, target, self.warmup_steps)
+        self.task.targets = draw.targets
+        self.sensed.reset(draw.seed, draw.schedule, fault_seed=draw.seed, noise_seed=draw.seed)
+        self.loop.reset(None, self.sensed.joint_angles())
+        for u in draw.warmup:
+            reading = self.sensed.step(u)
+            self.loop.update(None, u[None], reading.readings[None], self.sensed.joint_angles())
+        self.loop.mark(None)
         self._k = 0
-        return self.task.observation(0, self.loop), self._info(self.task.target(0), self.task.zero_terms())
+        return self._observation(), self._info(self.task.target(0), self.task.zero_terms())
 
     def step(self, action):
         if self._k is None:
             self._check_open("step")
             raise gym.error.ResetNeeded("call reset() before step()")
         self._check_open("step")
-        u = np.asarray(action, dtype=float).reshape(-1)
-        if u.shape != (self.sensed.n_muscles,) or not np.all(np.isfinite(u)):
-            raise ValueError(f"action must be {self.sensed.n_muscles} finite excitations, got {action}")
-        u = np.clip(u, 0.0, 1.0)
+        u = check_actions(action, self.sensed.n_muscles)
         target = self.task.target(self._k)
-        self.loop.mark()
-        self.loop.update(u, self.sensed.step(u), self.sensed)
+        self.loop.mark(None)
+        reading = self.sensed.step(u)
+        self.loop.update(None, u[None], reading.readings[None], self.sensed.joint_angles())
         self._k += 1
         reward, terms = self.task.reward(self.sensed, target, u)
-        return self.task.observation(self._k, self.loop), reward, False, False, self._info(target, terms)
+        return self._observation(), reward, False, False, self._info(target, terms)
 
     def render(self):
         self._check_open("render")
@@ -282,7 +380,7 @@ class KneeTrackingEnv(gym.Env):
     @property
     def last_estimate(self) -> Any:
         """What the estimator's ``step`` returned last (None in oracle mode or before the first step)."""
-        return self.loop.output
+        return None if self.loop.streams is None else self.loop.streams.output
 
     def __deepcopy__(self, memo: dict) -> KneeTrackingEnv:
         raise TypeError(
@@ -301,22 +399,28 @@ class KneeTrackingEnv(gym.Env):
         if self._closed:
             raise gym.error.ClosedEnvironmentError(f"{what}() on a closed KneeTrackingEnv; make a new env")
 
+    def _observation(self) -> np.ndarray:
+        loop = self.loop
+        return self.task.observe(self.task.target(self._k), loop.shown[0], loop.previous[0], loop.u[0], loop.zeroed[0])
+
     def _info(self, target: np.ndarray, terms: dict[str, Any]) -> dict[str, Any]:
-        zeroed = self.loop.zeroed()
-        return {
-            "time": self._k * SAMPLE_DT,
-            "target": target.copy(),
-            "true_angles": self.sensed.joint_angles(),
-            "estimated_angles": self.loop.estimate().copy(),
-            **terms,
-            "readings": self.loop.readings().copy(),
-            "fault_mask": self.sensed.fault_mask().copy(),
-            "zeroed": zeroed.copy(),
-            "zeroed_fraction": float(zeroed.mean()),
-        }
+        loop = self.loop
+        info = self.task.info(
+            self._k * SAMPLE_DT,
+            target.copy(),
+            self.sensed.joint_angles(),
+            loop.estimate[0].copy(),
+            terms,
+            loop.y[0].copy(),
+            self.sensed.fault_mask().copy(),
+            loop.zeroed[0].copy(),
+        )
+        info["zeroed_fraction"] = float(info["zeroed_fraction"])
+        return info
 
 
-def _episode_steps(seconds: Any) -> int:
+def episode_steps(seconds: Any) -> int:
+    """Steps of an episode of ``seconds`` (a positive number of 0.1 s steps, else a ValueError)."""
     try:
         value = float(seconds)
     except (TypeError, ValueError):
@@ -329,7 +433,22 @@ def _episode_steps(seconds: Any) -> int:
     return steps
 
 
-def _check_faults(faults: Any) -> Any:
+def check_warmup(warmup_steps: Any) -> int:
+    """The warm-up steps as an int >= 0 (else a ValueError)."""
+    if isinstance(warmup_steps, bool) or not isinstance(warmup_steps, (int, np.integer)) or warmup_steps < 0:
+        raise ValueError(f"warmup_steps must be an int >= 0, got {warmup_steps!r}")
+    return int(warmup_steps)
+
+
+def check_feedback(feedback: Any) -> str:
+    """``estimate`` or ``truth`` (else a ValueError)."""
+    if feedback not in FEEDBACK:
+        raise ValueError(f"unknown feedback {feedback!r}; valid: {', '.join(FEEDBACK)}")
+    return feedback
+
+
+def check_faults(faults: Any) -> Any:
+    """A :class:`FaultSchedule`, a callable drawing one per episode, or None (else a TypeError)."""
     if faults is not None and not (isinstance(faults, FaultSchedule) or callable(faults)):
         raise TypeError(f"faults must be a FaultSchedule, a callable or None, got {type(faults).__name__}")
     return faults
@@ -346,7 +465,7 @@ def _check_render_mode(render_mode: str | None) -> str | None:
     return render_mode
 
 
-def _reset_options(options: dict[str, Any] | None, faults: Any) -> tuple[Any, Any]:
+def reset_options(options: dict[str, Any] | None, faults: Any) -> tuple[Any, Any]:
     """``(target, faults)`` of this episode from ``reset(options=...)`` (None: the constructor's)."""
     if options is None:
         return None, faults
@@ -355,10 +474,10 @@ def _reset_options(options: dict[str, Any] | None, faults: Any) -> tuple[Any, An
     unknown = sorted(set(options) - set(RESET_OPTIONS))
     if unknown:
         raise ValueError(f"unknown reset option(s) {', '.join(map(repr, unknown))}; valid: {', '.join(RESET_OPTIONS)}")
-    return options.get("target"), _check_faults(options["faults"]) if "faults" in options else faults
+    return options.get("target"), check_faults(options["faults"]) if "faults" in options else faults
 
 
-def _own_copy(estimator: Any, spec: Any) -> Any:
+def own_copy(estimator: Any, spec: Any) -> Any:
     """The env's own deep copy of an estimator object, after checking it fits the model's sensors."""
     if estimator is None:
         return None

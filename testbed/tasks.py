@@ -141,19 +141,34 @@ class TrackingTask:
         return spaces.Box(-high, high, dtype=np.float32)
 
     # ------------------------------------------------------------------------------------ episode
-    def reset(self, rng: np.random.Generator, target: str | np.ndarray | None = None) -> None:
-        """Targets of a new episode: drawn from ``rng`` for a kind, indexed for an array.
+    def draw_targets(self, rng: np.random.Generator, target: str | np.ndarray | None = None) -> np.ndarray:
+        """The targets (episode_steps + 1, J) of one episode: drawn from ``rng`` for a kind, indexed for an array.
 
         Args:
-            rng: The env's generator (a kind draws from it; an array does not).
+            rng: The episode's generator (a kind draws from it; an array does not).
             target: This episode's target instead of the constructor's.
         """
         spec = self.target_spec if target is None else self._check_target(target)
         n = self.episode_steps + 1
         if isinstance(spec, str):
-            self._targets = make_targets(spec, n, self.spec.limits, rng)
-        else:
-            self._targets = spec[np.minimum(np.arange(n), len(spec) - 1)]
+            return make_targets(spec, n, self.spec.limits, rng)
+        return spec[np.minimum(np.arange(n), len(spec) - 1)]
+
+    def reset(self, rng: np.random.Generator, target: str | np.ndarray | None = None) -> None:
+        """Targets of a new episode (:meth:`draw_targets`), held for :meth:`target`."""
+        self.targets = self.draw_targets(rng, target)
+
+    @property
+    def targets(self) -> np.ndarray:
+        """(episode_steps + 1, J) the current episode's targets [rad] (set by :meth:`reset` or by an env)."""
+        return self._targets
+
+    @targets.setter
+    def targets(self, value: np.ndarray) -> None:
+        value = np.asarray(value, dtype=float)
+        if value.shape != (self.episode_steps + 1, self.n_joints):
+            raise ValueError(f"targets must have shape ({self.episode_steps + 1}, {self.n_joints}), got {value.shape}")
+        self._targets = value
 
     def target(self, k: int) -> np.ndarray:
         """(J,) the target of step ``k`` (0-based), held at the last one past the episode."""
@@ -162,15 +177,30 @@ class TrackingTask:
     def observation(self, k: int, feedback: Feedback) -> np.ndarray:
         """The observation before step ``k``: its target, the shown angle and its change, the last action,
         the fraction of readings being removed (see the table in :mod:`testbed.envs`)."""
-        angles = feedback.angles()
+        return self.observe(
+            self.target(k), feedback.angles(), feedback.previous_angles(), feedback.previous_action(), feedback.zeroed()
+        )
+
+    def observe(
+        self, target: np.ndarray, angles: np.ndarray, previous: np.ndarray, action: np.ndarray, zeroed: np.ndarray
+    ) -> np.ndarray:
+        """The observation from arrays, for one env ((J,), (M,), (S,)) or many (a leading axis on each).
+
+        Args:
+            target: The step's target angles [rad].
+            angles: The angles the controller is shown [rad].
+            previous: The angles it was shown one step earlier [rad].
+            action: The last excitations.
+            zeroed: Bool, the readings the detector removes now.
+        """
         parts = [
-            (self.target(k) - self._mid) / self._half,
+            (target - self._mid) / self._half,
             (angles - self._mid) / self._half,
-            (angles - feedback.previous_angles()) / self._half,
-            feedback.previous_action(),
-            [feedback.zeroed().mean()],
+            (angles - previous) / self._half,
+            action,
+            zeroed.mean(axis=-1, keepdims=True),
         ]
-        return np.clip(np.concatenate(parts), -OBS_CLIP, OBS_CLIP).astype(np.float32)
+        return np.clip(np.concatenate(parts, axis=-1), -OBS_CLIP, OBS_CLIP).astype(np.float32)
 
     def reward(self, leg: LegState, target: np.ndarray, u: np.ndarray) -> tuple[float, dict[str, Any]]:
         """The reward of a step from the *true* angle after it, and its terms.
@@ -180,9 +210,19 @@ class TrackingTask:
             range_j`` and ``effort = ctrl_cost_weight * mean(u^2)``; ``terms`` holds ``reward_tracking``
             and ``reward_effort`` (negated, as added) and ``tracking_error_deg`` (J,).
         """
-        error = leg.joint_angles() - target
-        tracking = float(np.mean(np.abs(error) / (2 * self._half)))
-        effort = self.ctrl_cost_weight * float(np.mean(u**2))
+        reward, terms = self.rewards(leg.joint_angles(), target, u)
+        scalars = {key: float(terms[key]) for key in ("reward_tracking", "reward_effort")}
+        return float(reward), {**terms, **scalars}
+
+    def rewards(self, true: np.ndarray, target: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, dict[str, Any]]:
+        """:meth:`reward` from arrays: true angles and targets (..., J), excitations (..., M).
+
+        Returns:
+            ``(reward, terms)`` with the leading shape of the inputs (0-d for one env).
+        """
+        error = true - target
+        tracking = np.mean(np.abs(error) / (2 * self._half), axis=-1)
+        effort = self.ctrl_cost_weight * np.mean(u**2, axis=-1)
         terms = {
             "tracking_error_deg": np.degrees(np.abs(error)),
             "reward_tracking": -tracking,
@@ -190,6 +230,40 @@ class TrackingTask:
         }
         return -tracking - effort, terms
 
-    def zero_terms(self) -> dict[str, Any]:
-        """The reward terms of a reset (no step taken)."""
-        return {"tracking_error_deg": np.zeros(self.n_joints), "reward_tracking": 0.0, "reward_effort": 0.0}
+    def zero_terms(self, n: int | None = None) -> dict[str, Any]:
+        """The reward terms of a reset (no step taken); with ``n``, for n envs at once."""
+        if n is None:
+            return {"tracking_error_deg": np.zeros(self.n_joints), "reward_tracking": 0.0, "reward_effort": 0.0}
+        zeros = np.zeros(n)
+        return {
+            "tracking_error_deg": np.zeros((n, self.n_joints)),
+            "reward_tracking": zeros,
+            "reward_effort": zeros.copy(),
+        }
+
+    def info(
+        self,
+        time: Any,
+        target: np.ndarray,
+        true: np.ndarray,
+        estimate: np.ndarray,
+        terms: dict[str, Any],
+        readings: np.ndarray,
+        fault_mask: np.ndarray,
+        zeroed: np.ndarray,
+    ) -> dict[str, Any]:
+        """A step's ``info`` (see :mod:`testbed.envs`) from arrays of one env or of many (a leading axis).
+
+        The arrays are put in as given: pass copies of anything that changes in place later.
+        """
+        return {
+            "time": time,
+            "target": target,
+            "true_angles": true,
+            "estimated_angles": estimate,
+            **terms,
+            "readings": readings,
+            "fault_mask": fault_mask,
+            "zeroed": zeroed,
+            "zeroed_fraction": zeroed.mean(axis=-1),
+        }
