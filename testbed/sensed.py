@@ -18,6 +18,10 @@ and batch (:meth:`~SensedLeg.simulate`) run the same sensor code; a recording is
 A leg made with ``sensor_seed=None`` has no sensors (the bare plant): its readings are empty and
 :meth:`~SensedLeg.simulate` returns the mechanical columns only (what :func:`testbed.collect.record`
 returns; add the sensors later with :func:`testbed.sensors.add_sensors`).
+
+:class:`SensedLegBatch` is n sensed legs of one model stepped together (a vector env's legs): the
+plant as a :class:`testbed.plant.LegBatch`, the sensors as a :class:`testbed.sensors.SensorBatch`,
+each leg reset with its own seeds and schedule, and its numbers those of its own :class:`SensedLeg`.
 """
 
 from __future__ import annotations
@@ -31,9 +35,9 @@ from tqdm.auto import tqdm
 
 from testbed.faults import FaultSchedule
 from testbed.models import ModelSpec, load_model
-from testbed.plant import FINE_STEPS, SAMPLE_DT, Leg
+from testbed.plant import FINE_STEPS, SAMPLE_DT, Leg, LegBatch
 from testbed.recording import Recording
-from testbed.sensors import SensorConfig, SensorParams, sense_recording
+from testbed.sensors import SensorBatch, SensorConfig, SensorParams, sense_recording
 
 _EMPTY = np.zeros(0)
 
@@ -406,3 +410,185 @@ class SensedLeg:
     def render_rgb(self, width: int = 320, height: int = 320) -> np.ndarray:
         """An (height, width, 3) uint8 side view of the leg."""
         return self.leg.render_rgb(width, height)
+
+
+@dataclass(frozen=True)
+class ReadingBatch:
+    """What the sensors of k legs said at the end of their step (one row per stepped leg).
+
+    Attributes:
+        time: (k,) each leg's time since its reset, s.
+        raw: (k, S) raw resistance after noise and faults, kOhm.
+        readings: (k, S) causally low-pass filtered resistance, kOhm.
+        fault_mask: (k, S) bool, True where a sensor is under a fault at this sample.
+    """
+
+    time: np.ndarray
+    raw: np.ndarray
+    readings: np.ndarray
+    fault_mask: np.ndarray
+
+
+class SensedLegBatch:
+    """n legs of one model with the sensors of one physical leg each, stepped together.
+
+    Every leg is reset on its own (its starting posture, faults and noise from its own seeds, as
+    :meth:`SensedLeg.reset`), and :meth:`step` advances any subset: a leg's readings are those of its
+    own :class:`SensedLeg` (the plant and sensor batches keep each leg's numbers; see
+    :class:`testbed.plant.LegBatch` for the one-joint models' shared bodies).
+
+    Args:
+        model: Model name or a loaded :class:`testbed.models.ModelSpec`.
+        n: Number of legs (>= 1).
+        sensor_seed: The physical leg every one of them is (its sensors' parameters).
+        counts: Sensors per muscle (default: the model's ``sensors_per_muscle`` on every muscle).
+        params: The sensor model's numbers (default :class:`testbed.sensors.SensorParams`).
+        legs_per_world: Legs per PyBullet client (see :class:`testbed.plant.LegBatch`).
+    """
+
+    def __init__(
+        self,
+        model: str | ModelSpec = "original",
+        n: int = 1,
+        sensor_seed: int = 0,
+        *,
+        counts: Sequence[int] | None = None,
+        params: SensorParams | None = None,
+        legs_per_world: int | None = None,
+    ) -> None:
+        spec = model if isinstance(model, ModelSpec) else load_model(model)
+        self.spec = spec
+        self.config = SensorConfig(
+            seed=sensor_seed,
+            counts=spec.sensor_counts if counts is None else tuple(counts),
+            l_min=spec.l_min,
+            params=SensorParams() if params is None else params,
+        )
+        self.legs = LegBatch(spec, n, legs_per_world=legs_per_world)
+        self.sensors = SensorBatch([self.config.array(spec.muscle_names) for _ in range(self.legs.n)])
+        self._ready = np.zeros(self.legs.n, dtype=bool)
+        self._k = np.zeros(self.legs.n, dtype=np.int64)
+        self._closed = False
+
+    @property
+    def n(self) -> int:
+        return self.legs.n
+
+    @property
+    def model(self) -> str:
+        return self.spec.name
+
+    @property
+    def n_muscles(self) -> int:
+        return self.legs.n_muscles
+
+    @property
+    def n_joints(self) -> int:
+        return self.legs.n_joints
+
+    @property
+    def n_sensors(self) -> int:
+        return self.config.n_sensors
+
+    @property
+    def time(self) -> np.ndarray:
+        """(n,) each leg's time since its last reset, s."""
+        return self._k * SAMPLE_DT
+
+    def close(self) -> None:
+        """Disconnect every PyBullet client (idempotent)."""
+        self.legs.close()
+        self._closed = True
+
+    @property
+    def closed(self) -> bool:
+        return self._closed
+
+    def __enter__(self) -> SensedLegBatch:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def __deepcopy__(self, memo: dict) -> SensedLegBatch:
+        raise TypeError("a SensedLegBatch cannot be copied: it owns PyBullet worlds; make another one")
+
+    def __reduce__(self):
+        raise TypeError(
+            "a SensedLegBatch cannot be pickled: it owns PyBullet worlds; make it again in the other process"
+        )
+
+    def reset(
+        self,
+        index: Any,
+        seeds: Sequence[int | None],
+        schedules: Sequence[FaultSchedule | None] | None = None,
+        *,
+        fault_seeds: Sequence[Any] | None = None,
+        noise_seeds: Sequence[int | None] | None = None,
+    ) -> None:
+        """Start a run of some legs, each as :meth:`SensedLeg.reset` (``fault_seed`` defaults to its seed).
+
+        Args:
+            index: Which legs: None (all), an index, distinct indices or an (n,) bool mask.
+            seeds: One seed per reset leg (its starting posture; None: the reference posture).
+            schedules: None, or one schedule (or None) per reset leg.
+            fault_seeds: None (each leg's seed), or one fault seed per reset leg.
+            noise_seeds: None (the legs' own noise streams), or one noise seed (or None) per reset leg.
+        """
+        if self._closed:
+            raise SensedLegError("this SensedLegBatch is closed; make a new one")
+        idx = self.sensors._index(index)
+        k = idx.size
+        for name, values in (("seeds", seeds), ("schedules", schedules), ("fault_seeds", fault_seeds),
+                             ("noise_seeds", noise_seeds)):  # fmt: skip
+            if values is not None and len(values) != k:
+                raise SensedLegError(f"{name} has {len(values)} entries for {k} reset legs")
+        schedules = [None] * k if schedules is None else list(schedules)
+        for sched in schedules:
+            if sched is not None and not isinstance(sched, FaultSchedule):
+                raise TypeError(f"a schedule must be a FaultSchedule or None, got {type(sched).__name__}")
+        fault_seeds = list(seeds) if fault_seeds is None else list(fault_seeds)
+        self.legs.reset(idx, seed=list(seeds))
+        lengths0 = self.legs.muscle_lengths()[idx]
+        self.sensors.reset(idx, lengths0, schedules, fault_seeds, noise_seeds)
+        self._ready[idx] = True
+        self._k[idx] = 0
+
+    def step(self, u: np.ndarray, index: Any = None) -> ReadingBatch:
+        """Hold excitations ``u`` (k, M) for one 0.1 s sample on some legs (default all) and read their sensors.
+
+        ``u`` is validated and clipped to [0, 1] as :meth:`testbed.plant.LegBatch.step` does.
+        """
+        if self._closed:
+            raise SensedLegError("step() on a closed SensedLegBatch; make a new one")
+        idx = None if index is None else self.sensors._index(index)
+        rows = slice(None) if idx is None else idx
+        if not self._ready[rows].all():
+            bad = np.flatnonzero(~self._ready) if idx is None else idx[~self._ready[idx]]
+            raise SensedLegError(f"leg(s) {bad.tolist()} were never reset; call reset() first")
+        self.legs.step(u, idx)
+        fine = self.legs.lengths_fine if idx is None else self.legs.lengths_fine[idx]
+        raw, filtered = self.sensors.step(fine, idx)
+        self._k[rows] += 1
+        return ReadingBatch(self._k[rows] * SAMPLE_DT, raw, filtered, self.sensors.fault_mask[rows])
+
+    # -------------------------------------------------------------------------------------- getters
+    def joint_angles(self) -> np.ndarray:
+        """(n, J) joint angles [rad]."""
+        return self.legs.joint_angles()
+
+    def joint_velocities(self) -> np.ndarray:
+        """(n, J) joint angular velocities [rad/s]."""
+        return self.legs.joint_velocities()
+
+    def muscle_lengths(self) -> np.ndarray:
+        """(n, M) muscle-tendon path lengths [m]."""
+        return self.legs.muscle_lengths()
+
+    def fault_mask(self) -> np.ndarray:
+        """(n, S) bool: each leg's true fault mask of its last step (all False since its reset).
+
+        A new array after every step and reset: one handed out earlier is never overwritten.
+        """
+        return self.sensors.fault_mask

@@ -14,7 +14,7 @@ from testbed.babbling import babble
 from testbed.collect import record
 from testbed.faults import FaultSchedule, apply_faults
 from testbed.recording import Recording
-from testbed.sensed import Reading, SensedLeg, SensedLegError
+from testbed.sensed import Reading, SensedLeg, SensedLegBatch, SensedLegError
 from testbed.sensors import SensorConfig, SensorError, SensorParams, add_sensors
 
 SCHEDULE = FaultSchedule([(1.0, "offset", 0.3), (2.0, "stretch", 0.2)])
@@ -131,3 +131,38 @@ def test_sensor_config_round_trips_the_stored_dict(tmp_path):
         SensorConfig(seed=0, counts=(10, 10), l_min=(0.3,))
     with pytest.raises(SensorError, match="not a sensor configuration"):
         SensorConfig.from_dict({"seed": 1})
+
+
+def test_a_sensed_leg_batch_gives_each_leg_the_readings_of_its_own_sensed_leg():
+    """Three legs, each its seeds and schedule; leg 1 restarts mid-run while the others step on."""
+    u = np.stack([_u(30, seed=i) for i in range(3)], axis=1)
+    seeds, schedules = [3, 4, 5], [SCHEDULE, None, FaultSchedule([(0.5, "lost", 0.4)])]
+    want = []
+    for i in range(3):
+        with SensedLeg("original", sensor_seed=1) as leg:
+            leg.reset(seeds[i], schedules[i], noise_seed=seeds[i])
+            rows = []
+            for k in range(30):
+                if i == 1 and k == 12:
+                    leg.reset(40, SCHEDULE, noise_seed=40)
+                rows.append(leg.step(u[k, i]))
+            want.append(rows)
+    with SensedLegBatch("original", 3, sensor_seed=1) as legs:
+        with pytest.raises(SensedLegError, match=r"leg\(s\) \[0, 1, 2\] were never reset"):
+            legs.step(u[0])
+        legs.reset(None, seeds, schedules, noise_seeds=seeds)
+        for k in range(30):
+            if k == 12:
+                legs.reset([1], [40], [SCHEDULE], noise_seeds=[40])
+            got = legs.step(u[k])
+            for i in range(3):
+                w = want[i][k]
+                assert got.time[i] == pytest.approx(w.time)
+                for name in ("raw", "readings", "fault_mask"):
+                    assert np.array_equal(getattr(got, name)[i], getattr(w, name)), (k, i, name)
+        part = legs.step(u[0, [2]], index=[2])
+        assert part.readings.shape == (1, legs.n_sensors) and legs.time.tolist() == pytest.approx([3.0, 1.8, 3.1])
+        with pytest.raises(SensedLegError, match="seeds has 1 entries for 2 reset legs"):
+            legs.reset([0, 1], [1])
+    with pytest.raises(SensedLegError, match="closed"):
+        legs.step(u[0])
