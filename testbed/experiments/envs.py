@@ -7,7 +7,13 @@ loading an artifact needs :mod:`estimators`, which the core never imports. This 
 ``fault_detection=``, and wraps the env in ``TimeLimit`` for ``episode_seconds``::
 
     env = gym.make("softleg/KneeTracking-v0", estimator="shipped", episode_seconds=60)  # 600 steps
+    vec = gym.make_vec("softleg/KneeTracking-v0", 16, estimator="shipped")  # the batched vector env
     vec = gym.make_vec("softleg/KneeTracking-v0", 4, vectorization_mode="sync", estimator=my_estimator)
+
+Every id also has a ``vector_entry_point`` (:func:`knee_tracking_vector` and its siblings), the
+default of ``gym.make_vec``: a :class:`testbed.vector.KneeTrackingVectorEnv` stepping all sub-envs'
+legs, sensors and estimator streams together in this process, with the same keywords (and
+``autoreset_mode=``, which gymnasium passes to sync envs through ``vector_kwargs``).
 
 Each env deep-copies the estimator it is given (a loaded artifact is cached per process and copied),
 so sub-envs never share a recurrent state. Every id fixes its model: ``model=`` is refused.
@@ -31,6 +37,7 @@ from testbed.artifacts import artifact_path, is_shipped
 from testbed.envs import KneeTrackingEnv
 from testbed.experiments.artifacts import load_estimator, with_detection
 from testbed.registration import ENV_IDS
+from testbed.vector import KneeTrackingVectorEnv
 
 
 def resolve_estimator(estimator: Any, model: str, fault_detection: bool | None = None) -> Any:
@@ -80,14 +87,43 @@ def make_env(
     return gym.wrappers.TimeLimit(env, max_episode_steps=env.episode_steps)
 
 
-def _registered(model: str, kwargs: dict[str, Any]) -> gym.Env:
+def make_vector_env(
+    model: str,
+    num_envs: int,
+    *,
+    estimator: Any = None,
+    fault_detection: bool | None = None,
+    **kwargs: Any,
+) -> KneeTrackingVectorEnv:
+    """The batched vector env of ``num_envs`` tracking envs for ``model``, its estimator resolved.
+
+    Args:
+        model: Leg model.
+        num_envs: Sub-envs.
+        estimator: None (oracle), an estimator object, an artifact path, or ``"shipped"``.
+        fault_detection: Switch the estimator's detector on (True) or off (False); None keeps it.
+        **kwargs: The rest of :class:`testbed.vector.KneeTrackingVectorEnv`'s keywords.
+    """
+    return KneeTrackingVectorEnv(num_envs, model, resolve_estimator(estimator, model, fault_detection), **kwargs)
+
+
+def _check_id_model(model: str, kwargs: dict[str, Any]) -> None:
     if "model" in kwargs and kwargs["model"] != model:
         raise ValueError(
             f"{ENV_IDS[model]} is the {model} leg; model={kwargs['model']!r} is not an option of this id "
             f"(use {ENV_IDS.get(kwargs['model'], 'one of ' + ', '.join(ENV_IDS.values()))})"
         )
     kwargs.pop("model", None)
+
+
+def _registered(model: str, kwargs: dict[str, Any]) -> gym.Env:
+    _check_id_model(model, kwargs)
     return make_env(model, **kwargs)
+
+
+def _registered_vector(model: str, num_envs: int, kwargs: dict[str, Any]) -> KneeTrackingVectorEnv:
+    _check_id_model(model, kwargs)
+    return make_vector_env(model, num_envs, **kwargs)
 
 
 def knee_tracking(**kwargs: Any) -> gym.Env:
@@ -103,3 +139,18 @@ def knee_tracking_rflb(**kwargs: Any) -> gym.Env:
 def hip_knee_tracking(**kwargs: Any) -> gym.Env:
     """Entry point of ``softleg/HipKneeTracking-v0`` (the ``six_muscle`` leg)."""
     return _registered("six_muscle", kwargs)
+
+
+def knee_tracking_vector(num_envs: int = 1, **kwargs: Any) -> KneeTrackingVectorEnv:
+    """Vector entry point of ``softleg/KneeTracking-v0``."""
+    return _registered_vector("original", num_envs, kwargs)
+
+
+def knee_tracking_rflb_vector(num_envs: int = 1, **kwargs: Any) -> KneeTrackingVectorEnv:
+    """Vector entry point of ``softleg/KneeTrackingRFLB-v0``."""
+    return _registered_vector("rflb", num_envs, kwargs)
+
+
+def hip_knee_tracking_vector(num_envs: int = 1, **kwargs: Any) -> KneeTrackingVectorEnv:
+    """Vector entry point of ``softleg/HipKneeTracking-v0``."""
+    return _registered_vector("six_muscle", num_envs, kwargs)
