@@ -1,34 +1,57 @@
 """stable-baselines3 policies for the tracking envs: training (`softleg train-policy`) and loading.
 
-Training runs ``n_envs`` environments in subprocesses (one per core), each with the estimator in the
-loop and a random fault switched on at a random time in most episodes, so the policy learns to track
-through what the estimator makes of broken sensors. Each env is wrapped in ``Monitor``; evaluation
-and checkpoint callbacks write into the run folder, TensorBoard logs too when tensorboard is
-installed (``pip install softleg[rl]``).
+Training runs on the batched vector env (:mod:`testbed.vector`, ``gym.make_vec``): ``n_envs`` tracking
+envs in this one process, adapted to SB3 by :class:`policies.vec_env.SB3VecEnv`, each with the
+estimator in the loop and a random fault switched on at a random time in most episodes
+(:func:`random_faults`), so the policy learns to track through what the estimator makes of broken
+sensors. The stack is ``SB3VecEnv -> [ResidualPIDVecEnv] -> VecMonitor -> VecNormalize``:
+``VecNormalize`` normalises observations and rewards, and its statistics are saved beside every
+policy file (``<name>.vecnormalize.pkl``, :func:`testbed.artifacts.normalization_path`) and applied
+by :func:`load_policy`, so the tracking grid and ``softleg track --controller ppo|sac`` see the
+policy's observations as it was trained on them.
+
+A run folder holds ``policy.zip`` (the last policy), ``best/policy.zip`` (the checkpoint with the
+best mean return on the validation episodes, :data:`testbed.splits.VALIDATION_EPISODES`; nothing
+else chooses it), ``checkpoints/`` (every ``checkpoint_freq`` steps, with the normalisation and,
+for SAC, the replay buffer: ``resume=True`` continues from the last one), ``eval/curve.csv`` and
+``learning_curve.png`` (validation return and tracking RMSE against steps), ``report.md``,
+``summary.json`` (wall time, steps/s) and TensorBoard logs when tensorboard is installed.
 
 With ``residual=True`` the policy learns a bounded correction on top of the tuned PID instead of
 the excitations themselves (:mod:`policies.residual`); its files are named ``residual_<algo>``.
-
-``VecNormalize`` is not used: the env's observations are already scaled to about [-1, 1] and its
-reward is a bounded tracking error, which is the job VecNormalize would do.
 """
 
 from __future__ import annotations
 
+import dataclasses
+import functools
 import importlib.util
+import json
 import os
-from collections.abc import Callable
-from dataclasses import dataclass
+import pickle
+import platform
+import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
-from testbed.artifacts import artifact_path
+from testbed.artifacts import artifact_path, normalization_path
 from testbed.faults import FaultSchedule
 from testbed.registration import ENV_IDS
 
 ALGOS = ("ppo", "sac")
 TRAIN_FAULTS = ("lost", "stretch", "offset", "deviation")
+NORMALIZATION_TAG = "vecnormalize"  # what a trained model records of its observation normalisation
+
+#: Per-algorithm settings the runs start from (SB3 defaults otherwise). PPO: a rollout of 128 steps per
+#: sub-env (2,048 transitions with 16 envs, SB3's single-env default) in minibatches of 256. SAC: one
+#: gradient step per 4 transitions of 8 sub-envs, after 5,000 random steps.
+HYPERPARAMS: dict[str, dict[str, Any]] = {
+    "ppo": {"n_steps": 128, "batch_size": 256},
+    "sac": {"learning_starts": 5_000, "train_freq": 1, "gradient_steps": 2, "batch_size": 256},
+}
+DEFAULT_ENVS = {"ppo": 16, "sac": 8}
 
 
 def _algo(name: str):
@@ -49,139 +72,248 @@ def random_faults(rng: np.random.Generator, episode_seconds: float = 30.0, p_fau
     return FaultSchedule([(float(rng.uniform(0.0, 0.8 * episode_seconds)), fault, float(rng.uniform(0.1, 0.5)))])
 
 
-@dataclass(frozen=True)
-class EnvFactory:
-    """Picklable env constructor for subprocess vector envs (each process loads its own estimator).
+@dataclasses.dataclass(frozen=True)
+class PolicyTrainConfig:
+    """One `softleg train-policy` run.
 
-    The env is the registered id's (``gym.make``), which resolves ``estimator_path`` (a path or
-    ``"shipped"``; None: the oracle) and sets the time limit from ``episode_seconds``.
+    Attributes:
+        algo: ``ppo`` or ``sac``.
+        model: Leg model.
+        timesteps: Env steps to train for (over all sub-envs).
+        seed: Seed of the networks and of the training episodes (sub-env i of the vector env starts
+            from episode seed ``20000 + 1000 * seed + i``, inside :data:`testbed.splits.TRAIN_EPISODES`).
+        n_envs: Sub-envs of the vector env (all in this process); None: 16 for PPO, 8 for SAC.
+        estimator: The estimator in the loop: ``"shipped"``, an artifact path, or None (oracle: the
+            true angle).
+        residual: Learn a correction on top of the PID (:mod:`policies.residual`).
+        faults: Random faults in the training and validation episodes (:func:`random_faults`).
+        episode_seconds: Episode length.
+        eval_freq: Validate every this many env steps.
+        eval_episodes: Validation episodes per evaluation (the first seeds of ``VALIDATION_EPISODES``).
+        checkpoint_freq: Checkpoint every this many env steps.
+        normalize: Normalise observations and rewards with ``VecNormalize``.
+        hyperparams: Overrides of :data:`HYPERPARAMS` (SB3 keyword arguments of the algorithm).
     """
 
-    model: str
-    estimator_path: str | None
-    target: str = "waypoints"
-    episode_seconds: float = 30.0
-    faults: bool = True
+    algo: str = "ppo"
+    model: str = "original"
+    timesteps: int = 1_000_000
+    seed: int = 0
+    n_envs: int | None = None
+    estimator: str | None = "shipped"
     residual: bool = False
+    faults: bool = True
+    episode_seconds: float = 30.0
+    eval_freq: int = 25_000
+    eval_episodes: int = 8
+    checkpoint_freq: int = 100_000
+    normalize: bool = True
+    hyperparams: dict[str, Any] = dataclasses.field(default_factory=dict)
 
-    def __call__(self):
-        import gymnasium as gym
-        import torch
-        from stable_baselines3.common.monitor import Monitor
+    def __post_init__(self) -> None:
+        _algo(self.algo)
+        if self.model not in ENV_IDS:
+            raise ValueError(f"unknown model {self.model!r}; valid: {', '.join(ENV_IDS)}")
+        for name in ("timesteps", "eval_freq", "eval_episodes", "checkpoint_freq"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"{name} must be at least 1, got {getattr(self, name)}")
+        if self.n_envs is not None and self.n_envs < 1:
+            raise ValueError(f"n_envs must be at least 1, got {self.n_envs}")
 
-        torch.set_num_threads(1)
-        wrapped = gym.make(
-            ENV_IDS[self.model],
-            estimator=self.estimator_path,
-            target=self.target,
-            faults=random_faults if self.faults else None,
-            episode_seconds=self.episode_seconds,
+    @property
+    def name(self) -> str:
+        """The policy's name: ``ppo``, ``sac``, ``residual_ppo`` or ``residual_sac``."""
+        return f"residual_{self.algo}" if self.residual else self.algo
+
+    @property
+    def envs(self) -> int:
+        return DEFAULT_ENVS[self.algo] if self.n_envs is None else self.n_envs
+
+    def algo_kwargs(self) -> dict[str, Any]:
+        kwargs = {**HYPERPARAMS[self.algo], **self.hyperparams}
+        if self.residual:  # the plant turns 0.03 of excitation into tens of degrees mid-range: start gently
+            kwargs.setdefault("policy_kwargs", {"log_std_init": -2.0})
+        return kwargs
+
+
+def make_env(cfg: PolicyTrainConfig, n_envs: int):
+    """The SB3 env stack of a run without its normalisation: ``SB3VecEnv -> [residual] -> VecMonitor``."""
+    from stable_baselines3.common.vec_env import VecMonitor
+
+    from policies.vec_env import SB3VecEnv
+
+    faults = functools.partial(random_faults, episode_seconds=cfg.episode_seconds) if cfg.faults else None
+    venv = SB3VecEnv.make(
+        ENV_IDS[cfg.model], n_envs, estimator=cfg.estimator, faults=faults, episode_seconds=cfg.episode_seconds
+    )
+    if cfg.residual:
+        from policies.residual import ResidualPIDVecEnv
+
+        venv = ResidualPIDVecEnv(venv, cfg.model)
+    return VecMonitor(venv)
+
+
+def train_seeds(cfg: PolicyTrainConfig, segment: int = 0) -> list[int]:
+    """Episode seeds of the training sub-envs (a resumed segment starts from fresh ones), all training seeds."""
+    from testbed.splits import TRAIN_EPISODES
+
+    first = TRAIN_EPISODES.seeds[0] + 1000 * cfg.seed + cfg.envs * segment
+    seeds = list(range(first, first + cfg.envs))
+    if not set(seeds) <= set(TRAIN_EPISODES.seeds):
+        raise ValueError(
+            f"seed {cfg.seed} with {cfg.envs} envs leaves the training episode seeds (splits.TRAIN_EPISODES)"
         )
-        if self.residual:
-            from policies.residual import ResidualPIDEnv
-
-            wrapped = ResidualPIDEnv(wrapped, self.model)
-        return Monitor(wrapped)
+    return seeds
 
 
-def make_vec_env(factory: EnvFactory, n_envs: int, seed: int, subprocess: bool = True):
-    from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
+def validation_seeds(n: int) -> tuple[int, ...]:
+    """The first ``n`` validation episode seeds (consecutive: an SB3 VecEnv seeds sub-env i with ``s + i``)."""
+    from testbed.splits import VALIDATION_EPISODES, check_selection
 
-    fns: list[Callable] = [factory] * n_envs
-    vec = SubprocVecEnv(fns, start_method="spawn") if subprocess and n_envs > 1 else DummyVecEnv(fns)
-    vec.seed(seed)
-    return vec
+    seeds = VALIDATION_EPISODES.first(n)
+    check_selection(episodes=seeds, what="policy checkpoint selection (train-policy)")
+    if seeds != tuple(range(seeds[0], seeds[0] + n)):
+        raise ValueError(f"{n} validation episodes are not consecutive seeds; use at most 100")
+    return seeds
 
 
 def train_policy(
-    algo: str,
-    model: str,
-    out: str | os.PathLike,
-    *,
-    timesteps: int,
-    seed: int = 0,
-    n_envs: int = 2,
-    estimator_path: str | os.PathLike | None = None,
-    eval_freq: int = 5_000,
-    subprocess: bool = True,
-    progress: bool = True,
-    residual: bool = False,
+    cfg: PolicyTrainConfig, out: str | os.PathLike, *, resume: bool = False, progress: bool = True
 ) -> Path:
-    """Train a PPO or SAC policy and save ``<out>/policy.zip`` (plus the best one, checkpoints, logs).
+    """Train a PPO or SAC policy on the vector env; ``<out>/policy.zip`` (see the module docstring).
 
-    ``residual``: learn a correction on top of the PID (:mod:`policies.residual`); the policy starts
-    with a small action noise (log std -2) because the plant turns 0.03 of excitation into tens of
-    degrees near the middle of its range.
+    Raises:
+        ValueError: A run folder with checkpoints and ``resume`` False, or ``resume`` with none.
     """
     import torch
-    from stable_baselines3.common.callbacks import CheckpointCallback, EvalCallback
+    from stable_baselines3.common.callbacks import CheckpointCallback
+    from stable_baselines3.common.vec_env import VecNormalize
 
-    cls = _algo(algo)
+    from policies import training_run
+
     out = Path(out)
+    done = training_run.checkpoints(out / "checkpoints", cfg.algo)
+    if done and not resume:
+        raise ValueError(f"{out} already holds checkpoints; pass --resume to continue, or choose another --out")
+    if resume and not done:
+        raise ValueError(f"nothing to resume: no {cfg.algo} checkpoint in {out / 'checkpoints'}")
     out.mkdir(parents=True, exist_ok=True)
     torch.set_num_threads(1)
-    est = None if estimator_path is None else str(estimator_path)
-    # The in-process eval env first: a missing or mismatched artifact fails here, in one line, not
-    # inside every subprocess env.
-    eval_env = make_vec_env(EnvFactory(model, est, residual=residual), 1, seed + 10_000, subprocess=False)
-    train_env = make_vec_env(EnvFactory(model, est, residual=residual), n_envs, seed, subprocess)
-    tb = str(out / "tensorboard") if importlib.util.find_spec("tensorboard") else None
-    kwargs = {"n_steps": 512, "batch_size": 256} if algo == "ppo" else {"learning_starts": 1_000, "train_freq": 4}
-    if residual:
-        kwargs["policy_kwargs"] = {"log_std_init": -2.0}
-    agent = cls("MlpPolicy", train_env, seed=seed, verbose=0, tensorboard_log=tb, device="cpu", **kwargs)
+    history = training_run.load_summary(out) if resume else {}
+    seeds = validation_seeds(cfg.eval_episodes)
+    # The eval env first: a missing or mismatched estimator fails here, in one line.
+    eval_env = VecNormalize(make_env(cfg, cfg.eval_episodes), training=False, norm_obs=cfg.normalize, norm_reward=False)
+    train_env = make_env(cfg, cfg.envs)
+    train_env.seed(train_seeds(cfg, len(history.get("segments", [])))[0])
+    agent, train_env = _agent(cfg, train_env, out, done[-1] if resume else None)
+    n = cfg.envs
+    validation = training_run.ValidationCallback(eval_env, seeds, out, max(1, cfg.eval_freq // n), cfg.name)
     callbacks = [
-        EvalCallback(
-            eval_env,
-            best_model_save_path=str(out / "best"),
-            log_path=str(out / "eval"),
-            eval_freq=max(1, eval_freq // n_envs),
-            n_eval_episodes=3,
-            deterministic=True,
+        validation,
+        CheckpointCallback(
+            max(1, cfg.checkpoint_freq // n),
+            str(out / "checkpoints"),
+            name_prefix=cfg.algo,
+            save_replay_buffer=cfg.algo == "sac",
+            save_vecnormalize=True,
         ),
-        CheckpointCallback(max(1, 4 * eval_freq // n_envs), str(out / "checkpoints"), name_prefix=algo),
     ]
+    if progress:
+        callbacks.append(training_run.progress_bar(cfg.timesteps, f"{cfg.name} {cfg.model}"))
+    start_steps, start = agent.num_timesteps, time.perf_counter()
     try:
-        if progress:
-            callbacks.append(_TqdmCallback(timesteps, f"{algo} {model}"))
-        agent.learn(total_timesteps=timesteps, callback=callbacks)
-        path = out / "policy.zip"
-        agent.save(path)
+        agent.learn(
+            total_timesteps=max(0, cfg.timesteps - start_steps),
+            callback=callbacks,
+            reset_num_timesteps=not resume,
+            tb_log_name=cfg.name,
+        )
+        path = save_policy(agent, out / "policy.zip")
     finally:
+        wall = time.perf_counter() - start
+        segment = {"steps": agent.num_timesteps - start_steps, "wall_seconds": wall, "eval_seconds": validation.seconds}
+        training_run.finish(out, cfg, history, segment, agent.num_timesteps)
         train_env.close()
         eval_env.close()
     return path
 
 
-def _TqdmCallback(total: int, desc: str):  # noqa: N802 - a class factory (SB3 imported lazily)
-    """A progress bar over timesteps with tqdm (SB3's own bar needs the optional rich package)."""
-    from stable_baselines3.common.callbacks import BaseCallback
-    from tqdm.auto import tqdm
+def _agent(cfg: PolicyTrainConfig, venv, out: Path, checkpoint: tuple | None):
+    """A new agent on ``VecNormalize(venv)``, or the one of ``checkpoint`` with its normalisation (and buffer)."""
+    from stable_baselines3.common.vec_env import VecNormalize
 
-    class Bar(BaseCallback):
-        def _on_training_start(self) -> None:
-            self.bar = tqdm(total=total, desc=desc, unit="step")
+    cls = _algo(cfg.algo)
+    tb = str(out / "tensorboard") if importlib.util.find_spec("tensorboard") else None
+    gamma = cfg.algo_kwargs().get("gamma", 0.99)
+    if checkpoint is None:
+        env = VecNormalize(venv, norm_obs=cfg.normalize, norm_reward=cfg.normalize, gamma=gamma)
+        agent = cls("MlpPolicy", env, seed=cfg.seed, verbose=0, tensorboard_log=tb, device="cpu", **cfg.algo_kwargs())
+        agent.softleg_normalization = NORMALIZATION_TAG if cfg.normalize else None
+        return agent, env
+    _, zip_path, norm_path, buffer_path = checkpoint
+    env = VecNormalize.load(str(norm_path), venv)
+    agent = cls.load(zip_path, env=env, device="cpu", tensorboard_log=tb)
+    if buffer_path is not None and cfg.algo == "sac":
+        agent.load_replay_buffer(buffer_path)
+    return agent, env
 
-        def _on_step(self) -> bool:
-            self.bar.n = self.num_timesteps
-            self.bar.refresh()
-            return True
 
-        def _on_training_end(self) -> None:
-            self.bar.close()
+def save_policy(agent, path: str | os.PathLike) -> Path:
+    """Save ``agent`` and, beside it, its ``VecNormalize`` statistics (what :func:`load_policy` reads)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    agent.save(path)
+    norm = agent.get_vec_normalize_env()
+    if norm is not None:
+        norm.save(str(normalization_path(path)))
+    return path
 
-    return Bar()
+
+class NormalizedPolicy:
+    """An SB3 policy and the ``VecNormalize`` statistics it was trained with: ``predict`` on raw observations."""
+
+    def __init__(self, policy, normalization) -> None:
+        self.policy, self.normalization = policy, normalization
+        self.observation_space, self.action_space = policy.observation_space, policy.action_space
+
+    def predict(self, obs, state=None, episode_start=None, deterministic: bool = True):
+        obs = self.normalization.normalize_obs(np.asarray(obs, dtype=np.float32))
+        return self.policy.predict(obs, state=state, episode_start=episode_start, deterministic=deterministic)
+
+
+def _load_normalization(path: Path, trained_with: Any):
+    """The saved ``VecNormalize`` beside a policy (frozen), or None for a policy trained without one."""
+    norm_path = normalization_path(path)
+    if not norm_path.is_file():
+        if trained_with == NORMALIZATION_TAG:
+            raise ValueError(
+                f"{path}: the policy was trained with VecNormalize but {norm_path.name} is not beside it; "
+                "copy the .vecnormalize.pkl that came with it"
+            )
+        return None
+    try:
+        with open(norm_path, "rb") as fh:
+            norm = pickle.load(fh)
+        obs_rms = norm.obs_rms
+    except Exception as exc:  # noqa: BLE001 - a truncated or foreign pickle raises many kinds
+        raise ValueError(f"{norm_path}: not a VecNormalize file ({type(exc).__name__})") from None
+    norm.training, norm.norm_reward = False, False
+    if getattr(obs_rms, "mean", np.zeros(0)).shape != norm.observation_space.shape:
+        raise ValueError(f"{norm_path}: normalisation statistics of another observation shape")
+    return norm
 
 
 def load_policy(algo: str, model: str, path: str | os.PathLike | None = None, *, residual: bool = False):
-    """A saved SB3 policy (default: the shipped one for ``model``), ready for ``predict``.
+    """A saved SB3 policy (default: the shipped one for ``model``), ready for ``predict`` on the env's observations.
 
-    ``residual``: the policy is a correction on top of the PID; returns a
+    A ``<name>.vecnormalize.pkl`` beside the file (written by training) is applied to every observation
+    (:class:`NormalizedPolicy`). ``residual``: the policy is a correction on top of the PID; returns a
     :class:`policies.residual.ResidualPolicy` (call its ``reset`` at each episode start).
 
     Raises:
         ValueError: One line naming the file: missing, empty, not an SB3 ``algo`` file (truncated,
-            corrupt or foreign), or a policy whose observation or action shape is not ``model``'s env's.
+            corrupt or foreign), a policy whose observation or action shape is not ``model``'s env's,
+            or one trained with normalisation whose statistics are missing or broken.
     """
     from testbed.models import load_model
 
@@ -207,8 +339,30 @@ def load_policy(algo: str, model: str, path: str | os.PathLike | None = None, *,
             f"{path}: policy takes observations {got_obs} and gives actions {got_act}, but the {model} "
             f"env has observations {want_obs} and actions {want_act} (a policy for another model?)"
         )
+    norm = _load_normalization(path, getattr(policy, "softleg_normalization", None))
+    if norm is not None:
+        policy = NormalizedPolicy(policy, norm)
     if not residual:
         return policy
     from policies.residual import ResidualPolicy
 
     return ResidualPolicy(policy, model)
+
+
+def machine() -> str:
+    """`nproc`, CPU model and Python, as one line (for reports)."""
+    model = platform.processor() or "unknown CPU"
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                model = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    return f"nproc {os.cpu_count()}, {model}, Python {platform.python_version()}"
+
+
+def write_json(path: Path, data: dict) -> None:
+    from testbed.io import atomic_write_text
+
+    atomic_write_text(path, json.dumps(data, indent=2, sort_keys=True) + "\n")

@@ -8,6 +8,9 @@ A reference to an artifact is one of:
   resolved on each worker, so a Ray node with softleg installed elsewhere finds it);
 - a path (``str`` or ``os.PathLike``) to a file.
 
+A policy trained with observation normalisation has its ``VecNormalize`` statistics beside it
+(:func:`normalization_path`: ``policy_ppo_original.vecnormalize.pkl`` next to ``policy_ppo_original.zip``).
+
 Only paths are resolved here (this core module imports neither :mod:`estimators` nor
 :mod:`policies`); loading lives with the code that can: ``testbed.experiments.artifacts.load_estimator``
 and ``policies.sb3.load_policy`` both come through :func:`artifact_path`.
@@ -34,6 +37,12 @@ def shipped_path(model: str, kind: str = "estimator", name: str | None = None) -
             raise ValueError("a policy artifact needs its name (ppo, sac, residual_ppo, ...)")
         return DATA_DIR / f"policy_{name}_{model}.zip"
     raise ValueError(f"unknown artifact kind {kind!r}; valid: {', '.join(KINDS)}")
+
+
+def normalization_path(policy: str | os.PathLike) -> Path:
+    """Where a policy file's ``VecNormalize`` statistics are: ``<name>.vecnormalize.pkl`` beside ``<name>.zip``."""
+    policy = Path(policy)
+    return policy.with_name(f"{policy.stem}.vecnormalize.pkl")
 
 
 def is_shipped(ref: str | os.PathLike | None) -> bool:

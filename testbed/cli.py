@@ -197,24 +197,27 @@ def _track(args: argparse.Namespace) -> int:
 
 
 def _train_policy(args: argparse.Namespace) -> int:
-    from policies.sb3 import train_policy
+    from policies.sb3 import PolicyTrainConfig, train_policy
+    from testbed.artifacts import normalization_path
 
     if args.oracle and args.estimator_path is not None:
         raise UsageError("--oracle trains on the true angle; it takes no --estimator-path")
-    estimator = None if args.oracle else (args.estimator_path or "shipped")
-    name = f"residual_{args.algo}" if args.residual else args.algo
-    out = Path(args.out or f"runs/policy/{args.model}_{name}_seed{args.seed}")
-    path = train_policy(
-        args.algo,
-        args.model,
-        out,
+    cfg = PolicyTrainConfig(
+        algo=args.algo,
+        model=args.model,
         timesteps=args.timesteps,
         seed=args.seed,
         n_envs=args.envs,
-        estimator_path=estimator,
+        estimator=None if args.oracle else (args.estimator_path or "shipped"),
         residual=args.residual,
+        eval_freq=args.eval_freq,
+        eval_episodes=args.eval_episodes,
+        checkpoint_freq=args.checkpoint_freq,
     )
-    print(f"wrote {path}")
+    out = Path(args.out or f"runs/policy/{args.model}_{cfg.name}_seed{args.seed}")
+    path = train_policy(cfg, out, resume=args.resume)
+    print(f"wrote {path} and {normalization_path(path).name}")
+    print(f"best on validation: {out / 'best' / 'policy.zip'}; learning curve and report: {out / 'report.md'}")
     return 0
 
 
@@ -442,15 +445,21 @@ def build_parser() -> argparse.ArgumentParser:
     tp = sub.add_parser("train-policy", help="train a stable-baselines3 policy with the estimator in the loop")
     tp.add_argument("--algo", choices=("ppo", "sac"), default="ppo")
     tp.add_argument("--model", choices=MODELS, default="original")
-    tp.add_argument("--timesteps", type=_POS_INT, default=200_000)
-    tp.add_argument("--envs", type=_POS_INT, default=2, help="parallel environments (subprocesses)")
+    tp.add_argument("--timesteps", type=_POS_INT, default=1_000_000)
+    tp.add_argument(
+        "--envs", type=_POS_INT, default=None, help="sub-envs of the vector env, in this one process (16 PPO, 8 SAC)"
+    )
     tp.add_argument("--seed", type=int, default=0)
     tp.add_argument("--oracle", action="store_true", help="train on the true angle instead of the estimator")
     tp.add_argument("--estimator-path", default=None, help="estimator artifact (default: the shipped one)")
     tp.add_argument(
         "--residual", action="store_true", help="learn a correction on top of the tuned PID (residual RL), not u itself"
     )
-    tp.add_argument("--out", default=None, help="run folder")
+    tp.add_argument("--eval-freq", type=_POS_INT, default=25_000, help="validate every this many env steps")
+    tp.add_argument("--eval-episodes", type=_POS_INT, default=8, help="validation episodes per evaluation")
+    tp.add_argument("--checkpoint-freq", type=_POS_INT, default=100_000, help="checkpoint every this many env steps")
+    tp.add_argument("--resume", action="store_true", help="continue from the run folder's last checkpoint")
+    tp.add_argument("--out", default=None, help="run folder (default: runs/policy/<model>_<name>_seed<N>)")
     tp.set_defaults(func=_train_policy)
     return parser
 

@@ -1,51 +1,121 @@
-"""PPO and SAC learn for a tiny budget, save and load (oracle env, in-process vector env)."""
+"""The training pipeline on the vector env (tiny budgets), loading with the saved normalisation, misuse."""
+
+import json
+import shutil
 
 import numpy as np
 import pytest
 
 from policies.residual import ResidualPolicy
-from policies.sb3 import load_policy, random_faults, train_policy
+from policies.sb3 import NormalizedPolicy, PolicyTrainConfig, load_policy, random_faults, train_policy
+from policies.training_run import read_curve
+from testbed.artifacts import normalization_path
+from testbed.splits import VALIDATION_EPISODES
+
+TINY = {
+    "ppo": {"n_steps": 32, "batch_size": 32, "n_epochs": 2},
+    "sac": {"learning_starts": 40, "batch_size": 32, "gradient_steps": 1},
+}
+
+
+def _cfg(algo="ppo", **kwargs):
+    base = {
+        "algo": algo,
+        "timesteps": 256,
+        "n_envs": 2,
+        "estimator": None,
+        "episode_seconds": 1.0,
+        "eval_freq": 64,
+        "eval_episodes": 2,
+        "checkpoint_freq": 128,
+        "hyperparams": TINY[algo],
+    }
+    return PolicyTrainConfig(**{**base, **kwargs})
 
 
 @pytest.mark.parametrize("algo", ["ppo", "sac"])
-def test_tiny_training_saves_and_loads(algo, tmp_path):
-    path = train_policy(
-        algo,
-        "original",
-        tmp_path,
-        timesteps=300 if algo == "sac" else 1024,
-        n_envs=1,
-        eval_freq=10_000,
-        subprocess=False,
-        progress=False,
-    )
-    assert path.is_file()
+def test_a_tiny_run_writes_the_run_folder_and_loads_with_its_normalisation(algo, tmp_path):
+    path = train_policy(_cfg(algo), tmp_path, progress=False)
+    assert path == tmp_path / "policy.zip" and normalization_path(path).is_file()
+    for name in ("best/policy.zip", "best/policy.vecnormalize.pkl", "learning_curve.png", "report.md", "summary.json"):
+        assert (tmp_path / name).is_file(), name
+    assert sorted(p.name for p in (tmp_path / "checkpoints").glob("*_steps.zip")) == [
+        f"{algo}_128_steps.zip",
+        f"{algo}_256_steps.zip",
+    ]
+    rows = read_curve(tmp_path / "eval" / "curve.csv")
+    assert [r["timesteps"] for r in rows] == [64, 128, 192, 256]
+    assert all(np.isfinite(r["mean_return"]) and r["rmse_deg"] > 0 for r in rows)
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert summary["timesteps"] == 256 and summary["finished"] and summary["steps_per_second"] > 0
+    assert "--oracle" in summary["command"] and "validation" in (tmp_path / "report.md").read_text()
+
     policy = load_policy(algo, "original", path)
-    obs = np.zeros(8, np.float32)
-    a1, _ = policy.predict(obs, deterministic=True)
-    a2, _ = load_policy(algo, "original", path).predict(obs, deterministic=True)
-    assert a1.shape == (4,) and np.array_equal(a1, a2)
+    assert isinstance(policy, NormalizedPolicy)
+    obs = np.linspace(-1, 1, 8).astype(np.float32)
+    a1, _ = policy.predict(obs)
+    want, _ = policy.policy.predict(policy.normalization.normalize_obs(obs), deterministic=True)
+    a2, _ = load_policy(algo, "original", path).predict(obs)
+    assert a1.shape == (4,) and np.array_equal(a1, want) and np.array_equal(a1, a2)
+    raw, _ = policy.policy.predict(obs, deterministic=True)
+    assert not np.array_equal(raw, a1)  # the statistics changed what the policy sees
 
 
-def test_tiny_residual_training_loads_as_a_residual_policy(tmp_path):
-    path = train_policy(
-        "ppo",
-        "original",
+def test_validation_reads_validation_seeds_only_and_the_same_episodes_each_time(tmp_path):
+    train_policy(
+        _cfg(
+            timesteps=128,
+            eval_freq=64,
+            checkpoint_freq=64,
+            normalize=False,
+            hyperparams={**TINY["ppo"], "learning_rate": 0.0},
+        ),
         tmp_path,
-        timesteps=512,
-        n_envs=1,
-        eval_freq=10_000,
-        subprocess=False,
         progress=False,
-        residual=True,
     )
+    rows = read_curve(tmp_path / "eval" / "curve.csv")
+    # Learning rate 0, no normalisation: the same policy twice on the same validation episodes, the same return.
+    assert rows[0]["mean_return"] == rows[1]["mean_return"] and rows[0]["rmse_deg"] == rows[1]["rmse_deg"]
+    from policies.sb3 import validation_seeds
+
+    assert validation_seeds(8) == VALIDATION_EPISODES.first(8)
+
+
+def test_resume_continues_from_the_last_checkpoint(tmp_path):
+    cfg = _cfg(timesteps=128)
+    train_policy(cfg, tmp_path, progress=False)
+    with pytest.raises(ValueError, match="already holds checkpoints; pass --resume"):
+        train_policy(cfg, tmp_path, progress=False)
+    train_policy(_cfg(timesteps=256), tmp_path, resume=True, progress=False)
+    rows = read_curve(tmp_path / "eval" / "curve.csv")
+    assert [r["timesteps"] for r in rows] == [64, 128, 192, 256]
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert summary["timesteps"] == 256 and len(summary["segments"]) == 2
+    with pytest.raises(ValueError, match="nothing to resume"):
+        train_policy(cfg, tmp_path / "fresh", resume=True, progress=False)
+
+
+def test_a_tiny_residual_run_loads_as_a_residual_policy(tmp_path):
+    path = train_policy(_cfg(residual=True, timesteps=128, checkpoint_freq=128), tmp_path, progress=False)
     policy = load_policy("ppo", "original", path, residual=True)
-    assert isinstance(policy, ResidualPolicy)
+    assert isinstance(policy, ResidualPolicy) and isinstance(policy.policy, NormalizedPolicy)
     policy.reset()
     u, _ = policy.predict(np.zeros(8, np.float32))
     assert u.shape == (4,) and np.all((u >= 0.0) & (u <= 1.0))
     with pytest.raises(ValueError, match="no residual_ppo policy"):
         load_policy("ppo", "original", tmp_path / "missing.zip", residual=True)
+
+
+def test_a_policy_without_its_normalisation_file_is_refused(tmp_path):
+    path = train_policy(_cfg(timesteps=64, eval_freq=64, checkpoint_freq=64), tmp_path, progress=False)
+    lonely = tmp_path / "copy" / "policy_ppo_original.zip"
+    lonely.parent.mkdir()
+    shutil.copy(path, lonely)
+    with pytest.raises(ValueError, match=r"trained with VecNormalize but policy_ppo_original.vecnormalize.pkl"):
+        load_policy("ppo", "original", lonely)
+    normalization_path(lonely).write_bytes(b"junk")
+    with pytest.raises(ValueError, match="not a VecNormalize file"):
+        load_policy("ppo", "original", lonely)
 
 
 def test_load_errors(tmp_path):
@@ -57,6 +127,10 @@ def test_load_errors(tmp_path):
         load_policy("ppo", "original", bad)
     with pytest.raises(ValueError, match="no sac policy"):
         load_policy("sac", "original", tmp_path / "missing.zip")
+    with pytest.raises(ValueError, match="unknown algorithm 'a2c'"):
+        PolicyTrainConfig(algo="a2c")
+    with pytest.raises(ValueError, match="timesteps must be at least 1"):
+        PolicyTrainConfig(timesteps=0)
 
 
 def test_random_faults_are_seeded_and_in_range():
@@ -70,7 +144,8 @@ def test_random_faults_are_seeded_and_in_range():
 
 
 def test_shipped_ppo_policy_loads_and_acts_in_range():
-    policy = load_policy("ppo", "original")
+    policy = load_policy("ppo", "original")  # trained before VecNormalize: no statistics, none applied
+    assert not isinstance(policy, NormalizedPolicy)
     action, _ = policy.predict(np.zeros(8, np.float32), deterministic=True)
     assert action.shape == (4,) and np.all(np.isfinite(action))
 

@@ -109,8 +109,18 @@ def test_ppo_and_sac_learn_on_the_vector_env(algo):
         agent = PPO("MlpPolicy", venv, n_steps=16, batch_size=32, seed=0, device="cpu")
     else:
         agent = SAC("MlpPolicy", venv, learning_starts=16, batch_size=32, seed=0, device="cpu")
+    before = [p.detach().clone() for p in agent.policy.parameters()]
     agent.learn(64)
     assert agent.num_timesteps == 64
+    # learning happened: the gradient steps moved the networks (SAC: after its 16 random steps)
+    assert any(not np.array_equal(b, p.detach()) for b, p in zip(before, agent.policy.parameters(), strict=True))
     action, _ = agent.predict(np.zeros((4, 8), np.float32), deterministic=True)
     assert action.shape == (4, 4) and np.all((action >= 0) & (action <= 1))
     venv.close()
+
+
+def test_an_unknown_id_or_no_sub_envs_is_a_clear_error():
+    with pytest.raises(gym.error.NameNotFound, match="Environment `KneeTraking` doesn't exist"):
+        SB3VecEnv.make("softleg/KneeTraking-v0", 2)
+    with pytest.raises(ValueError, match="num_envs must be an int >= 1, got 0"):
+        SB3VecEnv.make(ID, 0)

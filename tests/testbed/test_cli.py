@@ -51,3 +51,22 @@ def test_closed_loop_demo_prints_three_errors_and_writes_plot_and_gif(tmp_path, 
     assert (tmp_path / "tracking_original.png").read_bytes()[:4] == b"\x89PNG"
     assert (tmp_path / "tracking_original.gif").read_bytes()[:3] == b"GIF"
     assert "| with fault detection |" in (tmp_path / "demo.md").read_text()
+
+
+def test_train_policy_runs_on_the_vector_env_validates_and_resumes(tmp_path, capsys):
+    import json
+
+    out = tmp_path / "run"
+    args = ["train-policy", "--oracle", "--envs", "2", "--eval-freq", "256", "--eval-episodes", "1"]
+    args += ["--checkpoint-freq", "256", "--out", str(out)]
+    assert main([*args, "--timesteps", "256"]) == 0
+    cap = capsys.readouterr()
+    assert f"wrote {out / 'policy.zip'} and policy.vecnormalize.pkl" in cap.out
+    assert "ppo original" in cap.err and "256/256" in cap.err  # the tqdm bar over env steps
+    assert main([*args, "--timesteps", "256"]) == 1
+    assert "already holds checkpoints; pass --resume" in capsys.readouterr().err
+    assert main([*args, "--timesteps", "512", "--resume"]) == 0
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["timesteps"] == 512 and summary["n_envs"] == 2 and len(summary["segments"]) == 2
+    assert "seeds 100 of" in (out / "report.md").read_text()  # the first validation seed, splits.VALIDATION_EPISODES
+    assert (out / "learning_curve.png").read_bytes()[:4] == b"\x89PNG" and (out / "best" / "policy.zip").is_file()
