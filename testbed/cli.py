@@ -146,13 +146,14 @@ def _train(args: argparse.Namespace) -> int:
 
 
 def _track(args: argparse.Namespace) -> int:
+    from testbed import splits
     from testbed.experiments import tracking
 
     if args.grid:
         report = tracking.run_grid(
             args.model,
             args.out or "results/tracking",
-            seeds=tuple(range(args.seeds)),
+            seeds=splits.TEST_EPISODES.first(args.seeds),  # the report's episodes: never a choice's (splits)
             target=args.target,
             controllers=tuple(args.controllers.split(",")),
             policy_dir=args.policy_dir,
@@ -235,7 +236,7 @@ def _reproduce(args: argparse.Namespace) -> int:
         raise UsageError(f"--workers must be at least 1, got {args.workers}")
     if args.address is not None and args.backend != "ray":
         raise UsageError("--address needs --backend ray")
-    if args.trials < 1:
+    if args.trials is not None and args.trials < 1:
         raise UsageError(f"--trials must be at least 1, got {args.trials}")
     models = list(MODELS) if args.model == "all" else [args.model]
     paths: dict[str, str] = {}
@@ -251,12 +252,16 @@ def _reproduce(args: argparse.Namespace) -> int:
             raise UsageError(f"with --model all, give --estimator-path as MODEL=PATH (got {item!r})")
     quick = "_quick" if args.quick else ""
     many = len(models) > 1
-    base = Path(args.out or "results")
+    # The committed reports are on test; a validation run (for choosing) goes elsewhere by default.
+    base = Path(args.out or ("results" if args.split == "test" else "runs/validation"))
 
     def folder(model: str) -> Path:
         return base / f"{model}{quick}" if many or args.out is None else base
 
-    cfgs = [ReproduceConfig(m, trials=args.trials, quick=args.quick) for m in models]
+    try:
+        cfgs = [ReproduceConfig(m, trials=args.trials, quick=args.quick, split=args.split) for m in models]
+    except ValueError as exc:
+        raise UsageError(str(exc)) from None
     with make_executor(args.backend, args.workers, args.address) as executor:
         reports = reproduce_many(
             cfgs,
@@ -282,16 +287,26 @@ def _ablate(args: argparse.Namespace) -> int:
     if args.estimator_path is not None and not Path(args.estimator_path).is_file():
         print(f"softleg ablate: error: no estimator artifact at {args.estimator_path}", file=sys.stderr)
         return 2
-    cfg = AblationConfig.quick_config(args.model) if args.quick else AblationConfig(args.model)
-    cfg = dataclasses.replace(cfg, threads=args.threads, **({} if args.trials is None else {"trials": args.trials}))
+    try:
+        base = AblationConfig.quick_config(args.model, args.set) if args.quick else AblationConfig(args.model, args.set)
+        cfg = dataclasses.replace(
+            base, threads=args.threads, **({} if args.trials is None else {"trials": args.trials})
+        )
+    except ValueError as exc:
+        raise UsageError(str(exc)) from None
     if args.estimator_path is None:
         est, name = shipped_estimator(args.model), "shipped"
     else:
         est, name = load_estimator(args.estimator_path, args.model), str(Path(args.estimator_path).resolve())
     suffix = "_quick" if args.quick else ""
-    out = Path(args.out or f"results/{args.model}{suffix}")
+    # The committed report is on test; a run for choosing (validation) goes elsewhere by default.
+    out = Path(
+        args.out or (f"results/{args.model}{suffix}" if not cfg.choosing else f"runs/{args.set}/{args.model}{suffix}")
+    )
     run_dir = Path(args.run_dir or f"runs/ablations/{args.model}{suffix}")
-    report = run_ablations(cfg, est, out, run_dir, estimator_name=name, train=not args.no_train)
+    report = run_ablations(
+        cfg, est, out, run_dir, estimator_name=name, estimator_path=args.estimator_path, train=not args.no_train
+    )
     print(f"wrote {report}")
     return 0
 
@@ -397,7 +412,9 @@ def build_parser() -> argparse.ArgumentParser:
     track.add_argument("--policy", default=None, help="SB3 policy file (default: the shipped one)")
     track.add_argument("--estimator-path", default=None, help="estimator artifact (default: the shipped one)")
     track.add_argument("--grid", action="store_true", help="run controllers x estimators x faults x seeds")
-    track.add_argument("--seeds", type=_POS_INT, default=5, help="seeds of the grid")
+    track.add_argument(
+        "--seeds", type=_POS_INT, default=5, help="seeds of the grid: the first N of splits.TEST_EPISODES (at most 20)"
+    )
     track.add_argument("--controllers", default="pid,ppo", help="comma-separated controllers of the grid")
     track.add_argument("--policy-dir", default=None, help="folder of policy_<algo>_<model>.zip for the grid")
     track.add_argument("--out", default=None, help="output folder")
@@ -406,8 +423,22 @@ def build_parser() -> argparse.ArgumentParser:
     rp = sub.add_parser("reproduce", help="the paper's Tables 2-4 and Figs. 5-7 beside the paper's numbers")
     # --model and --backend are checked in _reproduce, so a bad value is one line (exit 2), not the usage.
     rp.add_argument("--model", default="original", help=f"{', '.join(MODELS)} or all (default: original)")
-    rp.add_argument("--trials", type=int, default=5)
-    rp.add_argument("--quick", action="store_true", help="a miniature of the whole pipeline (2 trials x 30 s)")
+    rp.add_argument(
+        "--trials",
+        type=int,
+        default=None,
+        help="trials of the held-out set (default: all of it, 20 on test); with --quick, of both sets (default 2)",
+    )
+    rp.add_argument(
+        "--quick", action="store_true", help="a miniature of the whole pipeline (2 trials x 30 s per trial set)"
+    )
+    rp.add_argument(
+        "--split",
+        choices=("test", "validation"),
+        default="test",
+        help="the trial sets of testbed/splits.py: test (the reports; default) or validation (for choosing, "
+        "written to runs/validation unless --out)",
+    )
     rp.add_argument(
         "--estimator-path",
         action="append",
@@ -433,12 +464,21 @@ def build_parser() -> argparse.ArgumentParser:
     )
     ab.add_argument("--model", choices=MODELS, default="original")
     ab.add_argument("--quick", action="store_true", help="a miniature of all three studies (tiny TDFNNs)")
-    ab.add_argument("--trials", type=_POS_INT, default=None, help="evaluation trials (default 5, quick 2)")
+    ab.add_argument(
+        "--set",
+        choices=("validation", "test", "legacy"),
+        default="validation",
+        help="trial set of testbed/splits.py: validation (for choosing; default, written to runs/validation), "
+        "test (the committed report in results/), legacy (the session-2 trials, validation)",
+    )
+    ab.add_argument("--trials", type=_POS_INT, default=None, help="evaluation trials (default: the set's; quick 2)")
     ab.add_argument("--estimator-path", default=None, help="estimator artifact (default: the shipped one)")
     ab.add_argument("--threads", type=_POS_INT, default=1, help="torch threads per training")
     ab.add_argument("--no-train", action="store_true", help="score only the data-scaling points already trained")
     ab.add_argument("--run-dir", default=None, help="cache and training folder (default: runs/ablations/<model>)")
-    ab.add_argument("--out", default=None, help="report folder (default: results/<model>)")
+    ab.add_argument(
+        "--out", default=None, help="report folder (default: results/<model> for --set test, else runs/<set>/<model>)"
+    )
     ab.set_defaults(func=_ablate)
 
     tp = sub.add_parser("train-policy", help="train a stable-baselines3 policy with the estimator in the loop")

@@ -1,5 +1,12 @@
 """`softleg ablate`: experiments beyond the paper, on the shipped estimator.
 
+An ablation is a study used for choices, so by default it runs on the **validation** trials of
+:mod:`testbed.splits` (``VALIDATION_TRIALS``: data and fault seed 7; every seed it reads goes through
+``splits.check_selection``). ``trial_set="test"`` runs the same studies on the held-out ``TEST_TRIALS``
+for the committed report (``results/<model>/ablations.md``), which says so: a test-set number there
+reports, it never justified a shipped default. The held trials are babbled from the set's data seed
+(``data_seed * 10_000 + 6_000 + k``, holds drawn from ``[data_seed, k]``), so they belong to the set too.
+
 Three studies, one report (``results/<model>/ablations.md`` with PNG figures):
 
 1. **Meta-voting with the foot held** (paper §4.2): evaluation trials in which the tibia is held fixed
@@ -32,6 +39,7 @@ from typing import Any
 import numpy as np
 from tqdm.auto import tqdm
 
+from testbed import splits
 from testbed.collect import hold_mask, record
 from testbed.datasets import DatasetConfig, build_datasets
 from testbed.experiments.evaluation import (
@@ -41,7 +49,9 @@ from testbed.experiments.evaluation import (
     evaluate,
     paper_scenarios,
     sweep_scenarios,
+    trial_fault_seed,
 )
+from testbed.experiments.stats import Samples, mean_std, t_interval
 from testbed.experiments.training import TrainConfig, _arrays, training_masks
 from testbed.faults import FaultSchedule, apply_faults
 from testbed.io import atomic_save, atomic_write_text
@@ -58,10 +68,11 @@ class AblationConfig:
 
     Attributes:
         model: Leg model.
-        trials: Evaluation trials per study (paper: 5).
+        trial_set: The :mod:`testbed.splits` trial set: ``validation`` (for choosing, the default) or
+            ``test`` (the committed report); any named set (``legacy``: the session-2 trials).
+        trials: Evaluation trials per study (default: the whole set; its first ones otherwise).
         trial_seconds: Length of each trial (paper: 100 s).
-        fault_seed: Seed of the fault draws (as in `softleg reproduce`).
-        hold_seed: Seed of the hold intervals and the held trials' babbling.
+        fault_seed: Base seed of the fault draws (default: the set's; as in `softleg reproduce`).
         holds_per_trial: Hold intervals per held trial.
         hold_seconds: (shortest, longest) hold [s], drawn uniformly.
         vote_faults: (fault, share of the sensors) cases without a hold on which meta-voting is also
@@ -76,10 +87,10 @@ class AblationConfig:
     """
 
     model: str = "original"
-    trials: int = 5
+    trial_set: str = "validation"
+    trials: int | None = None
     trial_seconds: float = 100.0
-    fault_seed: int = 0
-    hold_seed: int = 0
+    fault_seed: int | None = None
     holds_per_trial: int = 2
     hold_seconds: tuple[float, float] = (8.0, 15.0)
     vote_faults: tuple[tuple[str, float], ...] = (
@@ -96,10 +107,52 @@ class AblationConfig:
     threads: int = 1
     quick: bool = False
 
+    def __post_init__(self) -> None:
+        s = splits.trial_set(self.trial_set)  # an unknown name is a clear error
+        if self.trials is not None and not 1 <= self.trials <= s.trials:
+            raise ValueError(f"the {s.name} trial set has {s.trials} trials; {self.trials} asked for")
+
+    @property
+    def set(self) -> splits.TrialSet:
+        return splits.trial_set(self.trial_set)
+
+    @property
+    def n_trials(self) -> int:
+        return self.set.trials if self.trials is None else self.trials
+
+    @property
+    def data_seed(self) -> int:
+        """Seed of the trials' babbling (and of the held trials and their holds)."""
+        return self.set.data_seed
+
+    @property
+    def fault_base(self) -> int:
+        return self.set.fault_seed if self.fault_seed is None else self.fault_seed
+
+    @property
+    def choosing(self) -> bool:
+        """True unless the trials are a test set: the run may inform a choice."""
+        return self.set.split != "test"
+
+    def held_seeds(self) -> list[int]:
+        return [self.data_seed * 10_000 + HOLD_SEED_BASE + k for k in range(self.n_trials)]
+
+    def check_selection(self) -> None:
+        """A run for choosing refuses every test seed it would read (:func:`testbed.splits.check_selection`)."""
+        if self.choosing:
+            babbling = [s for s in self.eval_dataset().runs() if s.purpose == "evaluation"]
+            splits.check_selection(
+                data_seeds=[self.data_seed],
+                fault_seeds=[self.fault_base],
+                babbling_seeds=[r.seed for r in babbling],
+                what=f"softleg ablate on the {self.trial_set} trials",
+            )
+
     @classmethod
-    def quick_config(cls, model: str = "original") -> AblationConfig:
+    def quick_config(cls, model: str = "original", trial_set: str = "validation") -> AblationConfig:
         return cls(
             model,
+            trial_set,
             trials=2,
             trial_seconds=30.0,
             holds_per_trial=1,
@@ -113,7 +166,9 @@ class AblationConfig:
         )
 
     def eval_dataset(self) -> DatasetConfig:
-        return DatasetConfig(self.model, eval_trials=self.trials, eval_seconds=self.trial_seconds)
+        return DatasetConfig(
+            self.model, seed=self.data_seed, eval_trials=self.n_trials, eval_seconds=self.trial_seconds
+        )
 
     def train_config_for(self, seconds: float) -> TrainConfig:
         """The shipped estimator's training recipe with ``seconds`` of proprioception babbling."""
@@ -256,9 +311,9 @@ def held_trials(cfg: AblationConfig, cache: str | os.PathLike, *, progress: bool
     """
     cache = Path(cache)
     out = []
-    for k in tqdm(range(cfg.trials), desc="held trials", unit="trial", disable=not progress, leave=False):
-        seed = cfg.hold_seed * 10_000 + HOLD_SEED_BASE + k
-        holds = draw_holds(cfg, np.random.default_rng([cfg.hold_seed, k]))
+    for k in tqdm(range(cfg.n_trials), desc="held trials", unit="trial", disable=not progress, leave=False):
+        seed = cfg.held_seeds()[k]
+        holds = draw_holds(cfg, np.random.default_rng([cfg.data_seed, k]))
         path = cache / f"{cfg.model}_leg0_held{k}_seed{seed}_{cfg.trial_seconds:g}s.npz"
         rec = None
         if path.is_file():
@@ -318,7 +373,7 @@ def meta_voting_study(
     with tqdm(total=total, desc="meta-voting", unit="trial", disable=not progress, leave=False) as bar:
         for case, trials, schedule in cases:
             for k, trial in enumerate(trials):
-                faulty = apply_faults(trial, schedule, seed=cfg.fault_seed * 1000 + k)
+                faulty = apply_faults(trial, schedule, seed=trial_fault_seed(cfg.fault_base, k))
                 counted = np.arange(trial.n_steps) >= SKIP_STEPS
                 in_hold = hold_mask(trial) & counted
                 outside = ~hold_mask(trial) & counted
@@ -356,7 +411,7 @@ def imputation_study(cfg: AblationConfig, estimator: Any, trials: list[Recording
     rows = []
     for mode, both in (("zero", True), ("mu", False)):
         results = evaluate(
-            estimator.with_options(replace=mode), trials, scenarios, fault_seed=cfg.fault_seed, both=both
+            estimator.with_options(replace=mode), trials, scenarios, fault_seed=cfg.fault_base, both=both
         )
         for r in results:
             rows.append(
@@ -400,7 +455,7 @@ def scaling_study(
         # A point trained before the shipped detector changed still scores with the shipped detector.
         est = base if path is None else load_estimator(path, cfg.model).with_options(**_detection(base))
         info[f"{seconds:g}"] = {"trained": True, "shipped": path is None, **summary}
-        for r in evaluate(est, trials, scenarios, fault_seed=cfg.fault_seed, both=False):
+        for r in evaluate(est, trials, scenarios, fault_seed=cfg.fault_base, both=False):
             rows.append(
                 {"seconds": float(seconds), "scenario": r.scenario, "trial": r.trial, "rmse": float(r.rmse_deg[-1])}
             )
@@ -457,11 +512,21 @@ def run_ablations(
     run_dir: str | os.PathLike,
     *,
     estimator_name: str = "shipped",
+    estimator_path: str | os.PathLike | None = None,
     train: bool = True,
     progress: bool = True,
 ) -> Path:
-    """Run the three studies (each cached in ``run_dir``) and write ``out/ablations.md`` and figures."""
+    """Run the three studies (each cached in ``run_dir``) and write ``out/ablations.md`` and figures.
+
+    ``estimator_path``: the artifact ``estimator`` was loaded from, for the report's provenance
+    (default: the shipped one of the model). A run for choosing (validation trials) refuses test seeds.
+    """
     import torch
+
+    from testbed import DATA_DIR
+    from testbed.experiments.provenance import provenance_line
+
+    cfg.check_selection()
 
     # One thread: on 2 shared cores torch's second thread makes a 1,000-step LSTM pass 10-50x slower.
     torch.set_num_threads(cfg.threads)
@@ -474,13 +539,16 @@ def run_ablations(
     ).evaluation
     held = held_trials(cfg, run_dir / "data", progress=progress)
     steps = tqdm(total=3, desc="ablations", unit="study", disable=not progress)
+    tag = cfg.trial_set  # one cache per trial set: validation and test runs share the folder, not results
     vote = _cached(
-        run_dir / "meta_voting.json", key, lambda: meta_voting_study(cfg, estimator, held, trials, progress=progress)
+        run_dir / f"meta_voting_{tag}.json",
+        key,
+        lambda: meta_voting_study(cfg, estimator, held, trials, progress=progress),
     )
     steps.update()
-    fields = ("model", "trials", "trial_seconds", "fault_seed", "quick", "estimator", "detection")
+    fields = ("model", "trial_set", "trials", "trial_seconds", "fault_seed", "quick", "estimator", "detection")
     impute_key = {k: key[k] for k in fields}
-    impute = _cached(run_dir / "imputation.json", impute_key, lambda: imputation_study(cfg, estimator, trials))
+    impute = _cached(run_dir / f"imputation_{tag}.json", impute_key, lambda: imputation_study(cfg, estimator, trials))
     steps.update()
     # Scaling points are cached by their own artifacts; only scored points' rows are stored here.
     scaling, info = scaling_study(cfg, estimator, trials, run_dir, train=train, progress=progress)
@@ -490,7 +558,21 @@ def run_ablations(
                                                           "scaling": scaling, "scaling_points": info}, indent=1,
                                                          default=_json_default))  # fmt: skip
     extra = _hold_figure(cfg, estimator, held[0], out)
-    return write_report(cfg, vote, impute, scaling, info, out, held, extra_figures=(extra,))
+    artifact = Path(estimator_path) if estimator_path is not None else DATA_DIR / f"estimator_{cfg.model}.pt"
+    label = "the shipped estimator" if estimator_name == "shipped" else f"`{estimator_name}`"
+    return write_report(
+        cfg,
+        vote,
+        impute,
+        scaling,
+        info,
+        out,
+        held,
+        extra_figures=(extra,),
+        detector=detector_text(estimator),
+        provenance=provenance_line([artifact]),
+        estimator_label=label,
+    )
 
 
 def _hold_figure(cfg: AblationConfig, estimator: Any, trial: Recording, out: Path) -> Path:
@@ -527,54 +609,83 @@ def _hold_figure(cfg: AblationConfig, estimator: Any, trial: Recording, out: Pat
 
 # ---------------------------------------------------------------------------------------- report
 def _ms(values: list[float], scale: float = 1.0, digits: int = 2, unit: str = "") -> str:
-    v = np.asarray([x for x in values if x is not None], dtype=float) * scale
-    v = v[np.isfinite(v)]
-    if v.size == 0:
-        return "—"
-    return f"{v.mean():.{digits}f} ± {v.std():.{digits}f}{unit}"
+    """``mean ± sample std`` of the finite values."""
+    iv = t_interval(values)
+    return iv.fmt_std(digits, scale, unit)
 
 
 def _mean(values: list[float]) -> float:
-    v = np.asarray([x for x in values if x is not None], dtype=float)
-    v = v[np.isfinite(v)]
-    return float(v.mean()) if v.size else float("nan")
+    return mean_std(values)[0]
 
 
 def _std(values: list[float]) -> float:
-    v = np.asarray([x for x in values if x is not None], dtype=float)
-    v = v[np.isfinite(v)]
-    return float(v.std()) if v.size else float("nan")
+    """Sample std (0 for a single value, so a figure's error bar is just absent)."""
+    v = mean_std(values)[1]
+    return 0.0 if np.isnan(v) else v
 
 
 def _pick(rows: list[dict], field: str, **match: Any) -> list[float]:
     return [r[field] for r in rows if all(r[k] == v for k, v in match.items())]
 
 
+def _by_trial(rows: list[dict], field: str, **match: Any) -> Samples:
+    return Samples({r["trial"]: r[field] for r in rows if all(r[k] == v for k, v in match.items())})
+
+
 def _ordered(values) -> list:
     return list(dict.fromkeys(values))
 
 
-def write_report(
-    cfg: AblationConfig,
-    vote: list[dict],
-    impute: list[dict],
-    scaling: list[dict],
-    info: dict[str, dict],
-    out: Path,
-    held: list[Recording],
-    extra_figures: tuple[Path, ...] = (),
-) -> Path:
-    """Write ``out/ablations.md`` with its three figures from the studies' rows."""
-    cmd = f"softleg ablate --model {cfg.model}{' --quick' if cfg.quick else ''}"
-    hold_s = [b - a for r in held for a, b in r.meta.get("holds", [])]
-    lines = [
+def detector_text(estimator: Any) -> str:
+    """The estimator's detection options as a report states them (from its configuration, never typed)."""
+    c = estimator.config
+    if not c.fault_detection:
+        return "fault detection off"
+    parts = [f"`n_sigma` {c.n_sigma:g}"]
+    if c.consensus_gate > 0:
+        parts += [f"`common_mode` {c.common_mode}", f"`consensus_gate` {c.consensus_gate:g}"]
+        if c.common_mode == "consensus":
+            parts.append(f"`consensus_prior` {c.consensus_prior:g}")
+    else:
+        parts.append("`consensus_gate` 0 (the paper's per-sensor test)")
+    parts += [f"`meta_voting` {c.meta_voting}", f"`replace` {c.replace}"]
+    return ", ".join(parts)
+
+
+def _set_text(cfg: AblationConfig) -> str:
+    s = cfg.set
+    first = f" (the first of its {s.trials})" if cfg.n_trials < s.trials else ""
+    use = (
+        "a **test** set: this report reports; no shipped default was chosen on it (choices use `--set validation`)"
+        if not cfg.choosing
+        else f"a {s.split} set, for choosing"
+    )
+    return (
+        f"Trials: `{s.name}` ({use}; `testbed/splits.py`): {cfg.n_trials} trials x {cfg.trial_seconds:g} s{first} "
+        f"of babbling from data seed {cfg.data_seed}, faults from seed {cfg.fault_base}, held trials from the "
+        "same data seed."
+    )
+
+
+def _header_lines(cfg: AblationConfig, provenance: str, estimator_label: str) -> list[str]:
+    flags = f" --set {cfg.trial_set}" if cfg.trial_set != "validation" else ""
+    flags += " --quick" if cfg.quick else ""
+    return [
         f"# Ablations beyond the paper: {cfg.model}",
         "",
-        f"Shipped estimator (`testbed/data/estimator_{cfg.model}.pt`) unless stated. {cfg.trials} trials x "
-        f"{cfg.trial_seconds:g} s of babbling on the leg the estimator was trained on; knee RMSE in degrees, "
-        f"first {SKIP_STEPS} steps ignored, mean ± std over trials. Command: `{cmd}` (cached and resumable in "
-        "`runs/ablations/<model>`).",
+        provenance,
         "",
+        _set_text(cfg),
+        "",
+        f"Estimator: {estimator_label}, on the leg it was trained on; knee RMSE in degrees, first {SKIP_STEPS} "
+        f"steps ignored, mean ± sample std over trials. Command: `softleg ablate --model {cfg.model}{flags}` "
+        "(cached and resumable in `runs/ablations/<model>`).",
+    ]
+
+
+def _vote_lines(cfg: AblationConfig, vote: list[dict], held: list[Recording], detector: str) -> list[str]:
+    hold_s = [b - a for r in held for a, b in r.meta.get("holds", [])]
+    lines = [
         "## 1. Meta-voting with the foot held (paper §4.2)",
         "",
         f"The foot is held fixed ({cfg.holds_per_trial} holds per trial, {min(hold_s):.1f}-{max(hold_s):.1f} s, "
@@ -582,8 +693,8 @@ def write_report(
         "PyBullet fixed constraint on the tibia (`Leg.hold`) while the babbling goes on: the muscles pull "
         "against the hold, the sensors see no motion, the LSTM expects motion from the excitations. "
         "Meta-voting cancels the zeroing while more than 50 % of all sensors have been flagged for 5 steps. "
-        "*shipped*: the shipped detector (each muscle's common-mode residual removed first, "
-        "`consensus_gate` 10); *paper rule*: the paper's per-sensor 3σ test (`consensus_gate` 0). "
+        f"*shipped*: the estimator's own detector ({detector}); *paper rule*: the paper's per-sensor 3σ test "
+        "(`consensus_gate` 0), the rest unchanged. "
         "Healthy zeroed: share of the truly healthy readings removed. Cancelled: share of steps on which "
         "the vote cancelled the zeroing. Recall: share of truly faulty readings removed.",
         "",
@@ -604,25 +715,32 @@ def write_report(
                 _ms(_pick(vote, "recall", **m), 1, 3),
             ]
             lines.append(f"| {case} | {variant} | " + " | ".join(cells) + " |")
-    lines += ["", 'Without a hold, "outside hold" is the whole trial.', ""]
-    lines += _vote_findings(vote)
-    lines += [
-        "",
+    return lines + ["", 'Without a hold, "outside hold" is the whole trial.', "", *_vote_findings(vote)]
+
+
+def _impute_lines(impute: list[dict]) -> list[str]:
+    lines = [
         "## 2. Imputation: zeroing flagged readings against replacing them by the LSTM's μ̂",
         "",
         "Same networks; only `replace` changes (`zero`: the paper; `mu`: the LSTM's healthy estimate). "
-        "The TDFNN was trained on zeroed readings (mask augmentation), never on imputed ones.",
+        "The TDFNN was trained on zeroed readings (mask augmentation), never on imputed ones. "
+        "μ̂ − zeroed: paired by trial, mean [95 % t-interval].",
         "",
         "| scenario | zeroed (paper) | replaced by μ̂ | μ̂ − zeroed | without detection |",
         "|---|---|---|---|---|",
     ]
     for scen in _ordered(r["scenario"] for r in impute):
         z, mu, nofd = (_pick(impute, "rmse", scenario=scen, variant=v) for v in ("zero", "mu", "no detection"))
-        lines.append(f"| {scen} | {_ms(z)} | {_ms(mu)} | {_mean(mu) - _mean(z):+.2f} | {_ms(nofd)} |")
-    lines += [""] + _impute_findings(impute)
+        diff = _by_trial(impute, "rmse", scenario=scen, variant="mu") - _by_trial(
+            impute, "rmse", scenario=scen, variant="zero"
+        )
+        lines.append(f"| {scen} | {_ms(z)} | {_ms(mu)} | {diff.interval().fmt()} | {_ms(nofd)} |")
+    return lines + ["", *_impute_findings(impute)]
+
+
+def _scaling_lines(cfg: AblationConfig, scaling: list[dict], info: dict[str, dict]) -> list[str]:
     scen_names = ["normal", *PAPER_FAULTS]
-    lines += [
-        "",
+    lines = [
         "## 3. Data scaling: TDFNN training data",
         "",
         f"The TDFNN retrained on {', '.join(f'{s:g}' for s in cfg.scaling_seconds)} s of proprioception babbling "
@@ -640,7 +758,7 @@ def write_report(
         meta = info.get(f"{seconds:g}", {})
         if not meta.get("trained"):
             done, per = meta.get("epochs_done"), meta.get("seconds_per_epoch")
-            note = f"not trained yet: {done} epochs done" + (f", {per:.1f} s per epoch" if per else "")
+            note = f"not trained in this run folder: {done} epochs done" + (f", {per:.1f} s per epoch" if per else "")
             lines.append(f"| {seconds:g} | " + " | ".join(["—"] * (len(scen_names) + 2)) + f" | {note} |")
             continue
         cells = [_ms(_pick(scaling, "rmse", seconds=float(seconds), scenario=n)) for n in scen_names]
@@ -651,7 +769,13 @@ def write_report(
             what += " (the shipped estimator)"
         val = meta.get("tdfnn_val_rmse_deg_clean")
         lines.append(f"| {seconds:g} | " + " | ".join(cells) + f" | {overall:.2f} | {_num(val)} | {what} |")
+    return lines + _scaling_findings(cfg, scaling, info)
+
+
+def _scaling_findings(cfg: AblationConfig, scaling: list[dict], info: dict[str, dict]) -> list[str]:
+    scen_names = ["normal", *PAPER_FAULTS]
     done = [s for s in cfg.scaling_seconds if info.get(f"{s:g}", {}).get("trained")]
+    lines = []
     if len(done) >= 2:
         lo, hi = done[0], done[-1]
         parts = [
@@ -663,9 +787,37 @@ def write_report(
     missing = [s for s in cfg.scaling_seconds if s not in done]
     if missing:
         lines += [
-            f"- Not trained when this report was written: {', '.join(f'{s:g} s' for s in missing)} (`softleg ablate` "
-            "continues them from their checkpoints; `--no-train` reports without them)."
+            "",
+            f"- Not re-run on these trials: {', '.join(f'{s:g} s' for s in missing)} (no trained point in the run "
+            "folder, and `--no-train` trains none: about an hour of 2 cores each; `softleg ablate` without "
+            "`--no-train` trains them, resuming from their checkpoints).",
         ]
+    return lines
+
+
+def write_report(
+    cfg: AblationConfig,
+    vote: list[dict],
+    impute: list[dict],
+    scaling: list[dict],
+    info: dict[str, dict],
+    out: Path,
+    held: list[Recording],
+    extra_figures: tuple[Path, ...] = (),
+    *,
+    detector: str = "",
+    provenance: str = "",
+    estimator_label: str = "the shipped estimator",
+) -> Path:
+    """Write ``out/ablations.md`` with its three figures from the studies' rows.
+
+    ``detector`` names the estimator's detection options (:func:`detector_text`), ``provenance`` is the
+    report's provenance line (:func:`testbed.experiments.provenance.provenance_line`).
+    """
+    lines = _header_lines(cfg, provenance, estimator_label) + [""]
+    lines += _vote_lines(cfg, vote, held, detector or "see the estimator's configuration") + [""]
+    lines += _impute_lines(impute) + [""]
+    lines += _scaling_lines(cfg, scaling, info)
     figures = [*extra_figures, *_figures(cfg, vote, impute, scaling, info, out)]
     lines += [""] + [f"![{p.stem}]({p.name})" for p in figures]
     report = out / "ablations.md"

@@ -2,7 +2,10 @@
 
 The paper's protocol (3.1-3.3): 5 trials x 100 s of babbling on the same leg; each scenario applies a
 fault schedule to a trial's healthy readings; the knee (and hip) RMSE ignores the first 50 steps;
-results are mean +- std over trials, with and without fault detection.
+results are mean +- std over trials (the sample std), with and without fault detection. Which trials:
+the named sets of :mod:`testbed.splits` (reports score the test sets, choices the validation sets);
+:class:`TrialTable` gives a set's per-trial values for intervals and goals
+(:mod:`testbed.experiments.stats`).
 
 Beyond the paper, every evaluation also scores the detector against the true fault mask: precision,
 recall and F1 of zeroed versus truly faulty readings, the false-alarm rate on healthy readings, and the
@@ -24,6 +27,7 @@ from typing import Any
 import numpy as np
 
 from testbed.datasets import DatasetConfig, simulate_run
+from testbed.experiments.stats import Samples, mean_std
 from testbed.faults import FaultSchedule, apply_faults
 from testbed.recording import Recording, RecordingError
 
@@ -76,11 +80,13 @@ class TrialResult:
     detection: dict[str, float]
     segment_rmse_deg: dict[str, np.ndarray] = field(default_factory=dict)  # Consecutive: per 20 s state
     model: str = ""
+    trial_set: str = ""  # the testbed.splits trial set the trial belongs to
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-able (floats survive a JSON round trip exactly)."""
         return {
             "model": self.model,
+            "trial_set": self.trial_set,
             "scenario": self.scenario,
             "trial": self.trial,
             "fault_detection": self.fault_detection,
@@ -99,6 +105,7 @@ class TrialResult:
             dict(d["detection"]),
             {k: np.asarray(v, dtype=float) for k, v in d["segments"].items()},
             d.get("model", ""),
+            d.get("trial_set", ""),
         )
 
 
@@ -180,7 +187,14 @@ def trial_fault_seed(fault_seed: int, trial: int) -> int:
 
 
 def score(
-    estimator: Any, trial: Recording, faulty: Recording, scenario: Scenario, k: int, fd: bool, model: str = ""
+    estimator: Any,
+    trial: Recording,
+    faulty: Recording,
+    scenario: Scenario,
+    k: int,
+    fd: bool,
+    model: str = "",
+    trial_set: str = "",
 ) -> TrialResult:
     """Run ``estimator`` on ``faulty`` (trial ``k`` under ``scenario``) and score it against ``trial``."""
     result = estimator.estimate(faulty.u, faulty.readings)
@@ -201,12 +215,13 @@ def score(
         detection_metrics(result.zeroed, faulty.fault_mask, dt=trial.dt),
         seg,
         model,
+        trial_set,
     )
 
 
 # ------------------------------------------------------------------------------- the grid's tasks
 SHIPPED_PREFIX = "shipped:"
-CACHE_VERSION = 1  # bump when a change here alters the numbers, so cached task results are not reused
+CACHE_VERSION = 2  # bump when a change here alters the numbers, so cached task results are not reused
 
 
 @dataclass(frozen=True)
@@ -227,6 +242,8 @@ class EvalTask:
         scenario: The fault schedule.
         fault_detection: With (True) or without the detector.
         fault_seed: Base seed of the fault draws (see :func:`trial_fault_seed`).
+        trial_set: Name of the :mod:`testbed.splits` set the trial belongs to (a label carried into the
+            result; the cache key holds the trial's content instead).
     """
 
     model: str
@@ -237,6 +254,7 @@ class EvalTask:
     scenario: Scenario
     fault_detection: bool
     fault_seed: int = 0
+    trial_set: str = ""
 
     def spec(self, estimator_digest: str, trial_digest: str) -> dict[str, Any]:
         """What the result depends on, for the cache key: file contents by digest, not by path."""
@@ -250,6 +268,7 @@ class EvalTask:
             "scenario": self.scenario.spec(),
             "fault_detection": self.fault_detection,
             "fault_seed": self.fault_seed,
+            "trial_set": self.trial_set,
         }
 
 
@@ -327,7 +346,8 @@ def run_task(task: EvalTask) -> dict[str, Any]:
         trial = _worker_trial(task)
         faulty = apply_faults(trial, task.scenario.schedule, seed=trial_fault_seed(task.fault_seed, task.trial))
         est = _worker_estimator(task.estimator, task.model, task.fault_detection)
-        return score(est, trial, faulty, task.scenario, task.trial, task.fault_detection, task.model).to_dict()
+        result = score(est, trial, faulty, task.scenario, task.trial, task.fault_detection, task.model, task.trial_set)
+        return result.to_dict()
     finally:
         torch.set_num_threads(threads)
 
@@ -340,10 +360,11 @@ def grid_tasks(
     scenarios: list[Scenario],
     *,
     fault_seed: int = 0,
+    trial_set: str = "",
 ) -> list[EvalTask]:
     """Every (scenario, trial, with/without detection) of one model, in report order."""
     return [
-        EvalTask(model, estimator, dataset, k, str(path), scenario, fd, fault_seed)
+        EvalTask(model, estimator, dataset, k, str(path), scenario, fd, fault_seed, trial_set)
         for scenario in scenarios
         for k, path in enumerate(trial_paths)
         for fd in (True, False)
@@ -397,8 +418,63 @@ def run_grid(
 
 
 def summarize(results: list[TrialResult], joint: int = -1) -> dict[tuple[str, bool], tuple[float, float]]:
-    """(scenario, fault_detection) -> (mean, std) of the RMSE of ``joint`` over trials (degrees)."""
+    """(scenario, fault_detection) -> (mean, sample std) of the RMSE of ``joint`` over trials (degrees)."""
     table: dict[tuple[str, bool], list[float]] = {}
     for r in results:
         table.setdefault((r.scenario, r.fault_detection), []).append(float(r.rmse_deg[joint]))
-    return {k: (float(np.mean(v)), float(np.std(v))) for k, v in table.items()}
+    return {k: mean_std(v) for k, v in table.items()}
+
+
+DETECTION_METRICS = ("precision", "recall", "f1", "false_alarm_rate", "detection_delay_s")
+
+
+class TrialTable:
+    """One trial set's results as per-trial :class:`~testbed.experiments.stats.Samples`.
+
+    ``table(scenario, fd, metric, joint)`` gives the values of every trial, keyed by trial index, so
+    two rows of the same trials compare paired (``table("offset", False) - table("normal", False)``).
+    Metrics: ``rmse`` (of ``joint``: a name or index, default the last joint, the knee), ``seg:<state>``
+    (the RMSE in one 20 s state of the Consecutive run) and the detector's :data:`DETECTION_METRICS`
+    (with fault detection only).
+
+    Raises:
+        KeyError: For a scenario, metric or joint the results lack (a goal reads "not measured").
+    """
+
+    def __init__(self, results: list[TrialResult], joints: tuple[str, ...] = ("knee",), name: str = "") -> None:
+        self.joints = tuple(joints)
+        self.name = name or (results[0].trial_set if results else "")
+        self._rows: dict[tuple[str, bool], dict[int, TrialResult]] = {}
+        for r in results:
+            self._rows.setdefault((r.scenario, r.fault_detection), {})[r.trial] = r
+
+    def __call__(self, scenario: str, fd: bool = True, metric: str = "rmse", joint: str | int = -1) -> Samples:
+        rows = self._rows.get((scenario, fd))
+        if rows is None:
+            raise KeyError(f"scenario {scenario} {'with' if fd else 'without'} fault detection")
+        j = joint if isinstance(joint, int) else self._joint(joint)
+        label = f"{scenario} {'fd' if fd else 'nofd'}"
+        if metric == "rmse":
+            return Samples({k: r.rmse_deg[j] for k, r in rows.items()}, label)
+        if metric.startswith("seg:"):
+            state = metric[4:]
+            if not any(state in r.segment_rmse_deg for r in rows.values()):
+                raise KeyError(f"Consecutive state {state}")
+            missing = np.full(len(self.joints), np.nan)  # a state past the end of a short trial
+            values = {k: np.asarray(r.segment_rmse_deg.get(state, missing))[j] for k, r in rows.items()}
+            return Samples(values, f"{label} {state}")
+        if metric in DETECTION_METRICS:
+            return Samples({k: r.detection[metric] for k, r in rows.items()}, f"{label} {metric}")
+        raise KeyError(f"metric {metric}")
+
+    def _joint(self, name: str) -> int:
+        if name not in self.joints:
+            raise KeyError(f"joint {name}")
+        return self.joints.index(name)
+
+    def has(self, scenario: str, fd: bool = True) -> bool:
+        return (scenario, fd) in self._rows
+
+    @property
+    def trials(self) -> int:
+        return max((len(v) for v in self._rows.values()), default=0)

@@ -1,5 +1,12 @@
 """`softleg reproduce`: the paper's open-loop experiments, side by side with the paper's numbers.
 
+Which trials (:mod:`testbed.splits`): the paper's protocol (5 x 100 s) on ``TEST_PAPER_TRIALS`` for the
+tables beside the paper's (mean ± sample std), and the larger held-out ``TEST_TRIALS`` (20 x 100 s) with
+95 % t-intervals (:mod:`testbed.experiments.stats`), on which every goal of
+:mod:`testbed.experiments.goals` gets its verdict: met, missed or undecided. ``split="validation"``
+runs the same pipeline on the validation sets (``LEGACY_TRIALS`` and ``VALIDATION_TRIALS``), for
+choosing; the committed reports are on test.
+
 Builds (or reuses) the evaluation trials, takes the shipped estimator (or one given), runs Table 2
 (Normal and the four faults on 30 % of the sensors, Separate and Consecutive), Table 3 (Offset on
 0-90 %), the faults beyond the paper (Drift, Stuck, Intermittent, Gain loss, Noise burst on 30 %), with
@@ -23,6 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
+from testbed import splits
 from testbed.datasets import DatasetConfig, build_datasets
 from testbed.experiments.evaluation import (
     EXTRA_FAULTS,
@@ -30,15 +38,18 @@ from testbed.experiments.evaluation import (
     SHIPPED_PREFIX,
     Scenario,
     TrialResult,
+    TrialTable,
     extra_scenarios,
     grid_tasks,
     paper_scenarios,
     resolve_estimator_path,
     run_grid,
-    summarize,
     sweep_scenarios,
+    trial_fault_seed,
 )
-from testbed.experiments.executors import file_digest
+from testbed.experiments.goals import open_loop_goals
+from testbed.experiments.provenance import provenance_line
+from testbed.experiments.stats import Samples, check, goal_section
 from testbed.faults import FaultSchedule, apply_faults, make_fault
 from testbed.io import atomic_save, atomic_write_text
 from testbed.models import load_model
@@ -93,29 +104,74 @@ PAPER_TABLE3 = {
 }
 
 
+#: The two trial sets of each split: (the paper's protocol, the held-out set the verdicts are read on).
+SPLIT_SETS = {"test": ("test-paper", "test"), "validation": ("legacy", "validation")}
+ROLES = ("paper", "heldout")
+QUICK_TRIALS, QUICK_SECONDS = 2, 30.0
+
+
 @dataclass(frozen=True)
 class ReproduceConfig:
-    """One reproduction run.
+    """One reproduction run: two trial sets of one split (see the module docstring).
 
     Attributes:
         model: Leg model (the paper's numbers: Tables 2-3 for ``original``, Table 4 for the others).
-        trials: Evaluation trials (paper: 5).
-        trial_seconds: Length of each trial (paper: 100 s).
-        fault_seed: Seed of the fault draws.
+        trials: Trials of the held-out set (default: the whole set, 20 on test). With ``quick``, both
+            sets take this many (default 2).
+        trial_seconds: Length of each trial (default: 100 s as the paper; quick: 30 s).
+        fault_seed: Base seed of the fault draws of both sets (default: each set's own).
         fraction: Share of the sensors that fail in the Separate and Consecutive scenarios (paper: 30 %).
-        quick: A miniature (2 trials x 30 s, three sweep points) to check the pipeline end to end.
+        quick: A miniature (2 trials x 30 s per set, three sweep points) to check the pipeline end to end.
+        split: ``test`` (the committed reports) or ``validation`` (the same pipeline, for choosing).
+        paper_trials: Trials of the paper-protocol set (default: the paper's 5; quick: as ``trials``).
     """
 
     model: str = "original"
-    trials: int = 5
-    trial_seconds: float = 100.0
-    fault_seed: int = 0
+    trials: int | None = None
+    trial_seconds: float | None = None
+    fault_seed: int | None = None
     fraction: float = 0.3
     quick: bool = False
+    split: str = "test"
+    paper_trials: int | None = None
 
-    def dataset(self) -> DatasetConfig:
-        trials, seconds = (2, 30.0) if self.quick else (self.trials, self.trial_seconds)
-        return DatasetConfig(self.model, eval_trials=trials, eval_seconds=seconds)
+    def __post_init__(self) -> None:
+        if self.split not in SPLIT_SETS:
+            raise ValueError(f"unknown split {self.split!r}; valid: {', '.join(SPLIT_SETS)}")
+        for name in ("trials", "paper_trials"):
+            value = getattr(self, name)
+            if value is not None and value < 1:
+                raise ValueError(f"{name} must be at least 1, got {value}")
+        if self.trial_seconds is not None and not self.trial_seconds > 0:
+            raise ValueError(f"trial_seconds must be positive, got {self.trial_seconds}")
+        for role in ROLES:
+            s, n = self.trial_set(role), self.n_trials(role)
+            if n > s.trials:
+                raise ValueError(f"the {s.name} trial set has {s.trials} trials; {n} asked for")
+
+    def trial_set(self, role: str) -> splits.TrialSet:
+        """The :mod:`testbed.splits` set of ``role`` (``paper`` or ``heldout``)."""
+        return splits.trial_set(SPLIT_SETS[self.split][ROLES.index(role)])
+
+    def n_trials(self, role: str) -> int:
+        """How many of the set's trials run (its first ones)."""
+        given = self.trials if role == "heldout" else self.paper_trials
+        if given is not None:
+            return given
+        if self.quick:
+            return self.trials or QUICK_TRIALS
+        return self.trial_set(role).trials
+
+    def seconds(self) -> float:
+        return self.trial_seconds or (QUICK_SECONDS if self.quick else 100.0)
+
+    def fault_seed_of(self, role: str) -> int:
+        return self.trial_set(role).fault_seed if self.fault_seed is None else self.fault_seed
+
+    def dataset(self, role: str = "heldout") -> DatasetConfig:
+        """The evaluation trials of ``role``'s set as a dataset configuration (its first ``n_trials``)."""
+        s = self.trial_set(role)
+        return DatasetConfig(self.model, seed=s.data_seed, eval_trials=self.n_trials(role), eval_seconds=self.seconds())
 
     def scenarios(self) -> tuple[list[Scenario], list[Scenario], list[Scenario]]:
         """The paper's scenarios (with Consecutive), the faults beyond them, and the Offset sweep."""
@@ -126,32 +182,44 @@ class ReproduceConfig:
             sweep_scenarios(fractions=fractions),
         )
 
+    def check_selection(self) -> None:
+        """A validation run is for choosing: refuse any test seed it would read (:mod:`testbed.splits`)."""
+        if self.split == "validation":
+            splits.check_selection(
+                data_seeds=[self.trial_set(r).data_seed for r in ROLES],
+                fault_seeds=[self.fault_seed_of(r) for r in ROLES],
+                what="softleg reproduce --split validation",
+            )
+
     def command(self) -> str:
-        return f"softleg reproduce --model {self.model}" + (" --quick" if self.quick else "")
+        flags = [f"--model {self.model}"]
+        flags += [f"--split {self.split}"] if self.split != "test" else []
+        flags += ["--quick"] if self.quick else []
+        flags += [f"--trials {self.trials}"] if self.trials is not None else []
+        return "softleg reproduce " + " ".join(flags)
+
+
+@dataclass
+class _Part:
+    """One trial set of a model's run: its trials and grid tasks."""
+
+    role: str
+    trial_set: splits.TrialSet
+    trials: list
+    tasks: list
 
 
 @dataclass
 class _Prepared:
     cfg: ReproduceConfig
     estimator: str
-    trials: list
-    tasks: list
+    parts: dict[str, _Part]
     out: Path
     run_dir: Path | None
 
-
-def _fmt(mean_std: tuple[float, float]) -> str:
-    if not np.isfinite(mean_std[0]):
-        return "—"
-    return f"{mean_std[0]:.2f} ± {mean_std[1]:.2f}"
-
-
-def _num(value: float, pattern: str = "{:.3f}") -> str:
-    return "—" if not np.isfinite(value) else pattern.format(value)
-
-
-def _cell(value: str, paper: float | None) -> str:
-    return value if paper is None else f"{value} [{paper}]"
+    @property
+    def tasks(self) -> list:
+        return [t for part in self.parts.values() for t in part.tasks]
 
 
 def estimator_ref(model: str, estimator_path: str | os.PathLike | None) -> str:
@@ -175,12 +243,24 @@ def estimator_ref(model: str, estimator_path: str | os.PathLike | None) -> str:
 
 
 def _prepare(cfg, estimator, out, data_dir, run_dir, progress) -> _Prepared:
-    dataset = cfg.dataset()
-    trials = build_datasets(dataset, data_dir, progress=progress, purposes=("evaluation",)).evaluation
-    paths = [Path(data_dir) / run.filename(dataset) for run in dataset.runs() if run.purpose == "evaluation"]
+    cfg.check_selection()
     main, extra, sweep = cfg.scenarios()
-    tasks = grid_tasks(cfg.model, estimator, dataset, paths, main + extra + sweep, fault_seed=cfg.fault_seed)
-    return _Prepared(cfg, estimator, trials, tasks, Path(out), None if run_dir == "" else Path(run_dir))
+    parts = {}
+    for role in ROLES:
+        dataset, tset = cfg.dataset(role), cfg.trial_set(role)
+        trials = build_datasets(dataset, data_dir, progress=progress, purposes=("evaluation",)).evaluation
+        paths = [Path(data_dir) / run.filename(dataset) for run in dataset.runs() if run.purpose == "evaluation"]
+        tasks = grid_tasks(
+            cfg.model,
+            estimator,
+            dataset,
+            paths,
+            main + extra + sweep,
+            fault_seed=cfg.fault_seed_of(role),
+            trial_set=tset.name,
+        )
+        parts[role] = _Part(role, tset, trials, tasks)
+    return _Prepared(cfg, estimator, parts, Path(out), None if run_dir == "" else Path(run_dir))
 
 
 def default_run_dir(data_dir: str | os.PathLike) -> Path:
@@ -261,8 +341,10 @@ def reproduce_many(
     wall = time.perf_counter() - start
     reports, per_model, i = [], {}, 0
     for p in prepared:
-        mine = results[i : i + len(p.tasks)]
-        i += len(p.tasks)
+        mine = {}
+        for role, part in p.parts.items():
+            mine[role] = results[i : i + len(part.tasks)]
+            i += len(part.tasks)
         per_model[p.cfg.model] = (p, mine)
         reports.append(_write_report(p, mine))
     if table4 is not None:
@@ -274,25 +356,48 @@ def reproduce_many(
 
 
 # ---------------------------------------------------------------------------------------- reports
-def _consecutive_segments(results: list[TrialResult], joint: int) -> dict[tuple[str, bool], tuple[float, float]]:
-    """Mean ± std over trials of the RMSE of ``joint`` in each 20 s state of the Consecutive run."""
-    table: dict[tuple[str, bool], list[float]] = {}
-    for r in results:
-        if r.scenario == "consecutive":
-            for name, v in r.segment_rmse_deg.items():
-                table.setdefault((name, r.fault_detection), []).append(float(v[joint]))
-    return {k: (float(np.mean(v)), float(np.std(v))) for k, v in table.items()}
+def _std(s: Samples) -> str:
+    return s.interval().fmt_std()
 
 
-def _detection_cells(results: list[TrialResult], name: str) -> list[str]:
-    det = [r.detection for r in results if r.scenario == name and r.fault_detection]
-    vals = [
-        np.nanmean([d[k] for d in det]) if any(np.isfinite(d[k]) for d in det) else np.nan
-        for k in ("precision", "recall", "f1", "false_alarm_rate", "detection_delay_s")
-    ]
-    if not np.isfinite(vals[1]):  # no faulty readings: precision means nothing
-        vals[0] = np.nan
-    return [_num(vals[0]), _num(vals[1]), _num(vals[2]), _num(100 * vals[3], "{:.2f} %"), _num(vals[4], "{:.2f}")]
+def _ci(s: Samples) -> str:
+    return s.interval().fmt()
+
+
+FORMATS = {"paper": _std, "heldout": _ci}
+
+
+def _value(t: TrialTable, fmt, scenario: str, fd: bool, metric: str = "rmse", joint: str | int = -1) -> str:
+    try:
+        return fmt(t(scenario, fd, metric, joint))
+    except KeyError:
+        return "—"
+
+
+def _cell(value: str, paper: float | None) -> str:
+    return value if paper is None else f"{value} [{paper}]"
+
+
+def _detection_cells(t: TrialTable, name: str, ci: bool) -> list[str]:
+    """Precision, recall, F1, healthy false alarms and delay: means over trials (with ``ci``, intervals)."""
+    out = []
+    try:
+        values = {m: t(name, True, m).interval() for m in DETECTION_COLUMNS}
+    except KeyError:
+        return ["—"] * len(DETECTION_COLUMNS)
+    no_faults = values["recall"].n == 0  # no faulty readings: precision means nothing
+    for m, iv in values.items():
+        scale, digits, unit = (100.0, 2, " %") if m == "false_alarm_rate" else (1.0, 2 if m.endswith("_s") else 3, "")
+        if (m == "precision" and no_faults) or iv.n == 0:
+            out.append("—")
+        elif ci:
+            out.append(iv.fmt(digits, scale, unit))
+        else:
+            out.append(f"{scale * iv.mean:.{digits}f}{unit}")
+    return out
+
+
+DETECTION_COLUMNS = ("precision", "recall", "f1", "false_alarm_rate", "detection_delay_s")
 
 
 def _fault_params(name: str) -> str:
@@ -309,291 +414,321 @@ def _artifact_name(ref: str) -> str:
     return path.name if ref.startswith(SHIPPED_PREFIX) else f"{path.parent.name}/{path.name}"
 
 
-def _write_report(p: _Prepared, results: list[TrialResult]) -> Path:
-    cfg, out, trials = p.cfg, p.out, p.trials
-    joints = load_model(cfg.model).joint_names
-    paper = PAPER_SCENARIOS.get(cfg.model, {})
-    main, extra, sweep = cfg.scenarios()
-    tables = {j: summarize(results, joint=i) for i, j in enumerate(joints)}
-    segments = {j: _consecutive_segments(results, i) for i, j in enumerate(joints)}
-    atomic_write_text(out / "results.json", json.dumps([r.to_dict() for r in results], indent=1))
-    pct = round(100 * cfg.fraction)
-    source = {"original": "Tables 2-3", "rflb": "Table 4, RFLB", "six_muscle": "Table 4, 6-muscles"}.get(cfg.model)
-    artifact = resolve_estimator_path(p.estimator)
-    estimator = (
-        f"{'shipped ' if p.estimator.startswith(SHIPPED_PREFIX) else ''}`{_artifact_name(p.estimator)}`, "
-        f"sha256 {file_digest(artifact)[:12]}"
-    )
-    lines = [
-        f"# Reproducing the paper: {cfg.model}",
-        "",
-        f"{len(trials)} trials x {trials[0].duration:.0f} s of babbling on the leg the estimator ({estimator}) "
-        f"was trained on; {'/'.join(joints)} RMSE in degrees, first 50 steps ignored, mean ± std over trials"
-        + (f"; the paper's numbers ({source}) in brackets" if paper else "")
-        + f". Command: `{cfg.command()}"
-        + ("" if p.estimator.startswith(SHIPPED_PREFIX) else f" --estimator-path {_artifact_name(p.estimator)}")
-        + "`.",
-        "",
-    ]
+def _pair_head(joints: tuple[str, ...], with_word: str = "with fault detection") -> str:
     if len(joints) == 1:
-        title = "Table 2" if cfg.model == "original" else "Table 2 (the paper's Table 4 for this model)"
-        lines += [
-            f"## {title}: degradation scenarios ({pct} % of the sensors)",
+        return f"{with_word} | without"
+    return " | ".join(f"{j}, {with_word} | {j}, without" for j in joints)
+
+
+def _table2(t: TrialTable, joints, model: str, fmt, paper: dict | None, pct: int) -> list[str]:
+    """Table 2 (one joint) or the paper's Table 4 layout (a column pair per joint)."""
+    names = ("normal", *PAPER_FAULTS)
+    if len(joints) == 1:
+        j, ref_of = joints[0], (paper or {}).get(joints[0], {})
+        title = "Table 2" if model == "original" else "Table 2 (the paper's Table 4 for this model)"
+        lines = [
+            f"### {title}: degradation scenarios ({pct} % of the sensors)",
             "",
             "| scenario | Separate, with fault detection | Separate, without | Consecutive, with "
             "| Consecutive, without |",
             "|---|---|---|---|---|",
         ]
-        j = joints[0]
-        for name in ("normal", *PAPER_FAULTS):
-            ref = paper.get(j, {}).get(name, (None,) * 4)
+        for name in names:
+            ref = ref_of.get(name, (None,) * 4) if paper is not None else (None,) * 4
             cells = [
-                _fmt(tables[j][(name, True)]),
-                _fmt(tables[j][(name, False)]),
-                _fmt(segments[j].get((name, True), (np.nan, np.nan))),
-                _fmt(segments[j].get((name, False), (np.nan, np.nan))),
+                _value(t, fmt, name, True, joint=j),
+                _value(t, fmt, name, False, joint=j),
+                _value(t, fmt, "consecutive", True, f"seg:{name}", j),
+                _value(t, fmt, "consecutive", False, f"seg:{name}", j),
             ]
             lines.append(f"| {name} | " + " | ".join(_cell(c, r) for c, r in zip(cells, ref, strict=True)) + " |")
-    else:
-        head = " | ".join(f"{j}, with fault detection | {j}, without" for j in joints)
-        lines += [
-            f"## Table 4: degradation scenarios ({pct} % of the sensors), one column pair per joint",
-            "",
-            f"| scenario | dataset | {head} |",
-            "|---|---|" + "---|" * (2 * len(joints)),
-        ]
-        for name in ("normal", *PAPER_FAULTS):
-            for d, dataset in enumerate(("Separate", "Consecutive")):
-                cells = []
-                for j in joints:
-                    ref = paper.get(j, {}).get(name, (None,) * 4)
-                    if dataset == "Separate":
-                        vals = tables[j][(name, True)], tables[j][(name, False)]
-                    else:
-                        nan = (np.nan, np.nan)
-                        vals = segments[j].get((name, True), nan), segments[j].get((name, False), nan)
-                    cells += [_cell(_fmt(vals[0]), ref[2 * d]), _cell(_fmt(vals[1]), ref[2 * d + 1])]
-                lines.append(f"| {name} | {dataset} | " + " | ".join(cells) + " |")
-    whole = ", ".join(
-        f"{j}: {_fmt(tables[j][('consecutive', True)])} with fault detection, "
-        f"{_fmt(tables[j][('consecutive', False)])} without"
-        for j in joints
-    )
-    lines += ["", f"Consecutive run as a whole: {whole}.", ""]
-
-    head = " | ".join(f"{j}, with fault detection | {j}, without" for j in joints) if len(joints) > 1 else None
-    lines += [
-        "## Table 3: Offset on a growing share of the sensors",
+        return lines
+    lines = [
+        f"### Table 4: degradation scenarios ({pct} % of the sensors), one column pair per joint",
         "",
-        f"| Offset [%] | {head or 'with fault detection | without'} |",
+        f"| scenario | dataset | {_pair_head(joints)} |",
+        "|---|---|" + "---|" * (2 * len(joints)),
+    ]
+    for name in names:
+        for d, dataset in enumerate(("Separate", "Consecutive")):
+            cells = []
+            for j in joints:
+                ref = (paper or {}).get(j, {}).get(name, (None,) * 4) if paper is not None else (None,) * 4
+                scen, metric = ("consecutive", f"seg:{name}") if d else (name, "rmse")
+                vals = _value(t, fmt, scen, True, metric, j), _value(t, fmt, scen, False, metric, j)
+                cells += [_cell(vals[0], ref[2 * d]), _cell(vals[1], ref[2 * d + 1])]
+            lines.append(f"| {name} | {dataset} | " + " | ".join(cells) + " |")
+    return lines
+
+
+def _table3(t: TrialTable, joints, sweep: list[Scenario], fmt, paper: bool) -> list[str]:
+    lines = [
+        "### Table 3: Offset on a growing share of the sensors",
+        "",
+        f"| Offset [%] | {_pair_head(joints)} |",
         "|---|" + "---|" * (2 * len(joints)),
     ]
     for s in sweep:
         share = int(s.name.rsplit("_", 1)[1])
-        ref = PAPER_TABLE3.get(share) if cfg.model == "original" else None
+        ref = PAPER_TABLE3.get(share) if paper else None
         cells = []
         for j in joints:
-            fd, nofd = _fmt(tables[j][(s.name, True)]), _fmt(tables[j][(s.name, False)])
+            fd, nofd = _value(t, fmt, s.name, True, joint=j), _value(t, fmt, s.name, False, joint=j)
             cells += [fd, nofd] if ref is None else [f"{fd} [{ref[0]}]", f"{nofd} [{ref[1]}]"]
         lines.append(f"| {share} | " + " | ".join(cells) + " |")
+    return lines
 
-    rmse_head = (
-        " | ".join(f"{j}, with | {j}, without" for j in joints) if len(joints) > 1 else "with fault detection | without"
-    )
-    lines += [
-        "",
-        f"## Beyond the paper's faults: Separate, {pct} % of the sensors",
+
+def _beyond(t: TrialTable, joints, extra: list[Scenario], fmt, ci: bool, pct: int) -> list[str]:
+    rmse_head = _pair_head(joints, "with") if len(joints) > 1 else "with fault detection | without"
+    lines = [
+        f"### Beyond the paper's faults: Separate, {pct} % of the sensors",
         "",
         "Each fault of `testbed.faults` the paper does not test, with its default parameters, on the same trials "
-        "and the same 30 % draw as the Separate table. Detection columns as in the next section.",
+        f"and the same {pct} % draw as the Separate table. Detection columns as in the next table.",
         "",
         f"| fault | parameters | {rmse_head} | precision | recall | F1 | healthy false alarms | "
         "mean detection delay [s] |",
         "|---|---|" + "---|" * (2 * len(joints) + 5),
     ]
     for s in extra:
-        cells = []
-        for j in joints:
-            cells += [_fmt(tables[j][(s.name, True)]), _fmt(tables[j][(s.name, False)])]
-        cells += _detection_cells(results, s.name)
+        cells = [
+            c for j in joints for c in (_value(t, fmt, s.name, True, joint=j), _value(t, fmt, s.name, False, joint=j))
+        ]
+        cells += _detection_cells(t, s.name, ci)
         lines.append(f"| {s.name} | {_fault_params(s.name)} | " + " | ".join(cells) + " |")
-    lines += [
+    return lines
+
+
+def _detection(t: TrialTable, scenarios: list[Scenario], ci: bool) -> list[str]:
+    lines = [
+        "### Fault detection (not in the paper)",
         "",
-        "## Fault detection (not in the paper)",
-        "",
-        "Precision and recall of the zeroed readings against the true fault mask (steps >= 50); false alarms as a "
-        "share of healthy readings; delay from a fault's onset (or from step 50, for a fault already active "
-        "then) to the sensor's first zeroing.",
+        "Precision and recall of the removed readings against the true fault mask (steps >= 50); false alarms "
+        "as a share of healthy readings; delay from a fault's onset (or from step 50, for a fault already active "
+        "then) to the sensor's first removal. Means over trials" + (" with 95 % t-intervals." if ci else "."),
         "",
         "| scenario | precision | recall | F1 | healthy false alarms | mean detection delay [s] |",
         "|---|---|---|---|---|---|",
     ]
-    for s in main + sweep:
-        lines.append(f"| {s.name} | " + " | ".join(_detection_cells(results, s.name)) + " |")
-    lines += goal_lines(cfg.model, tables, segments, results)
-    figures = _figures(p, tables, sweep)
+    return lines + [f"| {s.name} | " + " | ".join(_detection_cells(t, s.name, ci)) + " |" for s in scenarios]
+
+
+def _set_text(p: _Prepared, role: str) -> str:
+    cfg, part = p.cfg, p.parts[role]
+    s = part.trial_set
+    n, of = cfg.n_trials(role), f" (the first of its {s.trials})" if cfg.n_trials(role) < s.trials else ""
+    return (
+        f"`{s.name}`: {n} trials x {cfg.seconds():g} s{of}, babbling from data seed {s.data_seed}, "
+        f"faults from seed {cfg.fault_seed_of(role)}"
+    )
+
+
+def _header(p: _Prepared, joints) -> list[str]:
+    cfg = p.cfg
+    artifact = resolve_estimator_path(p.estimator)
+    own = "" if p.estimator.startswith(SHIPPED_PREFIX) else f" --estimator-path {_artifact_name(p.estimator)}"
+    use = (
+        "test sets, read by no choice (`testbed/splits.py`)"
+        if cfg.split == "test"
+        else "**validation** sets, for choosing (not a test result)"
+    )
+    return [
+        f"# Reproducing the paper: {cfg.model}",
+        "",
+        provenance_line([artifact]),
+        "",
+        f"Trials ({use}): the paper's protocol on {_set_text(p, 'paper')}, for the tables beside the paper's "
+        "numbers (mean ± sample std over trials); the held-out set "
+        f"{_set_text(p, 'heldout')}, with 95 % t-intervals over trials (`testbed/experiments/stats.py`), on "
+        "which every goal is judged. Both on the leg the estimator "
+        f"(`{_artifact_name(p.estimator)}`) was trained on; {'/'.join(joints)} RMSE in degrees, first 50 steps "
+        f"ignored. Command: `{cfg.command()}{own}`.",
+    ]
+
+
+def _part_lines(p: _Prepared, t: TrialTable, role: str, joints) -> list[str]:
+    cfg = p.cfg
+    main, extra, sweep = cfg.scenarios()
+    pct, ci, fmt = round(100 * cfg.fraction), role == "heldout", FORMATS[role]
+    paper = PAPER_SCENARIOS.get(cfg.model) if role == "paper" else None
+    whole = ", ".join(
+        f"{j}: {_value(t, fmt, 'consecutive', True, joint=j)} with fault detection, "
+        f"{_value(t, fmt, 'consecutive', False, joint=j)} without"
+        for j in joints
+    )
+    lines = _table2(t, joints, cfg.model, fmt, paper, pct)
+    lines += ["", f"Consecutive run as a whole: {whole}.", ""]
+    lines += _table3(t, joints, sweep, fmt, paper is not None and cfg.model == "original") + [""]
+    lines += _beyond(t, joints, extra, fmt, ci, pct) + [""]
+    return lines + _detection(t, main + sweep, ci)
+
+
+def _write_report(p: _Prepared, results: dict[str, list[TrialResult]]) -> Path:
+    cfg, out = p.cfg, p.out
+    joints = tuple(load_model(cfg.model).joint_names)
+    tables = {role: TrialTable(rows, joints, p.parts[role].trial_set.name) for role, rows in results.items()}
+    rows = [r.to_dict() for role in ROLES for r in results[role]]
+    atomic_write_text(out / "results.json", json.dumps(rows, indent=1))
+    source = {"original": "Tables 2-3", "rflb": "Table 4, RFLB", "six_muscle": "Table 4, 6-muscles"}.get(cfg.model)
+    heldout = p.parts["heldout"].trial_set.name
+    lines = _header(p, joints)
+    lines += [
+        "",
+        f"## The paper's protocol ({p.parts['paper'].trial_set.name} set): mean ± sample std"
+        + (f", the paper's numbers ({source}) in brackets" if source else ""),
+        "",
+    ]
+    lines += _part_lines(p, tables["paper"], "paper", joints)
+    lines += ["", f"## Held-out {heldout} set: mean [95 % interval] over {tables['heldout'].trials} trials", ""]
+    lines += _part_lines(p, tables["heldout"], "heldout", joints)
+    goals = check(open_loop_goals(cfg.model, joints), tables["heldout"])
+    lines += goal_section(
+        goals,
+        f"Goals, on the held-out {heldout} set",
+        "Each goal's quantity over the held-out trials with its 95 % t-interval (differences of two rows paired "
+        "by trial): met when the whole interval is on the goal's side, missed when wholly on the other, "
+        "undecided when it straddles the bound (`testbed/experiments/goals.py`).",
+    )
+    figures = _figures(p, tables["heldout"], joints)
     lines += [""] + [f"![{f.stem}]({f.name})" for f in figures]
     report = out / "report.md"
     atomic_write_text(report, "\n".join(lines) + "\n")
     return report
 
 
-SCENARIOS_30 = ("lost", "stretch", "offset", "deviation")
-
-
-def goal_lines(model: str, tables: dict, segments: dict, results: list[TrialResult]) -> list[str]:
-    """The issue's accuracy goals, checked against this run's tables (met / missed with the numbers).
-
-    ``original``: Normal with detection at most 3.0 deg and at most 0.3 above Normal without; every 30 %
-    scenario (Separate and the Consecutive states) at most 1.0 above Normal; Offset without detection at
-    least 5 above Normal; the sweep's 50 % / 80 % points at most 1.5 / 4 above 0 %; Offset's F1 at least
-    0.95 and healthy false alarms under 1 %. Other models: every 30 % scenario at most 2.0 above Normal,
-    per joint. Points a quick run lacks are skipped.
-    """
-
-    def verdict(ok: bool) -> str:
-        return "met" if ok else "**missed**"
-
-    def mean(table: dict, key: tuple[str, bool]) -> float:
-        return table.get(key, (np.nan, np.nan))[0]
-
-    lines = ["", "## Goals (issue 5)", ""]
-    if model == "original":
-        t, seg = tables[next(iter(tables))], segments[next(iter(segments))]
-        normal, normal_nofd = mean(t, ("normal", True)), mean(t, ("normal", False))
-        lines.append(
-            f"- Normal with fault detection {normal:.2f} deg, {normal - normal_nofd:+.2f} against without "
-            f"(at most 3.0 and +0.3): {verdict(normal <= 3.0 and normal - normal_nofd <= 0.3)}."
-        )
-        cells = [(f"{n} Separate", mean(t, (n, True))) for n in SCENARIOS_30]
-        cells += [(f"{n} Consecutive", mean(seg, (n, True))) for n in SCENARIOS_30]
-        cells = [(n, v) for n, v in cells if np.isfinite(v)]
-        worst = max(cells, key=lambda c: c[1])
-        lines.append(
-            "- Every 30 % scenario with fault detection at most +1.0 above Normal: "
-            + ", ".join(f"{n} {v - normal:+.2f}" for n, v in cells)
-            + f"; worst {worst[0]} {worst[1] - normal:+.2f}: {verdict(worst[1] - normal <= 1.0)}."
-        )
-        off = mean(t, ("offset", False)) - normal_nofd
-        lines.append(
-            f"- Offset 30 % without fault detection {off:+.2f} above Normal (at least +5): {verdict(off >= 5)}."
-        )
-        zero = mean(t, ("offset_0", True))
-        for pct, bound in ((50, 1.5), (80, 4.0)):
-            v = mean(t, (f"offset_{pct}", True))
-            if np.isfinite(v) and np.isfinite(zero):
-                lines.append(
-                    f"- Sweep with fault detection, {pct} %: {v - zero:+.2f} above 0 % (at most +{bound:g}): "
-                    f"{verdict(v - zero <= bound)}."
-                )
-        det = [r.detection for r in results if r.scenario == "offset" and r.fault_detection]
-        if det:
-            f1 = float(np.nanmean([d["f1"] for d in det]))
-            fa = float(np.nanmean([d["false_alarm_rate"] for d in det]))
-            lines.append(f"- Offset 30 %: detector F1 {f1:.3f} (at least 0.95): {verdict(f1 >= 0.95)}; healthy false "
-                         f"alarms {100 * fa:.2f} % (under 1 %): {verdict(fa < 0.01)}.")  # fmt: skip
-    else:
-        for j, t in tables.items():
-            normal = mean(t, ("normal", True))
-            cells = [(n, mean(t, (n, True)) - normal) for n in SCENARIOS_30]
-            worst = max(cells, key=lambda c: c[1])
-            lines.append(
-                f"- {j}: every 30 % scenario (Separate) with fault detection at most +2.0 above Normal "
-                f"({normal:.2f}): " + ", ".join(f"{n} {d:+.2f}" for n, d in cells) + f": {verdict(worst[1] <= 2.0)}."
-            )
+def _table4_lines(columns, fmt, paper: bool) -> list[str]:
+    head = " | ".join(f"{m} ({j})" if multi else m for m, j, multi, _ in columns)
+    lines = [f"| scenario | dataset | {head} |", "|---|---|" + "---|" * len(columns)]
+    for name in ("normal", *PAPER_FAULTS):
+        for d, dataset in enumerate(("Separate", "Consecutive")):
+            cells = []
+            for model, j, _, t in columns:
+                ref = PAPER_SCENARIOS.get(model, {}).get(j, {}).get(name, (None,) * 4)[2 * d] if paper else None
+                scen, metric = ("consecutive", f"seg:{name}") if d else (name, "rmse")
+                cells.append(_cell(_value(t, fmt, scen, True, metric, j), ref))
+            lines.append(f"| {name} | {dataset} | " + " | ".join(cells) + " |")
     return lines
 
 
-def _write_table4(path: Path, per_model: dict[str, tuple[_Prepared, list[TrialResult]]]) -> None:
-    """The paper's Table 4 layout (with fault detection) for every model run, the paper's numbers beside."""
-    columns = []
+def _write_table4(path: Path, per_model: dict[str, tuple[_Prepared, dict[str, list[TrialResult]]]]) -> None:
+    """The paper's Table 4 layout (with fault detection) for every model run: the paper's protocol with the
+    paper's numbers beside, then the held-out set with intervals."""
+    columns = {role: [] for role in ROLES}
     for model, (_, results) in per_model.items():
-        joints = load_model(model).joint_names
-        for i, j in enumerate(joints):
-            columns.append((model, j, summarize(results, joint=i), _consecutive_segments(results, i)))
-    head = " | ".join(f"{m} ({j})" if len(load_model(m).joint_names) > 1 else m for m, j, *_ in columns)
+        joints = tuple(load_model(model).joint_names)
+        for role in ROLES:
+            t = TrialTable(results[role], joints)
+            columns[role] += [(model, j, len(joints) > 1, t) for j in joints]
     own = "".join(
         f" --estimator-path {model}={_artifact_name(p.estimator)}"
         for model, (p, _) in per_model.items()
         if not p.estimator.startswith(SHIPPED_PREFIX)
     )
+    first = next(iter(per_model.values()))[0]
+    split = first.cfg.split
+    quick = " --quick" if first.cfg.quick else ""
+    artifacts = [resolve_estimator_path(p.estimator) for p, _ in per_model.values()]
     lines = [
         "# Table 4: proprioception RMSE with different leg models",
         "",
-        "With fault detection, mean ± std over trials in degrees; the paper's numbers in brackets (Table 2 for "
-        "original, Table 4 for the others). Each model's full report is in its own folder. Command: "
-        f"`softleg reproduce --model all{own}`.",
+        provenance_line(artifacts),
         "",
-        f"| scenario | dataset | {head} |",
-        "|---|---|" + "---|" * len(columns),
-    ]
-    for name in ("normal", *PAPER_FAULTS):
-        for d, dataset in enumerate(("Separate", "Consecutive")):
-            cells = []
-            for model, j, table, seg in columns:
-                ref = PAPER_SCENARIOS.get(model, {}).get(j, {}).get(name, (None,) * 4)[2 * d]
-                val = table[(name, True)] if d == 0 else seg.get((name, True), (np.nan, np.nan))
-                cells.append(_cell(_fmt(val), ref))
-            lines.append(f"| {name} | {dataset} | " + " | ".join(cells) + " |")
-    lines += [
+        "With fault detection, in degrees. Each model's full report (and its goals) is in its own folder. "
+        f"Command: `softleg reproduce --model all{' --split ' + split if split != 'test' else ''}{quick}{own}`.",
+        "",
+        f"## The paper's protocol ({_set_text(first, 'paper')}): mean ± sample std, the paper's numbers in "
+        "brackets (Table 2 for original, Table 4 for the others)",
+        "",
+        *_table4_lines(columns["paper"], _std, True),
+        "",
+        f"## Held-out set ({_set_text(first, 'heldout')}): mean [95 % interval]",
+        "",
+        *_table4_lines(columns["heldout"], _ci, False),
         "",
         f"Beyond the paper's faults ({', '.join(EXTRA_FAULTS)}): see each model's report.",
     ]
     atomic_write_text(path, "\n".join(lines) + "\n")
 
 
-def _figures(p: _Prepared, tables, sweep) -> list[Path]:
+def _errorbars(t: TrialTable, names: list[str], fd: bool, joint: str) -> tuple[list[float], list[list[float]]]:
+    """Means and asymmetric 95 % interval error bars (NaN where a row is missing)."""
+    means, lo, hi = [], [], []
+    for n in names:
+        try:
+            iv = t(n, fd, "rmse", joint).interval()
+        except KeyError:
+            iv = None
+        ok = iv is not None and iv.n >= 2
+        means.append(iv.mean if iv is not None else np.nan)
+        lo.append(iv.mean - iv.lo if ok else 0.0)
+        hi.append(iv.hi - iv.mean if ok else 0.0)
+    return means, [lo, hi]
+
+
+def _save_png(fig, path: Path) -> Path:
+    atomic_save(path, lambda fh: fig.savefig(fh, format="png", dpi=100))
+    return path
+
+
+def _figures(p: _Prepared, t: TrialTable, joints) -> list[Path]:
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from testbed.experiments.training import load_estimator
-
-    cfg, out, trial = p.cfg, p.out, p.trials[0]
-    joints = list(tables)
-    paths = []
+    cfg, out = p.cfg, p.out
+    _, _, sweep = cfg.scenarios()
+    heldout = f"held-out {p.parts['heldout'].trial_set.name} set, 95 % intervals"
     names = ["normal", *PAPER_FAULTS, *EXTRA_FAULTS]
     x = np.arange(len(names))
     fig, axes = plt.subplots(len(joints), 1, figsize=(10, 3.6 * len(joints)), squeeze=False)
     for ax, j in zip(axes[:, 0], joints, strict=True):
         for off, fd, label in ((-0.2, True, "with fault detection"), (0.2, False, "without")):
-            m = [tables[j][(n, fd)][0] for n in names]
-            e = [tables[j][(n, fd)][1] for n in names]
+            m, e = _errorbars(t, names, fd, j)
             ax.bar(x + off, m, 0.4, yerr=e, capsize=3, label=label)
         ax.axvline(len(PAPER_FAULTS) + 0.5, color="grey", lw=0.5, ls="--")
         ax.set_xticks(x, names, rotation=20)
         ax.set_ylabel(f"{j} RMSE [deg]")
         ax.legend()
     axes[0, 0].set_title(
-        f"{cfg.model}: Separate scenarios, {round(100 * cfg.fraction)} % of the sensors (as Fig. 5; "
-        "right of the line: beyond the paper)"
+        f"{cfg.model}: Separate scenarios, {round(100 * cfg.fraction)} % of the sensors (as Fig. 5; right of the "
+        f"line: beyond the paper); {heldout}",
+        fontsize=9,
     )
     fig.tight_layout()
-    paths.append(out / "fig5_scenarios.png")
-    atomic_save(paths[-1], lambda fh: fig.savefig(fh, format="png", dpi=100))
+    paths = [_save_png(fig, out / "fig5_scenarios.png")]
     plt.close(fig)
 
     share = [int(s.name.rsplit("_", 1)[1]) for s in sweep]
     fig, axes = plt.subplots(1, len(joints), figsize=(7 * len(joints), 4), squeeze=False)
     for ax, j in zip(axes[0], joints, strict=True):
         for fd, label in ((True, "with fault detection"), (False, "without")):
-            m = np.array([tables[j][(s.name, fd)][0] for s in sweep])
-            e = np.array([tables[j][(s.name, fd)][1] for s in sweep])
+            m, e = _errorbars(t, [s.name for s in sweep], fd, j)
             ax.errorbar(share, m, yerr=e, marker="o", capsize=3, label=label)
         if cfg.model == "original":
             ax.plot(list(PAPER_TABLE3), [v[0] for v in PAPER_TABLE3.values()], "k--", lw=1, label="paper, with")
         ax.set_xlabel("sensors with Offset [%]")
         ax.set_ylabel(f"{j} RMSE [deg]")
-        ax.set_title(f"{cfg.model}: Offset sweep (as Fig. 7)")
+        ax.set_title(f"{cfg.model}: Offset sweep (as Fig. 7); {heldout}", fontsize=9)
         ax.legend()
     fig.tight_layout()
-    paths.append(out / "fig7_sweep.png")
-    atomic_save(paths[-1], lambda fh: fig.savefig(fh, format="png", dpi=100))
+    paths.append(_save_png(fig, out / "fig7_sweep.png"))
     plt.close(fig)
+    return paths + [_consecutive_figure(p, joints)]
 
+
+def _consecutive_figure(p: _Prepared, joints) -> Path:
+    """The first paper-protocol trial under the Consecutive run, as the paper's Fig. 6, with the zeroing mask."""
+    import matplotlib.pyplot as plt
+
+    from testbed.experiments.training import load_estimator
+
+    cfg, part = p.cfg, p.parts["paper"]
+    trial = part.trials[0]
     estimator = load_estimator(resolve_estimator_path(p.estimator), cfg.model)
-    faulty = apply_faults(trial, FaultSchedule.consecutive(fraction=cfg.fraction), seed=cfg.fault_seed * 1000)
+    schedule = FaultSchedule.consecutive(fraction=cfg.fraction)
+    faulty = apply_faults(trial, schedule, seed=trial_fault_seed(cfg.fault_seed_of("paper"), 0))
     with_fd = estimator.estimate(faulty.u, faulty.readings)
     without = estimator.with_options(fault_detection=False).estimate(faulty.u, faulty.readings)
     fig, axes = plt.subplots(len(joints) + 1, 1, figsize=(11, 3 * (len(joints) + 1)), sharex=True)
@@ -605,7 +740,10 @@ def _figures(p: _Prepared, tables, sweep) -> list[Path]:
             ax.axvline(t, color="grey", lw=0.5)
         ax.set_ylabel(f"{j} [deg]")
         ax.legend(loc="upper right", fontsize=8)
-    axes[0].set_title("Consecutive: Normal -> Lost -> Stretch -> Offset -> Deviation every 20 s (as Fig. 6)")
+    axes[0].set_title(
+        f"Consecutive: Normal -> Lost -> Stretch -> Offset -> Deviation every 20 s (as Fig. 6); trial 0 of the "
+        f"{part.trial_set.name} set"
+    )
     truth, zeroed = faulty.fault_mask.T, with_fd.zeroed.T
     img = np.ones(truth.shape + (3,))
     img[truth & zeroed] = (0.1, 0.6, 0.1)
@@ -615,9 +753,8 @@ def _figures(p: _Prepared, tables, sweep) -> list[Path]:
     a2.imshow(img, aspect="auto", interpolation="nearest", extent=(trial.time[0], trial.time[-1], truth.shape[0], 0))
     a2.set_ylabel("sensor")
     a2.set_xlabel("time [s]")
-    a2.set_title("zeroing mask: green = faulty & zeroed, red = missed, amber = false alarm", fontsize=9)
+    a2.set_title("removal mask: green = faulty & removed, red = missed, amber = false alarm", fontsize=9)
     fig.tight_layout()
-    paths.append(out / "fig6_consecutive.png")
-    atomic_save(paths[-1], lambda fh: fig.savefig(fh, format="png", dpi=100))
+    path = _save_png(fig, p.out / "fig6_consecutive.png")
     plt.close(fig)
-    return paths
+    return path

@@ -1,7 +1,9 @@
 """Closed-loop tracking experiments: a controller, the estimator in the loop, faults mid-episode.
 
 `softleg track` runs one configuration; :func:`run_grid` runs controllers x estimators x faults x
-seeds and :func:`write_report` turns the grid into ``report.md`` with its plots. ``make demo`` is
+seeds (by default the test episodes of :mod:`testbed.splits`) and
+:func:`testbed.experiments.tracking_report.write_report` turns the grid into ``report.md`` with its
+intervals, goals and plots. ``make demo`` is
 :func:`demo`: one target, 30 % of the sensors failing mid-episode, run with fault detection, without
 it, and with the true angle.
 """
@@ -16,8 +18,9 @@ from typing import Any
 
 import numpy as np
 
-from testbed import DATA_DIR
+from testbed import DATA_DIR, splits
 from testbed.envs import TARGET_KINDS, KneeTrackingEnv
+from testbed.experiments.tracking_report import episode_row, write_report
 from testbed.faults import FAULTS, FaultSchedule
 from testbed.io import atomic_save, atomic_write_text
 from testbed.models import MODELS
@@ -261,7 +264,7 @@ def run_grid(
     controllers: tuple[str, ...] = ("pid", "ppo"),
     estimators: tuple[str, ...] = ESTIMATOR_MODES,
     faults: tuple[str, ...] = GRID_FAULTS,
-    seeds: tuple[int, ...] = (0, 1, 2, 3, 4),
+    seeds: tuple[int, ...] = splits.TEST_EPISODES.first(5),
     fraction: float = 0.3,
     target: str = "waypoints",
     policy_dir: str | os.PathLike | None = None,
@@ -285,13 +288,14 @@ def run_grid(
         raise ValueError("the grid needs at least one seed")
     base = shipped_estimator(model)
     variants = {"fd": base, "nofd": base.with_options(fault_detection=False), "oracle": None}
-    ctrls, policy_files = {}, {}
+    ctrls, policy_files, policy_paths = {}, {}, {}
     for name in controllers:
         path = None if policy_dir is None or name == "pid" else Path(policy_dir) / f"policy_{name}_{model}.zip"
         for e in estimators:
             ctrls[name, e] = load_controller(name, model, path, feedback_source(e))
         if name != "pid":
-            policy_files[name] = _sha1(path if path is not None else SHIPPED / f"policy_{name}_{model}.zip")
+            policy_paths[name] = path if path is not None else SHIPPED / f"policy_{name}_{model}.zip"
+            policy_files[name] = _sha1(policy_paths[name])
     cells = out / "cells"
     stamp = {
         "model": model,
@@ -325,16 +329,7 @@ def run_grid(
         if ep is None:
             ep = run_episode(cfg, variants[e], ctrls[c, e])
             _save_cell(cell, ep)
-        rows.append(
-            {
-                "controller": c,
-                "estimator": e,
-                "fault": f,
-                "seed": s,
-                "rmse_deg": float(ep.rmse_deg()[-1]),
-                "rmse_after_onset_deg": float(ep.rmse_deg(onset)[-1]),
-            }
-        )
+        rows.append(episode_row(c, e, f, s, ep, onset))
         if s == seeds[0] and f == "offset":
             examples[f"{c} / {e}"] = ep
     atomic_write_text(out / "results.json", json.dumps(rows, indent=1))
@@ -349,38 +344,14 @@ def run_grid(
                     f"{model}: {c}, Offset on {100 * fraction:.0f} % of sensors from {onset:g} s",
                 )
             )
-    lines = [
-        f"# Closed-loop tracking under sensor faults ({model})",
-        "",
-        f"Target: {target}, {seconds:g} s episodes; the fault hits {100 * fraction:.0f} % of the sensors at "
-        f"{onset:g} s. Tracking RMSE of the true angle against the target after the onset ({onset:g}-{seconds:g} s), "
-        f"mean ± std over {len(seeds)} seeds. Command: `softleg track --grid --model {model} --seeds {len(seeds)} "
-        f"--controllers {','.join(controllers)}`.",
-        "",
-        "`pid`: the gains of `policies/pid_gains.toml` for its feedback (the estimate's, with feedforward, "
-        "for fd and nofd; the oracle's for the true angle). `ppo`/`sac`: pure SB3 policies. "
-        "`residual_*`: residual RL, an SB3 correction (at most 0.1 per muscle) on top of the estimate's PID in "
-        "every mode, not a pure RL controller.",
-        "",
-        "| controller | estimator | " + " | ".join(faults) + " |",
-        "|---|---|" + "---|" * len(faults),
-    ]
-    for c in controllers:
-        for e in estimators:
-            cells = []
-            for f in faults:
-                v = [
-                    r["rmse_after_onset_deg"]
-                    for r in rows
-                    if (r["controller"], r["estimator"], r["fault"]) == (c, e, f)
-                ]
-                cells.append(f"{np.mean(v):.2f} ± {np.std(v):.2f}")
-            lines.append(f"| {c} | {e} | " + " | ".join(cells) + " |")
-    lines.append("")
-    lines += [f"![{p.stem}]({p.name})" for p in plots]
-    report = out / "report.md"
-    atomic_write_text(report, "\n".join(lines) + "\n")
-    return report
+    spec = {"model": model, "controllers": controllers, "estimators": estimators, "faults": faults, "seeds": seeds,
+            "fraction": fraction, "target": target, "seconds": seconds, "onset": onset}  # fmt: skip
+    from policies.pid import GAINS_FILE
+
+    policies = [policy_paths[n] for n in controllers if n in policy_paths]
+    return write_report(
+        out, rows, spec, plots=plots, artifacts=[SHIPPED / f"estimator_{model}.pt", *policies, GAINS_FILE]
+    )
 
 
 _CELL_FIELDS = ("time", "target", "true", "estimate", "action", "fault_mask", "zeroed")

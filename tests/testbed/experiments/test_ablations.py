@@ -5,11 +5,13 @@ import re
 import numpy as np
 import pytest
 
+from testbed import splits
 from testbed.cli import main
 from testbed.collect import hold_mask
 from testbed.experiments.ablations import (
     VOTE_VARIANTS,
     AblationConfig,
+    detector_text,
     draw_holds,
     held_trials,
     run_ablations,
@@ -64,6 +66,12 @@ def test_quick_report_tables_are_complete(tmp_path):
     for name in ("ablation_hold_trial", "ablation_meta_voting", "ablation_imputation", "ablation_scaling"):
         assert (tmp_path / "out" / f"{name}.png").read_bytes()[:4] == b"\x89PNG"
         assert f"]({name}.png)" in text
+    # The detector is described from the estimator's own configuration, never typed by hand.
+    assert f"`consensus_gate` {est.config.consensus_gate:g}" in text and detector_text(est) in text
+    assert "Trials: `validation` (a validation set, for choosing" in text
+    assert re.search(
+        r"Provenance: commit `[^`]+`; artifacts: `testbed/data/estimator_original.pt` sha256 `[0-9a-f]{64}`", text
+    )
     stored = json.loads((tmp_path / "out" / "ablations.json").read_text())
     assert len(stored["meta_voting"]) == len(cases) * len(VOTE_VARIANTS)
     # A rerun reuses every cached study and the trained point: the same report.
@@ -117,3 +125,17 @@ def test_ablate_bad_input_exits_2_with_one_line(argv, message, capsys):
     assert exc.value.code == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert message in err[-1]
+
+
+def test_ablations_choose_on_validation_and_refuse_test_seeds():
+    cfg = AblationConfig()
+    assert cfg.trial_set == "validation" and cfg.choosing and cfg.n_trials == splits.VALIDATION_TRIALS.trials
+    cfg.check_selection()  # the default reads validation seeds only
+    assert set(cfg.held_seeds()).isdisjoint(splits.TEST_TRIALS.babbling_seeds())
+    assert not AblationConfig(trial_set="test").choosing  # a report, not a choice
+    with pytest.raises(splits.TestSeedError, match="softleg ablate on the validation trials may not"):
+        AblationConfig(fault_seed=splits.TEST_TRIALS.fault_seed).check_selection()
+    with pytest.raises(ValueError, match="the validation trial set has 10 trials; 11 asked for"):
+        AblationConfig(trials=11)
+    legacy = AblationConfig(trial_set="legacy")  # the session-2 trials and held trials, seed for seed
+    assert (legacy.data_seed, legacy.fault_base, legacy.held_seeds()[:2]) == (0, 0, [6000, 6001])

@@ -33,7 +33,7 @@ def pipeline(root: Path, data_seed: int, seed: int) -> dict:
     )
     artifact, _ = train_estimator(cfg, root / "run", data_dir=root / "data", progress=False)
     est = load_estimator(artifact, "original")
-    cfg = ReproduceConfig("original", quick=True, fault_seed=seed)
+    cfg = ReproduceConfig("original", trials=1, quick=True, fault_seed=seed)
     report = reproduce(cfg, root / "report", root / "eval", estimator_path=artifact, progress=False)
     files = sorted(p for p in (root / "report").iterdir())
     return {

@@ -39,4 +39,4 @@ def test_summarize_mean_and_std():
     from testbed.experiments.evaluation import TrialResult
 
     rs = [TrialResult("normal", k, True, np.array([v]), {}) for k, v in enumerate([1.0, 3.0])]
-    assert summarize(rs)[("normal", True)] == pytest.approx((2.0, 1.0))
+    assert summarize(rs)[("normal", True)] == pytest.approx((2.0, 2**0.5))  # the sample std (ddof=1)

@@ -2,10 +2,12 @@
 
 import re
 
+import numpy as np
 import pytest
 
+from testbed import splits
 from testbed.cli import main
-from testbed.experiments.evaluation import EXTRA_FAULTS, PAPER_FAULTS
+from testbed.experiments.evaluation import EXTRA_FAULTS, PAPER_FAULTS, TrialResult, TrialTable
 from testbed.experiments.reproduce import (
     PAPER_TABLE4_SIX_HIP,
     PAPER_TABLE4_SIX_KNEE,
@@ -38,18 +40,30 @@ def test_quick_reproduce_writes_complete_tables_and_detection_helps_offset(tmp_p
     out = tmp_path / "report"
     args = ["reproduce", "--quick", "--out", str(out), "--data", str(tmp_path / "data"), "--workers", "2"]
     assert main(args) == 0
-    assert "evaluated 56 tasks (56 run, 0 cached)" in capsys.readouterr().out  # (6 + 5 + 3) x 2 trials x 2
+    # (6 + 5 + 3) scenarios x 2 trials x 2 (with, without) x 2 trial sets (paper protocol, held-out)
+    assert "evaluated 112 tasks (112 run, 0 cached)" in capsys.readouterr().out
     text = (out / "report.md").read_text()
-    rows = _rows(_section(text, "## Table 2", "## Table 3"))
+    assert re.search(
+        r"Provenance: commit `[^`]+`; artifacts: `testbed/data/estimator_original.pt` sha256 `[0-9a-f]{64}`", text
+    )
+    assert (
+        "`test-paper`: 2 trials x 30 s (the first of its 5)" in text
+        and "`test`: 2 trials x 30 s (the first of its 20)" in text
+    )
+    paper, heldout = _section(text, "## The paper's protocol", "## Held-out"), _section(text, "## Held-out", "## Goals")
+    rows = _rows(_section(paper, "### Table 2", "### Table 3"))
     assert set(rows) == {"scenario", "normal", *PAPER_FAULTS}
     for name in ("normal", *PAPER_FAULTS):
         separate_fd, separate_nofd = rows[name][:2]
         assert "±" in separate_fd and "±" in separate_nofd, rows[name]
-    table3 = _rows(_section(text, "## Table 3", "## Beyond"))
+    held = _rows(_section(heldout, "### Table 2", "### Table 3"))
+    for name in ("normal", *PAPER_FAULTS):
+        assert re.fullmatch(r"-?\d+\.\d\d \[-?\d+\.\d\d, -?\d+\.\d\d\]", held[name][0]), held[name]
+    table3 = _rows(_section(paper, "### Table 3", "### Beyond"))
     assert list(table3)[1:] == ["0", "50", "90"]
     assert _mean(rows["offset"][0]) < _mean(rows["offset"][1])  # fault detection lowers the Offset error
 
-    beyond = _rows(_section(text, "## Beyond the paper's faults", "## Fault detection"))
+    beyond = _rows(_section(paper, "### Beyond the paper's faults", "### Fault detection"))
     assert list(beyond)[1:] == list(EXTRA_FAULTS)
     for name in EXTRA_FAULTS:
         params, fd, nofd, precision, recall, f1, alarms, delay = beyond[name]
@@ -58,13 +72,38 @@ def test_quick_reproduce_writes_complete_tables_and_detection_helps_offset(tmp_p
             assert 0.0 <= float(value) <= 1.0, beyond[name]
         assert alarms.endswith(" %") and float(delay) >= 0.0, beyond[name]
     assert beyond["drift"][0] == "rate 0.005" and beyond["stuck"][0] == "—"
+    goals = [line for line in _section(text, "## Goals", "Verdicts:").splitlines() if line.startswith("- [issue")]
+    assert len(goals) >= 10
+    assert all(re.search(r": (met|\*\*missed\*\*|\*undecided\*|not measured)[ .(]", g) for g in goals), goals
     for fig in ("fig5_scenarios.png", "fig6_consecutive.png", "fig7_sweep.png"):
         assert (out / fig).read_bytes()[:4] == b"\x89PNG"
 
     # Run again: every task comes from the cache beside the data, and the report is the same.
     assert main(args) == 0
-    assert "evaluated 56 tasks (0 run, 56 cached)" in capsys.readouterr().out
+    assert "evaluated 112 tasks (0 run, 112 cached)" in capsys.readouterr().out
     assert (out / "report.md").read_text() == text
+
+
+def test_trial_counts_come_from_the_named_sets_and_quick_honours_trials():
+    cfg = ReproduceConfig()
+    assert (cfg.n_trials("paper"), cfg.n_trials("heldout"), cfg.seconds()) == (5, 20, 100.0)
+    assert cfg.dataset("heldout").seed == splits.TEST_TRIALS.data_seed and cfg.fault_seed_of("paper") == 31
+    quick = ReproduceConfig(trials=5, quick=True)  # --trials with --quick is honoured, not ignored
+    assert (quick.n_trials("paper"), quick.n_trials("heldout"), quick.seconds()) == (5, 5, 30.0)
+    assert ReproduceConfig(quick=True).n_trials("heldout") == 2
+    val = ReproduceConfig(split="validation")
+    assert (val.trial_set("paper"), val.trial_set("heldout")) == (splits.LEGACY_TRIALS, splits.VALIDATION_TRIALS)
+    with pytest.raises(ValueError, match="the test trial set has 20 trials; 21 asked for"):
+        ReproduceConfig(trials=21)
+    with pytest.raises(ValueError, match="unknown split 'train'"):
+        ReproduceConfig(split="train")
+
+
+def test_a_validation_run_refuses_test_seeds():
+    ReproduceConfig(split="validation").check_selection()  # its own seeds are validation seeds
+    ReproduceConfig().check_selection()  # a test run is a report, not a choice
+    with pytest.raises(splits.TestSeedError, match="softleg reproduce --split validation may not"):
+        ReproduceConfig(split="validation", fault_seed=splits.TEST_TRIALS.fault_seed).check_selection()
 
 
 @pytest.fixture(scope="module")
@@ -83,7 +122,7 @@ def six_muscle_estimator(tmp_path_factory):
 
 
 def test_two_models_through_one_grid_give_hip_and_knee_tables_and_table4(tmp_path, six_muscle_estimator):
-    cfgs = [ReproduceConfig("original", trials=1, trial_seconds=10.0), ReproduceConfig("six_muscle", 1, 10.0)]
+    cfgs = [ReproduceConfig(m, trials=1, trial_seconds=10.0, paper_trials=1) for m in ("original", "six_muscle")]
     reports = reproduce_many(
         cfgs,
         [tmp_path / "original", tmp_path / "six_muscle"],
@@ -94,7 +133,7 @@ def test_two_models_through_one_grid_give_hip_and_knee_tables_and_table4(tmp_pat
     )
     assert reports == [tmp_path / "original" / "report.md", tmp_path / "six_muscle" / "report.md"]
     six = reports[1].read_text()
-    table = _section(six, "## Table 4", "## Table 3")
+    table = _section(six, "### Table 4", "### Table 3")
     header = next(line for line in table.splitlines() if line.startswith("| scenario"))
     assert header == (
         "| scenario | dataset | hip, with fault detection | hip, without | knee, with fault detection | knee, without |"
@@ -106,9 +145,9 @@ def test_two_models_through_one_grid_give_hip_and_knee_tables_and_table4(tmp_pat
     assert hip_fd.endswith(f"[{PAPER_TABLE4_SIX_HIP['offset'][0]}]") and "±" in hip_fd
     assert knee_fd.endswith(f"[{PAPER_TABLE4_SIX_KNEE['offset'][0]}]") and "±" in knee_fd
     assert "[" not in hip_nofd and "±" in knee_nofd  # the paper gives no six_muscle numbers without detection
-    sweep = _rows(_section(six, "## Table 3", "## Beyond"))
+    sweep = _rows(_section(six, "### Table 3", "### Beyond"))
     assert list(sweep)[1:] == [str(p) for p in range(0, 100, 10)] and len(sweep["50"]) == 4
-    beyond = _rows(_section(six, "## Beyond", "## Fault detection"))
+    beyond = _rows(_section(six, "### Beyond", "### Fault detection"))
     assert list(beyond)[1:] == list(EXTRA_FAULTS) and len(beyond["drift"]) == 1 + 4 + 5
 
     t4 = (tmp_path / "table4.md").read_text()
@@ -140,24 +179,34 @@ def test_missing_estimator_is_a_clear_error(tmp_path, capsys):
     assert "none.pt does not exist" in capsys.readouterr().err
 
 
-def test_goal_lines_check_the_issue_goals_against_the_tables():
-    from testbed.experiments.reproduce import goal_lines
+def _table(values: dict[tuple[str, bool], list[float]], joints=("knee",)) -> TrialTable:
+    rows = [
+        TrialResult(name, k, fd, np.array([v] * len(joints)), {"f1": 0.97, "false_alarm_rate": 0.001})
+        for (name, fd), vs in values.items()
+        for k, v in enumerate(vs)
+    ]
+    return TrialTable(rows, joints)
 
-    t = {("normal", True): (2.5, 0.1), ("normal", False): (2.3, 0.1), ("offset", False): (9.0, 1.0),
-         ("offset_0", True): (2.5, 0.1), ("offset_50", True): (3.5, 0.1), ("offset_80", True): (7.0, 0.1)}  # fmt: skip
-    for name, v in (("lost", 3.0), ("stretch", 3.4), ("offset", 4.0), ("deviation", 3.1)):
-        t[(name, True)] = (v, 0.1)
-    seg = {("lost", True): (2.9, 0.1)}
-    text = "\n".join(goal_lines("original", {"knee": t}, {"knee": seg}, []))
-    assert "Normal with fault detection 2.50 deg, +0.20 against without (at most 3.0 and +0.3): met" in text
-    assert "worst offset Separate +1.50: **missed**" in text and "lost Consecutive +0.40" in text
-    assert "Offset 30 % without fault detection +6.70 above Normal (at least +5): met" in text
-    assert (
-        "50 %: +1.00 above 0 % (at most +1.5): met" in text and "80 %: +4.50 above 0 % (at most +4): **missed**" in text
+
+def test_open_loop_goals_are_judged_on_intervals():
+    from testbed.experiments.goals import open_loop_goals
+    from testbed.experiments.stats import check
+
+    normal = [2.0, 2.5, 3.0, 2.2, 2.8]  # mean 2.5, but the interval reaches past 3.0
+    t = _table(
+        {
+            ("normal", True): normal,
+            ("normal", False): [v - 0.1 for v in normal],  # paired: exactly +0.1 on every trial
+            ("offset", True): [v + 0.5 for v in normal],
+            ("offset", False): [v + 7.0 for v in normal],
+        }
     )
-    two = {"hip": dict(t), "knee": {**t, ("offset", True): (4.4, 0.1)}}
-    lines = goal_lines("six_muscle", two, {}, [])
-    assert lines[-2].startswith("- hip:") and lines[-2].endswith(": met.")
-    assert lines[-1].startswith("- knee:") and "offset +1.90" in lines[-1] and lines[-1].endswith(": met.")
-    two["knee"][("offset", True)] = (4.6, 0.1)
-    assert goal_lines("six_muscle", two, {}, [])[-1].endswith(": **missed**.")
+    results = {r.goal.text: r for r in check(open_loop_goals("original", ("knee",)), t)}
+    assert results["Normal with fault detection"].verdict == "undecided"
+    assert results["Normal, with minus without fault detection"].verdict == "met"
+    assert results["Offset 30 % without fault detection, minus Normal without"].verdict == "met"
+    assert results["Offset 30 %: detector F1"].verdict == "met"
+    each = results["Each 30 % fault (Separate) with fault detection, minus Normal"]
+    assert each.verdict == "not measured" and "no scenario lost with fault detection" in each.line()
+    six = check(open_loop_goals("six_muscle", ("hip", "knee")), t)
+    assert [r.goal.text.split(":")[0] for r in six] == ["hip", "hip", "knee", "knee"]
