@@ -9,6 +9,10 @@ installed (``pip install softleg[rl]``).
 With ``residual=True`` the policy learns a bounded correction on top of the tuned PID instead of
 the excitations themselves (:mod:`policies.residual`); its files are named ``residual_<algo>``.
 
+Seeds (:mod:`testbed.splits`): the training envs reset from ``TRAIN_EPISODES`` seeds, the
+EvalCallback's env (whose best checkpoint is a choice) from ``VALIDATION_EPISODES``; both pass
+``splits.check_selection``, so no run reads a test episode (:func:`policy_env_seeds`).
+
 ``VecNormalize`` is not used: the env's observations are already scaled to about [-1, 1] and its
 reward is a bounded tracking error, which is the job VecNormalize would do.
 """
@@ -23,13 +27,30 @@ from pathlib import Path
 
 import numpy as np
 
-from testbed import DATA_DIR
+from testbed import DATA_DIR, splits
 from testbed.envs import KneeTrackingEnv
 from testbed.faults import FaultSchedule
 
 ALGOS = ("ppo", "sac")
 TRAIN_FAULTS = ("lost", "stretch", "offset", "deviation")
 SHIPPED = DATA_DIR
+#: The EvalCallback's env is seeded from the validation episodes (a best-checkpoint pick is a choice),
+#: the training envs from the training episodes (testbed.splits); ``seed`` offsets both.
+EVAL_SEED_BASE = 1500
+
+
+def policy_env_seeds(seed: int, n_envs: int) -> tuple[list[int], list[int]]:
+    """The seeds of a training run's envs (``splits.TRAIN_EPISODES``) and of its EvalCallback env
+    (``splits.VALIDATION_EPISODES``), for the run's ``seed``.
+
+    Raises:
+        splits.TestSeedError: If either would read a test episode seed.
+    """
+    train = [splits.TRAIN_EPISODES.seeds[0] + seed + i for i in range(n_envs)]
+    evaluation = [EVAL_SEED_BASE + seed]
+    splits.check_selection(episodes=train, what="SB3 policy training")
+    splits.check_selection(episodes=evaluation, what="the SB3 EvalCallback (checkpoint choice)")
+    return train, evaluation
 
 
 def _algo(name: str):
@@ -129,8 +150,9 @@ def train_policy(
         from testbed.experiments.training import load_estimator
 
         load_estimator(est, model)
-    train_env = make_vec_env(EnvFactory(model, est, residual=residual), n_envs, seed, subprocess)
-    eval_env = make_vec_env(EnvFactory(model, est, residual=residual), 1, seed + 10_000, subprocess=False)
+    train_seeds, eval_seeds = policy_env_seeds(seed, n_envs)
+    train_env = make_vec_env(EnvFactory(model, est, residual=residual), n_envs, train_seeds[0], subprocess)
+    eval_env = make_vec_env(EnvFactory(model, est, residual=residual), 1, eval_seeds[0], subprocess=False)
     tb = str(out / "tensorboard") if importlib.util.find_spec("tensorboard") else None
     kwargs = {"n_steps": 512, "batch_size": 256} if algo == "ppo" else {"learning_starts": 1_000, "train_freq": 4}
     if residual:

@@ -4,6 +4,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from policies.pid import Feedforward, PIDController, PIDGains, load_gains, measure_feedforward, muscle_map
+from testbed import splits
 from testbed.envs import KneeTrackingEnv
 from testbed.plant import Leg
 
@@ -14,18 +15,26 @@ def test_muscle_map_signs():
     np.testing.assert_array_equal(six, [[1, -1], [-1, 1], [0, -1], [0, 1], [1, 0], [-1, 0]])
 
 
+# The oracle gains were tuned on a 30 -> 100 deg step from seed 0 (policies/pid_gains.toml); these steps,
+# down and up, from validation episode seeds, are not the one they were tuned on.
+UNTUNED_STEPS = [(120.0, 50.0, splits.VALIDATION_EPISODES.seeds[0]), (15.0, 85.0, splits.VALIDATION_EPISODES.seeds[1])]
+
+
 @pytest.mark.parametrize("model", ["original", "rflb"])
-def test_oracle_pid_reaches_and_holds_a_step(model):
-    """A 70 deg step (30 -> 100 deg) settles within 2 deg in under 4 s and then holds within 0.5 deg."""
-    target = np.radians([[30.0]] * 100 + [[100.0]] * 200)
+@pytest.mark.parametrize(("start", "end", "seed"), UNTUNED_STEPS, ids=["down_120_50", "up_15_85"])
+def test_oracle_pid_reaches_and_holds_a_step_it_was_not_tuned_on(model, start, end, seed):
+    """A 70 deg step settles within 2 deg in under 4 s and then holds within 0.5 deg."""
+    target = np.radians([[start]] * 100 + [[end]] * 200)
     env = KneeTrackingEnv(model, target=target, episode_seconds=30.0)
     pid = PIDController(model, source="oracle")
-    obs, _ = env.reset(seed=0)
+    obs, _ = env.reset(seed=seed)
     errors = []
     for _ in range(300):
         obs, _, _, _, info = env.step(pid.act(obs))
         errors.append(info["tracking_error_deg"][0])
+    env.close()
     after = np.array(errors[100:])
+    assert after[0] > 30.0  # the step is a step: far off when it comes
     settle = (np.nonzero(after > 2.0)[0].max() + 1) * 0.1
     assert settle < 4.0, settle
     assert after[-100:].max() < 0.5

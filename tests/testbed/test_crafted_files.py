@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import io
 import json
+import re
 import tempfile
 import zipfile
 from pathlib import Path
@@ -143,13 +144,80 @@ SPECIFIC = {
     },
 }
 ERRORS = {"recording": RecordingError, "artifact": ArtifactError, "policy": ValueError, "checkpoint": ArtifactError}
-WORDS = {  # what the message must say is wrong, by crafted file
-    "empty": "empty",
-    "version_99": "99",
-    "directory": "folder",
-    "other_trainer": "tdfnn trainer",
-    "other_run": "another run",
+# What each loader's message must say is wrong, by crafted file (regular expressions, matched on the message
+# with the file's path removed, so a word in the file name never counts). Every case names its problem: a
+# loader answering every refusal with one vague line ("cannot load") fails all of them.
+NOUN = {
+    "recording": "softleg recording",
+    "artifact": "softleg estimator artifact",
+    "policy": "ppo policy",
+    "checkpoint": "softleg training checkpoint",
 }
+UNREADABLE = {
+    "recording": r"not a (readable )?softleg recording \((no header\)|\w+Error|BadZipFile)",
+    "artifact": r"not a readable softleg estimator artifact \(truncated, corrupt or foreign: \w+",
+    "policy": r"not a loadable ppo policy \(truncated, corrupt or foreign: \w+",
+    "checkpoint": r"not a readable softleg training checkpoint \(truncated, corrupt or foreign: \w+",
+}
+PROBLEMS = {
+    ("artifact", "foreign_torch_dict"): r"not a softleg estimator artifact \(format None\)",
+    ("artifact", "foreign_torch_list"): r"not a softleg estimator artifact \(holds a list, expected a dict\)",
+    ("checkpoint", "foreign_torch_dict"): r"not a softleg training checkpoint of version 1",
+    ("checkpoint", "artifact_valid"): r"not a softleg training checkpoint of version 1",
+    ("checkpoint", "foreign_torch_list"): r"not a softleg training checkpoint \(holds a list, expected a dict\)",
+    ("recording", "version_99"): r"recording format version 99 is not supported \(this softleg reads version 1\)",
+    ("recording", "other_format"): r"not a softleg recording \(format 'someone-elses'\)",
+    ("recording", "header_is_a_list"): r"corrupt recording header \(a list, not a mapping\)",
+    ("recording", "header_is_a_number"): r"corrupt recording header \(a int, not a mapping\)",
+    ("recording", "header_not_utf8"): r"corrupt recording header",
+    ("recording", "header_not_json"): r"corrupt recording header",
+    ("recording", "header_lacks_model"): r"recording header lacks field 'model'",
+    ("recording", "header_dt_is_text"): r"of the wrong type \(could not convert string to float: 'fast'\)",
+    ("recording", "header_muscles_is_a_number"): r"of the wrong type \('int' object is not iterable\)",
+    ("recording", "header_meta_is_a_list"): r"recording header field 'meta' is not a mapping",
+    ("recording", "header_counts_wrong"): r"field 'sensor_counts' has 2 entries for 4 muscles",
+    ("recording", "array_missing"): r"recording lacks field\(s\) u",
+    ("recording", "array_wrong_shape"): r"field 'u' has shape \(5, 4\), expected \(20, 4\)",
+    ("recording", "array_is_text"): r"field 'u' has shape \(20,\), expected \(20, 4\)",
+    ("artifact", "version_99"): r"estimator artifact format version 99 is not supported",
+    ("artifact", "version_missing"): r"estimator artifact format version None is not supported",
+    ("artifact", "header_not_json"): r"inconsistent estimator artifact \(JSONDecodeError",
+    ("artifact", "header_is_a_number"): r"inconsistent estimator artifact \(TypeError",
+    ("artifact", "header_is_a_list"): r"inconsistent estimator artifact \(TypeError",
+    ("artifact", "weights_missing"): r"inconsistent estimator artifact \(KeyError: 'lstm'\)",
+    (
+        "artifact",
+        "weights_wrong_shape",
+    ): r"contents do not fit together \(RuntimeError: Error\(s\) in loading state_dict",
+    ("artifact", "normalizer_broken"): r"inconsistent estimator artifact \(AttributeError",
+    ("policy", "data_missing"): r"not a loadable ppo policy \(truncated, corrupt or foreign: EOFError\)",
+    ("policy", "data_not_json"): r"not a loadable ppo policy \(truncated, corrupt or foreign: JSONDecodeError",
+    ("checkpoint", "version_99"): r"not a softleg training checkpoint of version 1",
+    ("checkpoint", "other_trainer"): r"checkpoint is for the tdfnn trainer, not the lstm trainer",
+    ("checkpoint", "other_run"): r"checkpoint belongs to another run \(configuration, seed or data differ\)",
+}
+
+
+def expected_problem(kind: str, name: str) -> str:
+    """The regular expression the message of crafted file ``name`` must match for loader ``kind``."""
+    if name == "empty":
+        return rf"^: file is empty, not a {NOUN[kind]}$"
+    if name == "directory":
+        return r"^: is a folder, not a (softleg )?(recording|estimator artifact|ppo policy|training checkpoint) file$"
+    return PROBLEMS.get((kind, name), UNREADABLE[kind])
+
+
+def message_faults(kind: str, name: str, path: Path, text: str) -> list[str]:
+    """What is wrong with a loader's refusal message (empty: it is one line naming the file and the problem)."""
+    faults = []
+    if "\n" in text or len(text) >= 400:
+        faults.append("not one short line")
+    if str(path) not in text:
+        faults.append("does not name the file")
+    problem = text.replace(str(path), "")  # the file's name never counts as naming the problem
+    if not re.search(expected_problem(kind, name), problem):
+        faults.append(f"does not say the problem ({expected_problem(kind, name)!r})")
+    return faults
 
 
 def _synthetic():
@@ -182,7 +250,7 @@ CASES += [(kind, "directory", None) for kind in ERRORS]
 
 @pytest.mark.parametrize(("kind", "name", "data"), CASES, ids=[f"{k}-{n}" for k, n, _ in CASES])
 def test_crafted_file_gives_one_line_error_naming_file_and_problem(tmp_path, kind, name, data):
-    path = tmp_path / f"{name}.bin"
+    path = tmp_path / "crafted.bin"  # one neutral name: the message must say the problem itself
     if data is None:
         path.mkdir()
     else:
@@ -190,8 +258,13 @@ def test_crafted_file_gives_one_line_error_naming_file_and_problem(tmp_path, kin
     with pytest.raises(ERRORS[kind]) as info:
         load(kind, path)
     text = str(info.value)
-    assert "\n" not in text and len(text) < 400, text
-    assert str(path) in text, text
-    assert WORDS.get(name, "") in text, text
-    assert text != f"{path}: ", text
+    assert not message_faults(kind, name, path, text), (message_faults(kind, name, path, text), text)
 
+
+def test_a_vague_loader_fails_every_case():
+    """The broken variants: a loader answering every refusal "cannot load", or always "file is empty"."""
+    path = Path("/tmp/crafted.bin")
+    vague = [(k, n) for k, n, _ in CASES if not message_faults(k, n, path, f"{path}: cannot load")]
+    assert vague == []
+    empty = [(k, n) for k, n, _ in CASES if not message_faults(k, n, path, f"{path}: file is empty, not a {NOUN[k]}")]
+    assert {n for _, n in empty} == {"empty"}
