@@ -7,7 +7,7 @@ PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 PIP_INSTALL := $(PY) -m pip install --quiet --disable-pip-version-check
 
-.PHONY: install demo test test-full bench reproduce lint format clean
+.PHONY: install demo test test-full bench results reproduce lint format clean
 
 $(STAMP): pyproject.toml constraints-cpu.txt
 	$(PYTHON) -m venv $(VENV)
@@ -41,6 +41,21 @@ bench: $(STAMP)
 	$(PY) benchmarks/bench_datasets.py
 	$(PY) benchmarks/bench_estimator.py
 	$(PY) benchmarks/bench_env.py
+
+# Regenerate every committed report and every generated section of benchmarks/RESULTS.md from the shipped
+# artifacts, on the test sets of testbed/splits.py (about 1 h on 2 shared cores, niced): the open-loop reports
+# and Table 4 (`softleg reproduce --model all`, cached per task), the ablations (data-scaling points only if
+# trained in runs/ablations), the tracking grid on 10 test episodes (its saved episodes are cleared first: they
+# belong to the artifacts they were run with), then the RESULTS.md sections that read them.
+results: $(STAMP)
+	nice -n 10 $(VENV)/bin/softleg reproduce --model all
+	nice -n 10 $(VENV)/bin/softleg ablate --model original --set test --no-train
+	rm -rf results/tracking/cells
+	nice -n 10 $(VENV)/bin/softleg track --grid --model original --seeds 10 --controllers pid,ppo,residual_ppo
+	nice -n 10 $(PY) benchmarks/bench_accuracy.py
+	nice -n 10 $(PY) benchmarks/bench_estimator.py
+	$(PY) benchmarks/bench_ablations.py
+	$(PY) benchmarks/bench_baselines.py
 
 format: $(STAMP)
 	$(VENV)/bin/ruff format .

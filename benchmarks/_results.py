@@ -6,6 +6,7 @@ import datetime
 import os
 import platform
 import re
+import sys
 from pathlib import Path
 
 RESULTS = Path(__file__).with_name("RESULTS.md")
@@ -30,8 +31,6 @@ def today() -> str:
 
 def update_section(name: str, body: str) -> None:
     """Replace (or append) the section between `<!-- begin NAME -->` and `<!-- end NAME -->`."""
-    import sys
-
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
     from testbed.io import atomic_write_text
 
@@ -40,3 +39,25 @@ def update_section(name: str, body: str) -> None:
     pattern = re.compile(rf"<!-- begin {re.escape(name)} -->.*?<!-- end {re.escape(name)} -->", re.S)
     text = pattern.sub(lambda _: block, text) if pattern.search(text) else text.rstrip() + "\n\n" + block + "\n"
     atomic_write_text(RESULTS, text)
+
+
+def scored_artifact(model: str, artifact: str | None, split: str | None) -> tuple[Path, str]:
+    """The estimator a benchmark scores and on which split (``test`` or ``validation``).
+
+    The shipped estimator is reported on the test sets. Any other artifact is a candidate being compared
+    (a choice), so it is scored on validation; asking for test with it is refused: test numbers of a
+    candidate would be a choice made on the test set (copy it to ``testbed/data`` to ship it first).
+    """
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+    from testbed import DATA_DIR
+
+    shipped = DATA_DIR / f"estimator_{model}.pt"
+    path = Path(artifact) if artifact else shipped
+    is_shipped = path.resolve() == shipped.resolve()
+    split = split or ("test" if is_shipped else "validation")
+    if split == "test" and not is_shipped:
+        raise SystemExit(
+            f"{path} is not the shipped estimator: a candidate is compared on --split validation; the test sets "
+            "score only what ships (testbed/data)"
+        )
+    return path, split

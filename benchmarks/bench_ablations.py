@@ -25,17 +25,21 @@ def _mean(rows: list[dict], field: str, **match) -> float:
     return float(v.mean()) if v.size else float("nan")
 
 
-def summary(data: dict, command: str) -> str:
+def summary(data: dict, command: str, provenance: str = "") -> str:
     vote, imp, scal, points = data["meta_voting"], data["imputation"], data["scaling"], data["scaling_points"]
     cfg = data["config"]
+    trials = len({r["trial"] for r in imp})
     lines = [
         "## Ablations beyond the paper (issue 5)",
         "",
         f"- Date: {today()}; machine: {machine()}",
         f"- Command: `{command}` (report: `results/{cfg['model']}/ablations.md`), then "
         "`python benchmarks/bench_ablations.py`",
-        f"- Shipped estimator, {cfg['trials']} trials x {cfg['trial_seconds']:g} s, knee RMSE [deg] after the first "
-        "50 steps, mean over trials.",
+        *([f"- {provenance}"] if provenance else []),
+        f"- Shipped estimator, trial set `{cfg.get('trial_set', 'legacy')}` (`testbed/splits.py`; "
+        + ("a test set: reported, no default chosen on it" if cfg.get("trial_set") == "test" else "for choosing")
+        + f"), {trials} trials x {cfg['trial_seconds']:g} s, knee RMSE [deg] after the first 50 steps, mean over "
+        "trials (the report has the sample std and paired intervals).",
         "",
         "**Meta-voting, foot held** (`Leg.hold`: PyBullet fixed constraint on the tibia, "
         f"{cfg['holds_per_trial']} holds of {cfg['hold_seconds'][0]:g}-{cfg['hold_seconds'][1]:g} s per trial; "
@@ -91,10 +95,16 @@ def summary(data: dict, command: str) -> str:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--json", default="results/original/ablations.json")
-    parser.add_argument("--command", default="softleg ablate --model original")
+    parser.add_argument("--command", default="softleg ablate --model original --set test --no-train")
     parser.add_argument("--no-write", action="store_true", help="print only")
     args = parser.parse_args()
-    body = summary(json.loads(Path(args.json).read_text()), args.command)
+    report = Path(args.json).with_name("ablations.md")
+    line = (
+        next((x for x in report.read_text().splitlines() if x.startswith("Provenance:")), "")
+        if report.is_file()
+        else ""
+    )
+    body = summary(json.loads(Path(args.json).read_text()), args.command, line)
     print(body)
     if not args.no_write:
         update_section("ablations", body)

@@ -1,10 +1,14 @@
-"""The estimator's speed and its detector's false alarms (issue 4).
+"""The estimator's speed and its detector's false alarms (issues 4, 15).
 
 - streaming `step` latency (both nets, one core): median and 99th percentile over 2,000 steps;
 - `estimate` over one 100 s trial (1,000 steps x 40 sensors);
-- the detector's false-alarm rate on the healthy (Normal) evaluation set, and the Normal RMSE with
-  and without fault detection;
+- the detector's false-alarm rate on the healthy (Normal) trials of the held-out test set
+  (``splits.TEST_TRIALS``, 20 x 100 s), and the Normal RMSE with and without fault detection, each with
+  its 95 % t-interval (the difference paired by trial) and a computed verdict; another artifact
+  (``--artifact``) is a candidate and is scored on the validation set instead;
 - the training time recorded in the artifact.
+
+The Normal runs share `softleg reproduce`'s task cache (``<data>/reproduce/tasks``).
 
     python benchmarks/bench_estimator.py [--artifact testbed/data/estimator_original.pt] [--no-write]
 """
@@ -13,28 +17,41 @@ from __future__ import annotations
 
 import argparse
 import time
+from pathlib import Path
 
 import numpy as np
 import torch
 
-from _results import machine, today, update_section
-from testbed.datasets import DatasetConfig, build_datasets
-from testbed.experiments.evaluation import detection_metrics, rmse_deg
+from _results import machine, scored_artifact, today, update_section
+from testbed.experiments.evaluation import TrialTable, run_grid
+from testbed.experiments.provenance import display_path, provenance_line
+from testbed.experiments.reproduce import ReproduceConfig, estimator_ref, set_tasks
+from testbed.experiments.stats import Goal, check
 from testbed.experiments.training import load_estimator
+
+GOALS = (
+    Goal("Healthy-sensor false alarms on the Normal trials", lambda t: t("normal", True, "false_alarm_rate"), "<=",
+         0.01, issue=4, unit="%", scale=100),
+    Goal("Normal knee RMSE, with minus without fault detection", lambda t: t("normal") - t("normal", False), "<=",
+         0.3, issue=5),
+)  # fmt: skip
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--model", default="original")
     parser.add_argument("--artifact", default=None)
-    parser.add_argument("--data", default="runs/data/original", help="dataset cache")
+    parser.add_argument("--split", choices=("test", "validation"), default=None)
+    parser.add_argument("--data", default=None, help="trial cache (default runs/data/<model>, as softleg reproduce)")
     parser.add_argument("--no-write", action="store_true")
     args = parser.parse_args()
-    artifact = args.artifact or f"testbed/data/estimator_{args.model}.pt"
+    artifact, split = scored_artifact(args.model, args.artifact, args.split)
+    data_dir = Path(args.data or f"runs/data/{args.model}")
     torch.set_num_threads(1)
     est = load_estimator(artifact, args.model)
-    data = build_datasets(DatasetConfig(args.model), args.data, progress=False, purposes=("evaluation",))
-    trial = data.evaluation[0]
+    ref = estimator_ref(args.model, None if args.artifact is None else artifact)
+    heldout = set_tasks(ReproduceConfig(args.model, split=split), ref, data_dir, progress=False)["heldout"]
+    trial = heldout.trials[0]
 
     est.reset()
     lat = []
@@ -50,13 +67,12 @@ def main() -> None:
         batch.append(time.perf_counter() - t)
     batch_ms = 1e3 * min(batch)
 
-    fa, rm_fd, rm_nofd = [], [], []
-    nofd = est.with_options(fault_detection=False)
-    for rec in data.evaluation:
-        out = est.estimate(rec.u, rec.readings)
-        fa.append(detection_metrics(out.zeroed, np.zeros_like(out.zeroed))["false_alarm_rate"])
-        rm_fd.append(rmse_deg(out.angles, rec.angles)[-1])
-        rm_nofd.append(rmse_deg(nofd.estimate(rec.u, rec.readings).angles, rec.angles)[-1])
+    normal = [t for t in heldout.tasks if t.scenario.name == "normal"]
+    results, _ = run_grid(normal, None, data_dir / "reproduce" / "tasks", progress=False)
+    table = TrialTable(results)
+    fa, fd, nofd = (table("normal", True, "false_alarm_rate"), table("normal", True), table("normal", False))
+    verdicts = {r.goal.text: r for r in check(GOALS, table)}
+    diff = (fd - nofd).interval()
     meta = dict(getattr(est, "metadata", {}) or {})
     summary = meta.get("summary", {})
     train_s = sum(summary.get(k, 0.0) for k in ("seconds_lstm", "seconds_tdfnn"))
@@ -66,8 +82,11 @@ def main() -> None:
             "## Estimator speed and false alarms (issue 4)",
             "",
             f"- Date: {today()}; machine: {machine()}",
-            f"- Command: `python benchmarks/bench_estimator.py --model {args.model}` on `{artifact}`"
-            f" (configuration `{meta.get('train_config', {}).get('config', '?')}`)",
+            f"- Command: `python benchmarks/bench_estimator.py --model {args.model}"
+            + ("" if args.artifact is None else f" --artifact {display_path(artifact)}")
+            + (f" --split {args.split}" if args.split else "")
+            + f"` (configuration `{meta.get('train_config', {}).get('config', '?')}`)",
+            f"- {provenance_line([artifact])}",
             f"- Streaming `step` (both nets, 1 torch thread): median {p50:.3f} ms, p99 {p99:.3f} ms "
             f"(goal p99 < 1 ms: **{'met' if p99 < 1 else 'missed'}**).",
             f"- `estimate` over a 100 s trial ({trial.n_steps} steps x {trial.n_sensors} sensors): {batch_ms:.1f} ms "
@@ -76,15 +95,16 @@ def main() -> None:
             f"{summary.get('seconds_tdfnn', float('nan')):.0f} s = {train_s:.0f} s "
             f"(goal < 10 min: **{'met' if train_s < 600 else 'missed'}**); dataset simulation "
             f"{summary.get('seconds_data', float('nan')):.0f} s on top (cached after the first run).",
-            f"- Healthy-sensor false-alarm rate on the Normal evaluation set (5 x 100 s, steps >= 50): "
-            f"{100 * np.mean(fa):.2f} % of readings (goal < 1 %: **{'met' if np.mean(fa) < 0.01 else 'missed'}**).",
-            f"- Normal knee RMSE: {np.mean(rm_fd):.2f} ± {np.std(rm_fd):.2f} deg with fault detection, "
-            f"{np.mean(rm_nofd):.2f} ± {np.std(rm_nofd):.2f} deg without (the detector's cost: "
-            f"{np.mean(rm_fd) - np.mean(rm_nofd):+.2f} deg).",
+            f"- Healthy-sensor false-alarm rate on the Normal trials of the held-out `{heldout.trial_set.name}` set "
+            f"({len(normal) // 2} x 100 s, steps >= 50): {fa.interval().fmt(2, 100, ' %')} of readings, mean "
+            f"[95 % t-interval] (goal < 1 %: **{verdicts[GOALS[0].text].verdict}**).",
+            f"- Normal knee RMSE on the same trials: {fd.interval().fmt()} deg with fault detection, "
+            f"{nofd.interval().fmt()} deg without; the detector's cost, paired by trial: {diff.fmt()} deg "
+            f"(goal at most +0.3: **{verdicts[GOALS[1].text].verdict}**).",
         ]
     )
     print(body)
-    if not args.no_write:
+    if not args.no_write and split == "test":
         update_section("estimator", body)
 
 

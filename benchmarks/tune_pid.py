@@ -5,8 +5,9 @@
 2. Coordinate search (two passes, each parameter over a fixed candidate list, the others held) of
    kp, ki, kd, the derivative filter, the feedforward lead and the co-contraction, scored by the mean
    tracking RMSE (true angle against target, after the first 5 s) of healthy waypoint episodes with
-   the shipped estimator and fault detection in the loop, on the tuning seeds 1000-1003 (the
-   tracking grid evaluates seeds 0-4; they never enter here).
+   the shipped estimator and fault detection in the loop, on the tuning seeds 1000-1003 (validation
+   episodes of ``testbed.splits``; the tracking grid evaluates the test episodes, and ``score`` refuses
+   any of them through ``splits.check_selection``).
 3. Writes ``[<model>.estimate]`` (gains and feedforward) into the gains file, keeping every other
    table, and prints the search.
 
@@ -27,6 +28,7 @@ from pathlib import Path
 import numpy as np
 
 from policies.pid import GAINS_FILE, PIDController, PIDGains, measure_feedforward
+from testbed import splits
 from testbed.envs import KneeTrackingEnv
 from testbed.experiments.tracking import shipped_estimator
 
@@ -44,7 +46,12 @@ CANDIDATES = {
 
 
 def score(model: str, estimator, gains: PIDGains, seeds=TUNING_SEEDS, skip_seconds: float = 5.0) -> float:
-    """Mean tracking RMSE [deg] of healthy waypoint episodes through ``estimator``."""
+    """Mean tracking RMSE [deg] of healthy waypoint episodes through ``estimator``.
+
+    Raises:
+        splits.TestSeedError: For a test episode seed: tuning is a choice, made on validation episodes.
+    """
+    splits.check_selection(episodes=seeds, what="benchmarks/tune_pid.py")
     out = []
     for seed in seeds:
         env = KneeTrackingEnv(model, estimator, target="waypoints")

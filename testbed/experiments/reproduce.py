@@ -242,7 +242,12 @@ def estimator_ref(model: str, estimator_path: str | os.PathLike | None) -> str:
     return str(path)
 
 
-def _prepare(cfg, estimator, out, data_dir, run_dir, progress) -> _Prepared:
+def set_tasks(cfg: ReproduceConfig, estimator: str, data_dir: str | os.PathLike, *, progress: bool = True) -> dict:
+    """Each trial set's grid of ``cfg`` (role -> :class:`_Part`: the set, its trials, its tasks).
+
+    The trials are built (or loaded) in ``data_dir``; a validation run refuses test seeds first.
+    Benchmarks reuse it to score a subset of the scenarios through the same task cache.
+    """
     cfg.check_selection()
     main, extra, sweep = cfg.scenarios()
     parts = {}
@@ -260,6 +265,11 @@ def _prepare(cfg, estimator, out, data_dir, run_dir, progress) -> _Prepared:
             trial_set=tset.name,
         )
         parts[role] = _Part(role, tset, trials, tasks)
+    return parts
+
+
+def _prepare(cfg, estimator, out, data_dir, run_dir, progress) -> _Prepared:
+    parts = set_tasks(cfg, estimator, data_dir, progress=progress)
     return _Prepared(cfg, estimator, parts, Path(out), None if run_dir == "" else Path(run_dir))
 
 

@@ -1,0 +1,71 @@
+"""Every tuning or selection code path refuses a test seed, and its defaults are validation or training seeds.
+
+Choose on validation, report on test (`testbed/splits.py`): PID tuning, the SB3 training envs and the
+EvalCallback that picks a checkpoint, `softleg ablate` and `softleg reproduce --split validation` when run
+for choosing, and the benchmarks when they score a candidate estimator.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import sys
+from pathlib import Path
+
+import pytest
+
+from testbed import DATA_DIR, splits
+from testbed.experiments.ablations import AblationConfig
+from testbed.experiments.reproduce import ReproduceConfig
+
+BENCHMARKS = Path(__file__).resolve().parents[2] / "benchmarks"
+TEST_EPISODE = splits.TEST_EPISODES.seeds[0]
+
+
+def _benchmark(name: str):
+    sys.path.insert(0, str(BENCHMARKS))
+    try:
+        spec = importlib.util.spec_from_file_location(name, BENCHMARKS / f"{name}.py")
+        module = importlib.util.module_from_spec(spec)
+        spec.loader.exec_module(module)
+        return module
+    finally:
+        sys.path.remove(str(BENCHMARKS))
+
+
+def test_pid_tuning_reads_validation_episodes_and_refuses_test_ones():
+    tune = _benchmark("tune_pid")
+    assert set(tune.TUNING_SEEDS) <= set(splits.VALIDATION_EPISODES.seeds)
+    with pytest.raises(splits.TestSeedError, match="benchmarks/tune_pid.py may not read test episode seeds"):
+        tune.score("original", None, None, seeds=(1000, TEST_EPISODE))  # refused before anything runs
+
+
+def test_policy_training_and_its_checkpoint_choice_refuse_test_episodes():
+    from policies.sb3 import EVAL_SEED_BASE, policy_env_seeds
+
+    train, evaluation = policy_env_seeds(0, 2)
+    assert set(train) <= set(splits.TRAIN_EPISODES.seeds) and set(evaluation) <= set(splits.VALIDATION_EPISODES.seeds)
+    with pytest.raises(splits.TestSeedError):
+        policy_env_seeds(TEST_EPISODE - EVAL_SEED_BASE, 1)
+
+
+def test_ablations_for_choosing_refuse_test_trials():
+    AblationConfig().check_selection()
+    with pytest.raises(splits.TestSeedError):
+        AblationConfig(fault_seed=splits.TEST_PAPER_TRIALS.fault_seed).check_selection()
+
+
+def test_a_validation_reproduce_refuses_test_trials():
+    ReproduceConfig(split="validation").check_selection()
+    with pytest.raises(splits.TestSeedError):
+        ReproduceConfig(split="validation", fault_seed=splits.TEST_TRIALS.fault_seed).check_selection()
+
+
+def test_benchmarks_score_a_candidate_on_validation_and_refuse_the_test_sets(tmp_path):
+    results = _benchmark("_results")
+    shipped = DATA_DIR / "estimator_original.pt"
+    assert results.scored_artifact("original", None, None) == (shipped, "test")
+    candidate = tmp_path / "estimator.pt"
+    candidate.write_bytes(shipped.read_bytes())
+    assert results.scored_artifact("original", str(candidate), None) == (candidate, "validation")
+    with pytest.raises(SystemExit, match="not the shipped estimator"):
+        results.scored_artifact("original", str(candidate), "test")
