@@ -572,6 +572,7 @@ def run_ablations(
         detector=detector_text(estimator),
         provenance=provenance_line([artifact]),
         estimator_label=label,
+        train=train,
     )
 
 
@@ -654,22 +655,22 @@ def detector_text(estimator: Any) -> str:
 
 def _set_text(cfg: AblationConfig) -> str:
     s = cfg.set
-    first = f" (the first of its {s.trials})" if cfg.n_trials < s.trials else ""
+    first = f", the first of its {s.trials}" if cfg.n_trials < s.trials else ""
     use = (
-        "a **test** set: this report reports; no shipped default was chosen on it (choices use `--set validation`)"
+        "A test set: these numbers report; no shipped default was chosen on them (choices run `--set validation`)."
         if not cfg.choosing
-        else f"a {s.split} set, for choosing"
+        else f"A {s.split} set: for choosing."
     )
     return (
-        f"Trials: `{s.name}` ({use}; `testbed/splits.py`): {cfg.n_trials} trials x {cfg.trial_seconds:g} s{first} "
-        f"of babbling from data seed {cfg.data_seed}, faults from seed {cfg.fault_base}, held trials from the "
-        "same data seed."
+        f"Trials: the `{s.name}` set of `testbed/splits.py` ({cfg.n_trials} trials x {cfg.trial_seconds:g} s{first}; "
+        f"babbling from data seed {cfg.data_seed}, faults from seed {cfg.fault_base}, the held trials from the same "
+        f"data seed). {use}"
     )
 
 
-def _header_lines(cfg: AblationConfig, provenance: str, estimator_label: str) -> list[str]:
+def _header_lines(cfg: AblationConfig, provenance: str, estimator_label: str, train: bool = True) -> list[str]:
     flags = f" --set {cfg.trial_set}" if cfg.trial_set != "validation" else ""
-    flags += " --quick" if cfg.quick else ""
+    flags += (" --quick" if cfg.quick else "") + ("" if train else " --no-train")
     return [
         f"# Ablations beyond the paper: {cfg.model}",
         "",
@@ -790,7 +791,8 @@ def _scaling_findings(cfg: AblationConfig, scaling: list[dict], info: dict[str, 
             "",
             f"- Not re-run on these trials: {', '.join(f'{s:g} s' for s in missing)} (no trained point in the run "
             "folder, and `--no-train` trains none: about an hour of 2 cores each; `softleg ablate` without "
-            "`--no-train` trains them, resuming from their checkpoints).",
+            "`--no-train` trains them, resuming from their checkpoints). Their session-2 scores, on the legacy "
+            "trials, are in the git history of this report and of `benchmarks/RESULTS.md`.",
         ]
     return lines
 
@@ -808,13 +810,14 @@ def write_report(
     detector: str = "",
     provenance: str = "",
     estimator_label: str = "the shipped estimator",
+    train: bool = True,
 ) -> Path:
     """Write ``out/ablations.md`` with its three figures from the studies' rows.
 
     ``detector`` names the estimator's detection options (:func:`detector_text`), ``provenance`` is the
     report's provenance line (:func:`testbed.experiments.provenance.provenance_line`).
     """
-    lines = _header_lines(cfg, provenance, estimator_label) + [""]
+    lines = _header_lines(cfg, provenance, estimator_label, train) + [""]
     lines += _vote_lines(cfg, vote, held, detector or "see the estimator's configuration") + [""]
     lines += _impute_lines(impute) + [""]
     lines += _scaling_lines(cfg, scaling, info)
@@ -856,18 +859,24 @@ def _vote_findings(vote: list[dict]) -> list[str]:
 
 
 def _impute_findings(impute: list[dict]) -> list[str]:
+    """How often μ̂ beats zeroing, counted on the paired intervals (not on the means alone)."""
     scen = _ordered(r["scenario"] for r in impute)
     diff = {
-        s: _mean(_pick(impute, "rmse", scenario=s, variant="mu"))
-        - _mean(_pick(impute, "rmse", scenario=s, variant="zero"))
+        s: (
+            _by_trial(impute, "rmse", scenario=s, variant="mu") - _by_trial(impute, "rmse", scenario=s, variant="zero")
+        ).interval()
         for s in scen
     }
-    better = [s for s, d in diff.items() if d < 0]
-    worst = max(diff, key=diff.get)
-    best = min(diff, key=diff.get)
+    better = [s for s, iv in diff.items() if iv.hi < 0]
+    worse = [s for s, iv in diff.items() if iv.lo > 0]
+    worst = max(diff, key=lambda s: diff[s].mean)
+    best = min(diff, key=lambda s: diff[s].mean)
     return [
-        f"- Replacing by μ̂ lowers the mean RMSE in {len(better)} of {len(scen)} scenarios; the largest gain is "
-        f"{-diff[best]:.2f} deg ({best}), the least favourable change {diff[worst]:+.2f} deg ({worst})."
+        f"- Replacing by μ̂ lowers the RMSE in {len(better)} of {len(scen)} scenarios with the whole 95 % interval "
+        f"of the paired difference below 0, raises it in {len(worse)}"
+        + (f" ({', '.join(worse)})" if worse else "")
+        + f", and the rest are undecided; the largest gain is {-diff[best].mean:.2f} deg ({best}), the least "
+        f"favourable change {diff[worst].mean:+.2f} deg ({worst})."
     ]
 
 

@@ -68,7 +68,7 @@ def test_quick_report_tables_are_complete(tmp_path):
         assert f"]({name}.png)" in text
     # The detector is described from the estimator's own configuration, never typed by hand.
     assert f"`consensus_gate` {est.config.consensus_gate:g}" in text and detector_text(est) in text
-    assert "Trials: `validation` (a validation set, for choosing" in text
+    assert "Trials: the `validation` set of `testbed/splits.py`" in text and "A validation set: for choosing." in text
     assert re.search(
         r"Provenance: commit `[^`]+`; artifacts: `testbed/data/estimator_original.pt` sha256 `[0-9a-f]{64}`", text
     )
