@@ -16,6 +16,7 @@ The Normal runs share `softleg reproduce`'s task cache (``<data>/reproduce/tasks
 from __future__ import annotations
 
 import argparse
+import os
 import time
 from pathlib import Path
 
@@ -53,6 +54,7 @@ def main() -> None:
     heldout = set_tasks(ReproduceConfig(args.model, split=split), ref, data_dir, progress=False)["heldout"]
     trial = heldout.trials[0]
 
+    load = os.getloadavg()[0]
     est.reset()
     lat = []
     for k in range(2000):
@@ -77,6 +79,12 @@ def main() -> None:
     summary = meta.get("summary", {})
     train_s = sum(summary.get(k, 0.0) for k in ("seconds_lstm", "seconds_tdfnn"))
     p99, p50 = np.percentile(lat, 99), np.median(lat)
+    # A latency tail measured while other jobs hold the cores says more about them than about the estimator.
+    busy = load > (os.cpu_count() or 1)
+
+    def speed(ok: bool) -> str:
+        return f"not judged: load average {load:.1f} on {os.cpu_count()} cores" if busy else ("met" if ok else "missed")
+
     body = "\n".join(
         [
             "## Estimator speed and false alarms (issue 4)",
@@ -87,10 +95,10 @@ def main() -> None:
             + (f" --split {args.split}" if args.split else "")
             + f"` (configuration `{meta.get('train_config', {}).get('config', '?')}`)",
             f"- {provenance_line([artifact])}",
-            f"- Streaming `step` (both nets, 1 torch thread): median {p50:.3f} ms, p99 {p99:.3f} ms "
-            f"(goal p99 < 1 ms: **{'met' if p99 < 1 else 'missed'}**).",
+            f"- Streaming `step` (both nets, 1 torch thread; load average {load:.1f}): median {p50:.3f} ms, p99 "
+            f"{p99:.3f} ms (goal p99 < 1 ms: **{speed(p99 < 1)}**).",
             f"- `estimate` over a 100 s trial ({trial.n_steps} steps x {trial.n_sensors} sensors): {batch_ms:.1f} ms "
-            f"(goal < 50 ms: **{'met' if batch_ms < 50 else 'missed'}**).",
+            f"(goal < 50 ms: **{speed(batch_ms < 50)}**).",
             f"- Training on 2 cores: LSTM {summary.get('seconds_lstm', float('nan')):.0f} s + TDFNN "
             f"{summary.get('seconds_tdfnn', float('nan')):.0f} s = {train_s:.0f} s "
             f"(goal < 10 min: **{'met' if train_s < 600 else 'missed'}**); dataset simulation "
