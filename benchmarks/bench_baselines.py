@@ -71,9 +71,10 @@ def detection(t: TrialTable) -> list[str]:
     ]
     for name in ("normal", *PAPER_FAULTS, *EXTRA_FAULTS):
         cells = [_ci(t, name, True), _ci(t, name, False), (t(name) - t(name, False)).interval().fmt()]
+        no_faults = t(name, True, "recall").interval().n == 0  # no faulty readings: precision means nothing
         for m in ("precision", "recall", "f1"):
             iv = t(name, True, m).interval()
-            cells.append("—" if iv.n == 0 else iv.fmt(3))
+            cells.append("—" if iv.n == 0 or no_faults else iv.fmt(3))
         cells.append(t(name, True, "false_alarm_rate").interval().fmt(2, 100, " %"))
         lines.append(f"| {name} | " + " | ".join(cells) + " |")
     return lines
