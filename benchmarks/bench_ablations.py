@@ -75,8 +75,8 @@ def summary(data: dict, command: str, provenance: str = "") -> str:
     for sec, meta in points.items():
         if not meta.get("trained"):
             per = meta.get("seconds_per_epoch")
-            note = f"not finished: {meta.get('epochs_done')} epochs" + (
-                f", {per:.0f} s per epoch so far" if per else ""
+            note = f"not re-run on these trials (not trained in the run folder: {meta.get('epochs_done')} epochs" + (
+                f", {per:.0f} s per epoch so far)" if per else ")"
             )
             lines.append(f"| {sec} | " + " | ".join("—" for _ in SCENARIOS) + f" | {note} |")
             continue
