@@ -26,6 +26,7 @@ from typing import Any
 
 import numpy as np
 
+from testbed.artifacts import SHIPPED_PREFIX, artifact_path  # noqa: F401 - SHIPPED_PREFIX re-exported
 from testbed.datasets import DatasetConfig, simulate_run
 from testbed.experiments.stats import Samples, mean_std
 from testbed.faults import FaultSchedule, apply_faults
@@ -220,7 +221,6 @@ def score(
 
 
 # ------------------------------------------------------------------------------- the grid's tasks
-SHIPPED_PREFIX = "shipped:"
 CACHE_VERSION = 2  # bump when a change here alters the numbers, so cached task results are not reused
 
 
@@ -294,12 +294,8 @@ def code_digest() -> str:
 
 
 def resolve_estimator_path(ref: str) -> Path:
-    """The artifact path of an :class:`EvalTask` estimator reference."""
-    if ref.startswith(SHIPPED_PREFIX):
-        from testbed import DATA_DIR
-
-        return DATA_DIR / f"estimator_{ref[len(SHIPPED_PREFIX) :]}.pt"
-    return Path(ref)
+    """The artifact path of an :class:`EvalTask` estimator reference (:func:`testbed.artifacts.artifact_path`)."""
+    return artifact_path(ref, None, check=False)
 
 
 _WORKER_ESTIMATORS: dict[tuple[str, str, bool], Any] = {}

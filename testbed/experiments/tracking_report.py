@@ -19,7 +19,7 @@ import numpy as np
 
 from testbed import splits
 from testbed.experiments.goals import tracking_goals
-from testbed.experiments.provenance import provenance_line
+from testbed.experiments.provenance import display_path, provenance_line
 from testbed.experiments.stats import Samples, check, goal_section
 from testbed.io import atomic_write_text
 
@@ -126,13 +126,19 @@ def write_report(
         out: Report folder.
         rows: One row per episode.
         spec: The grid: ``model``, ``controllers``, ``estimators``, ``faults``, ``seeds``, ``fraction``,
-            ``target``, ``seconds``, ``onset``.
+            ``target``, ``seconds``, ``onset`` and (optional) ``estimator_path``, None for the shipped one.
         plots: Figures to embed.
         artifacts: Files the grid used (estimator, policies, gains file), for the provenance line.
     """
     t = GridTable(rows)
     model, seeds, onset, seconds = spec["model"], spec["seeds"], spec["onset"], spec["seconds"]
     pct = round(100 * spec["fraction"])
+    flags = f" --fraction {spec['fraction']:g}" if pct != 30 else ""
+    flags += f" --onset {onset:g}" if onset != 10.0 else ""
+    flags += f" --seconds {seconds:g}" if seconds != 30.0 else ""
+    flags += f" --target {spec['target']}" if spec["target"] != "waypoints" else ""
+    own = spec.get("estimator_path")
+    flags += f" --estimator-path {display_path(own)}" if own is not None else ""
     lines = [
         f"# Closed-loop tracking under sensor faults ({model})",
         "",
@@ -140,9 +146,9 @@ def write_report(
         "",
         f"Episodes: {seed_set(seeds)}; target: {spec['target']}, {seconds:g} s episodes; the fault hits {pct} % of "
         f"the sensors at {onset:g} s. Command: `softleg track --grid --model {model} --seeds {len(seeds)} "
-        f"--controllers {','.join(spec['controllers'])}`. Every cell: mean [95 % t-interval] over the {len(seeds)} "
-        "seeds (`testbed/experiments/stats.py`); every row runs on the same seeds, so the goals compare rows "
-        "paired by seed.",
+        f"--controllers {','.join(spec['controllers'])}{flags}`. Every cell: mean [95 % t-interval] over the "
+        f"{len(seeds)} seeds (`testbed/experiments/stats.py`); every row runs on the same seeds, so the goals "
+        "compare rows paired by seed.",
         "",
         "`pid`: the gains of `policies/pid_gains.toml` for its feedback (the estimate's, with feedforward, "
         "for fd and nofd; the oracle's for the true angle). `ppo`/`sac`: pure SB3 policies. "
