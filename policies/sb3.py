@@ -19,6 +19,11 @@ for SAC, the replay buffer: ``resume=True`` continues from the last one), ``eval
 
 With ``residual=True`` the policy learns a bounded correction on top of the tuned PID instead of
 the excitations themselves (:mod:`policies.residual`); its files are named ``residual_<algo>``.
+
+Seeds (:mod:`testbed.splits`): the training sub-envs reset from ``TRAIN_EPISODES`` seeds
+(:func:`train_seeds`), the validation env (whose best checkpoint is a choice) from
+``VALIDATION_EPISODES`` (:func:`validation_seeds`); both pass ``splits.check_selection``, so no run
+reads a test episode.
 """
 
 from __future__ import annotations
@@ -36,6 +41,7 @@ from typing import Any
 
 import numpy as np
 
+from testbed import splits
 from testbed.artifacts import artifact_path, normalization_path
 from testbed.faults import FaultSchedule
 from testbed.registration import ENV_IDS
@@ -155,11 +161,10 @@ def make_env(cfg: PolicyTrainConfig, n_envs: int):
 
 def train_seeds(cfg: PolicyTrainConfig, segment: int = 0) -> list[int]:
     """Episode seeds of the training sub-envs (a resumed segment starts from fresh ones), all training seeds."""
-    from testbed.splits import TRAIN_EPISODES
-
-    first = TRAIN_EPISODES.seeds[0] + 1000 * cfg.seed + cfg.envs * segment
+    first = splits.TRAIN_EPISODES.seeds[0] + 1000 * cfg.seed + cfg.envs * segment
     seeds = list(range(first, first + cfg.envs))
-    if not set(seeds) <= set(TRAIN_EPISODES.seeds):
+    splits.check_selection(episodes=seeds, what="SB3 policy training")
+    if not set(seeds) <= set(splits.TRAIN_EPISODES.seeds):
         raise ValueError(
             f"seed {cfg.seed} with {cfg.envs} envs leaves the training episode seeds (splits.TRAIN_EPISODES)"
         )
@@ -168,10 +173,8 @@ def train_seeds(cfg: PolicyTrainConfig, segment: int = 0) -> list[int]:
 
 def validation_seeds(n: int) -> tuple[int, ...]:
     """The first ``n`` validation episode seeds (consecutive: an SB3 VecEnv seeds sub-env i with ``s + i``)."""
-    from testbed.splits import VALIDATION_EPISODES, check_selection
-
-    seeds = VALIDATION_EPISODES.first(n)
-    check_selection(episodes=seeds, what="policy checkpoint selection (train-policy)")
+    seeds = splits.VALIDATION_EPISODES.first(n)
+    splits.check_selection(episodes=seeds, what="policy checkpoint selection (train-policy)")
     if seeds != tuple(range(seeds[0], seeds[0] + n)):
         raise ValueError(f"{n} validation episodes are not consecutive seeds; use at most 100")
     return seeds

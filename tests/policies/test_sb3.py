@@ -7,9 +7,21 @@ import numpy as np
 import pytest
 
 from policies.residual import ResidualPolicy
-from policies.sb3 import NormalizedPolicy, PolicyTrainConfig, load_policy, random_faults, train_policy
+from policies.sb3 import (
+    NormalizedPolicy,
+    PolicyTrainConfig,
+    _algo,
+    load_policy,
+    random_faults,
+    train_policy,
+    train_seeds,
+    validation_seeds,
+)
 from policies.training_run import read_curve
+from policies.vec_env import SB3VecEnv
+from testbed import splits
 from testbed.artifacts import normalization_path
+from testbed.envs import KneeTrackingEnv
 from testbed.splits import VALIDATION_EPISODES
 
 TINY = {
@@ -33,8 +45,27 @@ def _cfg(algo="ppo", **kwargs):
     return PolicyTrainConfig(**{**base, **kwargs})
 
 
+def _untrained(cfg: PolicyTrainConfig):
+    """The model ``train_policy`` starts from (same seed, same settings), before any step of learning."""
+    venv = SB3VecEnv.make("softleg/KneeTracking-v0", 1, episode_seconds=1.0)
+    model = _algo(cfg.algo)("MlpPolicy", venv, seed=cfg.seed, device="cpu", **cfg.algo_kwargs())
+    venv.close()
+    return model
+
+
+def _moved(a, b) -> float:
+    import torch
+
+    with torch.no_grad():
+        return sum(
+            float((x - y).abs().sum()) for x, y in zip(a.policy.parameters(), b.policy.parameters(), strict=True)
+        )
+
+
 @pytest.mark.parametrize("algo", ["ppo", "sac"])
-def test_a_tiny_run_writes_the_run_folder_and_loads_with_its_normalisation(algo, tmp_path):
+def test_a_tiny_run_learns_writes_the_run_folder_and_loads_with_its_normalisation(algo, tmp_path):
+    """The run folder is complete, the saved policy is not the untrained one (a run that saves its
+    initialization, or stops before the first gradient step, fails) and loads with its statistics."""
     path = train_policy(_cfg(algo), tmp_path, progress=False)
     assert path == tmp_path / "policy.zip" and normalization_path(path).is_file()
     for name in ("best/policy.zip", "best/policy.vecnormalize.pkl", "learning_curve.png", "report.md", "summary.json"):
@@ -59,6 +90,42 @@ def test_a_tiny_run_writes_the_run_folder_and_loads_with_its_normalisation(algo,
     assert a1.shape == (4,) and np.array_equal(a1, want) and np.array_equal(a1, a2)
     raw, _ = policy.policy.predict(obs, deterministic=True)
     assert not np.array_equal(raw, a1)  # the statistics changed what the policy sees
+    assert _moved(_untrained(_cfg(algo)), policy.policy) > 1.0, "the saved policy is the untrained one"
+
+
+def test_a_tiny_ppo_run_fits_its_critic_to_the_returns(tmp_path):
+    """PPO's value net moves toward the discounted returns of an episode like those it trained on."""
+    cfg = _cfg(n_envs=1, timesteps=1024, episode_seconds=30.0, normalize=False, eval_freq=10_000,
+               checkpoint_freq=10_000, hyperparams={"n_steps": 512, "batch_size": 256})  # fmt: skip
+    path = train_policy(cfg, tmp_path, progress=False)
+    trained = _algo("ppo").load(path, device="cpu")
+    start = _untrained(cfg)
+    obs, returns = _episode_returns(trained, seed=splits.TRAIN_EPISODES.seeds[0], gamma=trained.gamma)
+    import torch
+
+    with torch.no_grad():
+        err = [float(np.mean((m.policy.predict_values(torch.as_tensor(obs)).numpy().ravel() - returns) ** 2))
+               for m in (start, trained)]  # fmt: skip
+    assert err[1] < 0.99 * err[0], err  # the value net fitted the (negative) returns a little
+
+
+def _episode_returns(policy, seed: int, gamma: float) -> tuple[np.ndarray, np.ndarray]:
+    """Observations of the first half of one oracle episode and their discounted returns to its end."""
+    env = KneeTrackingEnv("original", None, target="waypoints", episode_seconds=30.0)
+    obs, _ = env.reset(seed=seed)
+    seen, rewards = [], []
+    for _ in range(env.episode_steps):
+        action, _ = policy.predict(obs, deterministic=True)
+        seen.append(obs)
+        obs, reward, _, _, _ = env.step(action)
+        rewards.append(reward)
+    env.close()
+    g, returns = 0.0, np.zeros(len(rewards))
+    for t in reversed(range(len(rewards))):
+        g = rewards[t] + gamma * g
+        returns[t] = g
+    half = len(rewards) // 2
+    return np.asarray(seen[:half], np.float32), returns[:half]
 
 
 def test_validation_reads_validation_seeds_only_and_the_same_episodes_each_time(tmp_path):
@@ -143,11 +210,73 @@ def test_random_faults_are_seeded_and_in_range():
     assert all(0.1 <= d.events[0].fraction <= 0.5 and 0 <= d.events[0].start <= 24 for d in with_fault)
 
 
-def test_shipped_ppo_policy_loads_and_acts_in_range():
+class _Constant:
+    """A policy answering the same excitation whatever it sees (the broken variants)."""
+
+    def __init__(self, value: float) -> None:
+        self.value = value
+
+    def predict(self, obs, deterministic=True):
+        return np.full(4, self.value, np.float32), None
+
+
+def _tracking_rmse(policy, seed: int) -> float:
+    env = KneeTrackingEnv("original", None, target="waypoints", episode_seconds=15.0)
+    obs, _ = env.reset(seed=seed)
+    errors = []
+    for _ in range(env.episode_steps):
+        action, _ = policy.predict(obs, deterministic=True)
+        obs, _, _, _, info = env.step(action)
+        errors.append(info["tracking_error_deg"][0])
+    env.close()
+    return float(np.sqrt(np.mean(np.square(errors[50:]))))
+
+
+def controller_faults(policy) -> list[str]:
+    """Why ``policy`` is not a knee controller: actions out of [0, 1], blind to the target, or tracking no
+    better than holding one excitation (on validation episodes with the true angle)."""
+    faults = []
+    obs = np.zeros(8, np.float32)
+    actions = {}
+    for target in (-0.8, 0.8):
+        obs[0] = target
+        actions[target], _ = policy.predict(obs.copy(), deterministic=True)
+        if actions[target].shape != (4,) or not np.all((actions[target] >= 0.0) & (actions[target] <= 1.0)):
+            faults.append(f"action {actions[target]} outside [0, 1]^4")
+    w = np.array([-1.0, 1.0, -1.0, 1.0])  # RF VI extend, LB SB flex: a higher target needs more flexion
+    if not float(w @ actions[0.8]) > float(w @ actions[-0.8]):
+        faults.append("does not flex more for a higher target")
+    if faults:
+        return faults
+    for seed in splits.VALIDATION_EPISODES.seeds[:2]:
+        best_constant = min(_tracking_rmse(_Constant(v), seed) for v in (0.0, 0.5, 1.0))
+        mine = _tracking_rmse(policy, seed)
+        if not mine < 0.7 * best_constant:
+            faults.append(f"seed {seed}: tracks at {mine:.1f} deg, a constant excitation at {best_constant:.1f}")
+    return faults
+
+
+def test_shipped_ppo_policy_loads_and_tracks():
+    """The shipped PPO keeps its excitations in [0, 1], flexes for a higher target and tracks far better than
+    any constant excitation (with the true angle, on validation episodes); a policy answering 7.5, or 0.5,
+    everywhere fails."""
     policy = load_policy("ppo", "original")  # trained before VecNormalize: no statistics, none applied
     assert not isinstance(policy, NormalizedPolicy)
-    action, _ = policy.predict(np.zeros(8, np.float32), deterministic=True)
-    assert action.shape == (4,) and np.all(np.isfinite(action))
+    assert controller_faults(policy) == []
+    assert "outside [0, 1]" in controller_faults(_Constant(7.5))[0]
+    assert controller_faults(_Constant(0.5)) == ["does not flex more for a higher target"]
+
+
+def test_training_envs_and_the_validation_env_never_read_test_episodes():
+    train = train_seeds(_cfg(n_envs=4))
+    assert train == [20_000, 20_001, 20_002, 20_003] and set(train) <= set(splits.TRAIN_EPISODES.seeds)
+    assert train_seeds(_cfg(n_envs=4, seed=2), segment=1) == [22_004, 22_005, 22_006, 22_007]  # resumed: fresh
+    assert set(validation_seeds(8)) <= set(splits.VALIDATION_EPISODES.seeds)
+    first_test = (splits.TEST_EPISODES.seeds[0] - splits.TRAIN_EPISODES.seeds[0]) // 1000  # seed -15: 5000...
+    with pytest.raises(splits.TestSeedError, match="SB3 policy training"):
+        train_seeds(_cfg(n_envs=1, seed=first_test))
+    with pytest.raises(ValueError, match="leaves the training episode seeds"):
+        train_seeds(_cfg(n_envs=1, seed=10))
 
 
 def test_shipped_residual_policy_starts_from_the_pid():
