@@ -184,7 +184,8 @@ def command(cfg, out: Path) -> str:
         parts.append(f"--estimator-path {cfg.estimator}")
     if cfg.residual:
         parts.append("--residual")
-    parts += [f"--eval-freq {cfg.eval_freq}", f"--eval-episodes {cfg.eval_episodes}", f"--out {out}"]
+    parts += [f"--eval-freq {cfg.eval_freq}", f"--eval-episodes {cfg.eval_episodes}"]
+    parts += [f"--checkpoint-freq {cfg.checkpoint_freq}", f"--out {out}"]
     return " ".join(parts)
 
 

@@ -79,7 +79,11 @@ def test_a_tiny_run_learns_writes_the_run_folder_and_loads_with_its_normalisatio
     assert all(np.isfinite(r["mean_return"]) and r["rmse_deg"] > 0 for r in rows)
     summary = json.loads((tmp_path / "summary.json").read_text())
     assert summary["timesteps"] == 256 and summary["finished"] and summary["steps_per_second"] > 0
-    assert "--oracle" in summary["command"] and "validation" in (tmp_path / "report.md").read_text()
+    assert (
+        "--oracle" in summary["command"]
+        and "--checkpoint-freq 128" in summary["command"]
+        and "validation" in (tmp_path / "report.md").read_text()
+    )
 
     policy = load_policy(algo, "original", path)
     assert isinstance(policy, NormalizedPolicy)
