@@ -1,22 +1,55 @@
-"""PPO and SAC learn for a tiny budget, save and load (oracle env, in-process vector env)."""
+"""The training pipeline on the vector env (tiny budgets), loading with the saved normalisation, misuse."""
+
+import json
+import shutil
 
 import numpy as np
 import pytest
 
 from policies.residual import ResidualPolicy
-from policies.sb3 import EVAL_SEED_BASE, load_policy, policy_env_seeds, random_faults, train_policy
+from policies.sb3 import (
+    NormalizedPolicy,
+    PolicyTrainConfig,
+    _algo,
+    load_policy,
+    random_faults,
+    train_policy,
+    train_seeds,
+    validation_seeds,
+)
+from policies.training_run import read_curve
+from policies.vec_env import SB3VecEnv
 from testbed import splits
+from testbed.artifacts import normalization_path
 from testbed.envs import KneeTrackingEnv
+from testbed.splits import VALIDATION_EPISODES
+
+TINY = {
+    "ppo": {"n_steps": 32, "batch_size": 32, "n_epochs": 2},
+    "sac": {"learning_starts": 40, "batch_size": 32, "gradient_steps": 1},
+}
 
 
-def _untrained(algo: str):
+def _cfg(algo="ppo", **kwargs):
+    base = {
+        "algo": algo,
+        "timesteps": 256,
+        "n_envs": 2,
+        "estimator": None,
+        "episode_seconds": 1.0,
+        "eval_freq": 64,
+        "eval_episodes": 2,
+        "checkpoint_freq": 128,
+        "hyperparams": TINY[algo],
+    }
+    return PolicyTrainConfig(**{**base, **kwargs})
+
+
+def _untrained(cfg: PolicyTrainConfig):
     """The model ``train_policy`` starts from (same seed, same settings), before any step of learning."""
-    from policies.sb3 import EnvFactory, _algo, make_vec_env
-
-    vec = make_vec_env(EnvFactory("original", None), 1, 0, subprocess=False)
-    kwargs = {"n_steps": 512, "batch_size": 256} if algo == "ppo" else {"learning_starts": 1_000, "train_freq": 4}
-    model = _algo(algo)("MlpPolicy", vec, seed=0, device="cpu", **kwargs)
-    vec.close()
+    venv = SB3VecEnv.make("softleg/KneeTracking-v0", 1, episode_seconds=1.0)
+    model = _algo(cfg.algo)("MlpPolicy", venv, seed=cfg.seed, device="cpu", **cfg.algo_kwargs())
+    venv.close()
     return model
 
 
@@ -29,32 +62,55 @@ def _moved(a, b) -> float:
         )
 
 
-# SAC's first gradient step comes after learning_starts (1,000) steps: a budget below it trains nothing.
-@pytest.mark.parametrize(("algo", "steps"), [("ppo", 1024), ("sac", 1100)])
-def test_tiny_training_learns_saves_and_loads(algo, steps, tmp_path):
-    """Training moves the networks away from their initialization (a run that saves the untrained model, or
-    stops before the first gradient step, fails), and PPO's critic moves toward the returns it saw."""
-    from policies.sb3 import _algo
-
-    path = train_policy(
-        algo, "original", tmp_path, timesteps=steps, n_envs=1, eval_freq=10_000, subprocess=False, progress=False
+@pytest.mark.parametrize("algo", ["ppo", "sac"])
+def test_a_tiny_run_learns_writes_the_run_folder_and_loads_with_its_normalisation(algo, tmp_path):
+    """The run folder is complete, the saved policy is not the untrained one (a run that saves its
+    initialization, or stops before the first gradient step, fails) and loads with its statistics."""
+    path = train_policy(_cfg(algo), tmp_path, progress=False)
+    assert path == tmp_path / "policy.zip" and normalization_path(path).is_file()
+    for name in ("best/policy.zip", "best/policy.vecnormalize.pkl", "learning_curve.png", "report.md", "summary.json"):
+        assert (tmp_path / name).is_file(), name
+    assert sorted(p.name for p in (tmp_path / "checkpoints").glob("*_steps.zip")) == [
+        f"{algo}_128_steps.zip",
+        f"{algo}_256_steps.zip",
+    ]
+    rows = read_curve(tmp_path / "eval" / "curve.csv")
+    assert [r["timesteps"] for r in rows] == [64, 128, 192, 256]
+    assert all(np.isfinite(r["mean_return"]) and r["rmse_deg"] > 0 for r in rows)
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert summary["timesteps"] == 256 and summary["finished"] and summary["steps_per_second"] > 0
+    assert (
+        "--oracle" in summary["command"]
+        and "--checkpoint-freq 128" in summary["command"]
+        and "validation" in (tmp_path / "report.md").read_text()
     )
-    assert path.is_file()
-    policy = load_policy(algo, "original", path)
-    obs = np.zeros(8, np.float32)
-    a1, _ = policy.predict(obs, deterministic=True)
-    a2, _ = load_policy(algo, "original", path).predict(obs, deterministic=True)
-    assert a1.shape == (4,) and np.array_equal(a1, a2)
-    start = _untrained(algo)
-    assert _moved(start, policy) > 1.0, "the saved policy is the untrained one"
-    if algo == "ppo":
-        obs, returns = _episode_returns(policy, seed=splits.TRAIN_EPISODES.seeds[0], gamma=policy.gamma)
-        import torch
 
-        with torch.no_grad():
-            err = [float(np.mean((m.policy.predict_values(torch.as_tensor(obs)).numpy().ravel() - returns) ** 2))
-                   for m in (start, _algo(algo).load(path, device="cpu"))]  # fmt: skip
-        assert err[1] < 0.99 * err[0], err  # the value net fitted the (negative) returns a little
+    policy = load_policy(algo, "original", path)
+    assert isinstance(policy, NormalizedPolicy)
+    obs = np.linspace(-1, 1, 8).astype(np.float32)
+    a1, _ = policy.predict(obs)
+    want, _ = policy.policy.predict(policy.normalization.normalize_obs(obs), deterministic=True)
+    a2, _ = load_policy(algo, "original", path).predict(obs)
+    assert a1.shape == (4,) and np.array_equal(a1, want) and np.array_equal(a1, a2)
+    raw, _ = policy.policy.predict(obs, deterministic=True)
+    assert not np.array_equal(raw, a1)  # the statistics changed what the policy sees
+    assert _moved(_untrained(_cfg(algo)), policy.policy) > 1.0, "the saved policy is the untrained one"
+
+
+def test_a_tiny_ppo_run_fits_its_critic_to_the_returns(tmp_path):
+    """PPO's value net moves toward the discounted returns of an episode like those it trained on."""
+    cfg = _cfg(n_envs=1, timesteps=1024, episode_seconds=30.0, normalize=False, eval_freq=10_000,
+               checkpoint_freq=10_000, hyperparams={"n_steps": 512, "batch_size": 256})  # fmt: skip
+    path = train_policy(cfg, tmp_path, progress=False)
+    trained = _algo("ppo").load(path, device="cpu")
+    start = _untrained(cfg)
+    obs, returns = _episode_returns(trained, seed=splits.TRAIN_EPISODES.seeds[0], gamma=trained.gamma)
+    import torch
+
+    with torch.no_grad():
+        err = [float(np.mean((m.policy.predict_values(torch.as_tensor(obs)).numpy().ravel() - returns) ** 2))
+               for m in (start, trained)]  # fmt: skip
+    assert err[1] < 0.99 * err[0], err  # the value net fitted the (negative) returns a little
 
 
 def _episode_returns(policy, seed: int, gamma: float) -> tuple[np.ndarray, np.ndarray]:
@@ -76,25 +132,61 @@ def _episode_returns(policy, seed: int, gamma: float) -> tuple[np.ndarray, np.nd
     return np.asarray(seen[:half], np.float32), returns[:half]
 
 
-def test_tiny_residual_training_loads_as_a_residual_policy(tmp_path):
-    path = train_policy(
-        "ppo",
-        "original",
+def test_validation_reads_validation_seeds_only_and_the_same_episodes_each_time(tmp_path):
+    train_policy(
+        _cfg(
+            timesteps=128,
+            eval_freq=64,
+            checkpoint_freq=64,
+            normalize=False,
+            hyperparams={**TINY["ppo"], "learning_rate": 0.0},
+        ),
         tmp_path,
-        timesteps=512,
-        n_envs=1,
-        eval_freq=10_000,
-        subprocess=False,
         progress=False,
-        residual=True,
     )
+    rows = read_curve(tmp_path / "eval" / "curve.csv")
+    # Learning rate 0, no normalisation: the same policy twice on the same validation episodes, the same return.
+    assert rows[0]["mean_return"] == rows[1]["mean_return"] and rows[0]["rmse_deg"] == rows[1]["rmse_deg"]
+    from policies.sb3 import validation_seeds
+
+    assert validation_seeds(8) == VALIDATION_EPISODES.first(8)
+
+
+def test_resume_continues_from_the_last_checkpoint(tmp_path):
+    cfg = _cfg(timesteps=128)
+    train_policy(cfg, tmp_path, progress=False)
+    with pytest.raises(ValueError, match="already holds checkpoints; pass --resume"):
+        train_policy(cfg, tmp_path, progress=False)
+    train_policy(_cfg(timesteps=256), tmp_path, resume=True, progress=False)
+    rows = read_curve(tmp_path / "eval" / "curve.csv")
+    assert [r["timesteps"] for r in rows] == [64, 128, 192, 256]
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert summary["timesteps"] == 256 and len(summary["segments"]) == 2
+    with pytest.raises(ValueError, match="nothing to resume"):
+        train_policy(cfg, tmp_path / "fresh", resume=True, progress=False)
+
+
+def test_a_tiny_residual_run_loads_as_a_residual_policy(tmp_path):
+    path = train_policy(_cfg(residual=True, timesteps=128, checkpoint_freq=128), tmp_path, progress=False)
     policy = load_policy("ppo", "original", path, residual=True)
-    assert isinstance(policy, ResidualPolicy)
+    assert isinstance(policy, ResidualPolicy) and isinstance(policy.policy, NormalizedPolicy)
     policy.reset()
     u, _ = policy.predict(np.zeros(8, np.float32))
     assert u.shape == (4,) and np.all((u >= 0.0) & (u <= 1.0))
     with pytest.raises(ValueError, match="no residual_ppo policy"):
         load_policy("ppo", "original", tmp_path / "missing.zip", residual=True)
+
+
+def test_a_policy_without_its_normalisation_file_is_refused(tmp_path):
+    path = train_policy(_cfg(timesteps=64, eval_freq=64, checkpoint_freq=64), tmp_path, progress=False)
+    lonely = tmp_path / "copy" / "policy_ppo_original.zip"
+    lonely.parent.mkdir()
+    shutil.copy(path, lonely)
+    with pytest.raises(ValueError, match=r"trained with VecNormalize but policy_ppo_original.vecnormalize.pkl"):
+        load_policy("ppo", "original", lonely)
+    normalization_path(lonely).write_bytes(b"junk")
+    with pytest.raises(ValueError, match="not a VecNormalize file"):
+        load_policy("ppo", "original", lonely)
 
 
 def test_load_errors(tmp_path):
@@ -106,6 +198,10 @@ def test_load_errors(tmp_path):
         load_policy("ppo", "original", bad)
     with pytest.raises(ValueError, match="no sac policy"):
         load_policy("sac", "original", tmp_path / "missing.zip")
+    with pytest.raises(ValueError, match="unknown algorithm 'a2c'"):
+        PolicyTrainConfig(algo="a2c")
+    with pytest.raises(ValueError, match="timesteps must be at least 1"):
+        PolicyTrainConfig(timesteps=0)
 
 
 def test_random_faults_are_seeded_and_in_range():
@@ -168,18 +264,23 @@ def test_shipped_ppo_policy_loads_and_tracks():
     """The shipped PPO keeps its excitations in [0, 1], flexes for a higher target and tracks far better than
     any constant excitation (with the true angle, on validation episodes); a policy answering 7.5, or 0.5,
     everywhere fails."""
-    assert controller_faults(load_policy("ppo", "original")) == []
+    policy = load_policy("ppo", "original")  # trained before VecNormalize: no statistics, none applied
+    assert not isinstance(policy, NormalizedPolicy)
+    assert controller_faults(policy) == []
     assert "outside [0, 1]" in controller_faults(_Constant(7.5))[0]
     assert controller_faults(_Constant(0.5)) == ["does not flex more for a higher target"]
 
 
-def test_training_envs_and_the_eval_callback_never_read_test_episodes():
-    train, evaluation = policy_env_seeds(0, 2)
-    assert set(train) <= set(splits.TRAIN_EPISODES.seeds) and set(evaluation) <= set(splits.VALIDATION_EPISODES.seeds)
-    with pytest.raises(splits.TestSeedError, match="the SB3 EvalCallback"):
-        policy_env_seeds(splits.TEST_EPISODES.seeds[0] - EVAL_SEED_BASE, 1)
+def test_training_envs_and_the_validation_env_never_read_test_episodes():
+    train = train_seeds(_cfg(n_envs=4))
+    assert train == [20_000, 20_001, 20_002, 20_003] and set(train) <= set(splits.TRAIN_EPISODES.seeds)
+    assert train_seeds(_cfg(n_envs=4, seed=2), segment=1) == [22_004, 22_005, 22_006, 22_007]  # resumed: fresh
+    assert set(validation_seeds(8)) <= set(splits.VALIDATION_EPISODES.seeds)
+    first_test = (splits.TEST_EPISODES.seeds[0] - splits.TRAIN_EPISODES.seeds[0]) // 1000  # seed -15: 5000...
     with pytest.raises(splits.TestSeedError, match="SB3 policy training"):
-        policy_env_seeds(splits.TEST_EPISODES.seeds[0] - splits.TRAIN_EPISODES.seeds[0], 1)
+        train_seeds(_cfg(n_envs=1, seed=first_test))
+    with pytest.raises(ValueError, match="leaves the training episode seeds"):
+        train_seeds(_cfg(n_envs=1, seed=10))
 
 
 def test_shipped_residual_policy_starts_from_the_pid():
