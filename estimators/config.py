@@ -12,6 +12,8 @@ import dataclasses
 from dataclasses import dataclass, field
 from typing import Any
 
+import numpy as np
+
 SCHEDULES = ("constant", "cosine")
 REPLACE_MODES = ("zero", "mu")
 COMMON_MODES = ("median", "consensus")
@@ -28,6 +30,11 @@ DETECTION_FIELDS = (
     "vote_window",
     "replace",
 )
+# Fields of the output filter that inverts the sensors' delay: they act after the networks, so they may
+# change on a trained estimator too (the delay model itself, delay_zeta and delay_omega_n, may not: the
+# TDFNN was trained to it).
+OUTPUT_FIELDS = ("inverse_tau", "inverse_lead")
+RUNTIME_FIELDS = DETECTION_FIELDS + OUTPUT_FIELDS
 
 
 @dataclass(frozen=True)
@@ -101,6 +108,8 @@ class EstimatorConfig:
     sensor_dropout: float = 0.0
     """Probability of zeroing a whole sensor for a training window (paper §4.2's alternative to mask
     augmentation); 0 disables."""
+    linear_skip: bool = False
+    """A linear map of the window's pooled features added to the TDFNN's output (not in the paper)."""
     tdfnn_batch: int = 512
     tdfnn_lr: float = 1e-4
     tdfnn_epochs: int = 30
@@ -118,6 +127,22 @@ class EstimatorConfig:
     flicker_rate: float = 0.0
     """Probability that any reading of a training window is also zeroed at one step: what the
     detector's scattered false alarms look like to the TDFNN. 0 in the paper."""
+
+    # ------------------------------------------------------------------------------ delay inverse
+    delay_inverse: bool = False
+    """Train the TDFNN to the angle passed through the sensors' nominal delay (``delay_zeta``,
+    ``delay_omega_n``; a near-static function of the readings) and invert that delay on its output
+    (:mod:`estimators.delay`). False is the paper's TDFNN, which maps readings to the angle itself."""
+    delay_zeta: float = 0.3087
+    """Damping ratio of the sensors' nominal delay (the paper's sensor, SPEC §2)."""
+    delay_omega_n: float = 3.587
+    """Natural frequency of the sensors' nominal delay [rad/s] (the paper's sensor)."""
+    inverse_tau: float = 0.1
+    """Time constant [s] of the low-pass that keeps the inverse causal (``L(s) = (1 + lead s)/(1 + tau s)^3``)."""
+    inverse_lead: float = 0.2
+    """Lead [s] of that low-pass, in [0, 3 tau]: 3 tau has no lag at low frequency, 0 is a plain low-pass."""
+    sample_dt: float = 0.1
+    """Sample interval of the readings [s] (the inverse filter's discretisation)."""
 
     # -------------------------------------------------------------------------------------- shared
     val_fraction: float = 0.25
@@ -173,6 +198,13 @@ class EstimatorConfig:
             raise ValueError(f"scale_percentile must be in (0, 100], got {self.scale_percentile}")
         if not self.n_sigma > 0:
             raise ValueError(f"n_sigma must be positive, got {self.n_sigma}")
+        for name in ("delay_zeta", "delay_omega_n", "inverse_tau", "sample_dt"):
+            if not (float(getattr(self, name)) > 0 and np.isfinite(float(getattr(self, name)))):
+                raise ValueError(f"config field {name} must be a positive number, got {getattr(self, name)}")
+        if not 0.0 <= self.inverse_lead <= 3.0 * self.inverse_tau + 1e-12:
+            raise ValueError(
+                f"inverse_lead must lie in [0, 3 inverse_tau = {3 * self.inverse_tau:g}], got {self.inverse_lead}"
+            )
         if not self.logvar_min < self.logvar_max:
             raise ValueError(f"logvar_min ({self.logvar_min}) must be below logvar_max ({self.logvar_max})")
 

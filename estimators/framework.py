@@ -20,7 +20,8 @@ from typing import Any
 import numpy as np
 import torch
 
-from estimators.config import DETECTION_FIELDS, EstimatorConfig
+from estimators.config import RUNTIME_FIELDS, EstimatorConfig
+from estimators.delay import delay_model
 from estimators.detection import Processed, process_readings
 from estimators.layout import SensorLayout
 from estimators.lstm import FrozenLSTM, StochasticLSTM
@@ -149,6 +150,8 @@ class GracefulDegradationEstimator:
         # always the current window in time order without copying.
         w, f = tdfnn.window, tdfnn.features_per_step
         self._ring = torch.zeros(2 * w, f)
+        # With delay_inverse the TDFNN outputs the delayed angle; this filter turns it into the angle.
+        self._inverse = delay_model(config).inverse() if config.delay_inverse else None
         self.refresh()
 
     # ----------------------------------------------------------------------------------- properties
@@ -168,17 +171,18 @@ class GracefulDegradationEstimator:
         return self._n_inputs
 
     def with_options(self, **changes: Any) -> GracefulDegradationEstimator:
-        """A new estimator sharing the trained networks, with some detection options changed.
+        """A new estimator sharing the trained networks, with some detection or output options changed.
 
-        Only the fields in ``DETECTION_FIELDS`` may change (for example ``fault_detection=False`` for
-        the paper's "without fault detection" rows, or ``meta_voting=True``).
+        Only the fields in ``RUNTIME_FIELDS`` may change: the detection options (for example
+        ``fault_detection=False`` for the paper's "without fault detection" rows, or ``meta_voting=True``)
+        and the delay inverse's low-pass (``inverse_tau``, ``inverse_lead``).
 
         Raises:
             ValueError: For any other field.
         """
-        bad = sorted(set(changes) - set(DETECTION_FIELDS))
+        bad = sorted(set(changes) - set(RUNTIME_FIELDS))
         if bad:
-            raise ValueError(f"only detection options {DETECTION_FIELDS} can change, not {bad}")
+            raise ValueError(f"only detection options and the output filter's {RUNTIME_FIELDS} can change, not {bad}")
         other = GracefulDegradationEstimator(
             self.lstm,
             self.tdfnn,
@@ -292,6 +296,8 @@ class GracefulDegradationEstimator:
             angles = torch.cat(
                 [fast.head(feats[idx[i : i + _CHUNK]].flatten(1)) for i in range(0, len(y), _CHUNK)]
             ).numpy()
+        if self._inverse is not None:
+            angles = self._inverse.filter(angles).astype(angles.dtype)
         return self._estimate(self._clip(angles), p, mu, sigma)
 
     # ------------------------------------------------------------------------------------- streaming
@@ -313,10 +319,12 @@ class GracefulDegradationEstimator:
         return [(h[0].numpy().copy(), c[0].numpy().copy()) for h, c in self._state]
 
     def reset(self) -> None:
-        """Forget the streaming state: LSTM state, TDFNN window and meta-voting run."""
+        """Forget the streaming state: LSTM state, TDFNN window, meta-voting run and output filter."""
         self._state = self._lstm_step.zero_state()
         self._t = 0
         self._run = 0
+        if self._inverse is not None:
+            self._inverse.reset()
 
     def step(self, u_t: Any, y_t: Any) -> Estimate:
         """Estimate one step, continuing from the previous call (or from rest after :meth:`reset`).
@@ -347,7 +355,10 @@ class GracefulDegradationEstimator:
             else:
                 self._ring[i] = f
                 self._ring[i + w] = f
-            angles = self._clip(fast.head(self._ring[i + 1 : i + 1 + w].reshape(1, -1))[0].numpy())
+            angles = fast.head(self._ring[i + 1 : i + 1 + w].reshape(1, -1))[0].numpy()
+            if self._inverse is not None:
+                angles = self._inverse.step(angles).astype(angles.dtype)
+            angles = self._clip(angles)
         self._t += 1
         return Estimate(
             angles=angles,

@@ -67,6 +67,9 @@ class TDFNN(nn.Module):
         sensor_dropout: In training mode, each sensor of each window is zeroed with this probability
             before the convolution (a whole sensor for the whole window, like a masked sensor). The
             survivors are not rescaled: 0 means "no reading", and healthy readings must keep their scale.
+        linear_skip: Add a linear map of the window's pooled features to the output, beside the
+            fully connected layers (a ridge-like path that can learn the linear filter inverting the
+            sensors' delay; the MLP then models what is left).
 
     Raises:
         ValueError: If a muscle has too few sensors for one pooled output (kernel + pool - 1).
@@ -83,6 +86,7 @@ class TDFNN(nn.Module):
         kernel_size: int = 3,
         pool_size: int = 3,
         sensor_dropout: float = 0.0,
+        linear_skip: bool = False,
     ) -> None:
         super().__init__()
         self.layout = SensorLayout.coerce(layout)
@@ -122,6 +126,8 @@ class TDFNN(nn.Module):
             width = h
         layers.append(nn.Linear(width, self.n_outputs))
         self.mlp = nn.Sequential(*layers)
+        self.linear_skip = bool(linear_skip)
+        self.skip = nn.Linear(self.window * self.features_per_step, self.n_outputs) if self.linear_skip else None
         self.register_buffer("out_mean", torch.zeros(self.n_outputs))
         self.register_buffer("out_std", torch.ones(self.n_outputs))
         # The reading scales the net was trained with (zeros: unknown); see GracefulDegradationEstimator.
@@ -138,6 +144,7 @@ class TDFNN(nn.Module):
             "kernel_size": self.kernel_size,
             "pool_size": self.pool_size,
             "sensor_dropout": self.sensor_dropout,
+            **({"linear_skip": True} if self.linear_skip else {}),  # absent: loadable by older readers
         }
 
     @torch.no_grad()
@@ -159,7 +166,10 @@ class TDFNN(nn.Module):
 
     def head(self, features: torch.Tensor) -> torch.Tensor:
         """(B, window * features_per_step) time-ordered features to (B, J) angles."""
-        return self.out_mean + self.out_std * self.mlp(features)
+        out = self.mlp(features)
+        if self.skip is not None:
+            out = out + self.skip(features)
+        return self.out_mean + self.out_std * out
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         """(B, window, S) processed windows (oldest step first) to (B, J) joint angles."""
@@ -221,6 +231,7 @@ class FrozenTDFNN:
             linears = [m for m in net.mlp if isinstance(m, nn.Linear)]
             self.linears = [(m.weight.detach().clone(), m.bias.detach().clone()) for m in linears]
             self.out_mean, self.out_std = net.out_mean.clone(), net.out_std.clone()
+            self.skip = None if net.skip is None else (net.skip.weight.detach().clone(), net.skip.bias.detach().clone())
         self.splits = [c * p * q for c, p, q in self.pools]
         self.window, self.features_per_step = net.window, net.features_per_step
 
@@ -248,4 +259,6 @@ class FrozenTDFNN:
             x = torch.nn.functional.linear(x, w, b)
             if i < last:
                 x = torch.relu_(x)
+        if self.skip is not None:
+            x = x + torch.nn.functional.linear(features, *self.skip)
         return self.out_mean + self.out_std * x

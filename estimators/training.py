@@ -32,7 +32,8 @@ from tqdm.auto import tqdm
 
 from estimators.artifact import ArtifactError, atomic_write, read_torch_file
 from estimators.augmentation import check_mask_bank
-from estimators.config import DETECTION_FIELDS, EstimatorConfig, resolve_config
+from estimators.config import RUNTIME_FIELDS, EstimatorConfig, resolve_config
+from estimators.delay import delay_model
 from estimators.detection import invalid_readings
 from estimators.layout import SensorLayout
 from estimators.lstm import StochasticLSTM, stochastic_nll
@@ -128,13 +129,13 @@ def _check_columns(arrs: list[np.ndarray], n: int, what: str, name: str) -> None
 def _training_identity(fp_json: Any) -> Any:
     """What makes two runs the same training: the fingerprint without the detection options.
 
-    Detection fields (``DETECTION_FIELDS``: the anomaly test, common mode, meta-voting, ...) only change
-    how a trained estimator processes readings, so changing them (or adding a new one) must not orphan
-    a checkpoint; they are dropped from both sides before comparing.
+    Runtime fields (``RUNTIME_FIELDS``: the anomaly test, common mode, meta-voting, the output filter,
+    ...) only change how a trained estimator processes readings, so changing them (or adding a new one)
+    must not orphan a checkpoint; they are dropped from both sides before comparing.
     """
     try:
         fp = json.loads(fp_json)
-        for name in DETECTION_FIELDS:
+        for name in RUNTIME_FIELDS:
             fp["config"].pop(name, None)
         return json.dumps(fp, sort_keys=True)
     except (TypeError, ValueError, KeyError, AttributeError):
@@ -551,9 +552,14 @@ def train_tdfnn(
         callback: Called after every epoch with the report and the model; returning True stops.
         progress: Show a tqdm progress bar.
 
+    With ``delay_inverse`` in the configuration, the targets (training and validation) are the angles
+    passed through the sensors' nominal delay (:func:`estimators.delay.delay_model`), each recording
+    from rest at its first sample; the estimator built on the net inverts that delay.
+
     Returns:
         The trained network (best validation weights) with its normaliser and history; the history's
-        extras hold ``val_rmse`` (masked) and ``val_rmse_clean`` in angle units (all joints pooled).
+        extras hold ``val_rmse`` (masked) and ``val_rmse_clean`` in angle units (all joints pooled; of
+        the delayed angle with ``delay_inverse``).
 
     Raises:
         ValueError: On inconsistent shapes, a bad mask bank or recordings shorter than one window.
@@ -579,6 +585,10 @@ def train_tdfnn(
         _check_lengths({"val_y": vys, "val_angles": vangs})
         _check_columns(vys, layout.n_sensors, "readings per sensor", "val_y")
         _check_columns(vangs, j, "joint angles", "val_angles")
+    if cfg.delay_inverse:
+        # The net learns the angle as the sensors' nominal delay shows it; the estimator inverts it.
+        delay = delay_model(cfg).delay()
+        angs, vangs = [delay.filter(a) for a in angs], [delay.filter(a) for a in vangs]
     bank = None if masks is None else torch.from_numpy(check_mask_bank(masks, layout.n_sensors))
     w = cfg.window if model is None else model.window
 
@@ -610,6 +620,7 @@ def train_tdfnn(
                 kernel_size=cfg.kernel_size,
                 pool_size=cfg.pool_size,
                 sensor_dropout=cfg.sensor_dropout,
+                linear_skip=cfg.linear_skip,
             ),
         )
         model.set_output_stats(A.mean(dim=0), A.std(dim=0, unbiased=False))

@@ -90,3 +90,23 @@ def test_folded_inference_equals_the_module_in_eval_mode(counts):
     with torch.no_grad():
         torch.testing.assert_close(feats, net.step_features(x.reshape(-1, layout.n_sensors)), rtol=1e-5, atol=1e-6)
         torch.testing.assert_close(fast.head(feats.reshape(7, -1)), net(x), rtol=1e-5, atol=1e-6)
+
+
+def test_linear_skip_path_is_folded_and_saved_only_when_on():
+    layout = SensorLayout(("a", "b"), (10, 10))
+    torch.manual_seed(2)
+    net = TDFNN(layout, 1, window=4, hidden=(8, 8), linear_skip=True).eval()
+    plain = TDFNN(layout, 1, window=4, hidden=(8, 8))
+    assert net.init_kwargs()["linear_skip"] is True and "linear_skip" not in plain.init_kwargs()
+    x = torch.rand(5, 4, layout.n_sensors)
+    with torch.no_grad():
+        feats = net.step_features(x.reshape(-1, layout.n_sensors)).reshape(5, -1)
+        expected = net.out_mean + net.out_std * (net.mlp(feats) + net.skip(feats))
+        torch.testing.assert_close(net(x), expected)
+        fast = FrozenTDFNN(net)
+        torch.testing.assert_close(
+            fast.head(fast.step_features(x.reshape(-1, 20)).reshape(5, -1)), net(x), rtol=1e-5, atol=1e-6
+        )
+    rebuilt = TDFNN(**{**net.init_kwargs(), "layout": layout})
+    rebuilt.load_state_dict(net.state_dict())
+    torch.testing.assert_close(rebuilt.eval()(x), net(x))

@@ -1,0 +1,167 @@
+"""The sensors' second-order delay as a discrete filter, and its causal inverse (numpy only).
+
+The soft sensors follow their strain through a second-order delay (paper eq. 5),
+``eps_d'' + 2 zeta omega_n eps_d' + omega_n^2 eps_d = omega_n^2 eps``: at the frequencies a controller
+moves the leg (0.3-1 Hz, around the delay's resonance omega_n / 2 pi ~ 0.57 Hz) the readings lag the
+joint by 25-125 deg and over-read it by up to 1.7x. A network that maps a window of readings to the
+angle has to invert that from data, and babbling hardly holds those frequencies.
+
+The alternative here splits the job. The proprioception net learns the *delayed* angle
+``q_d = H(q)``, where H is the nominal delay as a discrete filter: a near-static map of the readings
+(they are a static function of each sensor's delayed strain), which babbling covers well. The
+estimate is then ``F(q_d_hat)``, with ``F = H^-1 L`` the nominal inverse times a low-pass ``L`` that
+keeps it causal and proper:
+
+    L(s) = (1 + lead s) / (1 + tau s)^3
+
+``lead`` = 0 is a plain third-order low-pass (lag ~ 3 tau at low frequency); ``lead`` = 3 tau removes
+the low-frequency lag (zero group delay at 0 Hz) at the price of overshoot near 1 / tau and a larger
+high-frequency gain ``lead / (omega_n^2 tau^3)`` on the net's noise. Both filters are discretised with
+the bilinear (Tustin) transform, prewarped at omega_n, so that ``F(H(q)) = L(q)`` holds exactly
+in discrete time: whatever the net gets right about ``q_d``, the estimate gets right about ``q``,
+at every frequency.
+
+Filters run along the first axis of (T, J) arrays, one independent filter per column, from rest at
+the first sample (the estimator's windows are padded the same way).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+def bilinear(
+    num: np.ndarray, den: np.ndarray, dt: float, prewarp: float | None = None
+) -> tuple[np.ndarray, np.ndarray]:
+    """Tustin discretisation of ``num(s) / den(s)`` (coefficients, highest power first).
+
+    ``s = k (1 - z^-1) / (1 + z^-1)`` with ``k = 2 / dt``, or ``w / tan(w dt / 2)`` when prewarped at
+    ``w`` rad/s (the continuous and discrete responses then agree exactly at ``w``).
+
+    Returns:
+        (b, a): coefficients of z^0, z^-1, ... of numerator and denominator, normalised to a[0] = 1.
+    """
+    num, den = np.atleast_1d(np.asarray(num, float)), np.atleast_1d(np.asarray(den, float))
+    n = max(len(num), len(den)) - 1
+    k = 2.0 / dt if prewarp is None else prewarp / np.tan(prewarp * dt / 2.0)
+
+    def substitute(coeffs: np.ndarray) -> np.ndarray:
+        out = np.zeros(n + 1)
+        degree = len(coeffs) - 1
+        for i, c in enumerate(coeffs):
+            power = degree - i  # c s^power -> c k^power (1 - z^-1)^power (1 + z^-1)^(n - power)
+            term = np.array([1.0])
+            for _ in range(power):
+                term = np.convolve(term, [1.0, -1.0])
+            for _ in range(n - power):
+                term = np.convolve(term, [1.0, 1.0])
+            out += c * k**power * term
+        return out
+
+    b, a = substitute(num), substitute(den)
+    if a[0] == 0:
+        raise ValueError("the discretised denominator has a zero leading coefficient")
+    return b / a[0], a / a[0]
+
+
+class IIRFilter:
+    """A discrete filter ``b / a`` on every column of a (T, J) signal, batch or one sample at a time.
+
+    Both modes start from rest at the first sample (the steady state of a constant input equal to it),
+    so :meth:`filter` of a whole signal equals :meth:`step` called on each row after :meth:`reset`.
+    """
+
+    def __init__(self, b: np.ndarray, a: np.ndarray) -> None:
+        self.b, self.a = np.asarray(b, float), np.asarray(a, float)
+        if self.a[0] != 1.0 or len(self.a) != len(self.b):
+            raise ValueError("filter coefficients must be normalised (a[0] = 1) and of equal length")
+        self.order = len(self.a) - 1
+        self.dc_gain = float(self.b.sum() / self.a.sum())
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget the state: the next sample starts from rest."""
+        self._x: np.ndarray | None = None  # (order, J) past inputs, newest first
+        self._y: np.ndarray | None = None  # (order, J) past outputs, newest first
+
+    def step(self, x: np.ndarray) -> np.ndarray:
+        """Filter one sample (J,) and return the output (J,)."""
+        x = np.asarray(x, float)
+        if self._x is None:
+            self._x = np.repeat(x[None], self.order, axis=0)
+            self._y = np.repeat(self.dc_gain * x[None], self.order, axis=0)
+        y = self.b[0] * x + self.b[1:] @ self._x - self.a[1:] @ self._y
+        if self.order:
+            self._x = np.concatenate([x[None], self._x[:-1]])
+            self._y = np.concatenate([y[None], self._y[:-1]])
+        return y
+
+    def filter(self, x: np.ndarray) -> np.ndarray:
+        """Filter a whole (T, J) signal from rest (the streaming state is untouched)."""
+        x = np.asarray(x, float)
+        out = np.empty_like(x)
+        saved = (self._x, self._y)
+        self.reset()
+        for t in range(len(x)):
+            out[t] = self.step(x[t])
+        self._x, self._y = saved
+        return out
+
+
+@dataclass(frozen=True)
+class DelayInverse:
+    """The nominal sensor delay H and its causal inverse F = H^-1 L (see the module docstring).
+
+    Attributes:
+        zeta: Damping ratio of the sensors' delay.
+        omega_n: Natural frequency of the sensors' delay [rad/s].
+        tau: Time constant of the inverse's low-pass [s].
+        lead: Lead of the inverse's low-pass [s], in [0, 3 tau].
+        dt: Sample interval [s].
+    """
+
+    zeta: float
+    omega_n: float
+    tau: float
+    lead: float
+    dt: float = 0.1
+
+    def __post_init__(self) -> None:
+        for name in ("zeta", "omega_n", "tau", "dt"):
+            if not (np.isfinite(getattr(self, name)) and getattr(self, name) > 0):
+                raise ValueError(f"delay inverse {name} must be positive, got {getattr(self, name)}")
+        if not 0 <= self.lead <= 3 * self.tau + 1e-12:
+            raise ValueError(f"delay inverse lead must lie in [0, 3 tau = {3 * self.tau:g}], got {self.lead}")
+
+    def delay(self) -> IIRFilter:
+        """The nominal delay H: what the net is trained to output (``H(q)``)."""
+        w = self.omega_n
+        return IIRFilter(*bilinear([w * w], [1.0, 2 * self.zeta * w, w * w], self.dt, prewarp=w))
+
+    def inverse(self) -> IIRFilter:
+        """F = H^-1 L, applied to the net's output."""
+        w, t = self.omega_n, self.tau
+        h_inv = np.array([1.0 / w**2, 2 * self.zeta / w, 1.0])
+        num = np.convolve(h_inv, [self.lead, 1.0])
+        den = np.convolve(np.convolve([t, 1.0], [t, 1.0]), [t, 1.0])
+        return IIRFilter(*bilinear(num, den, self.dt, prewarp=w))
+
+    def lowpass(self) -> IIRFilter:
+        """L alone: ``F(H(q)) = L(q)`` (what a perfect net's estimate would be)."""
+        t = self.tau
+        den = np.convolve(np.convolve([t, 1.0], [t, 1.0]), [t, 1.0])
+        return IIRFilter(*bilinear([self.lead, 1.0], den, self.dt, prewarp=self.omega_n))
+
+
+def delay_model(config) -> DelayInverse:
+    """The :class:`DelayInverse` of an :class:`estimators.config.EstimatorConfig` (its ``delay_*``,
+    ``inverse_*`` and ``sample_dt`` fields)."""
+    return DelayInverse(
+        float(config.delay_zeta),
+        float(config.delay_omega_n),
+        float(config.inverse_tau),
+        float(config.inverse_lead),
+        float(config.sample_dt),
+    )

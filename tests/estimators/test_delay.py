@@ -1,0 +1,97 @@
+"""The sensor-delay model and its inverse: exact identities, analytic responses, streaming == batch."""
+
+import numpy as np
+import pytest
+import torch
+
+from estimators import GracefulDegradationEstimator, get_config, train_tdfnn
+from estimators.delay import DelayInverse, IIRFilter, bilinear, delay_model
+
+ZETA, WN, DT = 0.3087, 3.587, 0.1
+
+
+def _response(f: IIRFilter, hz: float) -> complex:
+    z = np.exp(-1j * 2 * np.pi * hz * DT * np.arange(len(f.b)))
+    return complex((f.b @ z) / (f.a @ z))
+
+
+def test_bilinear_is_exact_at_the_prewarp_frequency_and_at_dc():
+    b, a = bilinear([WN**2], [1.0, 2 * ZETA * WN, WN**2], DT, prewarp=WN)
+    h = _response(IIRFilter(b, a), WN / (2 * np.pi))
+    # The continuous delay at omega_n: 1 / (2 j zeta): gain 1.62, phase -90 deg.
+    assert abs(h) == pytest.approx(1 / (2 * ZETA), rel=1e-9)
+    assert np.degrees(np.angle(h)) == pytest.approx(-90.0, abs=1e-6)
+    assert IIRFilter(b, a).dc_gain == pytest.approx(1.0, abs=1e-12)
+
+
+def test_inverse_of_delay_is_the_lowpass_exactly_and_streams_like_batch():
+    d = DelayInverse(ZETA, WN, tau=0.1, lead=0.2)
+    q = np.cumsum(np.random.default_rng(0).normal(size=(400, 2)), axis=0)
+    np.testing.assert_allclose(d.inverse().filter(d.delay().filter(q)), d.lowpass().filter(q), atol=1e-9)
+    inv = d.inverse()
+    streamed = np.stack([inv.step(x) for x in q])
+    np.testing.assert_array_equal(streamed, inv.filter(q))
+    inv.reset()
+    np.testing.assert_allclose(inv.step(q[0]), q[0], rtol=1e-12)  # from rest at the first sample
+
+
+@pytest.mark.parametrize("lead", [0.0, 0.15, 0.3])
+def test_lowpass_ramp_lag_is_three_tau_minus_lead(lead):
+    tau = 0.1
+    low = DelayInverse(ZETA, WN, tau=tau, lead=lead).lowpass()
+    t = np.arange(600) * DT
+    out = low.filter(t[:, None])[:, 0]
+    # Steady ramp error of (1 + lead s)/(1 + tau s)^3 is (lead - 3 tau) per unit slope; the prewarped
+    # Tustin map scales s near 0 by (w dt / 2) / tan(w dt / 2).
+    k = (WN * DT / 2) / np.tan(WN * DT / 2)
+    assert out[-1] - t[-1] == pytest.approx(k * (lead - 3 * tau), abs=1e-3)
+
+
+def test_inverse_undoes_the_sensor_resonance():
+    d = DelayInverse(ZETA, WN, tau=0.05, lead=0.1)
+    h = _response(d.delay(), 0.57) * _response(d.inverse(), 0.57)
+    assert h == pytest.approx(_response(d.lowpass(), 0.57), abs=1e-9)
+    assert abs(h) == pytest.approx(1.0, abs=0.03) and abs(np.degrees(np.angle(h))) < 12
+    assert abs(_response(d.delay(), 0.57)) > 1.5  # what it undoes
+
+
+def test_bad_parameters_are_named():
+    with pytest.raises(ValueError, match="lead must lie in"):
+        DelayInverse(ZETA, WN, tau=0.1, lead=0.31)
+    with pytest.raises(ValueError, match="omega_n must be positive"):
+        DelayInverse(ZETA, 0.0, tau=0.1, lead=0.0)
+    with pytest.raises(ValueError, match="inverse_lead must lie in"):
+        get_config("tiny").replace_fields(inverse_tau=0.1, inverse_lead=0.5)
+    with pytest.raises(ValueError, match="delay_omega_n must be a positive number"):
+        get_config("tiny").replace_fields(delay_omega_n=-1.0)
+
+
+def test_estimator_with_delay_inverse_filters_the_nets_output(trained):
+    base = trained.estimator
+    test = trained.test
+    cfg = base.config.replace_fields(delay_inverse=True, inverse_tau=0.08, inverse_lead=0.1)
+    est = GracefulDegradationEstimator(base.lstm, base.tdfnn, base.normalizer, base.layout, cfg)
+    plain = base.estimate(test.u, test.y).angles
+    out = est.estimate(test.u, test.y).angles
+    np.testing.assert_allclose(out, delay_model(cfg).inverse().filter(plain), rtol=1e-5, atol=1e-5)
+    est.reset()
+    streamed = np.stack([est.step(a, b).angles for a, b in zip(test.u, test.y, strict=True)])
+    np.testing.assert_allclose(streamed, out, rtol=1e-5, atol=1e-5)
+    # The low-pass is an output option: it may change on the trained estimator, the delay model may not.
+    assert est.with_options(inverse_tau=0.2).config.inverse_tau == 0.2
+    with pytest.raises(ValueError, match="only detection options"):
+        est.with_options(delay_zeta=0.4)
+
+
+def test_train_tdfnn_learns_the_delayed_angle(trained):
+    from estimator_helpers import LAYOUT, synthetic_leg
+
+    data = synthetic_leg(600, seed=5)
+    cfg = get_config("tiny").replace_fields(tdfnn_epochs=1, delay_inverse=True, delay_omega_n=2.0, delay_zeta=0.2)
+    torch.manual_seed(0)
+    res = train_tdfnn(data.y, data.angles, LAYOUT, cfg, normalizer=trained.lstm_result.normalizer, progress=False)
+    cut = int(round(600 * (1 - cfg.val_fraction)))
+    delayed = delay_model(cfg).delay().filter(data.angles[:cut])
+    np.testing.assert_allclose(res.model.out_mean.numpy(), delayed.mean(axis=0), rtol=1e-5)
+    np.testing.assert_allclose(res.model.out_std.numpy(), delayed.std(axis=0), rtol=1e-4)
+    assert not np.allclose(delayed.std(axis=0), data.angles[:cut].std(axis=0), rtol=1e-3)
