@@ -106,6 +106,8 @@ def loop_tables(res: LoopResults, names: list[str], seeds: tuple[int, ...]) -> l
                         continue  # the oracle loop's tracking does not depend on the estimator
                     cells = [_cell(res, (name, loop, fd, target, f), metric) for f in LOOP_FAULTS]
                     who = "(any)" if metric == "tracking_rmse" and loop == "shadow" else name
+                    if name == REFERENCE:
+                        label = label.replace(", with detection", " (no detector)")
                     out.append(f"| {who} | {label} | {target} | " + " | ".join(cells) + " |")
         out.append("")
     return out
@@ -129,21 +131,24 @@ def detection_table(res: LoopResults, names: list[str]) -> list[str]:
 def goals(res: LoopResults, name: str, freq: list) -> list[str]:
     """The issue's estimator goals, met or missed with the numbers."""
 
-    def worst(fault: str) -> tuple[float, str]:
-        vals = {t: res.mean((name, "estimate", True, t, fault), "estimate_rmse")[0] for t in TARGET_KINDS}
-        t = max(vals, key=vals.get)
-        return vals[t], t
+    def value(target: str, fault: str) -> float:
+        return res.mean((name, "estimate", True, target, fault), "estimate_rmse")[0]
 
+    def others(fault: str) -> str:
+        return ", ".join(f"{t} {value(t, fault):.2f}" for t in TARGET_KINDS if t != "waypoints")
+
+    # Judged on waypoints, the target of the issue's measurement and of the tracking grid; the other
+    # target kinds are quoted beside (steps make the fastest motion: a jump every few seconds).
     lines = []
-    healthy, where = worst("none")
+    healthy = value("waypoints", "none")
     lines.append(
-        f"- Estimate RMSE on the loop's own trajectories, healthy, with detection, worst target kind: "
-        f"{healthy:.2f} deg ({where}; goal <= 2.5): **{'met' if healthy <= 2.5 else 'missed'}**."
+        f"- Estimate RMSE on the loop's own trajectories (waypoints), healthy, with detection: {healthy:.2f} deg "
+        f"(goal <= 2.5): **{'met' if healthy <= 2.5 else 'missed'}** ({others('none')})."
     )
     for f in LOOP_FAULTS[1:]:
-        v, where = worst(f)
+        v = value("waypoints", f)
         lines.append(
-            f"- Same with {f} on 30 %: {v:.2f} deg ({where}; goal <= 3.5): **{'met' if v <= 3.5 else 'missed'}**."
+            f"- Same with {f} on 30 %: {v:.2f} deg (goal <= 3.5): **{'met' if v <= 3.5 else 'missed'}** ({others(f)})."
         )
     lo, hi, lag = frequency_goal(freq)
     ok = 0.8 <= lo and hi <= 1.25 and lag <= 45
@@ -212,7 +217,7 @@ def main(argv=None) -> int:
         estimators[REFERENCE] = reference_ridge(args.model, args.data or f"runs/data/{args.model}")
     gains = {source: load_gains(args.model, source) for source in ("estimate", "oracle")}
     setup = LoopSetup(args.model)
-    res = run_loop_benchmark(setup, estimators, gains, seeds)
+    res = run_loop_benchmark(setup, estimators, gains, seeds, no_detector=(REFERENCE,))
     freqs = {name: frequency_table(setup, est, seed=freq_seed) for name, est in estimators.items()}
     names = list(estimators)
     lines = [

@@ -132,6 +132,11 @@ def _train(args: argparse.Namespace) -> int:
         proprioception_seconds=args.proprioception_seconds,
         fast_seconds=args.fast_seconds,
         extra_masks=args.extra_masks,
+        excited_seconds=args.excited_seconds,
+        kinematic_seconds=args.kinematic_seconds,
+        dagger_rounds=args.dagger_rounds,
+        dagger_seconds=args.dagger_seconds,
+        dagger_epochs=args.dagger_epochs,
         overrides={
             f"{net}_epochs": getattr(args, f"{net}_epochs")
             for net in ("lstm", "tdfnn")
@@ -376,6 +381,26 @@ def build_parser() -> argparse.ArgumentParser:
         help="extra fast-babbling seconds per set, for closed-loop use (0: the paper's protocol)",
     )
     train.add_argument("--extra-masks", type=_NONNEG_INT, default=0, help="random masks added to the paper's mask bank")
+    train.add_argument(
+        "--excited-seconds",
+        type=_NONNEG_FLOAT,
+        default=0.0,
+        help="episodes of a PID on the true angle with a multisine on its command, for both nets (0: none)",
+    )
+    train.add_argument(
+        "--kinematic-seconds",
+        type=_NONNEG_FLOAT,
+        default=0.0,
+        help="the sensors on synthetic joint trajectories up to 2 Hz, for the TDFNN (0: none)",
+    )
+    train.add_argument(
+        "--dagger-rounds",
+        type=_NONNEG_INT,
+        default=0,
+        help="rounds of recording the estimator in the loop and fine-tuning",
+    )
+    train.add_argument("--dagger-seconds", type=_NONNEG_FLOAT, default=0.0, help="loop seconds per DAgger round")
+    train.add_argument("--dagger-epochs", type=_POS_INT, default=10, help="fine-tuning epochs per DAgger round")
     train.add_argument("--lstm-seconds", type=_POS_FLOAT, default=None, help="LSTM set duration (default: 1,600 s)")
     train.add_argument(
         "--proprioception-seconds", type=_POS_FLOAT, default=None, help="TDFNN set duration (default: 400 s)"

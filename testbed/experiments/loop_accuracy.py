@@ -188,6 +188,7 @@ def run_loop_benchmark(
     faults: tuple[str, ...] = LOOP_FAULTS,
     nofd_targets: tuple[str, ...] = ("waypoints",),
     stiff: bool = True,
+    no_detector: tuple[str, ...] = (),
     progress: bool = True,
 ) -> LoopResults:
     """Every loop of the benchmark for every estimator (see the module docstring).
@@ -201,6 +202,8 @@ def run_loop_benchmark(
         faults: ``none`` and fault names.
         nofd_targets: Targets on which the loop through the estimate also runs without detection.
         stiff: Also run the loop through the estimate with the oracle's gains (healthy).
+        no_detector: Names of estimators without a detector (their "without detection" runs would repeat
+            the others; they are left out).
         progress: Show a progress bar.
 
     Returns:
@@ -213,7 +216,7 @@ def run_loop_benchmark(
     jobs = [("shadow", None, True, t, f) for t in targets for f in faults]
     for name in estimators:
         jobs += [("estimate", name, True, t, f) for t in targets for f in faults]
-        jobs += [("estimate", name, False, t, f) for t in nofd_targets for f in faults]
+        jobs += [("estimate", name, False, t, f) for t in nofd_targets for f in faults if name not in no_detector]
         jobs += [("stiff", name, True, t, "none") for t in targets] if stiff else []
     res = LoopResults()
     bar = tqdm(total=len(jobs) * len(seeds), desc="loop accuracy", unit="episode", disable=not progress)
@@ -222,7 +225,7 @@ def run_loop_benchmark(
             if loop == "shadow":
                 trace = run_pid_episode(setup, None, gains["oracle"], target=target, fault=fault, seed=seed)
                 for other, est in estimators.items():
-                    for flag in (True, False):
+                    for flag in (True,) if other in no_detector else (True, False):
                         res.add(
                             (other, loop, flag, target, fault), shadow_score(_detection(est, flag), trace, setup.onset)
                         )

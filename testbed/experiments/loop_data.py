@@ -180,23 +180,25 @@ class Kinematics:
 
     Attributes:
         band: (low, high) frequencies [Hz] of the multisine components (log-uniform).
-        components: Number of sinusoids per joint.
+        components: (low, high) range of the number of sinusoids per joint, drawn per episode (a single
+            sinusoid about a slowly moving posture is what a ringing loop looks like; many make broadband
+            motion).
         amplitude_deg: (low, high) range of the multisine's peak amplitude [deg], drawn per episode.
         hold: (low, high) seconds between the slow trajectory's waypoints (cosine transitions).
         margin_deg: The waypoints stay this far from the joint's stops; the sum is clipped at the stops.
     """
 
     band: tuple[float, float] = (0.1, 2.0)
-    components: int = 10
-    amplitude_deg: tuple[float, float] = (2.0, 15.0)
-    hold: tuple[float, float] = (1.0, 4.0)
+    components: tuple[int, int] = (1, 10)
+    amplitude_deg: tuple[float, float] = (0.5, 15.0)
+    hold: tuple[float, float] = (1.0, 8.0)
     margin_deg: float = 5.0
 
     def __post_init__(self) -> None:
         if not 0 < self.band[0] <= self.band[1] < 0.5 / SAMPLE_DT:
             raise ValueError(f"kinematic band must satisfy 0 < low <= high < {0.5 / SAMPLE_DT} Hz, got {self.band}")
-        if self.components < 1 or not 0 <= self.amplitude_deg[0] <= self.amplitude_deg[1]:
-            raise ValueError("kinematics need components >= 1 and 0 <= amplitude low <= high")
+        if not 1 <= self.components[0] <= self.components[1] or not 0 <= self.amplitude_deg[0] <= self.amplitude_deg[1]:
+            raise ValueError("kinematics need 1 <= components low <= high and 0 <= amplitude low <= high")
         if not 0 < self.hold[0] <= self.hold[1] or self.margin_deg < 0:
             raise ValueError("kinematics need 0 < hold low <= high and margin_deg >= 0")
 
@@ -222,8 +224,9 @@ def kinematic_trajectory(model: str, n_steps: int, rng: np.random.Generator, kin
     lo_f, hi_f = np.log(kinematics.band[0]), np.log(kinematics.band[1])
     for j, (lo, hi) in enumerate(spec.limits):
         base = _waypoints(t, lo + margin, hi - margin, kinematics.hold, rng)
-        f = np.exp(rng.uniform(lo_f, hi_f, kinematics.components))
-        phase = rng.uniform(0, 2 * np.pi, kinematics.components)
+        k = int(rng.integers(kinematics.components[0], kinematics.components[1] + 1))
+        f = np.exp(rng.uniform(lo_f, hi_f, k))
+        phase = rng.uniform(0, 2 * np.pi, k)
         x = np.sin(2 * np.pi * f[None, :] * t[:, None] + phase[None, :]).sum(axis=1)
         amp = np.radians(rng.uniform(*kinematics.amplitude_deg))
         out[:, j] = np.clip(base + amp * x / max(np.abs(x).max(), 1e-9), lo, hi)
@@ -267,3 +270,25 @@ def kinematic_episode(
     )
     rec = add_sensors(rec, leg_seed, noise_seed=seed)
     return Episode(rec.u, rec.readings, rec.angles)
+
+
+def cached_episodes(path: Any, make: Callable[[], list]) -> list:
+    """Episodes from ``path`` (an ``.npz`` written here) if it exists, else ``make()`` saved there atomically."""
+    from pathlib import Path
+
+    from testbed.experiments.training import Episode
+    from testbed.io import atomic_save
+
+    path = Path(path)
+    if path.is_file():
+        try:
+            with np.load(path, allow_pickle=False) as z:
+                n = int(z["n"])
+                return [Episode(z[f"u_{i}"], z[f"readings_{i}"], z[f"angles_{i}"]) for i in range(n)]
+        except (OSError, KeyError, ValueError):
+            pass  # unreadable: make them again
+    episodes = make()
+    arrays = {f"{k}_{i}": getattr(e, k) for i, e in enumerate(episodes) for k in ("u", "readings", "angles")}
+    path.parent.mkdir(parents=True, exist_ok=True)
+    atomic_save(path, lambda fh: np.savez(fh, n=np.array(len(episodes)), **arrays))
+    return episodes

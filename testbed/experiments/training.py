@@ -54,6 +54,18 @@ class TrainConfig:
         extra_mask_rate: Largest share of sensors an extra mask zeroes.
         closed_loop_seconds: Closed-loop PID data (see :func:`collect_closed_loop`) added to both
             training sets (0: none).
+        excited_seconds: Episodes of a PID on the true angle with a multisine on its command
+            (:func:`testbed.experiments.loop_data.excited_loop_episode`, 30 s each), added to both
+            training sets: the motion a controller makes (0: none).
+        kinematic_seconds: The sensors on synthetic joint trajectories up to 2 Hz
+            (:func:`testbed.experiments.loop_data.kinematic_episode`, 60 s each), added to the TDFNN's
+            set only (their excitations mean nothing; 0: none).
+        dagger_rounds: After training, this many rounds of: put the estimator in the PID loop (the
+            estimate's gains and the oracle's stiff gains in turn), record ``dagger_seconds`` of it
+            labelled with the true angle, add it to both sets and fine-tune both nets for
+            ``dagger_epochs`` epochs (DAgger; 0: none).
+        dagger_seconds: Seconds of loop episodes (30 s each) per DAgger round.
+        dagger_epochs: Fine-tuning epochs per DAgger round (learning rates a third of the configuration's).
     """
 
     model: str = "original"
@@ -69,6 +81,20 @@ class TrainConfig:
     extra_masks: int = 0
     extra_mask_rate: float = 0.6
     closed_loop_seconds: float = 0.0
+    excited_seconds: float = 0.0
+    kinematic_seconds: float = 0.0
+    dagger_rounds: int = 0
+    dagger_seconds: float = 0.0
+    dagger_epochs: int = 10
+
+    def __post_init__(self) -> None:
+        for name in ("excited_seconds", "kinematic_seconds", "dagger_seconds", "closed_loop_seconds"):
+            if not getattr(self, name) >= 0:
+                raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
+        if self.dagger_rounds < 0 or self.dagger_epochs < 1:
+            raise ValueError(
+                f"dagger_rounds must be >= 0 and dagger_epochs >= 1, got {self.dagger_rounds}, {self.dagger_epochs}"
+            )
 
     def datasets(self) -> DatasetConfig:
         extra = {"fast_proprioception_seconds": self.fast_seconds, "fast_lstm_seconds": 2 * self.fast_seconds}
@@ -150,6 +176,119 @@ def training_masks(cfg: TrainConfig, layout: SensorLayout) -> np.ndarray:
     return masks
 
 
+# Offsets into splits.TRAIN_EPISODES of each loop-data source (no two share an episode seed).
+_LOOP_SEED_OFFSET = {"excited": 0, "kinematic": 3000, "dagger": 5000}
+
+
+def loop_training_data(cfg: TrainConfig, data_dir: Path, progress: bool = False) -> tuple[list[Episode], list[Episode]]:
+    """The excited-loop and kinematic episodes of ``cfg`` (cached under ``data_dir``), split 3:1 each.
+
+    Returns:
+        (excited pairs, kinematic pairs): lists of (train, validation) :class:`Episode` halves.
+    """
+    from testbed.experiments.loop_data import (
+        cached_episodes,
+        excited_loop_episode,
+        kinematic_episode,
+        loop_seeds,
+    )
+
+    out = []
+    for kind, seconds, length, make in (
+        ("excited", cfg.excited_seconds, 30.0, excited_loop_episode),
+        ("kinematic", cfg.kinematic_seconds, 60.0, kinematic_episode),
+    ):
+        n = int(round(seconds / length))
+        if n == 0:
+            out.append([])
+            continue
+        seeds = loop_seeds(_LOOP_SEED_OFFSET[kind] + 1000 * cfg.data_seed, n)
+        name = f"{cfg.model}_leg{cfg.leg_seed}_{kind}_seed{seeds[0]}_{n}x{length:g}s.npz"
+        eps = cached_episodes(
+            data_dir / name,
+            lambda make=make, seeds=seeds, length=length: [
+                make(cfg.model, s, seconds=length, leg_seed=cfg.leg_seed) for s in seeds
+            ],
+        )
+        out.append([e.split(0.75) for e in eps])
+    return out[0], out[1]
+
+
+def dagger_episodes(cfg: TrainConfig, estimator: Any, round_index: int) -> list[Episode]:
+    """One DAgger round's loop episodes: the PID on ``estimator``, the estimate's and the oracle's gains in turn."""
+    from policies.pid import load_gains
+    from testbed.experiments.loop_data import estimator_loop_episode, loop_seeds
+
+    gains = [load_gains(cfg.model, "estimate"), load_gains(cfg.model, "oracle")]
+    n = int(round(cfg.dagger_seconds / 30.0))
+    seeds = loop_seeds(_LOOP_SEED_OFFSET["dagger"] + 1000 * cfg.data_seed + 100 * round_index, n)
+    return [
+        estimator_loop_episode(cfg.model, estimator, gains[k % 2], s, seconds=30.0, leg_seed=cfg.leg_seed)
+        for k, s in enumerate(seeds)
+    ]
+
+
+def _fit_lstm(
+    cfg, est_config, layout, train, val, checkpoint: Path, resume: bool, progress: bool, model=None, normalizer=None
+):
+    return estimators.train_lstm(
+        _arrays(train, "u"),
+        _arrays(train, "readings"),
+        layout,
+        est_config,
+        val_u=_arrays(val, "u"),
+        val_y=_arrays(val, "readings"),
+        normalizer=normalizer,
+        seed=cfg.seed,
+        model=model,
+        checkpoint=checkpoint,
+        resume=resume,
+        progress=progress,
+    )
+
+
+def _fit_tdfnn(
+    cfg, est_config, layout, train, val, normalizer, checkpoint: Path, resume: bool, progress: bool, model=None
+):
+    return estimators.train_tdfnn(
+        _arrays(train, "readings"),
+        _arrays(train, "angles"),
+        layout,
+        est_config,
+        masks=training_masks(cfg, layout),
+        val_y=_arrays(val, "readings"),
+        val_angles=_arrays(val, "angles"),
+        normalizer=normalizer,
+        seed=cfg.seed,
+        model=model,
+        checkpoint=checkpoint,
+        resume=resume,
+        progress=progress,
+    )
+
+
+def _training_sets(cfg: TrainConfig, data_dir: Path, progress: bool) -> tuple[dict[str, list], float]:
+    """The LSTM's and the TDFNN's (train, validation) recordings and episodes, and the seconds it took."""
+    t0 = time.perf_counter()
+    fast = cfg.fast_seconds > 0
+    purposes = ("proprioception", "lstm") + (("proprioception_fast", "lstm_fast") if fast else ())
+    data = build_datasets(cfg.datasets(), data_dir, progress=progress, purposes=purposes)
+    lstm_train, lstm_val = data.train_val("lstm", with_fast=fast)
+    prop_train, prop_val = data.train_val("proprioception", with_fast=fast)
+    extra = []
+    if cfg.closed_loop_seconds > 0:
+        extra += [
+            e.split(0.75) for e in collect_closed_loop(cfg.model, cfg.closed_loop_seconds, cfg.data_seed, cfg.leg_seed)
+        ]
+    excited, kinematic = loop_training_data(cfg, data_dir, progress)
+    extra += excited  # physical motion: both nets
+    lstm_train, lstm_val = lstm_train + [a for a, _ in extra], lstm_val + [b for _, b in extra]
+    extra += kinematic  # no physical excitations: the TDFNN only
+    prop_train, prop_val = prop_train + [a for a, _ in extra], prop_val + [b for _, b in extra]
+    sets = {"lstm": (lstm_train, lstm_val), "tdfnn": (prop_train, prop_val)}
+    return sets, time.perf_counter() - t0
+
+
 def train_estimator(
     cfg: TrainConfig,
     run_dir: str | os.PathLike,
@@ -171,61 +310,40 @@ def train_estimator(
     spec = load_model(cfg.model)
     layout = SensorLayout.for_model(cfg.model)
     est_config = cfg.estimator_config()
+    sets, t_data = _training_sets(cfg, data_dir, progress)
 
-    t0 = time.perf_counter()
-    purposes = ("proprioception", "lstm") + (("proprioception_fast", "lstm_fast") if cfg.fast_seconds > 0 else ())
-    data = build_datasets(cfg.datasets(), data_dir, progress=progress, purposes=purposes)
-    t_data = time.perf_counter() - t0
-
-    fast = cfg.fast_seconds > 0
-    lstm_train, lstm_val = data.train_val("lstm", with_fast=fast)
-    if cfg.closed_loop_seconds > 0:
-        pairs = [
-            e.split(0.75) for e in collect_closed_loop(cfg.model, cfg.closed_loop_seconds, cfg.data_seed, cfg.leg_seed)
-        ]
-        loop_train, loop_val = [a for a, _ in pairs], [b for _, b in pairs]
-        lstm_train, lstm_val = lstm_train + loop_train, lstm_val + loop_val
     t1 = time.perf_counter()
-    lstm = estimators.train_lstm(
-        _arrays(lstm_train, "u"),
-        _arrays(lstm_train, "readings"),
-        layout,
-        est_config,
-        val_u=_arrays(lstm_val, "u"),
-        val_y=_arrays(lstm_val, "readings"),
-        seed=cfg.seed,
-        checkpoint=checkpoints / "lstm.ckpt",
-        resume=resume,
-        progress=progress,
-    )
+    lstm = _fit_lstm(cfg, est_config, layout, *sets["lstm"], checkpoints / "lstm.ckpt", resume, progress)
     t_lstm = time.perf_counter() - t1
-
-    prop_train, prop_val = data.train_val("proprioception", with_fast=fast)
-    if cfg.closed_loop_seconds > 0:
-        prop_train, prop_val = prop_train + loop_train, prop_val + loop_val
-    masks = training_masks(cfg, layout)
     t2 = time.perf_counter()
-    tdfnn = estimators.train_tdfnn(
-        _arrays(prop_train, "readings"),
-        _arrays(prop_train, "angles"),
-        layout,
-        est_config,
-        masks=masks,
-        val_y=_arrays(prop_val, "readings"),
-        val_angles=_arrays(prop_val, "angles"),
-        normalizer=lstm.normalizer,
-        seed=cfg.seed,
-        checkpoint=checkpoints / "tdfnn.ckpt",
-        resume=resume,
-        progress=progress,
+    tdfnn = _fit_tdfnn(
+        cfg, est_config, layout, *sets["tdfnn"], lstm.normalizer, checkpoints / "tdfnn.ckpt", resume, progress
     )
     t_tdfnn = time.perf_counter() - t2
 
+    def build(lstm_model, tdfnn_model):
+        return GracefulDegradationEstimator(
+            lstm_model,
+            tdfnn_model,
+            lstm.normalizer,
+            layout,
+            est_config,
+            joint_names=spec.joint_names,
+            angle_limits=spec.limits,
+        )
+
+    estimator = build(lstm.model, tdfnn.model)
+    t3 = time.perf_counter()
+    estimator, lstm, tdfnn = _dagger(
+        cfg, est_config, layout, sets, estimator, lstm, tdfnn, build, checkpoints, resume, progress
+    )
+    t_dagger = time.perf_counter() - t3
     last = tdfnn.history[tdfnn.best_epoch - 1].extras if tdfnn.history else {}
     summary = {
         "seconds_data": round(t_data, 1),
         "seconds_lstm": round(t_lstm, 1),
         "seconds_tdfnn": round(t_tdfnn, 1),
+        "seconds_dagger": round(t_dagger, 1),
         "lstm_best_val_loss": lstm.best_val_loss,
         "lstm_epochs": len(lstm.history),
         "tdfnn_best_val_loss": tdfnn.best_val_loss,
@@ -233,15 +351,6 @@ def train_estimator(
         "tdfnn_val_rmse_deg_masked": float(np.degrees(last.get("val_rmse", float("nan")))),
         "tdfnn_val_rmse_deg_clean": float(np.degrees(last.get("val_rmse_clean", float("nan")))),
     }
-    estimator = GracefulDegradationEstimator(
-        lstm.model,
-        tdfnn.model,
-        lstm.normalizer,
-        layout,
-        est_config,
-        joint_names=spec.joint_names,
-        angle_limits=spec.limits,
-    )
     metadata = {
         "model": cfg.model,
         "train_config": {**dataclasses.asdict(cfg)},
@@ -252,6 +361,50 @@ def train_estimator(
     }
     path = save_artifact(run_dir / "estimator.pt", estimator, metadata)
     return Path(path), summary
+
+
+def _dagger(cfg, est_config, layout, sets, estimator, lstm, tdfnn, build, checkpoints: Path, resume, progress):
+    """``cfg.dagger_rounds`` rounds: record the estimator in the loop, add it to both sets, fine-tune both nets.
+
+    The fine-tuning continues from the current weights (the normalisation and output scales stay the
+    first training's) with a third of the learning rates, ``cfg.dagger_epochs`` epochs, early stopping on
+    the grown validation sets.
+    """
+    tune = est_config.replace_fields(
+        lstm_epochs=cfg.dagger_epochs,
+        tdfnn_epochs=cfg.dagger_epochs,
+        lstm_lr=est_config.lstm_lr / 3,
+        tdfnn_lr=est_config.tdfnn_lr / 3,
+    )
+    for r in range(cfg.dagger_rounds):
+        pairs = [e.split(0.75) for e in dagger_episodes(cfg, estimator, r)]
+        for net in ("lstm", "tdfnn"):
+            train, val = sets[net]
+            sets[net] = (train + [a for a, _ in pairs], val + [b for _, b in pairs])
+        lstm = _fit_lstm(
+            cfg,
+            tune,
+            layout,
+            *sets["lstm"],
+            checkpoints / f"lstm_dagger{r + 1}.ckpt",
+            resume,
+            progress,
+            model=lstm.model,
+            normalizer=lstm.normalizer,
+        )
+        tdfnn = _fit_tdfnn(
+            cfg,
+            tune,
+            layout,
+            *sets["tdfnn"],
+            lstm.normalizer,
+            checkpoints / f"tdfnn_dagger{r + 1}.ckpt",
+            resume,
+            progress,
+            model=tdfnn.model,
+        )
+        estimator = build(lstm.model, tdfnn.model)
+    return estimator, lstm, tdfnn
 
 
 def load_estimator(path: str | os.PathLike, model: str) -> GracefulDegradationEstimator:

@@ -58,3 +58,36 @@ def test_closed_loop_data_is_seeded_and_shaped():
     assert np.all((a[0].u >= 0) & (a[0].u <= 1))
     train, val = a[0].split(0.75)
     assert len(train.u) == 225 and len(val.u) == 75
+
+
+def test_loop_data_sources_reach_the_right_nets_and_dagger_fine_tunes(tmp_path, monkeypatch):
+    """Excited episodes train both nets, kinematic ones the TDFNN only; a DAgger round adds loop episodes
+    recorded with the first estimator in the loop and continues both nets from their weights."""
+    import testbed.experiments.training as training
+
+    seen = {}
+    real_lstm, real_tdfnn = training._fit_lstm, training._fit_tdfnn
+
+    def spy_lstm(cfg, est_config, layout, train, val, checkpoint, *args, **kw):
+        seen.setdefault("lstm", []).append((len(train), checkpoint.name, kw.get("model") is not None))
+        return real_lstm(cfg, est_config, layout, train, val, checkpoint, *args, **kw)
+
+    def spy_tdfnn(cfg, est_config, layout, train, val, normalizer, checkpoint, *args, **kw):
+        seen.setdefault("tdfnn", []).append((len(train), checkpoint.name, kw.get("model") is not None))
+        return real_tdfnn(cfg, est_config, layout, train, val, normalizer, checkpoint, *args, **kw)
+
+    monkeypatch.setattr(training, "_fit_lstm", spy_lstm)
+    monkeypatch.setattr(training, "_fit_tdfnn", spy_tdfnn)
+    cfg = TINY.__class__(**{**TINY.__dict__, "excited_seconds": 30.0, "kinematic_seconds": 60.0,
+                            "dagger_rounds": 1, "dagger_seconds": 30.0, "dagger_epochs": 1})  # fmt: skip
+    path, summary = train_estimator(cfg, tmp_path / "run", progress=False)
+    # One babbling run each + 1 excited (both) + 1 kinematic (TDFNN only); DAgger adds 1 episode to each.
+    assert seen["lstm"] == [(2, "lstm.ckpt", False), (3, "lstm_dagger1.ckpt", True)]
+    assert seen["tdfnn"] == [(3, "tdfnn.ckpt", False), (4, "tdfnn_dagger1.ckpt", True)]
+    assert summary["seconds_dagger"] > 0 and load_estimator(path, "original").joint_names == ("knee",)
+    cached = sorted(
+        p.name for p in (tmp_path / "run" / "data").glob("*.npz") if "_excited_" in p.name or "_kinematic_" in p.name
+    )
+    assert len(cached) == 2  # the loop episodes are cached beside the babbling runs
+    with pytest.raises(ValueError, match="dagger_epochs"):
+        TrainConfig(dagger_epochs=0)
