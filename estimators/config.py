@@ -116,6 +116,11 @@ class EstimatorConfig:
     tdfnn_patience: int = 0
     tdfnn_weight_decay: float = 0.0
     tdfnn_schedule: str = "constant"
+    tdfnn_rate_weight: float = 0.0
+    """Weight of a second loss term on the change of the estimate from one step to the next (against the
+    target's change), in the same standardised units: it weighs errors at frequency f by about
+    (2 pi f dt)^2 more, so the net cannot ignore how it responds at the 0.3-1 Hz a loop lives at; 0 is
+    the paper's position loss alone."""
     tdfnn_repeats: int = 1
     """Passes over the training windows per epoch, each with fresh random masks (the paper's 150
     masked copies of the data correspond to 150 passes per epoch, the ``paper`` preset)."""
@@ -198,6 +203,8 @@ class EstimatorConfig:
             raise ValueError(f"scale_percentile must be in (0, 100], got {self.scale_percentile}")
         if not self.n_sigma > 0:
             raise ValueError(f"n_sigma must be positive, got {self.n_sigma}")
+        if not self.tdfnn_rate_weight >= 0:
+            raise ValueError(f"tdfnn_rate_weight must be >= 0, got {self.tdfnn_rate_weight}")
         for name in ("delay_zeta", "delay_omega_n", "inverse_tau", "sample_dt"):
             if not (float(getattr(self, name)) > 0 and np.isfinite(float(getattr(self, name)))):
                 raise ValueError(f"config field {name} must be a positive number, got {getattr(self, name)}")

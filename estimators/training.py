@@ -658,20 +658,32 @@ def train_tdfnn(
     val_keep = draw_masks(len(vends), np.random.default_rng([int(seed), 2**31 - 1]))
     val_target = VA[torch.from_numpy(vends)]
 
-    def val_rmse_and_loss(keep: torch.Tensor | None) -> tuple[float, float]:
+    # The rate term compares consecutive estimates: windows ending at e and e - 1 of one recording.
+    firsts = np.array([off + w - 1 for off, n in spans if n >= w])
+    vconsecutive = torch.from_numpy(np.diff(vends) == 1)
+    val_rate_target = torch.diff(val_target, dim=0)[vconsecutive]
+
+    def val_rmse_and_loss(keep: torch.Tensor | None) -> tuple[float, float, float]:
+        """RMSE, position loss and rate loss (the rate over consecutive windows of one recording)."""
         preds = []
         for i in range(0, len(vends), _EVAL_CHUNK):
             k = None if keep is None else keep[i : i + _EVAL_CHUNK]
             preds.append(model(batch(VY, vends[i : i + _EVAL_CHUNK], k)))
-        err = torch.cat(preds) - val_target
-        return float(torch.sqrt((err**2).mean())), float(((err / model.out_std) ** 2).mean())
+        pred = torch.cat(preds)
+        err = pred - val_target
+        rate = 0.0
+        if cfg.tdfnn_rate_weight > 0 and len(val_rate_target):
+            rate_err = torch.diff(pred, dim=0)[vconsecutive] - val_rate_target
+            rate = float(((rate_err / model.out_std) ** 2).mean())
+        return float(torch.sqrt((err**2).mean())), float(((err / model.out_std) ** 2).mean()), rate
 
     def validate() -> tuple[float, dict[str, float]]:
-        clean_rmse, clean_loss = val_rmse_and_loss(None)
+        clean_rmse, clean_loss, clean_rate = val_rmse_and_loss(None)
+        rate = cfg.tdfnn_rate_weight * clean_rate  # masks differ between validation windows: clean rate only
         if val_keep is None:
-            return clean_loss, {"val_rmse": clean_rmse, "val_rmse_clean": clean_rmse}
-        rmse, loss = val_rmse_and_loss(val_keep)
-        return loss, {"val_rmse": rmse, "val_rmse_clean": clean_rmse}
+            return clean_loss + rate, {"val_rmse": clean_rmse, "val_rmse_clean": clean_rmse}
+        rmse, loss, _ = val_rmse_and_loss(val_keep)
+        return loss + rate, {"val_rmse": rmse, "val_rmse_clean": clean_rmse}
 
     def run_epoch(optimizer: torch.optim.Optimizer, rng: np.random.Generator) -> float:
         order = np.concatenate([rng.permutation(ends) for _ in range(cfg.tdfnn_repeats)])
@@ -683,8 +695,21 @@ def train_tdfnn(
             if len(e) < 2:  # batch norm needs two samples
                 continue
             keep = None if keep_all is None else keep_all[i : i + bs]
-            pred = model(batch(Y, e, keep, rng))
-            loss = (((pred - A[torch.from_numpy(e)]) / model.out_std) ** 2).mean()
+            if cfg.tdfnn_rate_weight > 0:
+                # The same windows one step earlier, same masks: the estimate's change per step is scored too.
+                prev = ~np.isin(e, firsts)
+                x = batch(Y, e, keep, rng)
+                xp = batch(Y, e[prev] - 1, None if keep is None else keep[torch.from_numpy(prev)])
+                out = model(torch.cat([x, xp]))
+                pred, pred_prev = out[: len(e)], out[len(e) :]
+                loss = (((pred - A[torch.from_numpy(e)]) / model.out_std) ** 2).mean()
+                if len(pred_prev):
+                    et = torch.from_numpy(e[prev])
+                    rate_err = (pred[torch.from_numpy(prev)] - pred_prev) - (A[et] - A[et - 1])
+                    loss = loss + cfg.tdfnn_rate_weight * ((rate_err / model.out_std) ** 2).mean()
+            else:
+                pred = model(batch(Y, e, keep, rng))
+                loss = (((pred - A[torch.from_numpy(e)]) / model.out_std) ** 2).mean()
             optimizer.zero_grad(set_to_none=True)
             loss.backward()
             optimizer.step()

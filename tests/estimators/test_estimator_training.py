@@ -146,3 +146,24 @@ def test_a_checkpoint_survives_a_change_of_detection_options_only(tmp_path):
     assert ran == [] and again.best_val_loss == first.best_val_loss  # resumed as finished, nothing retrained
     with pytest.raises(ArtifactError, match="another run"):  # a training field still tells runs apart
         train_lstm(data.u, data.y, LAYOUT, cfg.replace_fields(lstm_lr=1e-3), checkpoint=ck, progress=False)
+
+
+def test_rate_weight_adds_the_clean_rate_error_to_the_validation_loss():
+    from estimator_helpers import LAYOUT, synthetic_leg
+
+    data, val = synthetic_leg(300, seed=1), synthetic_leg(120, seed=2)
+    runs = {}
+    for weight in (0.0, 2.0):
+        cfg = get_config("tiny").replace_fields(tdfnn_epochs=0, tdfnn_rate_weight=weight)
+        runs[weight] = train_tdfnn(
+            data.y, data.angles, LAYOUT, cfg, val_y=val.y, val_angles=val.angles, seed=3, progress=False
+        )
+    net, norm = runs[2.0].model.eval(), runs[2.0].normalizer
+    w = net.window
+    x = torch.from_numpy(norm.normalize_y(val.y))
+    windows = torch.stack([x[t - w + 1 : t + 1] for t in range(w - 1, len(x))])
+    with torch.no_grad():
+        pred = net(windows)
+    target = torch.from_numpy(val.angles[w - 1 :]).float()
+    rate = (((torch.diff(pred, dim=0) - torch.diff(target, dim=0)) / net.out_std) ** 2).mean().item()
+    assert runs[2.0].initial_val_loss - runs[0.0].initial_val_loss == pytest.approx(2.0 * rate, rel=1e-4)
