@@ -30,9 +30,11 @@ test-full: $(STAMP)
 	$(VENV)/bin/ruff check .
 	$(PY) -m pytest -q
 
-# Retrain the shipped estimator (testbed/data/estimator_original.pt) from scratch: ~10 min on 2 cores.
+# Retrain the shipped estimator (testbed/data/estimator_original.pt) from scratch (issue 11's closed-loop
+# recipe: babbling, fast babbling, excited PID loops, kinematic episodes, one DAgger round).
 reproduce: $(STAMP)
 	$(VENV)/bin/softleg train --model original --config default --fast-seconds 400 --extra-masks 300 \
+		--excited-seconds 1200 --kinematic-seconds 1200 --dagger-rounds 1 --dagger-seconds 600 \
 		--out runs/train/shipped_original
 	@echo "compare with the shipped one: python benchmarks/bench_estimator.py --artifact runs/train/shipped_original/estimator.pt --no-write"
 

@@ -57,8 +57,9 @@ REFERENCE = "ridge (reference)"
 FREQ_SEEDS = {"validation": 199, "test": 5019}  # one episode seed of each set for the sinusoidal drive
 
 
-def reference_ridge(model: str, data_dir: str) -> RidgeEstimator:
-    """The issue's reference: ridge over 20 steps of the readings, fitted on the training babbling."""
+def reference_ridge(model: str, data_dir: str, use_inputs: bool = False) -> RidgeEstimator:
+    """The issue's reference: ridge over 20 steps of the readings, fitted on the training babbling
+    (``use_inputs``: over 20 steps of the excitations too)."""
     data = build_datasets(DatasetConfig(model), data_dir, progress=False, purposes=("proprioception", "lstm"))
     recs = data.train_val("proprioception")[0] + data.train_val("lstm")[0]
     spec = load_model(model)
@@ -69,6 +70,7 @@ def reference_ridge(model: str, data_dir: str) -> RidgeEstimator:
         u=[r.u for r in recs],
         window=20,
         ridge=1e-4,
+        use_inputs=use_inputs,
         joint_names=spec.joint_names,
         angle_limits=spec.limits,
     )

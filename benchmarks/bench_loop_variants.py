@@ -1,7 +1,8 @@
 """Weigh estimator variants side by side: open loop, in the loop and by frequency response (issue 11).
 
-Every variant is an artifact (``NAME=PATH``) or ``NAME=ridge`` (the reference of
-`bench_loop_accuracy.py`). All numbers are on **validation** data (this is a selection tool):
+Every variant is an artifact (``NAME=PATH``), ``NAME=ridge`` (the reference of
+`bench_loop_accuracy.py`) or ``NAME=ridge-u`` (the same ridge with the excitation history as input
+too). All numbers are on **validation** data (this is a selection tool):
 
 - open loop: the babbling trials of `splits.VALIDATION_TRIALS` (10 x 100 s, data seed 7, faults from
   seed 7), knee RMSE with fault detection for Normal and each paper fault on 30 % (Table 2's cells),
@@ -9,7 +10,8 @@ Every variant is an artifact (``NAME=PATH``) or ``NAME=ridge`` (the reference of
 - in the loop: `bench_loop_accuracy.py`'s episodes on the first N seeds of `splits.VALIDATION_EPISODES`
   (waypoints and sine): estimate RMSE of the PID through the estimate (its gains) healthy and worst of
   the four faults, with the oracle's stiff gains, and on the oracle loop's trajectories; tracking RMSE;
-  false alarms in the loop;
+  false alarms in the loop; the LSTM's mu-hat error on the healthy readings of the loop's own and the
+  oracle loop's trajectories, beside its error on the babbling trials;
 - the frequency response up to 0.7 Hz (lowest and highest gain, largest lag) and at 1 Hz.
 
 Writes the `loop-variants` section of benchmarks/RESULTS.md (or `--section`).
@@ -38,6 +40,7 @@ from testbed.experiments.loop_accuracy import (
     LoopSetup,
     frequency_goal,
     frequency_table,
+    mu_error,
     run_loop_benchmark,
 )
 from testbed.experiments.training import load_estimator
@@ -49,9 +52,10 @@ FREQ_SEED = 199
 
 def open_loop_row(name: str, ol: dict[str, float]) -> str:
     cells = " | ".join(f"{ol[f]:.2f}" for f in ("normal", *PAPER_FAULTS))
+    mu = "—" if np.isnan(ol["mu_rmse"]) else f"{ol['mu_rmse']:.3f}"
     return (
         f"| {name} | {cells} | {ol['normal_nofd']:.2f} / {ol['offset_nofd']:.2f} | {ol['offset_f1']:.3f} | "
-        f"{100 * ol['false_alarms']:.2f} % |"
+        f"{100 * ol['false_alarms']:.2f} % | {mu} |"
     )
 
 
@@ -65,13 +69,14 @@ def loop_row(name: str, res: LoopResults, freq: list) -> str:
         return f"{m(loop, 'waypoints', metric=metric):.2f} / {m(loop, 'sine', metric=metric):.2f}"
 
     worst = max(m("estimate", "waypoints", f) for f in LOOP_FAULTS[1:])
+    mu = f"{m('estimate', 'waypoints', metric='mu_rmse'):.3f} / {m('shadow', 'sine', metric='mu_rmse'):.3f}"
     fa = [s.false_alarms for t in LOOP_TARGETS for s in res.scores.get((name, "estimate", True, t, "none"), [])]
     lo, hi, lag = frequency_goal(freq)
     gentle, stiff = m("estimate", "waypoints", metric="tracking_rmse"), m("stiff", "waypoints", metric="tracking_rmse")
     track = f"{gentle:.2f} / {stiff:.2f}"
     return (
         f"| {name} | {pair('estimate')} | {worst:.2f} | {pair('stiff')} | {pair('shadow')} | {track} | "
-        f"{100 * np.mean(fa):.2f} % | {lo:.2f}-{hi:.2f} / {lag:.0f} | {freq[-1][2]:.2f} / {freq[-1][3]:+.0f} |"
+        f"{100 * np.mean(fa):.2f} % | {lo:.2f}-{hi:.2f} / {lag:.0f} | {freq[-1][2]:.2f} / {freq[-1][3]:+.0f} | {mu} |"
     )
 
 
@@ -86,6 +91,16 @@ def open_loop(estimator, trials, fault_seed: int) -> dict[str, float]:
     out["offset_f1"] = float(
         np.nanmean([r.detection["f1"] for r in results if r.fault_detection and r.scenario == "offset"])
     )
+    mus = [
+        mu_error(
+            getattr(estimator.estimate(r.u, r.readings), "mu", None),
+            r.readings,
+            np.zeros(r.readings.shape, bool),
+            np.arange(len(r.readings)) >= 50,
+        )
+        for r in trials
+    ]
+    out["mu_rmse"] = float(np.mean(mus))
     out["false_alarms"] = float(
         np.nanmean([r.detection["false_alarm_rate"] for r in results if r.fault_detection and r.scenario == "normal"])
     )
@@ -113,11 +128,10 @@ def main(argv=None) -> int:
     variants = {}
     for spec in args.variant:
         name, _, path = spec.partition("=")
-        variants[name] = (
-            reference_ridge(args.model, f"runs/data/{args.model}")
-            if path == "ridge"
-            else load_estimator(path, args.model)
-        )
+        if path in ("ridge", "ridge-u"):
+            variants[name] = reference_ridge(args.model, f"runs/data/{args.model}", use_inputs=path == "ridge-u")
+        else:
+            variants[name] = load_estimator(path, args.model)
     dataset = DatasetConfig(
         args.model, seed=trial_set.data_seed, eval_trials=trial_set.trials, eval_seconds=trial_set.seconds
     )
@@ -149,16 +163,17 @@ def main(argv=None) -> int:
         "Open loop (with fault detection unless noted):",
         "",
         "| variant | Normal | Lost | Stretch | Offset | Deviation | without detection: Normal / Offset | "
-        "Offset F1 | healthy false alarms |",
-        "|---|---|---|---|---|---|---|---|---|",
+        "Offset F1 | healthy false alarms | LSTM mu-hat RMSE, healthy babbling [kOhm] |",
+        "|---|---|---|---|---|---|---|---|---|---|",
         *rows_ol,
         "",
         "In the loop and by frequency (estimate RMSE [deg] unless noted; waypoints / sine):",
         "",
         "| variant | PID on the estimate, healthy | worst fault (waypoints) | stiff gains, healthy | "
         "oracle loop's trajectories | tracking: estimate's gains / stiff | false alarms in the loop | "
-        "gain up to 0.7 Hz / largest lag [deg] | 1 Hz gain / phase |",
-        "|---|---|---|---|---|---|---|---|---|",
+        "gain up to 0.7 Hz / largest lag [deg] | 1 Hz gain / phase | LSTM mu-hat RMSE [kOhm]: own loop (waypoints) "
+        "/ oracle loop (sine) |",
+        "|---|---|---|---|---|---|---|---|---|---|",
         *rows_loop,
     ]
     body = "\n".join(lines)

@@ -2,7 +2,8 @@
 
 1. Measures the feedforward (the excitation pattern that holds each knee angle, every 5 deg) from
    the plant at each candidate co-contraction (:func:`policies.pid.measure_feedforward`).
-2. Coordinate search (two passes, each parameter over a fixed candidate list, the others held) of
+2. Coordinate search (two passes, each parameter over a fixed candidate list, the others held; from
+   the better of a gentle start and the oracle's stiff gains) of
    kp, ki, kd, the derivative filter, the feedforward lead and the co-contraction, scored by the mean
    tracking RMSE (true angle against target, after the first 5 s) of healthy waypoint episodes with
    the shipped estimator and fault detection in the loop, on the tuning seeds 1000-1003 (the
@@ -12,7 +13,7 @@
 
 The search is deterministic (fixed candidates, fixed seeds): re-running it gives the same file.
 
-    python benchmarks/tune_pid.py --model original
+    python benchmarks/tune_pid.py --model original [--artifact runs/.../estimator.pt]
 """
 
 from __future__ import annotations
@@ -29,16 +30,21 @@ import numpy as np
 from policies.pid import GAINS_FILE, PIDController, PIDGains, measure_feedforward
 from testbed.envs import KneeTrackingEnv
 from testbed.experiments.tracking import shipped_estimator
+from testbed.experiments.training import load_estimator
+from testbed.models import load_model
+from testbed.splits import check_selection
 
 TUNING_SEEDS = (1000, 1001, 1002, 1003)
 FF_ANGLES = tuple(float(a) for a in range(0, 145, 5))
 START = {"kp": 0.5, "ki": 0.3, "kd": 0.0, "derivative_tau": 0.0, "feedforward_lead": 1.5, "co_contraction": 0.2}
+# The gentle values the estimate of session 2 needed (it resonated near 0.65 Hz) and the stiff ones of the
+# oracle loop (kp 6, ki 2, kd 1): with an estimate that is right at loop frequencies the search may go there.
 CANDIDATES = {
-    "kp": (0.2, 0.3, 0.4, 0.5, 0.6, 0.8),
-    "ki": (0.1, 0.2, 0.3, 0.5, 0.8),
-    "kd": (0.0, 0.05, 0.1, 0.2),
+    "kp": (0.2, 0.3, 0.4, 0.5, 0.6, 0.8, 1.2, 2.0, 3.0, 4.0, 6.0),
+    "ki": (0.1, 0.2, 0.3, 0.5, 0.8, 1.2, 2.0),
+    "kd": (0.0, 0.05, 0.1, 0.2, 0.4, 0.7, 1.0),
     "derivative_tau": (0.0, 0.2, 0.5),
-    "feedforward_lead": (0.0, 1.0, 1.5, 2.0),
+    "feedforward_lead": (0.0, 0.5, 1.0, 1.5, 2.0),
     "co_contraction": (0.1, 0.2, 0.3),
 }
 
@@ -62,15 +68,17 @@ def score(model: str, estimator, gains: PIDGains, seeds=TUNING_SEEDS, skip_secon
     return float(np.mean(out))
 
 
-def make_gains(p: dict, feedforward: dict) -> PIDGains:
+def make_gains(p: dict, feedforward: dict | None, n_joints: int = 1) -> PIDGains:
+    """Gains of a search point; the same gains for every joint. ``feedforward`` None (models with more
+    than one joint, whose feedforward table does not exist) keeps the fixed co-contraction."""
     return PIDGains(
-        (p["kp"],),
-        (p["ki"],),
-        (p["kd"],),
+        (p["kp"],) * n_joints,
+        (p["ki"],) * n_joints,
+        (p["kd"],) * n_joints,
         p["co_contraction"],
         derivative_tau=p["derivative_tau"],
-        feedforward=feedforward[p["co_contraction"]],
-        feedforward_lead=p["feedforward_lead"],
+        feedforward=None if feedforward is None else feedforward[p["co_contraction"]],
+        feedforward_lead=p["feedforward_lead"] if feedforward is not None else 0.0,
     )
 
 
@@ -118,50 +126,66 @@ plant (policies.pid.measure_feedforward)."""
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--model", default="original", choices=("original", "rflb"))
+    ap.add_argument("--model", default="original", choices=("original", "rflb", "six_muscle"))
     ap.add_argument("--passes", type=int, default=2)
     ap.add_argument("--gains-file", default=str(GAINS_FILE))
+    ap.add_argument("--artifact", default=None, help="estimator to tune for (default: the shipped one)")
     args = ap.parse_args(argv)
     import torch
 
     torch.set_num_threads(1)
+    check_selection(episodes=TUNING_SEEDS, what="tune_pid")
     t0 = time.perf_counter()
-    feedforward = {co: measure_feedforward(args.model, np.array(FF_ANGLES), co) for co in CANDIDATES["co_contraction"]}
-    print(f"feedforward tables measured in {time.perf_counter() - t0:.0f} s", flush=True)
-    estimator = shipped_estimator(args.model)
+    n_joints = len(load_model(args.model).joints)
+    candidates = dict(CANDIDATES)
+    if n_joints == 1:
+        feedforward = {
+            co: measure_feedforward(args.model, np.array(FF_ANGLES), co) for co in CANDIDATES["co_contraction"]
+        }
+        print(f"feedforward tables measured in {time.perf_counter() - t0:.0f} s", flush=True)
+    else:  # the feedforward table is one-joint only: a PID on each joint with a fixed co-contraction
+        feedforward = None
+        candidates.pop("feedforward_lead")
+    estimator = shipped_estimator(args.model) if args.artifact is None else load_estimator(args.artifact, args.model)
     best = dict(START)
     cache: dict[tuple, float] = {}
 
     def evaluate(p: dict) -> float:
         key = tuple(sorted(p.items()))
         if key not in cache:
-            cache[key] = score(args.model, estimator, make_gains(p, feedforward))
+            cache[key] = score(args.model, estimator, make_gains(p, feedforward, n_joints))
             print(f"  {json.dumps(p)} -> {cache[key]:.2f} deg", flush=True)
         return cache[key]
 
     best_score = evaluate(best)
+    # Also start from the oracle's stiff gains (with the feedforward): the better start is searched from.
+    stiff = {**START, "kp": 6.0, "ki": 2.0, "kd": 1.0, "derivative_tau": 0.0, "feedforward_lead": 0.0}
+    if (s := evaluate(stiff)) < best_score:
+        best, best_score = stiff, s
     for n in range(args.passes):
-        for name, values in CANDIDATES.items():
+        for name, values in candidates.items():
             for v in values:
                 trial = {**best, name: v}
                 s = evaluate(trial)
                 if s < best_score - 1e-9:
                     best, best_score = trial, s
         print(f"pass {n + 1}: {json.dumps(best)} -> {best_score:.2f} deg", flush=True)
-    gains = make_gains(best, feedforward)
+    gains = make_gains(best, feedforward, n_joints)
     path = Path(args.gains_file)
     table = tomllib.loads(path.read_text())
     ff = gains.feedforward
-    table[args.model]["estimate"] = {
+    entry = {
         "kp": list(gains.kp),
         "ki": list(gains.ki),
         "kd": list(gains.kd),
         "co_contraction": gains.co_contraction,
         "derivative_tau": gains.derivative_tau,
-        "feedforward_lead": gains.feedforward_lead,
         "tuning_score_deg": round(best_score, 3),
-        "feedforward": {"angles_deg": list(ff.angles_deg), "excitations": [list(r) for r in ff.excitations]},
     }
+    if ff is not None:
+        entry["feedforward_lead"] = gains.feedforward_lead
+        entry["feedforward"] = {"angles_deg": list(ff.angles_deg), "excitations": [list(r) for r in ff.excitations]}
+    table[args.model]["estimate"] = entry
     write_gains_file(table, path, HEADER)
     print(f"wrote {path} ({len(cache)} evaluations, {time.perf_counter() - t0:.0f} s)")
     return 0

@@ -142,10 +142,17 @@ class EstimatorConfig:
     """Damping ratio of the sensors' nominal delay (the paper's sensor, SPEC §2)."""
     delay_omega_n: float = 3.587
     """Natural frequency of the sensors' nominal delay [rad/s] (the paper's sensor)."""
+    delay_cutoff_hz: float = 3.0
+    """Cutoff [Hz] of the readings' causal low-pass (second-order Butterworth; the paper's 3 Hz), the last
+    stage of the nominal sensor the TDFNN learns (0: none). It is not inverted. Measured (ridge maps of
+    one step of readings, sinusoids through the sensor chain): without it in the target a static map
+    over-reads 1.2x at 0.7 Hz and 1.4x at 1 Hz (it would have to undo the filter's lag), with it 0.99x
+    and 1.07x."""
     inverse_tau: float = 0.1
     """Time constant [s] of the low-pass that keeps the inverse causal (``L(s) = (1 + lead s)/(1 + tau s)^3``)."""
     inverse_lead: float = 0.2
-    """Lead [s] of that low-pass, in [0, 3 tau]: 3 tau has no lag at low frequency, 0 is a plain low-pass."""
+    """Lead [s] of that low-pass, in [0, 1]: 0 is a plain low-pass, 3 tau cancels its lag at low frequency,
+    3 tau + sqrt(2) / (2 pi delay_cutoff_hz) also the readings' low-pass lag (see :mod:`estimators.delay`)."""
     sample_dt: float = 0.1
     """Sample interval of the readings [s] (the inverse filter's discretisation)."""
 
@@ -205,13 +212,15 @@ class EstimatorConfig:
             raise ValueError(f"n_sigma must be positive, got {self.n_sigma}")
         if not self.tdfnn_rate_weight >= 0:
             raise ValueError(f"tdfnn_rate_weight must be >= 0, got {self.tdfnn_rate_weight}")
+        if not 0 <= self.delay_cutoff_hz < 0.5 / self.sample_dt:
+            raise ValueError(
+                f"delay_cutoff_hz must lie in [0, {0.5 / self.sample_dt:g}) Hz, got {self.delay_cutoff_hz}"
+            )
         for name in ("delay_zeta", "delay_omega_n", "inverse_tau", "sample_dt"):
             if not (float(getattr(self, name)) > 0 and np.isfinite(float(getattr(self, name)))):
                 raise ValueError(f"config field {name} must be a positive number, got {getattr(self, name)}")
-        if not 0.0 <= self.inverse_lead <= 3.0 * self.inverse_tau + 1e-12:
-            raise ValueError(
-                f"inverse_lead must lie in [0, 3 inverse_tau = {3 * self.inverse_tau:g}], got {self.inverse_lead}"
-            )
+        if not 0.0 <= self.inverse_lead <= 1.0:
+            raise ValueError(f"inverse_lead must lie in [0, 1] s, got {self.inverse_lead}")
         if not self.logvar_min < self.logvar_max:
             raise ValueError(f"logvar_min ({self.logvar_min}) must be below logvar_max ({self.logvar_max})")
 
@@ -258,11 +267,30 @@ DEFAULT = EstimatorConfig(
     lstm_schedule="cosine",
     tdfnn_batch=256,
     tdfnn_lr=1e-3,
-    tdfnn_epochs=200,
-    tdfnn_patience=40,
+    # 25 epochs (was 200, patience 40 on 600 s of babbling): the closed-loop recipe trains on about 4x the
+    # windows (excited loops and kinematic episodes, testbed.experiments.loop_data) and scores the rate too
+    # (2x per window); on validation the best epoch came at 21-24 of 25 (val 0.91 deg of the delayed angle),
+    # and 25 epochs cost about 11 min on a loaded 2-core machine.
+    tdfnn_epochs=25,
+    tdfnn_patience=10,
     tdfnn_weight_decay=1e-4,
     tdfnn_schedule="cosine",
     unmasked_fraction=0.1,
+    # The closed loop (issue 11, benchmarks/RESULTS.md loop-variants): a TDFNN mapping readings to the angle
+    # learns from babbling to over-read the angle 2-3x at 0.5-0.7 Hz with 40-110 deg of lag, and a PID through
+    # it oscillates there (estimate error 12.6 deg on the loop's own waypoint trajectories). Trained to the
+    # angle as the nominal sensor shows it (delay, then the readings' 3 Hz low-pass) and passed through the
+    # delay's causal inverse, the same data give 1.22x / -36 deg at 0.7 Hz and 2.0 deg in the loop.
+    delay_inverse=True,
+    # The inverse's low-pass, chosen on the validation episodes among tau 0.06-0.1 s, lead 0.18-0.3 s: the
+    # largest lead whose gain stays within 1.25x up to 0.7 Hz (more lead: less lag on slow motion, but
+    # overshoot near 1 Hz and more of the net's noise).
+    inverse_tau=0.08,
+    inverse_lead=0.2,
+    # Also score the estimate's change per step (weight 10): same data, q_d target; the TDFNN over-read
+    # sinusoids through the sensor chain 1.3-1.5x at 0.7 Hz without it, 1.2x with it, and its validation error
+    # fell from 1.10 to 0.91 deg.
+    tdfnn_rate_weight=10.0,
     # Measured on the simulator (5 x 100 s trials): the paper's per-sensor test zeroes 2.7 % of healthy
     # readings, in bursts where the LSTM misjudges a motion, and costs 14 deg of Normal RMSE; removing
     # each muscle's common mode first (median, gate 10) zeroes 0.03 % and costs 0.06 deg. On trials of

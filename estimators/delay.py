@@ -15,7 +15,9 @@ keeps it causal and proper:
     L(s) = (1 + lead s) / (1 + tau s)^3
 
 ``lead`` = 0 is a plain third-order low-pass (lag ~ 3 tau at low frequency); ``lead`` = 3 tau removes
-the low-frequency lag (zero group delay at 0 Hz) at the price of overshoot near 1 / tau and a larger
+its low-frequency lag (zero group delay at 0 Hz), and a larger lead also cancels the lag of the
+readings' own low-pass (a second-order Butterworth at ``cutoff_hz`` has a group delay of
+sqrt(2) / (2 pi cutoff_hz) at 0 Hz, 75 ms at 3 Hz), at the price of overshoot near 1 / tau and a larger
 high-frequency gain ``lead / (omega_n^2 tau^3)`` on the net's noise. Both filters are discretised with
 the bilinear (Tustin) transform, prewarped at omega_n, so that ``F(H(q)) = L(q)`` holds exactly
 in discrete time: whatever the net gets right about ``q_d``, the estimate gets right about ``q``,
@@ -64,6 +66,13 @@ def bilinear(
     if a[0] == 0:
         raise ValueError("the discretised denominator has a zero leading coefficient")
     return b / a[0], a / a[0]
+
+
+def butterworth2(cutoff_hz: float, dt: float) -> tuple[np.ndarray, np.ndarray]:
+    """Second-order Butterworth low-pass, Tustin-discretised and prewarped at the cutoff (as
+    ``scipy.signal.butter(2, cutoff_hz, fs=1 / dt)``)."""
+    wc = 2 * np.pi * cutoff_hz
+    return bilinear([wc * wc], [1.0, np.sqrt(2.0) * wc, wc * wc], dt, prewarp=wc)
 
 
 class IIRFilter:
@@ -118,8 +127,11 @@ class DelayInverse:
         zeta: Damping ratio of the sensors' delay.
         omega_n: Natural frequency of the sensors' delay [rad/s].
         tau: Time constant of the inverse's low-pass [s].
-        lead: Lead of the inverse's low-pass [s], in [0, 3 tau].
+        lead: Lead of the inverse's low-pass [s], in [0, 1].
         dt: Sample interval [s].
+        cutoff_hz: Cutoff of the readings' causal low-pass (second-order Butterworth), part of what the
+            net learns (``H`` = delay then low-pass) but not inverted (its inverse would amplify the
+            noise up to the Nyquist frequency); 0 leaves it out of ``H``.
     """
 
     zeta: float
@@ -127,18 +139,25 @@ class DelayInverse:
     tau: float
     lead: float
     dt: float = 0.1
+    cutoff_hz: float = 0.0
 
     def __post_init__(self) -> None:
         for name in ("zeta", "omega_n", "tau", "dt"):
             if not (np.isfinite(getattr(self, name)) and getattr(self, name) > 0):
                 raise ValueError(f"delay inverse {name} must be positive, got {getattr(self, name)}")
-        if not 0 <= self.lead <= 3 * self.tau + 1e-12:
-            raise ValueError(f"delay inverse lead must lie in [0, 3 tau = {3 * self.tau:g}], got {self.lead}")
+        if not 0 <= self.lead <= 1.0:
+            raise ValueError(f"delay inverse lead must lie in [0, 1] s, got {self.lead}")
+        if not 0 <= self.cutoff_hz < 0.5 / self.dt:
+            raise ValueError(f"delay inverse cutoff_hz must lie in [0, {0.5 / self.dt:g}) Hz, got {self.cutoff_hz}")
 
     def delay(self) -> IIRFilter:
-        """The nominal delay H: what the net is trained to output (``H(q)``)."""
+        """The nominal sensor H (delay, then the readings' low-pass): what the net is trained to output."""
         w = self.omega_n
-        return IIRFilter(*bilinear([w * w], [1.0, 2 * self.zeta * w, w * w], self.dt, prewarp=w))
+        b, a = bilinear([w * w], [1.0, 2 * self.zeta * w, w * w], self.dt, prewarp=w)
+        if self.cutoff_hz > 0:
+            bb, ba = butterworth2(self.cutoff_hz, self.dt)
+            b, a = np.convolve(b, bb), np.convolve(a, ba)
+        return IIRFilter(b, a)
 
     def inverse(self) -> IIRFilter:
         """F = H^-1 L, applied to the net's output."""
@@ -149,10 +168,14 @@ class DelayInverse:
         return IIRFilter(*bilinear(num, den, self.dt, prewarp=w))
 
     def lowpass(self) -> IIRFilter:
-        """L alone: ``F(H(q)) = L(q)`` (what a perfect net's estimate would be)."""
+        """What a perfect net's estimate is, ``F(H(q))``: L, then the readings' low-pass if in H."""
         t = self.tau
         den = np.convolve(np.convolve([t, 1.0], [t, 1.0]), [t, 1.0])
-        return IIRFilter(*bilinear([self.lead, 1.0], den, self.dt, prewarp=self.omega_n))
+        b, a = bilinear([self.lead, 1.0], den, self.dt, prewarp=self.omega_n)
+        if self.cutoff_hz > 0:
+            bb, ba = butterworth2(self.cutoff_hz, self.dt)
+            b, a = np.convolve(b, bb), np.convolve(a, ba)
+        return IIRFilter(b, a)
 
 
 def delay_model(config) -> DelayInverse:
@@ -164,4 +187,5 @@ def delay_model(config) -> DelayInverse:
         float(config.inverse_tau),
         float(config.inverse_lead),
         float(config.sample_dt),
+        float(config.delay_cutoff_hz),
     )

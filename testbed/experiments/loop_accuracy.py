@@ -134,10 +134,25 @@ class LoopScore:
     tracking_rmse: float
     false_alarms: float
     f1: float
+    mu_rmse: float = float("nan")
+    """RMSE of the LSTM's healthy-reading estimate mu against the healthy, finite readings [kOhm] (NaN
+    for an estimator without an LSTM)."""
 
 
-def score_trace(trace: LoopTrace, estimate: np.ndarray, zeroed: np.ndarray, onset: float) -> LoopScore:
-    """Knee (last joint) estimate and tracking RMSE, false alarms and F1 after ``onset``."""
+def mu_error(mu: np.ndarray | None, readings: np.ndarray, fault_mask: np.ndarray, keep: np.ndarray) -> float:
+    """RMSE of ``mu`` against the readings of the healthy sensors with finite readings, rows ``keep``."""
+    if mu is None:
+        return float("nan")
+    mu, y = np.asarray(mu, dtype=float)[keep], np.asarray(readings, dtype=float)[keep]
+    ok = ~np.asarray(fault_mask, dtype=bool)[keep] & np.isfinite(y) & (y >= 0)
+    return float(np.sqrt(np.mean((mu[ok] - y[ok]) ** 2))) if ok.any() else float("nan")
+
+
+def score_trace(
+    trace: LoopTrace, estimate: np.ndarray, zeroed: np.ndarray, onset: float, mu: np.ndarray | None = None
+) -> LoopScore:
+    """Knee (last joint) estimate and tracking RMSE, false alarms and F1 after ``onset`` (and the
+    error of the LSTM's ``mu`` on the healthy readings, if given)."""
     keep = trace.time > onset + 1e-9
     err = np.degrees(estimate[keep, -1] - trace.true[keep, -1])
     track = np.degrees(trace.true[keep, -1] - trace.target[keep, -1])
@@ -148,18 +163,24 @@ def score_trace(trace: LoopTrace, estimate: np.ndarray, zeroed: np.ndarray, onse
         float(np.sqrt(np.mean(track**2))),
         float(det["false_alarm_rate"]),
         float(det["f1"]),
+        mu_error(mu, trace.readings, trace.fault_mask, keep),
     )
 
 
 def shadow_score(estimator: Any, trace: LoopTrace, onset: float) -> LoopScore:
     """Score ``estimator`` on an episode it did not steer (batch over the excitations and readings)."""
     out = estimator.estimate(trace.u, trace.readings)
-    return score_trace(trace, np.asarray(out.angles), np.asarray(out.zeroed, dtype=bool), onset)
+    return score_trace(
+        trace, np.asarray(out.angles), np.asarray(out.zeroed, dtype=bool), onset, getattr(out, "mu", None)
+    )
 
 
-def own_score(trace: LoopTrace, onset: float) -> LoopScore:
-    """Score the estimate that steered the episode."""
-    return score_trace(trace, trace.estimate, trace.zeroed, onset)
+def own_score(trace: LoopTrace, onset: float, estimator: Any | None = None) -> LoopScore:
+    """Score the estimate that steered the episode; with ``estimator`` also its LSTM's mu on the
+    episode's readings (a batch pass from rest: the streaming state saw the env's warm-up too, which
+    the score after ``onset`` no longer depends on)."""
+    mu = getattr(estimator.estimate(trace.u, trace.readings), "mu", None) if estimator is not None else None
+    return score_trace(trace, trace.estimate, trace.zeroed, onset, mu)
 
 
 @dataclass
@@ -233,7 +254,7 @@ def run_loop_benchmark(
                 est = _detection(estimators[name], fd)
                 g = gains["estimate" if loop == "estimate" else "oracle"]
                 trace = run_pid_episode(setup, est, g, target=target, fault=fault, seed=seed)
-                res.add((name, loop, fd, target, fault), own_score(trace, setup.onset))
+                res.add((name, loop, fd, target, fault), own_score(trace, setup.onset, est if fd else None))
             bar.update()
     bar.close()
     return res

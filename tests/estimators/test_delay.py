@@ -57,11 +57,11 @@ def test_inverse_undoes_the_sensor_resonance():
 
 def test_bad_parameters_are_named():
     with pytest.raises(ValueError, match="lead must lie in"):
-        DelayInverse(ZETA, WN, tau=0.1, lead=0.31)
+        DelayInverse(ZETA, WN, tau=0.1, lead=1.5)
     with pytest.raises(ValueError, match="omega_n must be positive"):
         DelayInverse(ZETA, 0.0, tau=0.1, lead=0.0)
     with pytest.raises(ValueError, match="inverse_lead must lie in"):
-        get_config("tiny").replace_fields(inverse_tau=0.1, inverse_lead=0.5)
+        get_config("tiny").replace_fields(inverse_tau=0.1, inverse_lead=1.5)
     with pytest.raises(ValueError, match="delay_omega_n must be a positive number"):
         get_config("tiny").replace_fields(delay_omega_n=-1.0)
 
@@ -95,3 +95,20 @@ def test_train_tdfnn_learns_the_delayed_angle(trained):
     np.testing.assert_allclose(res.model.out_mean.numpy(), delayed.mean(axis=0), rtol=1e-5)
     np.testing.assert_allclose(res.model.out_std.numpy(), delayed.std(axis=0), rtol=1e-4)
     assert not np.allclose(delayed.std(axis=0), data.angles[:cut].std(axis=0), rtol=1e-3)
+
+
+def test_readings_lowpass_is_part_of_the_delay_model_and_not_inverted():
+    from estimators.delay import butterworth2
+
+    b, a = butterworth2(3.0, DT)
+    f = IIRFilter(b, a)
+    assert f.dc_gain == pytest.approx(1.0, abs=1e-12)
+    assert abs(_response(f, 3.0)) == pytest.approx(1 / np.sqrt(2), rel=1e-9)  # prewarped: exact at the cutoff
+    d = DelayInverse(ZETA, WN, tau=0.1, lead=0.2, cutoff_hz=3.0)
+    q = np.cumsum(np.random.default_rng(1).normal(size=(300, 1)), axis=0)
+    # The inverse undoes the delay only: a perfect net's estimate is L then the low-pass.
+    np.testing.assert_allclose(d.inverse().filter(d.delay().filter(q)), d.lowpass().filter(q), atol=1e-9)
+    plain = DelayInverse(ZETA, WN, tau=0.1, lead=0.2)
+    np.testing.assert_allclose(d.delay().filter(q), IIRFilter(b, a).filter(plain.delay().filter(q)), atol=1e-9)
+    with pytest.raises(ValueError, match="cutoff_hz must lie in"):
+        DelayInverse(ZETA, WN, tau=0.1, lead=0.2, cutoff_hz=5.0)

@@ -9,6 +9,7 @@ from testbed.experiments.loop_accuracy import (
     LoopTrace,
     frequency_goal,
     gain_phase,
+    mu_error,
     run_loop_benchmark,
     run_pid_episode,
     score_trace,
@@ -75,6 +76,21 @@ def test_score_trace_counts_only_after_the_onset():
     sc = score_trace(trace, est, zeroed, onset=2.0)
     assert sc.estimate_rmse == pytest.approx(3.0) and sc.tracking_rmse == pytest.approx(2.0)
     assert sc.false_alarms == pytest.approx(5 / 60) and sc.f1 == pytest.approx(2 * 0.8 / 1.8)  # precision 20/25
+
+
+def test_mu_error_scores_the_healthy_finite_readings_after_the_onset():
+    y = np.full((4, 3), 2.0)
+    mu = y + 0.5
+    mu[:, 2] = 100.0  # sensor 2 is faulty: its mu is not scored
+    y[1, 0], y[2, 1] = np.nan, -1.0  # invalid readings are not scored either
+    mu[0] = 50.0  # row 0 is before the onset
+    mask = np.zeros((4, 3), bool)
+    mask[:, 2] = True
+    keep = np.arange(4) > 0
+    assert mu_error(mu, y, mask, keep) == pytest.approx(0.5)
+    assert np.isnan(mu_error(None, y, mask, keep))
+    mu[3, 1] = 2.0 + 0.5 + 3.0  # one of the four scored readings is off by 3.5
+    assert mu_error(mu, y, mask, keep) == pytest.approx(np.sqrt((3 * 0.25 + 3.5**2) / 4))
 
 
 def test_pid_episodes_and_the_benchmark_grid():
