@@ -40,6 +40,7 @@ from policies.pid import load_gains
 from testbed import splits
 from testbed.datasets import DatasetConfig, build_datasets
 from testbed.envs import TARGET_KINDS
+from testbed.experiments.artifacts import layout_for_model
 from testbed.experiments.loop_accuracy import (
     LOOP_FAULTS,
     LoopResults,
@@ -50,7 +51,6 @@ from testbed.experiments.loop_accuracy import (
 )
 from testbed.experiments.training import load_estimator
 from testbed.models import load_model
-from testbed.sensors import SensorLayout
 
 FIGURES = Path(__file__).with_name("figures")
 REFERENCE = "ridge (reference)"
@@ -66,7 +66,7 @@ def reference_ridge(model: str, data_dir: str, use_inputs: bool = False) -> Ridg
     return RidgeEstimator.fit(
         [r.readings for r in recs],
         [r.angles for r in recs],
-        SensorLayout.for_model(model),
+        layout_for_model(model),
         u=[r.u for r in recs],
         window=20,
         ridge=1e-4,

@@ -6,8 +6,9 @@
    the better of a gentle start and the oracle's stiff gains) of
    kp, ki, kd, the derivative filter, the feedforward lead and the co-contraction, scored by the mean
    tracking RMSE (true angle against target, after the first 5 s) of healthy waypoint episodes with
-   the shipped estimator and fault detection in the loop, on the tuning seeds 1000-1003 (the
-   tracking grid evaluates seeds 0-4; they never enter here).
+   the shipped estimator and fault detection in the loop, on the tuning seeds 1000-1003 (validation
+   episodes of ``testbed.splits``; the tracking grid evaluates the test episodes, and ``score`` refuses
+   any of them through ``splits.check_selection``).
 3. Writes ``[<model>.estimate]`` (gains and feedforward) into the gains file, keeping every other
    table, and prints the search.
 
@@ -28,11 +29,11 @@ from pathlib import Path
 import numpy as np
 
 from policies.pid import GAINS_FILE, PIDController, PIDGains, measure_feedforward
+from testbed import splits
 from testbed.envs import KneeTrackingEnv
-from testbed.experiments.tracking import shipped_estimator
-from testbed.experiments.training import load_estimator
+from testbed.experiments.artifacts import load_estimator
+from testbed.experiments.rollout import rollout
 from testbed.models import load_model
-from testbed.splits import check_selection
 
 TUNING_SEEDS = (1000, 1001, 1002, 1003)
 FF_ANGLES = tuple(float(a) for a in range(0, 145, 5))
@@ -50,21 +51,21 @@ CANDIDATES = {
 
 
 def score(model: str, estimator, gains: PIDGains, seeds=TUNING_SEEDS, skip_seconds: float = 5.0) -> float:
-    """Mean tracking RMSE [deg] of healthy waypoint episodes through ``estimator``."""
+    """Mean tracking RMSE [deg] of healthy waypoint episodes through ``estimator``.
+
+    Raises:
+        splits.TestSeedError: For a test episode seed: tuning is a choice, made on validation episodes.
+    """
+    splits.check_selection(episodes=seeds, what="benchmarks/tune_pid.py")
     out = []
     for seed in seeds:
         env = KneeTrackingEnv(model, estimator, target="waypoints")
-        pid = PIDController(model, gains)
         try:
-            obs, _ = env.reset(seed=seed)
-            errors = []
-            for _ in range(env.episode_steps):
-                obs, _, _, _, info = env.step(pid.act(obs))
-                errors.append(info["tracking_error_deg"])
+            errors = rollout(env, PIDController(model, gains), seed=seed, fields=("tracking_error_deg",))
         finally:
             env.close()
         keep = int(round(skip_seconds * 10))
-        out.append(float(np.sqrt(np.mean(np.square(errors[keep:])))))
+        out.append(float(np.sqrt(np.mean(np.square(errors["tracking_error_deg"][keep:])))))
     return float(np.mean(out))
 
 
@@ -134,7 +135,6 @@ def main(argv=None) -> int:
     import torch
 
     torch.set_num_threads(1)
-    check_selection(episodes=TUNING_SEEDS, what="tune_pid")
     t0 = time.perf_counter()
     n_joints = len(load_model(args.model).joints)
     candidates = dict(CANDIDATES)
@@ -146,7 +146,7 @@ def main(argv=None) -> int:
     else:  # the feedforward table is one-joint only: a PID on each joint with a fixed co-contraction
         feedforward = None
         candidates.pop("feedforward_lead")
-    estimator = shipped_estimator(args.model) if args.artifact is None else load_estimator(args.artifact, args.model)
+    estimator = load_estimator(args.artifact or "shipped", args.model)
     best = dict(START)
     cache: dict[tuple, float] = {}
 

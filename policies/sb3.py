@@ -9,6 +9,10 @@ installed (``pip install softleg[rl]``).
 With ``residual=True`` the policy learns a bounded correction on top of the tuned PID instead of
 the excitations themselves (:mod:`policies.residual`); its files are named ``residual_<algo>``.
 
+Seeds (:mod:`testbed.splits`): the training envs reset from ``TRAIN_EPISODES`` seeds, the
+EvalCallback's env (whose best checkpoint is a choice) from ``VALIDATION_EPISODES``; both pass
+``splits.check_selection``, so no run reads a test episode (:func:`policy_env_seeds`).
+
 ``VecNormalize`` is not used: the env's observations are already scaled to about [-1, 1] and its
 reward is a bounded tracking error, which is the job VecNormalize would do.
 """
@@ -23,13 +27,30 @@ from pathlib import Path
 
 import numpy as np
 
-from testbed import DATA_DIR
-from testbed.envs import KneeTrackingEnv
+from testbed import splits
+from testbed.artifacts import artifact_path
 from testbed.faults import FaultSchedule
+from testbed.registration import ENV_IDS
 
 ALGOS = ("ppo", "sac")
 TRAIN_FAULTS = ("lost", "stretch", "offset", "deviation")
-SHIPPED = DATA_DIR
+#: The EvalCallback's env is seeded from the validation episodes (a best-checkpoint pick is a choice),
+#: the training envs from the training episodes (testbed.splits); ``seed`` offsets both.
+EVAL_SEED_BASE = 1500
+
+
+def policy_env_seeds(seed: int, n_envs: int) -> tuple[list[int], list[int]]:
+    """The seeds of a training run's envs (``splits.TRAIN_EPISODES``) and of its EvalCallback env
+    (``splits.VALIDATION_EPISODES``), for the run's ``seed``.
+
+    Raises:
+        splits.TestSeedError: If either would read a test episode seed.
+    """
+    train = [splits.TRAIN_EPISODES.seeds[0] + seed + i for i in range(n_envs)]
+    evaluation = [EVAL_SEED_BASE + seed]
+    splits.check_selection(episodes=train, what="SB3 policy training")
+    splits.check_selection(episodes=evaluation, what="the SB3 EvalCallback (checkpoint choice)")
+    return train, evaluation
 
 
 def _algo(name: str):
@@ -52,7 +73,11 @@ def random_faults(rng: np.random.Generator, episode_seconds: float = 30.0, p_fau
 
 @dataclass(frozen=True)
 class EnvFactory:
-    """Picklable env constructor for subprocess vector envs (each process loads its own estimator)."""
+    """Picklable env constructor for subprocess vector envs (each process loads its own estimator).
+
+    The env is the registered id's (``gym.make``), which resolves ``estimator_path`` (a path or
+    ``"shipped"``; None: the oracle) and sets the time limit from ``episode_seconds``.
+    """
 
     model: str
     estimator_path: str | None
@@ -62,25 +87,18 @@ class EnvFactory:
     residual: bool = False
 
     def __call__(self):
-        from gymnasium.wrappers import TimeLimit
+        import gymnasium as gym
+        import torch
         from stable_baselines3.common.monitor import Monitor
 
-        estimator = None
-        if self.estimator_path is not None:
-            import torch
-
-            from testbed.experiments.training import load_estimator
-
-            torch.set_num_threads(1)
-            estimator = load_estimator(self.estimator_path, self.model)
-        env = KneeTrackingEnv(
-            self.model,
-            estimator,
+        torch.set_num_threads(1)
+        wrapped = gym.make(
+            ENV_IDS[self.model],
+            estimator=self.estimator_path,
             target=self.target,
             faults=random_faults if self.faults else None,
             episode_seconds=self.episode_seconds,
         )
-        wrapped = TimeLimit(env, max_episode_steps=env.episode_steps)
         if self.residual:
             from policies.residual import ResidualPIDEnv
 
@@ -125,12 +143,11 @@ def train_policy(
     out.mkdir(parents=True, exist_ok=True)
     torch.set_num_threads(1)
     est = None if estimator_path is None else str(estimator_path)
-    if est is not None:  # fail here, in one line, not inside every subprocess env
-        from testbed.experiments.training import load_estimator
-
-        load_estimator(est, model)
-    train_env = make_vec_env(EnvFactory(model, est, residual=residual), n_envs, seed, subprocess)
-    eval_env = make_vec_env(EnvFactory(model, est, residual=residual), 1, seed + 10_000, subprocess=False)
+    train_seeds, eval_seeds = policy_env_seeds(seed, n_envs)
+    # The in-process eval env first: a missing or mismatched artifact fails here, in one line, not
+    # inside every subprocess env.
+    eval_env = make_vec_env(EnvFactory(model, est, residual=residual), 1, eval_seeds[0], subprocess=False)
+    train_env = make_vec_env(EnvFactory(model, est, residual=residual), n_envs, train_seeds[0], subprocess)
     tb = str(out / "tensorboard") if importlib.util.find_spec("tensorboard") else None
     kwargs = {"n_steps": 512, "batch_size": 256} if algo == "ppo" else {"learning_starts": 1_000, "train_freq": 4}
     if residual:
@@ -193,12 +210,9 @@ def load_policy(algo: str, model: str, path: str | os.PathLike | None = None, *,
 
     cls = _algo(algo)
     name = f"residual_{algo}" if residual else algo
-    path = Path(path) if path is not None else SHIPPED / f"policy_{name}_{model}.zip"
+    path = artifact_path(path, model, "policy", name=name)
     if path.is_dir():
         raise ValueError(f"{path}: is a folder, not a {algo} policy file")
-    if not path.is_file():
-        flag = " --residual" if residual else ""
-        raise ValueError(f"no {name} policy at {path}; train one with `softleg train-policy --algo {algo}{flag}`")
     if path.stat().st_size == 0:
         raise ValueError(f"{path}: file is empty, not a {algo} policy")
     try:

@@ -30,8 +30,14 @@ Decisions (SPEC §2 leaves these open):
   briefly take ε_d below zero; eq. 6 then still gives ΔR = b·ε_d² >= 0, as in the paper's model.
 
 Faults act at their physical place in this chain (sensor length, resistance parameters, raw reading)
-through a fault state object built by :meth:`testbed.faults.FaultSchedule.start`; this module needs no
-import of :mod:`testbed.faults` (the schedule is passed in and asked to ``start``).
+through a fault state object built by :meth:`testbed.faults.FaultSchedule.start`. This module never
+imports :mod:`testbed.faults` (which imports this one): a schedule is passed in as any object with the
+:class:`FaultSource` methods and asked to ``start``.
+
+A recording's sensors are described by a :class:`SensorConfig` (the leg's seed, sensors per muscle,
+shortest muscle lengths, starting lengths, noise seed, model numbers), stored as a plain dict in
+``meta["sensors"]`` so that any recording can be recomputed, with or without faults, from the file
+alone; :func:`sense_recording` is the one function that runs it over a recording.
 """
 
 from __future__ import annotations
@@ -39,7 +45,7 @@ from __future__ import annotations
 import dataclasses
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any
+from typing import Any, Protocol
 
 import numpy as np
 import scipy.linalg
@@ -47,9 +53,6 @@ import scipy.signal
 
 from testbed.models import load_model
 from testbed.recording import Recording
-
-if TYPE_CHECKING:  # only for annotations: testbed.faults imports this module
-    from testbed.faults import FaultSchedule, FaultState
 
 # Fixed tags that separate this module's random streams from any other use of the leg's seed.
 _PARAMS_TAG = 0x53454E53  # "SENS"
@@ -61,6 +64,26 @@ _CHUNK = 2048
 
 class SensorError(ValueError):
     """Input the sensor chain cannot use; the message names the argument and the expected shape."""
+
+
+class FaultState(Protocol):
+    """What the chain asks of a running fault schedule (:class:`testbed.faults.FaultState` is one)."""
+
+    def has_stage(self, stage: str) -> bool: ...
+
+    def apply(self, stage: str, values: Any, t: np.ndarray) -> None: ...
+
+    def mask(self, t: np.ndarray) -> np.ndarray: ...
+
+    def to_dict(self) -> list[dict[str, Any]]: ...
+
+
+class FaultSource(Protocol):
+    """What the chain asks of a fault schedule (:class:`testbed.faults.FaultSchedule` is one)."""
+
+    def start(self, n_sensors: int, seed: int | np.random.Generator) -> FaultState: ...
+
+    def to_dict(self) -> dict[str, Any]: ...
 
 
 # --------------------------------------------------------------------------------------- parameters
@@ -125,76 +148,28 @@ class SensorParams:
         return 1.0 / self.sample_rate
 
 
-@dataclass(frozen=True)
-class SensorLayout:
-    """Which muscle each sensor sits on; the sensors of one muscle are contiguous, in muscle order.
+def check_counts(muscles: Sequence[str], counts: Sequence[int]) -> tuple[tuple[str, ...], tuple[int, ...]]:
+    """Validate which muscle each sensor sits on: one count >= 1 per unique muscle name.
 
-    Attributes:
-        muscles: Muscle names, in the order of the plant's muscle columns.
-        counts: Number of sensors on each muscle (same order).
+    The sensors of one muscle are contiguous, in muscle order (the estimator library's
+    ``estimators.SensorLayout`` is the same description as a class; the core keeps it as plain data).
+
+    Returns:
+        ``(muscles, counts)`` as tuples.
     """
-
-    muscles: tuple[str, ...]
-    counts: tuple[int, ...]
-
-    def __post_init__(self) -> None:
-        object.__setattr__(self, "muscles", tuple(self.muscles))
-        object.__setattr__(self, "counts", tuple(self.counts))
-        if not self.muscles:
-            raise SensorError("SensorLayout needs at least one muscle")
-        if len(self.counts) != len(self.muscles):
-            raise SensorError(
-                f"SensorLayout has {len(self.counts)} counts for {len(self.muscles)} muscles "
-                f"{list(self.muscles)}; give one count per muscle"
-            )
-        if len(set(self.muscles)) != len(self.muscles) or not all(isinstance(m, str) and m for m in self.muscles):
-            raise SensorError(f"SensorLayout muscles must be unique non-empty names, got {list(self.muscles)}")
-        for muscle, count in zip(self.muscles, self.counts, strict=True):
-            if not (isinstance(count, (int, np.integer)) and not isinstance(count, bool) and count >= 1):
-                raise SensorError(f"SensorLayout count for muscle {muscle!r} must be an int >= 1, got {count!r}")
-        object.__setattr__(self, "counts", tuple(int(c) for c in self.counts))
-
-    @classmethod
-    def uniform(cls, muscles: Sequence[str], per_muscle: int) -> SensorLayout:
-        """The same number of sensors on every muscle."""
-        return cls(tuple(muscles), (per_muscle,) * len(muscles))
-
-    @classmethod
-    def for_model(cls, model: str) -> SensorLayout:
-        """The layout of a named model: its muscles, ``sensors_per_muscle`` each (from its data file)."""
-        spec = load_model(model)
-        return cls.uniform(spec.muscle_names, spec.sensors_per_muscle)
-
-    @classmethod
-    def from_recording(cls, recording: Recording) -> SensorLayout:
-        """The layout of a recording that has sensors."""
-        if recording.sensor_counts is None:
-            raise SensorError("recording has no sensors (sensor_counts is None); run add_sensors first")
-        return cls(recording.muscles, recording.sensor_counts)
-
-    @property
-    def n_muscles(self) -> int:
-        return len(self.muscles)
-
-    @property
-    def n_sensors(self) -> int:
-        return int(sum(self.counts))
-
-    @property
-    def muscle_of_sensor(self) -> np.ndarray:
-        """(S,) int: the muscle index of each sensor."""
-        return np.repeat(np.arange(self.n_muscles), self.counts)
-
-    def slices(self) -> tuple[slice, ...]:
-        """One slice per muscle selecting its sensors' columns."""
-        stops = np.cumsum(self.counts)
-        return tuple(slice(int(stop - n), int(stop)) for stop, n in zip(stops, self.counts, strict=True))
-
-    def slice_of(self, muscle: str) -> slice:
-        """The sensor columns of one muscle, by name."""
-        if muscle not in self.muscles:
-            raise SensorError(f"no muscle {muscle!r} in layout; muscles: {', '.join(self.muscles)}")
-        return self.slices()[self.muscles.index(muscle)]
+    muscles, counts = tuple(muscles), tuple(counts)
+    if not muscles:
+        raise SensorError("sensors need at least one muscle")
+    if len(counts) != len(muscles):
+        raise SensorError(
+            f"{len(counts)} sensor counts for {len(muscles)} muscles {list(muscles)}; give one count per muscle"
+        )
+    if len(set(muscles)) != len(muscles) or not all(isinstance(m, str) and m for m in muscles):
+        raise SensorError(f"muscles must be unique non-empty names, got {list(muscles)}")
+    for muscle, count in zip(muscles, counts, strict=True):
+        if not (isinstance(count, (int, np.integer)) and not isinstance(count, bool) and count >= 1):
+            raise SensorError(f"sensor count for muscle {muscle!r} must be an int >= 1, got {count!r}")
+    return muscles, tuple(int(c) for c in counts)
 
 
 @dataclass(frozen=True, eq=False)
@@ -279,6 +254,8 @@ def check_lengths(
     muscles: Sequence[str] | None = None,
 ) -> None:
     """Raise :class:`SensorError` if any length is NaN/inf or more than the tolerance below ``l_min``."""
+    if ((lengths >= l_min - params.length_tolerance) & (lengths < np.inf)).all():  # one pass when all is well
+        return
     finite = np.isfinite(lengths)
     if not finite.all():
         where = np.argwhere(~finite)[0]
@@ -452,16 +429,169 @@ class SensorOutput:
 
 @dataclass(eq=False)
 class _ChainState:
-    """Everything that carries over from one sample to the next."""
+    """Everything that carries over from one sample to the next, for L legs (one row each).
 
-    e: np.ndarray  # (S,) delayed strain
-    v: np.ndarray  # (S,) its rate
-    u_prev: np.ndarray  # (S,) strain at the last fine instant
-    noise_rng: np.random.Generator
-    faults: FaultState | None
-    k: int = 0  # samples done
-    zf: np.ndarray | None = None  # (order, S) filter state, set at the first sample
-    mask: np.ndarray | None = None  # (S,) fault mask of the last sample
+    One leg's :class:`SensorArray` is a batch of one: the same code steps one leg or many.
+    """
+
+    e: np.ndarray  # (L, S) delayed strain
+    v: np.ndarray  # (L, S) its rate
+    u_prev: np.ndarray  # (L, S) strain at the last fine instant
+    noise_rng: list[np.random.Generator]  # per leg
+    faults: list[FaultState | None]  # per leg
+    k: np.ndarray  # (L,) samples done
+    zf: np.ndarray  # (order, L, S) filter state, set at a leg's first sample
+    fresh: np.ndarray  # (L,) bool: no sample yet since the reset (the filter starts at the first)
+    mask: np.ndarray  # (L, S) fault mask of the last sample
+
+    @classmethod
+    def empty(cls, n_legs: int, n_sensors: int, order: int) -> _ChainState:
+        z = np.zeros((n_legs, n_sensors))
+        return cls(
+            e=z.copy(), v=z.copy(), u_prev=z.copy(), noise_rng=[None] * n_legs, faults=[None] * n_legs,
+            k=np.zeros(n_legs, dtype=np.int64), zf=np.zeros((order, n_legs, n_sensors)),
+            fresh=np.ones(n_legs, dtype=bool), mask=np.zeros((n_legs, n_sensors), dtype=bool),
+        )  # fmt: skip
+
+    def put(self, i: int, other: _ChainState) -> None:
+        """Make leg ``i`` the (one-leg) state ``other``."""
+        self.e[i], self.v[i], self.u_prev[i] = other.e[0], other.v[0], other.u_prev[0]
+        self.noise_rng[i], self.faults[i] = other.noise_rng[0], other.faults[0]
+        self.k[i], self.fresh[i] = 0, True
+        self.mask = self.mask.copy()  # never overwrite a mask handed out before
+        self.mask[i] = False
+
+
+@dataclass(frozen=True, eq=False)
+class _Chains:
+    """The constants of L legs' sensor chains, stacked on a leading leg axis (the delay blocks per K)."""
+
+    arrays: tuple[SensorArray, ...]
+    b_quad: np.ndarray  # (L, S)
+    r_baseline: np.ndarray  # (L, S)
+    blocks: dict[int, tuple[list, list]] = dataclasses.field(default_factory=dict)
+
+    @classmethod
+    def of(cls, arrays: Sequence[SensorArray]) -> _Chains:
+        return cls(
+            tuple(arrays),
+            np.stack([a.coefficients.b_quad for a in arrays]),
+            np.stack([a.coefficients.r_baseline for a in arrays]),
+        )
+
+    def block(self, k: int) -> tuple[np.ndarray, np.ndarray]:
+        """Each leg's own :class:`BlockDelay`, stacked and split for the hot loop of :func:`_advance`.
+
+        Returns:
+            ``psi`` as [[p00, p01], [p10, p11]], each (L, S), and ``gains`` (2, K + 1, L, S): the gains
+            of the K + 1 strains on the delayed strain and on its rate.
+        """
+        if k not in self.blocks:
+            own = [a._block(k) for a in self.arrays]
+            psi = np.stack([b.psi for b in own], axis=2)
+            gains = np.ascontiguousarray(np.stack([b.gains for b in own], axis=2).transpose(1, 0, 2, 3))
+            self.blocks[k] = ([[psi[0, 0], psi[0, 1]], [psi[1, 0], psi[1, 1]]], gains)
+        return self.blocks[k]
+
+
+def _advance(
+    chains: _Chains, state: _ChainState, rows: slice | np.ndarray, lengths: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Run ``n`` sample intervals of some legs: (L, n, K, M) lengths -> (L, n, S) raw and mask.
+
+    ``rows`` picks the legs' rows of ``state`` and ``chains`` (``slice(None)``: all of them, without
+    copies), and those rows of ``state`` are updated. Each leg's arithmetic is elementwise over its
+    own coefficients, so a leg gets the same numbers in a batch as alone; its faults and noise
+    stream are its own. Samples of all legs are stacked as rows (leg after leg): numpy's cost per
+    call grows with the number of axes, and this runs at every 10 Hz step.
+    """
+    first = chains.arrays[0]
+    nl, n, k, _ = lengths.shape
+    p, mos = first.params, first._mos
+    check_lengths(lengths[0] if nl == 1 else lengths, first.l_min, p, "lengths", first.muscles)
+    legs = range(nl) if isinstance(rows, slice) else rows.tolist()
+    t = (state.k[rows][:, None] + 1 + np.arange(n)) / p.sample_rate  # (L, n)
+    faulty = [(j, state.faults[i]) for j, i in enumerate(legs) if state.faults[i] is not None]
+
+    # Sensor length → strain at the fine instants; length faults act on the sensor length.
+    ls = sensor_length(lengths.reshape(nl * n, k, -1), first.l_min, p)
+    eps = strain(ls, p)[..., mos]  # (L * n, K, S)
+    for j, f in faulty:
+        if f.has_stage("length"):
+            lj = ls[j * n : (j + 1) * n][..., mos].reshape(n * k, -1)
+            t_fine = (t[j][:, None] - (k - 1 - np.arange(k)) * (p.dt / k)).reshape(-1)
+            f.apply("length", lj, t_fine)
+            eps[j * n : (j + 1) * n] = strain(lj, p).reshape(n, k, -1)
+    eps_d = _delay(chains, state, rows, eps, nl)
+
+    # Resistance; parameter faults act on b_quad and the baseline.
+    b_quad, r_base = chains.b_quad[rows], chains.r_baseline[rows]
+    own = [(j, f) for j, f in faulty if f.has_stage("params")]
+    if len(own) < nl:
+        rep = n > 1 and nl > 1  # per-leg coefficients against the (L * n) rows
+        r = resistance(eps_d, np.repeat(b_quad, n, 0) if rep else b_quad, np.repeat(r_base, n, 0) if rep else r_base)
+    else:
+        r = np.empty(eps_d.shape)
+    for j, f in own:  # a leg with parameter faults gets its resistance from its faulty parameters only
+        shape = (n, eps_d.shape[1])
+        coeffs = ResistanceParams(np.broadcast_to(b_quad[j], shape).copy(), np.broadcast_to(r_base[j], shape).copy())
+        f.apply("params", coeffs, t[j])
+        r[j * n : (j + 1) * n] = resistance(eps_d[j * n : (j + 1) * n], coeffs.b_quad, coeffs.r_baseline)
+
+    # Noise: one draw per sensor and sample for every sensor, so faults never shift others' noise.
+    if nl == 1:
+        z = state.noise_rng[legs[0]].standard_normal(r.shape)
+    else:
+        z = np.concatenate([state.noise_rng[i].standard_normal((n, r.shape[1])) for i in legs])
+    raw = r + p.noise * r * z
+    for j, f in faulty:
+        if f.has_stage("reading"):
+            f.apply("reading", raw[j * n : (j + 1) * n], t[j])
+    if nl == 1 and faulty:
+        mask = faulty[0][1].mask(t[0])
+    else:
+        mask = np.zeros(raw.shape, dtype=bool)
+        for j, f in faulty:
+            mask[j * n : (j + 1) * n] = f.mask(t[j])
+    state.k[rows] += n
+    return raw.reshape(nl, n, -1), mask.reshape(nl, n, -1)
+
+
+def _delay(chains: _Chains, state: _ChainState, rows: slice | np.ndarray, eps: np.ndarray, nl: int) -> np.ndarray:
+    """The second-order delay of L legs' strains (L * n, K, S), one block map per sample: (L * n, S)."""
+    k = eps.shape[1]
+    n = eps.shape[0] // nl
+    psi, gains = chains.block(k)
+    if not isinstance(rows, slice):
+        psi, gains = [[x[rows] for x in row] for row in psi], gains[:, :, rows]
+    if n > 1 and nl > 1:
+        gains = np.repeat(gains, n, axis=2)
+    last = eps[:, -1].reshape(nl, n, -1)
+    u_first = np.concatenate([state.u_prev[rows][:, None], last[:, :-1]], axis=1).reshape(1, nl * n, -1)
+    if n == 1:  # streaming: one reduction instead of 2K small products (numpy's cost is per call)
+        strains = np.concatenate([u_first, eps.transpose(1, 0, 2)])  # (K + 1, L, S)
+        # A sum along a leading axis is added in order: the same numbers as the loop below.
+        w_e, w_v = np.add.reduce(gains * strains, axis=1)
+    else:  # long blocks: the loop keeps the temporaries small
+        w_e, w_v = gains[0, 0] * u_first[0], gains[1, 0] * u_first[0]
+        for i in range(1, k + 1):
+            w_e += gains[0, i] * eps[:, i - 1]
+            w_v += gains[1, i] * eps[:, i - 1]
+    # Step the samples in order, all legs' sensors side by side as one flat (L * S) vector (1-D rows
+    # keep numpy's per-call cost down over long blocks).
+    (p00, p01), (p10, p11) = ([x.reshape(-1) for x in row] for row in psi)
+    e, v = state.e[rows].reshape(-1), state.v[rows].reshape(-1)
+    w_e, w_v = (w.reshape(nl, n, -1).transpose(1, 0, 2).reshape(n, -1) for w in (w_e, w_v))
+    eps_d = np.empty(w_e.shape)
+    for r in range(n):
+        e, v = p00 * e + p01 * v + w_e[r], p10 * e + p11 * v + w_v[r]
+        eps_d[r] = e
+    e, v = e.reshape(nl, -1), v.reshape(nl, -1)
+    if isinstance(rows, slice):
+        state.e, state.v, state.u_prev = e, v, last[:, -1].copy()
+    else:
+        state.e[rows], state.v[rows], state.u_prev[rows] = e, v, last[:, -1]
+    return eps_d.reshape(n, nl, -1).transpose(1, 0, 2).reshape(nl * n, -1)
 
 
 class SensorArray:
@@ -469,10 +599,12 @@ class SensorArray:
 
     Streaming (``reset`` then ``step`` per 0.1 s interval) and batch (``simulate``) run the same code on
     blocks of different size and give the same numbers; both build a fresh noise stream and fault state,
-    so ``reset`` followed by T steps equals ``simulate`` over those T intervals.
+    so ``reset`` followed by T steps equals ``simulate`` over those T intervals. Several legs' arrays
+    step together as a :class:`SensorBatch`, through the same code.
 
     Args:
-        layout: Which muscle each sensor sits on.
+        muscles: Muscle names, in the plant's muscle order.
+        counts: Sensors on each muscle (the sensors of one muscle are contiguous, in muscle order).
         l_min: (M,) each muscle's shortest length over the range of motion, m.
         seed: The leg's seed (non-negative int); fixes the sensors' parameters and the noise stream.
         params: The sensor model's numbers.
@@ -480,48 +612,54 @@ class SensorArray:
 
     def __init__(
         self,
-        layout: SensorLayout,
+        muscles: Sequence[str],
+        counts: Sequence[int],
         l_min: Sequence[float] | np.ndarray,
         seed: int,
         params: SensorParams | None = None,
     ) -> None:
-        self.layout = layout
+        self.muscles, self.counts = check_counts(muscles, counts)
         self.params = SensorParams() if params is None else params
         self.seed = _check_seed(seed)
         l_min = np.asarray(l_min, dtype=float)
-        if l_min.shape != (layout.n_muscles,):
-            raise SensorError(f"l_min has shape {l_min.shape}, expected ({layout.n_muscles},) (one per muscle)")
+        if l_min.shape != (self.n_muscles,):
+            raise SensorError(f"l_min has shape {l_min.shape}, expected ({self.n_muscles},) (one per muscle)")
         if not np.isfinite(l_min).all():
             raise SensorError("l_min contains NaN or infinite values")
         self.l_min = l_min
-        self.coefficients = draw_coefficients(layout.n_sensors, self.seed, self.params)
-        self._mos = layout.muscle_of_sensor
+        self.coefficients = draw_coefficients(self.n_sensors, self.seed, self.params)
+        self._mos = np.repeat(np.arange(self.n_muscles), self.counts)
         self._b, self._a = lowpass(self.params)
         self._zi = scipy.signal.lfilter_zi(self._b, self._a)
         self._blocks: dict[int, BlockDelay] = {}
+        self._chains = _Chains.of([self])
         self._state: _ChainState | None = None
 
     @property
+    def n_muscles(self) -> int:
+        return len(self.muscles)
+
+    @property
     def n_sensors(self) -> int:
-        return self.layout.n_sensors
+        return int(sum(self.counts))
 
     @property
     def faults(self) -> FaultState | None:
         """The live fault state of the streaming run (chosen sensors, per-event draws), or None."""
-        return None if self._state is None else self._state.faults
+        return None if self._state is None else self._state.faults[0]
 
     @property
     def fault_mask(self) -> np.ndarray:
         """(S,) bool: which sensors were under a fault at the last ``step``."""
-        if self._state is None or self._state.mask is None:
+        if self._state is None or self._state.fresh[0]:
             raise SensorError("no step taken yet; call reset() and step() first")
-        return self._state.mask
+        return self._state.mask[0]
 
     # ----------------------------------------------------------------------------------- streaming
     def reset(
         self,
         lengths0: Sequence[float] | np.ndarray,
-        schedule: FaultSchedule | None = None,
+        schedule: FaultSource | None = None,
         fault_seed: int | np.random.Generator | None = None,
         noise_seed: int | None = None,
     ) -> None:
@@ -547,34 +685,22 @@ class SensorArray:
             ``(raw, filtered)``, each (S,) in kOhm, at the end of the interval. The fault mask of this
             sample is :attr:`fault_mask`.
         """
-        state = self._state
-        if state is None:
+        if self._state is None:
             raise SensorError("call reset(lengths0) before step()")
         block = np.asarray(lengths_block, dtype=float)
-        if block.ndim != 2 or block.shape[1] != self.layout.n_muscles or block.shape[0] < 1:
+        if block.ndim != 2 or block.shape[1] != self.n_muscles or block.shape[0] < 1:
             raise SensorError(
-                f"lengths_block has shape {block.shape}, expected (K, {self.layout.n_muscles}) "
-                "(K fine instants by muscles)"
+                f"lengths_block has shape {block.shape}, expected (K, {self.n_muscles}) (K fine instants by muscles)"
             )
-        raw, mask = self._advance(state, block[None])
-        raw = raw[0]
-        b, a = self._b, self._a
-        if state.zf is None:
-            state.zf = self._zi[:, None] * raw
-        z = state.zf
-        out = b[0] * raw + z[0]
-        for i in range(len(z) - 1):
-            z[i] = b[i + 1] * raw + z[i + 1] - a[i + 1] * out
-        z[-1] = b[-1] * raw - a[-1] * out
-        state.mask = mask[0]
-        return raw, out
+        raw, out = _stream_step(self._chains, self._state, _ONE, block[None])
+        return raw[0], out[0]
 
     # --------------------------------------------------------------------------------------- batch
     def simulate(
         self,
         lengths_fine: np.ndarray,
         lengths0: Sequence[float] | np.ndarray | None = None,
-        schedule: FaultSchedule | None = None,
+        schedule: FaultSource | None = None,
         fault_seed: int | np.random.Generator | None = None,
         noise_seed: int | None = None,
     ) -> SensorOutput:
@@ -593,7 +719,7 @@ class SensorArray:
             Raw and filtered readings, the fault mask and the fault state that ran.
         """
         lengths_fine = np.asarray(lengths_fine, dtype=float)
-        m = self.layout.n_muscles
+        m = self.n_muscles
         if lengths_fine.ndim != 3 or lengths_fine.shape[2] != m or 0 in lengths_fine.shape[:2]:
             raise SensorError(f"lengths_fine has shape {lengths_fine.shape}, expected (T, K, {m}) with T, K >= 1")
         if lengths0 is None:
@@ -603,21 +729,24 @@ class SensorArray:
         raw = np.empty((n, self.n_sensors))
         mask = np.empty((n, self.n_sensors), dtype=bool)
         for lo in range(0, n, _CHUNK):
-            raw[lo : lo + _CHUNK], mask[lo : lo + _CHUNK] = self._advance(state, lengths_fine[lo : lo + _CHUNK])
-        return SensorOutput(raw=raw, readings=filter_readings(raw, self.params), fault_mask=mask, faults=state.faults)
+            r, mk = _advance(self._chains, state, _ONE, lengths_fine[None, lo : lo + _CHUNK])
+            raw[lo : lo + _CHUNK], mask[lo : lo + _CHUNK] = r[0], mk[0]
+        readings = filter_readings(raw, self.params)
+        return SensorOutput(raw=raw, readings=readings, fault_mask=mask, faults=state.faults[0])
 
     # ------------------------------------------------------------------------------------ internal
     def _start(
         self,
         lengths0: Sequence[float] | np.ndarray,
-        schedule: FaultSchedule | None,
+        schedule: FaultSource | None,
         fault_seed: int | np.random.Generator | None,
         noise_seed: int | None,
     ) -> _ChainState:
+        """A fresh one-leg state: the delay at rest at the strain of ``lengths0``."""
         lengths0 = np.asarray(lengths0, dtype=float)
-        if lengths0.shape != (self.layout.n_muscles,):
-            raise SensorError(f"lengths0 has shape {lengths0.shape}, expected ({self.layout.n_muscles},)")
-        check_lengths(lengths0, self.l_min, self.params, "lengths0", self.layout.muscles)
+        if lengths0.shape != (self.n_muscles,):
+            raise SensorError(f"lengths0 has shape {lengths0.shape}, expected ({self.n_muscles},)")
+        check_lengths(lengths0, self.l_min, self.params, "lengths0", self.muscles)
         faults = None
         if schedule is not None:
             if fault_seed is None:
@@ -628,13 +757,10 @@ class SensorArray:
         if faults is not None and faults.has_stage("length"):
             faults.apply("length", ls0, np.zeros(1))
         eps0 = strain(ls0[0], self.params)
-        return _ChainState(
-            e=eps0.copy(),
-            v=np.zeros_like(eps0),
-            u_prev=eps0,
-            noise_rng=np.random.default_rng(entropy),
-            faults=faults,
-        )
+        state = _ChainState.empty(1, self.n_sensors, len(self._b) - 1)
+        state.e[0], state.u_prev[0] = eps0, eps0
+        state.noise_rng[0], state.faults[0] = np.random.default_rng(entropy), faults
+        return state
 
     def _block(self, k: int) -> BlockDelay:
         if k not in self._blocks:
@@ -642,129 +768,354 @@ class SensorArray:
             self._blocks[k] = lift_delay(discretize_delay(self.coefficients.zeta, self.coefficients.omega_n, h), k)
         return self._blocks[k]
 
-    def _advance(self, state: _ChainState, lengths: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Run ``n`` sample intervals, (n, K, M) lengths → (n, S) raw and mask; updates ``state``."""
-        n, k, _ = lengths.shape
-        p, c, faults = self.params, self.coefficients, state.faults
-        check_lengths(lengths, self.l_min, p, "lengths", self.layout.muscles)
-        t = (state.k + 1 + np.arange(n)) / p.sample_rate
 
-        # Sensor length → strain at the fine instants; length faults act on the sensor length.
-        ls = sensor_length(lengths, self.l_min, p)
-        if faults is not None and faults.has_stage("length"):
-            ls = ls[..., self._mos].reshape(n * k, -1)
-            t_fine = (t[:, None] - (k - 1 - np.arange(k)) * (p.dt / k)).reshape(-1)
-            faults.apply("length", ls, t_fine)
-            eps = strain(ls, p).reshape(n, k, -1)
-        else:
-            eps = strain(ls, p)[..., self._mos]
+_ONE = slice(None)  # the rows of a one-leg state: all of them
 
-        # Second-order delay, one block map per sample interval.
-        block = self._block(k)
-        u_first = np.concatenate([state.u_prev[None], eps[:-1, -1]], axis=0)
-        w_e, w_v = block.gains[0, 0] * u_first, block.gains[0, 1] * u_first
-        for i in range(1, k + 1):
-            w_e += block.gains[i, 0] * eps[:, i - 1]
-            w_v += block.gains[i, 1] * eps[:, i - 1]
-        (p00, p01), (p10, p11) = block.psi
-        e, v = state.e, state.v
-        eps_d = np.empty((n, self.n_sensors))
-        for r in range(n):
-            e, v = p00 * e + p01 * v + w_e[r], p10 * e + p11 * v + w_v[r]
-            eps_d[r] = e
-        state.e, state.v, state.u_prev = e, v, eps[-1, -1].copy()
 
-        # Resistance; parameter faults act on b_quad and the baseline.
-        if faults is not None and faults.has_stage("params"):
-            coeffs = ResistanceParams(
-                b_quad=np.broadcast_to(c.b_quad, eps_d.shape).copy(),
-                r_baseline=np.broadcast_to(c.r_baseline, eps_d.shape).copy(),
+def _stream_step(
+    chains: _Chains, state: _ChainState, rows: slice | np.ndarray, lengths: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """One sample interval of the legs ``rows`` ((L, K, M) lengths): (L, S) raw and filtered readings."""
+    raw, mask = _advance(chains, state, rows, lengths[:, None])
+    raw = raw[:, 0]
+    first = chains.arrays[0]
+    b, a = first._b, first._a
+    z = state.zf[:, rows]
+    fresh = state.fresh[rows]
+    if fresh.any():  # the filter starts at the steady state of a leg's first raw sample
+        z[:, fresh] = first._zi[:, None, None] * raw[fresh]
+    out = b[0] * raw + z[0]
+    for i in range(len(z) - 1):
+        z[i] = b[i + 1] * raw + z[i + 1] - a[i + 1] * out
+    z[-1] = b[-1] * raw - a[-1] * out
+    if not isinstance(rows, slice):
+        state.zf[:, rows] = z
+    state.fresh[rows] = False
+    # A new mask array each step: masks handed out earlier (``fault_mask``) are never overwritten.
+    if isinstance(rows, slice):
+        state.mask = mask[:, 0]
+    else:
+        state.mask = state.mask.copy()
+        state.mask[rows] = mask[:, 0]
+    return raw, out
+
+
+class SensorBatch:
+    """The sensor arrays of n legs stepped as one; each leg's readings are those of its own array, bit for bit.
+
+    The chain's arithmetic runs once over all legs (every stage is elementwise over each leg's own
+    coefficients); the fault state and the noise stream stay per leg, as in :class:`SensorArray`.
+    Legs are reset one by one (each with its own schedule and seeds) and may be stepped in any subset.
+
+    Args:
+        arrays: One :class:`SensorArray` per leg, with the same muscles, counts, parameters and ``l_min``.
+    """
+
+    def __init__(self, arrays: Sequence[SensorArray]) -> None:
+        arrays = tuple(arrays)
+        if not arrays:
+            raise SensorError("a SensorBatch needs at least one SensorArray")
+        first = arrays[0]
+        for i, a in enumerate(arrays):
+            same = (a.muscles, a.counts, a.params) == (first.muscles, first.counts, first.params)
+            if not (same and np.array_equal(a.l_min, first.l_min)):
+                raise SensorError(
+                    f"sensor array {i} differs from array 0 in muscles, counts, params or l_min; a batch shares them"
+                )
+        self.arrays = arrays
+        self._chains = _Chains.of(arrays)
+        self._state = _ChainState.empty(len(arrays), first.n_sensors, len(first._b) - 1)
+        self._ready = np.zeros(len(arrays), dtype=bool)
+
+    @classmethod
+    def for_seeds(
+        cls,
+        muscles: Sequence[str],
+        counts: Sequence[int],
+        l_min: Sequence[float] | np.ndarray,
+        seeds: Sequence[int],
+        params: SensorParams | None = None,
+    ) -> SensorBatch:
+        """One array per leg seed (the same seed is the same physical sensors as ``SensorArray(..., seed)``)."""
+        return cls([SensorArray(muscles, counts, l_min, s, params) for s in seeds])
+
+    @property
+    def n(self) -> int:
+        return len(self.arrays)
+
+    @property
+    def muscles(self) -> tuple[str, ...]:
+        return self.arrays[0].muscles
+
+    @property
+    def counts(self) -> tuple[int, ...]:
+        return self.arrays[0].counts
+
+    @property
+    def n_muscles(self) -> int:
+        return self.arrays[0].n_muscles
+
+    @property
+    def n_sensors(self) -> int:
+        return self.arrays[0].n_sensors
+
+    @property
+    def faults(self) -> list[FaultState | None]:
+        """Each leg's live fault state, or None."""
+        return list(self._state.faults)
+
+    @property
+    def fault_mask(self) -> np.ndarray:
+        """(n, S) bool: which sensors were under a fault at each leg's last step (False before the first)."""
+        return self._state.mask
+
+    def _index(self, index: Any) -> np.ndarray:
+        if index is None:
+            return np.arange(self.n)
+        idx = np.asarray(index)
+        if idx.dtype == bool:
+            if idx.shape != (self.n,):
+                raise SensorError(f"a leg mask must have shape ({self.n},), got {idx.shape}")
+            return np.flatnonzero(idx)
+        idx = idx.reshape(-1)
+        if idx.size and (not np.issubdtype(idx.dtype, np.integer) or idx.min() < 0 or idx.max() >= self.n):
+            raise SensorError(f"leg indices must be ints in [0, {self.n}), got {index!r}")
+        if np.unique(idx).size != idx.size:
+            raise SensorError(f"leg indices repeat: {idx.tolist()}")
+        return idx.astype(np.int64)
+
+    def reset(
+        self,
+        index: Any,
+        lengths0: np.ndarray,
+        schedules: Sequence[FaultSource | None] | None = None,
+        fault_seeds: Sequence[Any] | None = None,
+        noise_seeds: Sequence[int | None] | None = None,
+    ) -> None:
+        """Start a streaming run for some legs, each as :meth:`SensorArray.reset` would.
+
+        Args:
+            index: Which legs (None for all; see :meth:`step`).
+            lengths0: (k, M) muscle lengths at time 0 of the k reset legs.
+            schedules: None, or one schedule (or None) per reset leg.
+            fault_seeds: None, or one fault seed per reset leg (needed where a schedule is given).
+            noise_seeds: None, or one noise seed (or None) per reset leg.
+        """
+        idx = self._index(index)
+        lengths0 = np.asarray(lengths0, dtype=float)
+        if lengths0.shape != (idx.size, self.n_muscles):
+            raise SensorError(f"lengths0 has shape {lengths0.shape}, expected ({idx.size}, {self.n_muscles})")
+        per_leg = {"schedules": schedules, "fault_seeds": fault_seeds, "noise_seeds": noise_seeds}
+        for name, values in per_leg.items():
+            if values is not None and len(values) != idx.size:
+                raise SensorError(f"{name} has {len(values)} entries for {idx.size} reset legs")
+        for j, i in enumerate(idx):
+            pick = [None if v is None else v[j] for v in per_leg.values()]
+            self._state.put(i, self.arrays[i]._start(lengths0[j], *pick))
+            self._ready[i] = True
+
+    def step(self, lengths_block: np.ndarray, index: Any = None) -> tuple[np.ndarray, np.ndarray]:
+        """Advance one sample interval of some legs (default all).
+
+        Args:
+            lengths_block: (k, K, M) muscle lengths of the k stepped legs at the K fine instants.
+            index: None (all legs in order), a leg index, distinct indices or an (n,) bool mask.
+
+        Returns:
+            ``(raw, filtered)``, each (k, S) in kOhm; the fault masks are :attr:`fault_mask`.
+        """
+        idx = self._index(index)
+        if not self._ready[idx].all():
+            raise SensorError(f"leg(s) {idx[~self._ready[idx]].tolist()} were never reset; call reset() first")
+        block = np.asarray(lengths_block, dtype=float)
+        m = self.n_muscles
+        if block.ndim != 3 or block.shape[0] != idx.size or block.shape[2] != m or block.shape[1] < 1:
+            raise SensorError(
+                f"lengths_block has shape {block.shape}, expected ({idx.size}, K, {m}) "
+                "(legs by fine instants by muscles)"
             )
-            faults.apply("params", coeffs, t)
-            r = resistance(eps_d, coeffs.b_quad, coeffs.r_baseline)
-        else:
-            r = resistance(eps_d, c.b_quad, c.r_baseline)
-
-        # Noise: one draw per sensor and sample for every sensor, so faults never shift others' noise.
-        z = state.noise_rng.standard_normal(r.shape)
-        raw = r + p.noise * r * z
-        if faults is not None:
-            if faults.has_stage("reading"):
-                faults.apply("reading", raw, t)
-            mask = faults.mask(t)
-        else:
-            mask = np.zeros(raw.shape, dtype=bool)
-        state.k += n
-        return raw, mask
+        rows = slice(None) if index is None else idx
+        return _stream_step(self._chains, self._state, rows, block)
 
 
 # ------------------------------------------------------------------------------------- recordings
-def sensor_config(
+def _floats(values: Any, name: str) -> tuple[float, ...]:
+    arr = np.asarray(values, dtype=float).reshape(-1)
+    if not np.isfinite(arr).all():
+        raise SensorError(f"SensorConfig.{name} contains NaN or infinite values")
+    return tuple(float(x) for x in arr)
+
+
+@dataclass(frozen=True)
+class SensorConfig:
+    """Everything that fixes the sensor readings of one leg over one recording (``meta["sensors"]``).
+
+    Attributes:
+        seed: The leg's seed: the sensors' drawn parameters and their default noise stream.
+        counts: Sensors on each muscle, in the muscle order of the plant.
+        l_min: (M,) each muscle's shortest length over the range of motion, m.
+        lengths0: (M,) muscle lengths at time 0, where the delay starts at rest; None: the first fine
+            lengths of the recording.
+        noise_seed: Extra seed of the noise stream (for example the trial or episode), or None.
+        params: The sensor model's numbers.
+    """
+
+    seed: int
+    counts: tuple[int, ...]
+    l_min: tuple[float, ...]
+    lengths0: tuple[float, ...] | None = None
+    noise_seed: int | None = None
+    params: SensorParams = SensorParams()
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "seed", _check_seed(self.seed))
+        if self.noise_seed is not None:
+            object.__setattr__(self, "noise_seed", _check_seed(self.noise_seed, "noise_seed"))
+        counts = tuple(self.counts)
+        if not counts or any(isinstance(c, bool) or not isinstance(c, (int, np.integer)) or c < 1 for c in counts):
+            raise SensorError(f"SensorConfig.counts must be ints >= 1, one per muscle, got {self.counts!r}")
+        object.__setattr__(self, "counts", tuple(int(c) for c in counts))
+        object.__setattr__(self, "l_min", _floats(self.l_min, "l_min"))
+        if len(self.l_min) != len(self.counts):
+            raise SensorError(f"l_min has shape ({len(self.l_min)},), expected ({len(self.counts)},) (one per muscle)")
+        if self.lengths0 is not None:
+            object.__setattr__(self, "lengths0", _floats(self.lengths0, "lengths0"))
+        if not isinstance(self.params, SensorParams):
+            raise SensorError(f"SensorConfig.params must be a SensorParams, got {type(self.params).__name__}")
+
+    @property
+    def n_sensors(self) -> int:
+        return int(sum(self.counts))
+
+    def replace(self, **changes: Any) -> SensorConfig:
+        """A copy with some fields changed."""
+        return dataclasses.replace(self, **changes)
+
+    def to_dict(self) -> dict[str, Any]:
+        """The JSON-serializable form stored in ``meta["sensors"]`` (read back by :meth:`from_dict`)."""
+        return {
+            "seed": self.seed,
+            "noise_seed": self.noise_seed,
+            "counts": list(self.counts),
+            "l_min": list(self.l_min),
+            "lengths0": None if self.lengths0 is None else list(self.lengths0),
+            "params": dataclasses.asdict(self.params),
+        }
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> SensorConfig:
+        """A configuration from :meth:`to_dict`'s form (``meta["sensors"]`` of any softleg recording)."""
+        try:
+            return cls(
+                seed=data["seed"],
+                counts=tuple(data["counts"]),
+                l_min=tuple(data["l_min"]),
+                lengths0=None if data.get("lengths0") is None else tuple(data["lengths0"]),
+                noise_seed=data.get("noise_seed"),
+                params=SensorParams(**data["params"]) if "params" in data else SensorParams(),
+            )
+        except (KeyError, TypeError) as exc:
+            raise SensorError(f"not a sensor configuration ({type(exc).__name__}: {exc})") from None
+
+    @classmethod
+    def for_recording(
+        cls,
+        recording: Recording,
+        seed: int | None = None,
+        *,
+        l_min: Sequence[float] | np.ndarray | None = None,
+        counts: int | Sequence[int] | None = None,
+        params: SensorParams | None = None,
+        noise_seed: int | None = None,
+    ) -> SensorConfig:
+        """The sensors of a recording: explicit arguments first, then ``meta['sensors']``, then defaults.
+
+        Defaults: ``l_min`` and ``lengths0`` from the recording's metadata (as :func:`testbed.collect.record`
+        writes them), the model's sensors per muscle, :class:`SensorParams`.
+        """
+        stored = dict(recording.meta.get("sensors", {}))
+        if seed is None:
+            seed = stored.get("seed")
+        if seed is None:
+            raise SensorError("no sensor seed: pass seed (the leg's seed) or use a recording made by add_sensors")
+        if l_min is None:
+            l_min = stored.get("l_min", recording.meta.get("l_min"))
+        if l_min is None:
+            raise SensorError(
+                "no l_min: pass l_min (each muscle's shortest length over the range of motion) or store it in "
+                "recording.meta['l_min']"
+            )
+        if counts is None:
+            counts = stored.get("counts", recording.sensor_counts)
+        if counts is None:
+            counts = load_model(recording.model).sensor_counts
+        if isinstance(counts, (int, np.integer)):
+            counts = (int(counts),) * len(recording.muscles)
+        if params is None:
+            params = SensorParams(**stored["params"]) if "params" in stored else SensorParams()
+        if noise_seed is None:
+            noise_seed = stored.get("noise_seed")
+        lengths0 = stored.get("lengths0", recording.meta.get("lengths0"))
+        return cls(
+            seed=seed,
+            counts=tuple(counts),
+            l_min=l_min,
+            lengths0=lengths0,
+            noise_seed=noise_seed,
+            params=params,
+        )
+
+    def array(self, muscles: Sequence[str]) -> SensorArray:
+        """The :class:`SensorArray` these settings describe, on the plant's ``muscles``."""
+        return SensorArray(muscles, self.counts, self.l_min, self.seed, self.params)
+
+    def simulate(
+        self, recording: Recording, schedule: FaultSource | None = None, fault_seed: Any = None
+    ) -> SensorOutput:
+        """Run these sensors (and the faults of ``schedule``) over a recording's fine muscle lengths."""
+        if abs(recording.dt - self.params.dt) > 1e-9:
+            raise SensorError(f"recording dt is {recording.dt} s but the sensors sample every {self.params.dt} s")
+        return self.array(recording.muscles).simulate(
+            recording.lengths_fine,
+            self.lengths0,
+            schedule=schedule,
+            fault_seed=fault_seed,
+            noise_seed=self.noise_seed,
+        )
+
+
+def sense_recording(
     recording: Recording,
-    seed: int | None = None,
-    *,
-    l_min: Sequence[float] | np.ndarray | None = None,
-    counts: int | Sequence[int] | None = None,
-    params: SensorParams | None = None,
-    noise_seed: int | None = None,
-) -> dict[str, Any]:
-    """The sensor settings of a recording: explicit arguments first, then ``meta['sensors']``, then defaults.
+    config: SensorConfig,
+    schedule: FaultSource | None = None,
+    fault_seed: int | np.random.Generator | None = None,
+) -> Recording:
+    """Fill a recording's sensor columns by running ``config`` (and the faults of ``schedule``) over it.
+
+    The one place a recording gets its readings: :func:`add_sensors`, :func:`testbed.faults.apply_faults`
+    and :meth:`testbed.sensed.SensedLeg.simulate` all come here.
 
     Returns:
-        A JSON-serializable dict with ``seed``, ``noise_seed``, ``counts``, ``l_min``, ``lengths0`` and
-        ``params`` (what :func:`add_sensors` stores in ``meta['sensors']``).
+        The recording with ``raw``, ``readings``, ``fault_mask`` and ``sensor_counts``;
+        ``meta['sensors']`` is ``config.to_dict()``, and ``meta['faults']`` describes the schedule, its
+        seed and the chosen sensors (removed for a healthy run).
     """
-    stored = dict(recording.meta.get("sensors", {}))
-    if seed is None:
-        seed = stored.get("seed")
-    if seed is None:
-        raise SensorError("no sensor seed: pass seed (the leg's seed) or use a recording made by add_sensors")
-    if l_min is None:
-        l_min = stored.get("l_min", recording.meta.get("l_min"))
-    if l_min is None:
-        raise SensorError(
-            "no l_min: pass l_min (each muscle's shortest length over the range of motion) or store it in "
-            "recording.meta['l_min']"
-        )
-    if counts is None:
-        counts = stored.get("counts", recording.sensor_counts)
-    if counts is None:
-        counts = SensorLayout.for_model(recording.model).counts
-    if isinstance(counts, (int, np.integer)):
-        counts = (int(counts),) * len(recording.muscles)
-    if params is None:
-        params = SensorParams(**stored["params"]) if "params" in stored else SensorParams()
-    if noise_seed is None:
-        noise_seed = stored.get("noise_seed")
-    lengths0 = stored.get("lengths0", recording.meta.get("lengths0"))
-    return {
-        "seed": _check_seed(seed),
-        "noise_seed": None if noise_seed is None else _check_seed(noise_seed, "noise_seed"),
-        "counts": [int(x) for x in counts],
-        "l_min": [float(x) for x in np.asarray(l_min, dtype=float).reshape(-1)],
-        "lengths0": None if lengths0 is None else [float(x) for x in np.asarray(lengths0, dtype=float).reshape(-1)],
-        "params": dataclasses.asdict(params),
-    }
-
-
-def run_sensors(
-    recording: Recording,
-    config: dict[str, Any],
-    schedule: FaultSchedule | None = None,
-    fault_seed: Any = None,
-) -> SensorOutput:
-    """Run the sensor array described by ``config`` (see :func:`sensor_config`) over a recording."""
-    params = SensorParams(**config["params"])
-    if abs(recording.dt - params.dt) > 1e-9:
-        raise SensorError(f"recording dt is {recording.dt} s but the sensors sample every {params.dt} s")
-    layout = SensorLayout(recording.muscles, tuple(config["counts"]))
-    array = SensorArray(layout, config["l_min"], config["seed"], params)
-    return array.simulate(
-        recording.lengths_fine,
-        config["lengths0"],
-        schedule=schedule,
-        fault_seed=fault_seed,
-        noise_seed=config["noise_seed"],
+    out = config.simulate(recording, schedule=schedule, fault_seed=fault_seed)
+    meta = {**recording.meta, "sensors": config.to_dict()}
+    if schedule is None:
+        meta.pop("faults", None)
+    else:
+        meta["faults"] = {
+            "seed": int(fault_seed) if isinstance(fault_seed, (int, np.integer)) else None,
+            "schedule": schedule.to_dict(),
+            "events": out.faults.to_dict(),
+        }
+    return recording.replace(
+        raw=out.raw,
+        readings=out.readings,
+        fault_mask=out.fault_mask,
+        sensor_counts=config.counts,
+        meta=meta,
     )
 
 
@@ -790,17 +1141,10 @@ def add_sensors(
     Returns:
         The recording with ``raw``, ``readings``, ``fault_mask`` (all False) and ``sensor_counts`` filled,
         and ``meta['sensors']`` holding everything needed to recompute it (as
-        :func:`testbed.faults.apply_faults` does). The delay starts at rest at ``meta['lengths0']`` if
-        present, else at ``lengths_fine[0, 0]``.
+        :func:`testbed.faults.apply_faults` does; :meth:`SensorConfig.from_dict` reads it). The delay
+        starts at rest at ``meta['lengths0']`` if present, else at ``lengths_fine[0, 0]``.
     """
-    config = sensor_config(recording, seed, l_min=l_min, counts=counts, params=params, noise_seed=noise_seed)
-    out = run_sensors(recording, config)
-    meta = {**recording.meta, "sensors": config}
-    meta.pop("faults", None)
-    return recording.replace(
-        raw=out.raw,
-        readings=out.readings,
-        fault_mask=out.fault_mask,
-        sensor_counts=tuple(config["counts"]),
-        meta=meta,
+    config = SensorConfig.for_recording(
+        recording, seed, l_min=l_min, counts=counts, params=params, noise_seed=noise_seed
     )
+    return sense_recording(recording, config)

@@ -1,7 +1,9 @@
 """Closed-loop tracking experiments: a controller, the estimator in the loop, faults mid-episode.
 
 `softleg track` runs one configuration; :func:`run_grid` runs controllers x estimators x faults x
-seeds and :func:`write_report` turns the grid into ``report.md`` with its plots. ``make demo`` is
+seeds (by default the test episodes of :mod:`testbed.splits`) and
+:func:`testbed.experiments.tracking_report.write_report` turns the grid into ``report.md`` with its
+intervals, goals and plots. ``make demo`` is
 :func:`demo`: one target, 30 % of the sensors failing mid-episode, run with fault detection, without
 it, and with the true angle.
 """
@@ -16,8 +18,10 @@ from typing import Any
 
 import numpy as np
 
-from testbed import DATA_DIR
+from testbed import splits
 from testbed.envs import TARGET_KINDS, KneeTrackingEnv
+from testbed.experiments.rollout import rollout
+from testbed.experiments.tracking_report import episode_row, write_report
 from testbed.faults import FAULTS, FaultSchedule
 from testbed.io import atomic_save, atomic_write_text
 from testbed.models import MODELS
@@ -25,7 +29,6 @@ from testbed.models import MODELS
 CONTROLLERS = ("pid", "ppo", "sac", "residual_ppo", "residual_sac")
 ESTIMATOR_MODES = ("fd", "nofd", "oracle")
 FAULT_CHOICES = ("none", *FAULTS)
-SHIPPED = DATA_DIR
 
 
 @dataclass(frozen=True)
@@ -116,7 +119,7 @@ def load_controller(name: str, model: str, path: str | os.PathLike | None = None
 
 
 def run_episode(cfg: TrackConfig, estimator: Any | None, controller: Any, *, frames_every: int = 0) -> Episode:
-    """Run one episode; ``estimator`` None means oracle."""
+    """Run one episode (:func:`testbed.experiments.rollout.rollout`); ``estimator`` None means oracle."""
     env = KneeTrackingEnv(
         cfg.model,
         None if cfg.estimator == "oracle" else estimator,
@@ -126,28 +129,13 @@ def run_episode(cfg: TrackConfig, estimator: Any | None, controller: Any, *, fra
         render_mode="rgb_array" if frames_every else None,
     )
     try:
-        obs, _ = env.reset(seed=cfg.seed)
-        if hasattr(controller, "reset"):
-            controller.reset()
-        rows: dict[str, list] = {k: [] for k in ("time", "target", "true", "estimate", "action", "mask", "zeroed")}
-        frames = []
-        for k in range(env.episode_steps):
-            action, _ = controller.predict(obs, deterministic=True)
-            target = env._target().copy()
-            obs, _, _, _, info = env.step(action)
-            rows["time"].append(info["time"])
-            rows["target"].append(target)
-            rows["true"].append(info["true_angles"])
-            rows["estimate"].append(info["estimated_angles"])
-            rows["action"].append(np.asarray(action, dtype=float))
-            rows["mask"].append(info["fault_mask"])
-            rows["zeroed"].append(info["zeroed"])
-            if frames_every and k % frames_every == 0:
-                frames.append(env.render())
+        r = rollout(env, controller, seed=cfg.seed, fields=_EPISODE_FIELDS, frames_every=frames_every)
     finally:
         env.close()
-    a = {k: np.array(v) for k, v in rows.items()}
-    return Episode(cfg, a["time"], a["target"], a["true"], a["estimate"], a["action"], a["mask"], a["zeroed"], frames)
+    return Episode(cfg, r.time, r.target, r.true, r.estimate, r.action, r["fault_mask"], r["zeroed"], r.frames)
+
+
+_EPISODE_FIELDS = ("time", "target", "true_angles", "estimated_angles", "fault_mask", "zeroed")
 
 
 def plot_episodes(episodes: dict[str, Episode], path: str | os.PathLike, title: str) -> Path:
@@ -210,13 +198,10 @@ def save_gif(frames: list[np.ndarray], path: str | os.PathLike, fps: int = 5) ->
 
 
 def shipped_estimator(model: str):
-    """The committed estimator artifact of ``model``."""
-    from testbed.experiments.training import load_estimator
+    """The committed estimator artifact of ``model`` (``load_estimator("shipped", model)``)."""
+    from testbed.experiments.artifacts import load_estimator
 
-    path = SHIPPED / f"estimator_{model}.pt"
-    if not path.is_file():
-        raise ValueError(f"no shipped estimator for {model!r} ({path}); train one with `softleg train --model {model}`")
-    return load_estimator(path, model)
+    return load_estimator("shipped", model)
 
 
 def demo(out: str | os.PathLike = "runs/demo", model: str = "original", seed: int = 0, gif: bool = True) -> dict:
@@ -261,15 +246,18 @@ def run_grid(
     controllers: tuple[str, ...] = ("pid", "ppo"),
     estimators: tuple[str, ...] = ESTIMATOR_MODES,
     faults: tuple[str, ...] = GRID_FAULTS,
-    seeds: tuple[int, ...] = (0, 1, 2, 3, 4),
+    seeds: tuple[int, ...] = splits.TEST_EPISODES.first(5),
     fraction: float = 0.3,
     target: str = "waypoints",
     policy_dir: str | os.PathLike | None = None,
     seconds: float = 30.0,
     onset: float = 10.0,
     progress: bool = True,
+    estimator_path: str | os.PathLike | None = None,
 ) -> Path:
     """Controllers x estimator modes x faults x seeds; writes ``report.md``, ``results.json`` and plots.
+
+    ``estimator_path``: the estimator artifact of the fd and nofd rows (default: the shipped one).
 
     Every finished episode is saved at once under ``<out>/cells`` (atomically), and a rerun into the
     same folder runs only the episodes not saved yet: an interrupted grid resumes. The folder's
@@ -283,15 +271,19 @@ def run_grid(
     out = Path(out)
     if not seeds:
         raise ValueError("the grid needs at least one seed")
-    base = shipped_estimator(model)
+    from testbed.artifacts import artifact_path
+    from testbed.experiments.artifacts import load_estimator
+
+    base = load_estimator(estimator_path, model)
     variants = {"fd": base, "nofd": base.with_options(fault_detection=False), "oracle": None}
-    ctrls, policy_files = {}, {}
+    ctrls, policy_files, policy_paths = {}, {}, {}
     for name in controllers:
         path = None if policy_dir is None or name == "pid" else Path(policy_dir) / f"policy_{name}_{model}.zip"
         for e in estimators:
             ctrls[name, e] = load_controller(name, model, path, feedback_source(e))
         if name != "pid":
-            policy_files[name] = _sha1(path if path is not None else SHIPPED / f"policy_{name}_{model}.zip")
+            policy_paths[name] = artifact_path(path, model, "policy", name=name)
+            policy_files[name] = _sha1(policy_paths[name])
     cells = out / "cells"
     stamp = {
         "model": model,
@@ -299,7 +291,7 @@ def run_grid(
         "target": target,
         "seconds": seconds,
         "onset": onset,
-        "estimator_sha1": _sha1(SHIPPED / f"estimator_{model}.pt"),
+        "estimator_sha1": _sha1(artifact_path(estimator_path, model)),
         "policies_sha1": policy_files,
     }
     stamp_path = cells / "grid.json"
@@ -325,16 +317,7 @@ def run_grid(
         if ep is None:
             ep = run_episode(cfg, variants[e], ctrls[c, e])
             _save_cell(cell, ep)
-        rows.append(
-            {
-                "controller": c,
-                "estimator": e,
-                "fault": f,
-                "seed": s,
-                "rmse_deg": float(ep.rmse_deg()[-1]),
-                "rmse_after_onset_deg": float(ep.rmse_deg(onset)[-1]),
-            }
-        )
+        rows.append(episode_row(c, e, f, s, ep, onset))
         if s == seeds[0] and f == "offset":
             examples[f"{c} / {e}"] = ep
     atomic_write_text(out / "results.json", json.dumps(rows, indent=1))
@@ -349,38 +332,15 @@ def run_grid(
                     f"{model}: {c}, Offset on {100 * fraction:.0f} % of sensors from {onset:g} s",
                 )
             )
-    lines = [
-        f"# Closed-loop tracking under sensor faults ({model})",
-        "",
-        f"Target: {target}, {seconds:g} s episodes; the fault hits {100 * fraction:.0f} % of the sensors at "
-        f"{onset:g} s. Tracking RMSE of the true angle against the target after the onset ({onset:g}-{seconds:g} s), "
-        f"mean ± std over {len(seeds)} seeds. Command: `softleg track --grid --model {model} --seeds {len(seeds)} "
-        f"--controllers {','.join(controllers)}`.",
-        "",
-        "`pid`: the gains of `policies/pid_gains.toml` for its feedback (the estimate's, with feedforward, "
-        "for fd and nofd; the oracle's for the true angle). `ppo`/`sac`: pure SB3 policies. "
-        "`residual_*`: residual RL, an SB3 correction (at most 0.1 per muscle) on top of the estimate's PID in "
-        "every mode, not a pure RL controller.",
-        "",
-        "| controller | estimator | " + " | ".join(faults) + " |",
-        "|---|---|" + "---|" * len(faults),
-    ]
-    for c in controllers:
-        for e in estimators:
-            cells = []
-            for f in faults:
-                v = [
-                    r["rmse_after_onset_deg"]
-                    for r in rows
-                    if (r["controller"], r["estimator"], r["fault"]) == (c, e, f)
-                ]
-                cells.append(f"{np.mean(v):.2f} ± {np.std(v):.2f}")
-            lines.append(f"| {c} | {e} | " + " | ".join(cells) + " |")
-    lines.append("")
-    lines += [f"![{p.stem}]({p.name})" for p in plots]
-    report = out / "report.md"
-    atomic_write_text(report, "\n".join(lines) + "\n")
-    return report
+    spec = {"model": model, "controllers": controllers, "estimators": estimators, "faults": faults, "seeds": seeds,
+            "fraction": fraction, "target": target, "seconds": seconds, "onset": onset,
+            "estimator_path": estimator_path}  # fmt: skip
+    from policies.pid import GAINS_FILE
+
+    policies = [policy_paths[n] for n in controllers if n in policy_paths]
+    return write_report(
+        out, rows, spec, plots=plots, artifacts=[artifact_path(estimator_path, model), *policies, GAINS_FILE]
+    )
 
 
 _CELL_FIELDS = ("time", "target", "true", "estimate", "action", "fault_mask", "zeroed")

@@ -25,11 +25,18 @@ import numpy as np
 import torch
 
 import estimators
-from estimators import GracefulDegradationEstimator, get_config, load_artifact, paper_mask_bank, save_artifact
+from estimators import (
+    GracefulDegradationEstimator,
+    SensorLayout,
+    get_config,
+    paper_mask_bank,
+    save_artifact,
+)
 from testbed import __version__
 from testbed.datasets import DatasetConfig, build_datasets
+from testbed.experiments import artifacts
+from testbed.experiments.artifacts import layout_for_model
 from testbed.models import load_model
-from testbed.sensors import SensorLayout
 
 
 @dataclasses.dataclass(frozen=True)
@@ -134,6 +141,7 @@ def collect_closed_loop(model: str, seconds: float, seed: int, leg_seed: int = 0
     """
     from policies.pid import PIDController, PIDGains
     from testbed.envs import TARGET_KINDS, KneeTrackingEnv
+    from testbed.experiments.rollout import rollout
 
     rng = np.random.default_rng([seed, 77])
     episodes, n_episodes = [], max(1, int(round(seconds / 30.0)))
@@ -146,19 +154,27 @@ def collect_closed_loop(model: str, seconds: float, seed: int, leg_seed: int = 0
             tuple(rng.uniform(0.0, 1.5, J)),
             float(rng.uniform(0.1, 0.4)),
         )
-        pid = PIDController(model, gains)
-        noise = rng.uniform(0.0, 0.15)
-        obs, _ = env.reset(seed=int(rng.integers(2**31)))
-        u, y, q = [], [], []
-        for _ in range(env.episode_steps):
-            a = np.clip(pid.act(obs) + rng.normal(0.0, noise, env.leg.n_muscles), 0.0, 1.0)
-            obs, _, _, _, info = env.step(a)
-            u.append(a)
-            y.append(info["readings"])
-            q.append(info["true_angles"])
-        env.close()
-        episodes.append(Episode(np.array(u), np.array(y), np.array(q)))
+        explore = _Exploring(PIDController(model, gains), rng, noise=rng.uniform(0.0, 0.15))
+        try:
+            r = rollout(env, explore, seed=int(rng.integers(2**31)), fields=("readings", "true_angles"))
+        finally:
+            env.close()
+        episodes.append(Episode(r.action, r["readings"], r.true))
     return episodes
+
+
+class _Exploring:
+    """A PID whose excitations get Gaussian exploration noise (drawn from ``rng`` after each action)."""
+
+    def __init__(self, pid: Any, rng: np.random.Generator, noise: float) -> None:
+        self.pid, self.rng, self.noise = pid, rng, float(noise)
+
+    def reset(self) -> None:
+        self.pid.reset()
+
+    def predict(self, obs: np.ndarray, state: Any = None, episode_start: Any = None, deterministic: bool = True):
+        u = self.pid.act(obs) + self.rng.normal(0.0, self.noise, self.pid.n_muscles)
+        return np.clip(u, 0.0, 1.0), state
 
 
 def _arrays(recordings, name: str) -> list[np.ndarray]:
@@ -308,7 +324,7 @@ def train_estimator(
     checkpoints.mkdir(parents=True, exist_ok=True)
     torch.set_num_threads(cfg.threads)
     spec = load_model(cfg.model)
-    layout = SensorLayout.for_model(cfg.model)
+    layout = layout_for_model(cfg.model)
     est_config = cfg.estimator_config()
     sets, t_data = _training_sets(cfg, data_dir, progress)
 
@@ -408,5 +424,8 @@ def _dagger(cfg, est_config, layout, sets, estimator, lstm, tdfnn, build, checkp
 
 
 def load_estimator(path: str | os.PathLike, model: str) -> GracefulDegradationEstimator:
-    """Load an artifact for ``model``; a layout other than the model's sensors is a clear error."""
-    return load_artifact(path, expected_layout=SensorLayout.for_model(model))
+    """Load an artifact for ``model``; a layout other than the model's sensors is a clear error.
+
+    The same as :func:`testbed.experiments.artifacts.load_estimator` (``path`` may be ``"shipped"``).
+    """
+    return artifacts.load_estimator(path, model)

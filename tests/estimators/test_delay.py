@@ -83,6 +83,30 @@ def test_estimator_with_delay_inverse_filters_the_nets_output(trained):
         est.with_options(delay_zeta=0.4)
 
 
+def test_each_stream_of_a_batch_has_its_own_delay_inverse_state(trained):
+    base = trained.estimator
+    test = trained.test
+    cfg = base.config.replace_fields(delay_inverse=True, inverse_tau=0.08, inverse_lead=0.2)
+    est = GracefulDegradationEstimator(base.lstm, base.tdfnn, base.normalizer, base.layout, cfg)
+    out = est.estimate(test.u, test.y).angles
+    n, half = len(test.u), len(test.u) // 2
+    batch = est.batch(2)
+    got = np.zeros((2, n, out.shape[1]))
+    # Stream 1 starts half-way through (stepped alone at first), then both step together; a reset of
+    # stream 0 restarts its filter from rest too.
+    for t in range(n):
+        if t < half:
+            got[0, t] = batch.step(test.u[t][None], test.y[t][None], index=[0]).angles[0]
+        else:
+            rows = batch.step(np.stack([test.u[t], test.u[t - half]]), np.stack([test.y[t], test.y[t - half]]))
+            got[0, t], got[1, t - half] = rows.angles
+    np.testing.assert_allclose(got[0], out, rtol=1e-4, atol=1e-4)
+    np.testing.assert_allclose(got[1, : n - half], out[: n - half], rtol=1e-4, atol=1e-4)
+    batch.reset(0)
+    again = np.stack([batch.step(test.u[t][None], test.y[t][None], index=[0]).angles[0] for t in range(5)])
+    np.testing.assert_allclose(again, out[:5], rtol=1e-4, atol=1e-4)
+
+
 def test_train_tdfnn_learns_the_delayed_angle(trained):
     from estimator_helpers import LAYOUT, synthetic_leg
 

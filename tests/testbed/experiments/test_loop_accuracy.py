@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 
 from policies.pid import load_gains
+from testbed.experiments.artifacts import layout_for_model
 from testbed.experiments.loop_accuracy import (
     LoopSetup,
     LoopTrace,
@@ -95,7 +96,7 @@ def test_mu_error_scores_the_healthy_finite_readings_after_the_onset():
 
 def test_pid_episodes_and_the_benchmark_grid():
     gains = {"estimate": load_gains("original", "estimate"), "oracle": load_gains("original", "oracle")}
-    layout = __import__("testbed.sensors", fromlist=["SensorLayout"]).SensorLayout.for_model("original")
+    layout = layout_for_model("original")
     oracle = run_pid_episode(SETUP, None, gains["oracle"], target="sine", fault="lost", seed=100)
     assert oracle.estimate is None and oracle.true.shape == (40, 1) and oracle.readings.shape == (40, 40)
     counts = oracle.fault_mask.sum(axis=1)
