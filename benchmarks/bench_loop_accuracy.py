@@ -20,7 +20,10 @@ ridge 1e-4): the issue's reference. Writes the `loop-accuracy-<episodes>` sectio
 benchmarks/RESULTS.md and `benchmarks/figures/loop_accuracy_<episodes>.png`.
 
     python benchmarks/bench_loop_accuracy.py [--artifact PATH] [--episodes validation|test]
-        [--seeds N] [--quick] [--no-reference] [--no-write]
+        [--seeds N] [--quick] [--no-reference] [--gains-file TOML] [--section NAME] [--no-write]
+
+`--gains-file` scores an older estimator with the gains that were tuned for it; `--section` writes
+another section (and figure), e.g. a reference row of that older estimator.
 
 `--quick` (2 seeds) takes about 2 minutes on 2 cores; the default 5 seeds about 5.
 """
@@ -36,7 +39,7 @@ import torch
 
 from _results import machine, today, update_section
 from estimators.baselines import RidgeEstimator
-from policies.pid import load_gains
+from policies.pid import GAINS_FILE, load_gains
 from testbed import splits
 from testbed.datasets import DatasetConfig, build_datasets
 from testbed.envs import TARGET_KINDS
@@ -130,6 +133,24 @@ def detection_table(res: LoopResults, names: list[str]) -> list[str]:
     return out
 
 
+def mu_lines(res: LoopResults, names: list[str]) -> list[str]:
+    """The LSTM's mu-hat error on the healthy readings of loop motion (what replaces a flagged reading)."""
+    out = [
+        "**LSTM mu-hat** RMSE against the healthy readings [kOhm], healthy episodes, after the onset "
+        "(mean over seeds; the readings' own noise included):",
+        "",
+        "| estimator | loop | " + " | ".join(TARGET_KINDS) + " |",
+        "|---|---|" + "---|" * len(TARGET_KINDS),
+    ]
+    for name in names:
+        for loop, label in (("estimate", "PID on the estimate"), ("shadow", "PID on the true angle")):
+            cells = [res.mean((name, loop, True, t, "none"), "mu_rmse")[0] for t in TARGET_KINDS]
+            if all(np.isnan(cells)):
+                continue
+            out.append(f"| {name} | {label} | " + " | ".join(f"{c:.3f}" for c in cells) + " |")
+    return out
+
+
 def goals(res: LoopResults, name: str, freq: list) -> list[str]:
     """The issue's estimator goals, met or missed with the numbers."""
 
@@ -204,8 +225,11 @@ def main(argv=None) -> int:
     ap.add_argument("--quick", action="store_true", help="2 seeds (a few minutes)")
     ap.add_argument("--no-reference", action="store_true", help="skip the ridge reference row")
     ap.add_argument("--data", default=None, help="cache of the reference's training babbling")
+    ap.add_argument("--gains-file", default=None, help="PID gains file (default: policies/pid_gains.toml)")
+    ap.add_argument("--section", default=None, help="RESULTS.md section (default: loop-accuracy-<episodes>)")
     ap.add_argument("--no-write", action="store_true")
     args = ap.parse_args(argv)
+    section = args.section or f"loop-accuracy-{args.episodes}"
     torch.set_num_threads(1)
     start = time.perf_counter()
     artifact = args.artifact or f"testbed/data/estimator_{args.model}.pt"
@@ -217,7 +241,8 @@ def main(argv=None) -> int:
     estimators = {"estimator": load_estimator(artifact, args.model)}
     if not args.no_reference:
         estimators[REFERENCE] = reference_ridge(args.model, args.data or f"runs/data/{args.model}")
-    gains = {source: load_gains(args.model, source) for source in ("estimate", "oracle")}
+    gains_file = args.gains_file or GAINS_FILE
+    gains = {source: load_gains(args.model, source, gains_file) for source in ("estimate", "oracle")}
     setup = LoopSetup(args.model)
     res = run_loop_benchmark(setup, estimators, gains, seeds, no_detector=(REFERENCE,))
     freqs = {name: frequency_table(setup, est, seed=freq_seed) for name, est in estimators.items()}
@@ -227,11 +252,15 @@ def main(argv=None) -> int:
         "",
         f"- Date: {today()}; machine: {machine()} (shared with other jobs)",
         f"- Command: `python benchmarks/bench_loop_accuracy.py --artifact {artifact} --episodes {args.episodes} "
-        f"--seeds {n}` ({(time.perf_counter() - start) / 60:.1f} min)",
+        f"--seeds {n}"
+        + (f" --gains-file {args.gains_file}" if args.gains_file else "")
+        + (f" --section {args.section}" if args.section else "")
+        + f"` ({(time.perf_counter() - start) / 60:.1f} min)",
         f"- `estimator` = `{artifact}`; `{REFERENCE}` = `estimators.baselines.RidgeEstimator` over 20 steps of the "
         "readings, fitted on the training babbling (no fault detection). Episodes of 30 s, episode seeds "
         f"{', '.join(map(str, seeds))} (`splits.{args.episodes.upper()}_EPISODES`); the fault hits 30 % of the "
-        "sensors at 10 s; every score is taken over 10-30 s. PID gains: `policies/pid_gains.toml`.",
+        "sensors at 10 s; every score is taken over 10-30 s. "
+        f"PID gains: `{args.gains_file or 'policies/pid_gains.toml'}`.",
         "",
         *loop_tables(res, names, seeds),
         "**Detector in the loop** (PID on the estimate, with detection, the three targets pooled):",
@@ -248,14 +277,14 @@ def main(argv=None) -> int:
         cells = [f"{freqs[nm][i][2]:.2f} / {freqs[nm][i][3]:+.0f}" for nm in names]
         lines.append(f"| {row[0]:g} | {row[1]:.1f} | " + " | ".join(cells) + " |")
     if not args.no_write:
-        png = plot(freqs, FIGURES / f"loop_accuracy_{args.episodes}.png", f"{artifact}: estimate / true angle")
+        png = plot(freqs, FIGURES / f"{section.replace('-', '_')}.png", f"{artifact}: estimate / true angle")
         lines += ["", f"![frequency response](figures/{png.name})"]
-    lines += ["", "Goals (issue 11) for `estimator`:", ""]
+    lines += ["", *mu_lines(res, names), "", "Goals (issue 11) for `estimator`:", ""]
     lines += goals(res, "estimator", freqs["estimator"])
     body = "\n".join(lines)
     print(body)
     if not args.no_write:
-        update_section(f"loop-accuracy-{args.episodes}", body)
+        update_section(section, body)
     return 0
 
 
