@@ -232,10 +232,13 @@ def loop_training_data(cfg: TrainConfig, data_dir: Path, progress: bool = False)
 
 def dagger_episodes(cfg: TrainConfig, estimator: Any, round_index: int) -> list[Episode]:
     """One DAgger round's loop episodes: the PID on ``estimator``, the estimate's and the oracle's gains in turn."""
-    from policies.pid import load_gains
+    from policies.pid import GAINS_FILE, load_gains
     from testbed.experiments.loop_data import estimator_loop_episode, loop_seeds
 
-    gains = [load_gains(cfg.model, "estimate"), load_gains(cfg.model, "oracle")]
+    # Frozen gains (policies/dagger_gains.toml), not the live ones: tune_pid retunes those for the
+    # trained estimator, and the recipe must not change with them.
+    frozen = GAINS_FILE.with_name("dagger_gains.toml")
+    gains = [load_gains(cfg.model, "estimate", frozen), load_gains(cfg.model, "oracle", frozen)]
     n = int(round(cfg.dagger_seconds / 30.0))
     seeds = loop_seeds(_LOOP_SEED_OFFSET["dagger"] + 1000 * cfg.data_seed + 100 * round_index, n)
     return [
