@@ -20,7 +20,8 @@ from typing import Any
 import numpy as np
 import torch
 
-from estimators.config import DETECTION_FIELDS, EstimatorConfig
+from estimators.config import RUNTIME_FIELDS, EstimatorConfig
+from estimators.delay import delay_model
 from estimators.detection import Processed, process_readings
 from estimators.layout import SensorLayout
 from estimators.lstm import FrozenLSTM, StochasticLSTM
@@ -145,6 +146,9 @@ class GracefulDegradationEstimator:
             raise ValueError(f"angle_limits must have one (low, high) row per joint ({tdfnn.n_outputs})")
         self._n_inputs = lstm.n_inputs
         self._mu_scale = normalizer.y_scale
+        # With delay_inverse the TDFNN outputs the delayed angle; this filter turns it into the angle
+        # (batch: :meth:`estimate`; streaming: each stream of :class:`EstimatorBatch` keeps its state).
+        self._inverse = delay_model(config).inverse() if config.delay_inverse else None
         self.refresh()
 
     # ----------------------------------------------------------------------------------- properties
@@ -164,17 +168,18 @@ class GracefulDegradationEstimator:
         return self._n_inputs
 
     def with_options(self, **changes: Any) -> GracefulDegradationEstimator:
-        """A new estimator sharing the trained networks, with some detection options changed.
+        """A new estimator sharing the trained networks, with some detection or output options changed.
 
-        Only the fields in ``DETECTION_FIELDS`` may change (for example ``fault_detection=False`` for
-        the paper's "without fault detection" rows, or ``meta_voting=True``).
+        Only the fields in ``RUNTIME_FIELDS`` may change: the detection options (for example
+        ``fault_detection=False`` for the paper's "without fault detection" rows, or ``meta_voting=True``)
+        and the delay inverse's low-pass (``inverse_tau``, ``inverse_lead``).
 
         Raises:
             ValueError: For any other field.
         """
-        bad = sorted(set(changes) - set(DETECTION_FIELDS))
+        bad = sorted(set(changes) - set(RUNTIME_FIELDS))
         if bad:
-            raise ValueError(f"only detection options {DETECTION_FIELDS} can change, not {bad}")
+            raise ValueError(f"only detection options and the output filter's {RUNTIME_FIELDS} can change, not {bad}")
         other = GracefulDegradationEstimator(
             self.lstm,
             self.tdfnn,
@@ -288,6 +293,8 @@ class GracefulDegradationEstimator:
             angles = torch.cat(
                 [fast.head(feats[idx[i : i + _CHUNK]].flatten(1)) for i in range(0, len(y), _CHUNK)]
             ).numpy()
+        if self._inverse is not None:
+            angles = self._inverse.filter(angles).astype(angles.dtype)
         return self._estimate(self._clip(angles), p, mu, sigma)
 
     # ------------------------------------------------------------------------------------- streaming
@@ -316,7 +323,7 @@ class GracefulDegradationEstimator:
         return [(h[0].copy(), c[0].copy()) for h, c in self._stream.lstm_state]
 
     def reset(self) -> None:
-        """Forget the streaming state: LSTM state, TDFNN window and meta-voting run."""
+        """Forget the streaming state: LSTM state, TDFNN window, meta-voting run and output filter."""
         self._stream.reset()
 
     def step(self, u_t: Any, y_t: Any) -> Estimate:
@@ -387,6 +394,11 @@ class EstimatorBatch:
         self._all = np.arange(self.n)
         self._state = [(torch.zeros(self.n, self._lstm.hidden_size), torch.zeros(self.n, self._lstm.hidden_size))
                        for _ in self._lstm.layers]  # fmt: skip
+        # The delay inverse's IIR state per stream (past inputs and outputs, newest first): (n, order, J).
+        self._inverse = estimator._inverse
+        if self._inverse is not None:
+            shape = (self.n, self._inverse.order, estimator.tdfnn.n_outputs)
+            self._fx, self._fy = np.zeros(shape), np.zeros(shape)
         self._t = np.zeros(self.n, dtype=np.int64)  # steps since each stream's reset
         self._run = np.zeros(self.n, dtype=np.int64)  # meta-voting runs
         self.reset()
@@ -471,6 +483,21 @@ class EstimatorBatch:
             raise ValueError(f"u contains non-finite control inputs for stream(s) {np.flatnonzero(bad).tolist()}")
         return self._step(u, y, idx)
 
+    def _filter(self, x: np.ndarray, rows: np.ndarray, fresh: np.ndarray) -> np.ndarray:
+        """The delay inverse on one step of the streams ``rows`` (k, J); a fresh stream starts from rest at
+        its first sample. The same arithmetic as :meth:`estimators.delay.IIRFilter.step`."""
+        f = self._inverse
+        x64 = x.astype(float)
+        if fresh.any():
+            self._fx[rows[fresh]] = x64[fresh][:, None, :]
+            self._fy[rows[fresh]] = f.dc_gain * x64[fresh][:, None, :]
+        px, py = self._fx[rows], self._fy[rows]
+        out = f.b[0] * x64 + np.matmul(f.b[1:], px) - np.matmul(f.a[1:], py)
+        if f.order:
+            self._fx[rows] = np.concatenate([x64[:, None], px[:, :-1]], axis=1)
+            self._fy[rows] = np.concatenate([out[:, None], py[:, :-1]], axis=1)
+        return out.astype(x.dtype)
+
     def _step(self, u: np.ndarray, y: np.ndarray, idx: np.ndarray | None) -> Estimate:
         """:meth:`step` on checked float32 arrays; ``idx`` None (all streams) or int indices."""
         est, fast = self.estimator, self._tdfnn
@@ -503,6 +530,8 @@ class EstimatorBatch:
                 self._ring[r, j + w] = f
             windows = self._ring[rows[:, None], i[:, None] + self._offsets]
             angles = fast.head(torch.from_numpy(windows.reshape(len(rows), -1))).numpy()
+        if self._inverse is not None:
+            angles = self._filter(angles, rows, fresh)
         self._t[rows] = t + 1
         zeroed, flagged = p.zeroed[0], p.flagged[0]
         return Estimate(

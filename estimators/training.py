@@ -32,7 +32,8 @@ from tqdm.auto import tqdm
 
 from estimators.artifact import ArtifactError, atomic_write, read_torch_file
 from estimators.augmentation import check_mask_bank
-from estimators.config import DETECTION_FIELDS, EstimatorConfig, resolve_config
+from estimators.config import RUNTIME_FIELDS, EstimatorConfig, resolve_config
+from estimators.delay import delay_model
 from estimators.detection import invalid_readings
 from estimators.layout import SensorLayout
 from estimators.lstm import StochasticLSTM, stochastic_nll
@@ -128,13 +129,13 @@ def _check_columns(arrs: list[np.ndarray], n: int, what: str, name: str) -> None
 def _training_identity(fp_json: Any) -> Any:
     """What makes two runs the same training: the fingerprint without the detection options.
 
-    Detection fields (``DETECTION_FIELDS``: the anomaly test, common mode, meta-voting, ...) only change
-    how a trained estimator processes readings, so changing them (or adding a new one) must not orphan
-    a checkpoint; they are dropped from both sides before comparing.
+    Runtime fields (``RUNTIME_FIELDS``: the anomaly test, common mode, meta-voting, the output filter,
+    ...) only change how a trained estimator processes readings, so changing them (or adding a new one)
+    must not orphan a checkpoint; they are dropped from both sides before comparing.
     """
     try:
         fp = json.loads(fp_json)
-        for name in DETECTION_FIELDS:
+        for name in RUNTIME_FIELDS:
             fp["config"].pop(name, None)
         return json.dumps(fp, sort_keys=True)
     except (TypeError, ValueError, KeyError, AttributeError):
@@ -551,9 +552,14 @@ def train_tdfnn(
         callback: Called after every epoch with the report and the model; returning True stops.
         progress: Show a tqdm progress bar.
 
+    With ``delay_inverse`` in the configuration, the targets (training and validation) are the angles
+    passed through the sensors' nominal delay (:func:`estimators.delay.delay_model`), each recording
+    from rest at its first sample; the estimator built on the net inverts that delay.
+
     Returns:
         The trained network (best validation weights) with its normaliser and history; the history's
-        extras hold ``val_rmse`` (masked) and ``val_rmse_clean`` in angle units (all joints pooled).
+        extras hold ``val_rmse`` (masked) and ``val_rmse_clean`` in angle units (all joints pooled; of
+        the delayed angle with ``delay_inverse``).
 
     Raises:
         ValueError: On inconsistent shapes, a bad mask bank or recordings shorter than one window.
@@ -579,6 +585,10 @@ def train_tdfnn(
         _check_lengths({"val_y": vys, "val_angles": vangs})
         _check_columns(vys, layout.n_sensors, "readings per sensor", "val_y")
         _check_columns(vangs, j, "joint angles", "val_angles")
+    if cfg.delay_inverse:
+        # The net learns the angle as the sensors' nominal delay shows it; the estimator inverts it.
+        delay = delay_model(cfg).delay()
+        angs, vangs = [delay.filter(a) for a in angs], [delay.filter(a) for a in vangs]
     bank = None if masks is None else torch.from_numpy(check_mask_bank(masks, layout.n_sensors))
     w = cfg.window if model is None else model.window
 
@@ -610,6 +620,7 @@ def train_tdfnn(
                 kernel_size=cfg.kernel_size,
                 pool_size=cfg.pool_size,
                 sensor_dropout=cfg.sensor_dropout,
+                linear_skip=cfg.linear_skip,
             ),
         )
         model.set_output_stats(A.mean(dim=0), A.std(dim=0, unbiased=False))
@@ -647,20 +658,32 @@ def train_tdfnn(
     val_keep = draw_masks(len(vends), np.random.default_rng([int(seed), 2**31 - 1]))
     val_target = VA[torch.from_numpy(vends)]
 
-    def val_rmse_and_loss(keep: torch.Tensor | None) -> tuple[float, float]:
+    # The rate term compares consecutive estimates: windows ending at e and e - 1 of one recording.
+    firsts = np.array([off + w - 1 for off, n in spans if n >= w])
+    vconsecutive = torch.from_numpy(np.diff(vends) == 1)
+    val_rate_target = torch.diff(val_target, dim=0)[vconsecutive]
+
+    def val_rmse_and_loss(keep: torch.Tensor | None) -> tuple[float, float, float]:
+        """RMSE, position loss and rate loss (the rate over consecutive windows of one recording)."""
         preds = []
         for i in range(0, len(vends), _EVAL_CHUNK):
             k = None if keep is None else keep[i : i + _EVAL_CHUNK]
             preds.append(model(batch(VY, vends[i : i + _EVAL_CHUNK], k)))
-        err = torch.cat(preds) - val_target
-        return float(torch.sqrt((err**2).mean())), float(((err / model.out_std) ** 2).mean())
+        pred = torch.cat(preds)
+        err = pred - val_target
+        rate = 0.0
+        if cfg.tdfnn_rate_weight > 0 and len(val_rate_target):
+            rate_err = torch.diff(pred, dim=0)[vconsecutive] - val_rate_target
+            rate = float(((rate_err / model.out_std) ** 2).mean())
+        return float(torch.sqrt((err**2).mean())), float(((err / model.out_std) ** 2).mean()), rate
 
     def validate() -> tuple[float, dict[str, float]]:
-        clean_rmse, clean_loss = val_rmse_and_loss(None)
+        clean_rmse, clean_loss, clean_rate = val_rmse_and_loss(None)
+        rate = cfg.tdfnn_rate_weight * clean_rate  # masks differ between validation windows: clean rate only
         if val_keep is None:
-            return clean_loss, {"val_rmse": clean_rmse, "val_rmse_clean": clean_rmse}
-        rmse, loss = val_rmse_and_loss(val_keep)
-        return loss, {"val_rmse": rmse, "val_rmse_clean": clean_rmse}
+            return clean_loss + rate, {"val_rmse": clean_rmse, "val_rmse_clean": clean_rmse}
+        rmse, loss, _ = val_rmse_and_loss(val_keep)
+        return loss + rate, {"val_rmse": rmse, "val_rmse_clean": clean_rmse}
 
     def run_epoch(optimizer: torch.optim.Optimizer, rng: np.random.Generator) -> float:
         order = np.concatenate([rng.permutation(ends) for _ in range(cfg.tdfnn_repeats)])
@@ -672,8 +695,21 @@ def train_tdfnn(
             if len(e) < 2:  # batch norm needs two samples
                 continue
             keep = None if keep_all is None else keep_all[i : i + bs]
-            pred = model(batch(Y, e, keep, rng))
-            loss = (((pred - A[torch.from_numpy(e)]) / model.out_std) ** 2).mean()
+            if cfg.tdfnn_rate_weight > 0:
+                # The same windows one step earlier, same masks: the estimate's change per step is scored too.
+                prev = ~np.isin(e, firsts)
+                x = batch(Y, e, keep, rng)
+                xp = batch(Y, e[prev] - 1, None if keep is None else keep[torch.from_numpy(prev)])
+                out = model(torch.cat([x, xp]))
+                pred, pred_prev = out[: len(e)], out[len(e) :]
+                loss = (((pred - A[torch.from_numpy(e)]) / model.out_std) ** 2).mean()
+                if len(pred_prev):
+                    et = torch.from_numpy(e[prev])
+                    rate_err = (pred[torch.from_numpy(prev)] - pred_prev) - (A[et] - A[et - 1])
+                    loss = loss + cfg.tdfnn_rate_weight * ((rate_err / model.out_std) ** 2).mean()
+            else:
+                pred = model(batch(Y, e, keep, rng))
+                loss = (((pred - A[torch.from_numpy(e)]) / model.out_std) ** 2).mean()
             optimizer.zero_grad(set_to_none=True)
             loss.backward()
             optimizer.step()
