@@ -9,7 +9,7 @@ from tqdm.auto import tqdm
 
 from testbed import __version__
 from testbed.babbling import BabblingParams, babble
-from testbed.models import check_model_name
+from testbed.models import check_model_name, load_model
 from testbed.plant import FINE_STEPS, SAMPLE_DT, Leg
 from testbed.recording import Recording
 
@@ -23,6 +23,7 @@ def record(
     leg: Leg | None = None,
     progress: bool = False,
     holds: list[tuple[float, float]] | tuple = (),
+    loads: list[tuple[float, float, float | list[float]]] | tuple = (),
 ) -> Recording:
     """Babble the leg for ``seconds`` and return the 10 Hz recording (mechanical columns only).
 
@@ -38,6 +39,11 @@ def record(
         holds: (start, end) intervals [s] during which the foot is held fixed (:meth:`Leg.hold`)
             while the babbling goes on; a sample whose 0.1 s interval starts inside one is held.
             Stored in ``meta["holds"]``; :func:`hold_mask` gives the held samples.
+        loads: (start, end, torque) intervals [s] during which the world applies an external torque
+            [N m] (:meth:`Leg.apply_load`: a number loads the knee, a list one torque per joint;
+            overlapping loads add up); a sample whose interval starts inside one is loaded. Stored in
+            ``meta["loads"]``; :func:`load_mask` gives the loaded samples, :func:`load_torques` the
+            torque of every sample.
     """
     check_model_name(model)
     if not np.isfinite(seconds) or seconds <= 0:
@@ -50,6 +56,8 @@ def record(
     if any(not (np.isfinite(a) and np.isfinite(b) and 0.0 <= a < b) for a, b in holds):
         raise ValueError(f"holds must be (start, end) intervals with 0 <= start < end, got {holds}")
     held = _held_samples(holds, n)
+    loads = _check_loads(loads)
+    applied = _load_per_sample(loads, n, model)
     posture_seq, babble_seq = np.random.SeedSequence(seed).spawn(2)
     own = leg is None
     leg = leg or Leg(model)
@@ -68,12 +76,15 @@ def record(
                 leg.hold()
             else:
                 leg.release()
+            if loads:
+                leg.apply_load(applied[k])
             leg.step(u[k])
             angles[k], velocities[k] = leg.joint_angles(), leg.joint_velocities()
             fine[k] = leg.lengths_fine
             lengths[k], rates[k] = leg.lengths_fine[-1], leg.muscle_velocities()
     finally:
         leg.release()
+        leg.apply_load(0.0)
         if own:
             leg.close()
     spec = leg.spec
@@ -97,6 +108,7 @@ def record(
             "l_max": spec.l_max.tolist(),
             "lengths0": lengths0.tolist(),
             **({"holds": [list(h) for h in holds]} if holds else {}),
+            **({"loads": [[a, b, t] for a, b, t in loads]} if loads else {}),
         },
     )
 
@@ -114,3 +126,46 @@ def hold_mask(recording: Recording) -> np.ndarray:
     """(T,) bool, True at the samples of ``recording`` during which the foot was held."""
     holds = [tuple(h) for h in recording.meta.get("holds", [])]
     return _held_samples(holds, recording.n_steps, np.asarray(recording.time) - recording.dt)
+
+
+def _check_loads(loads) -> list[tuple[float, float, float | list[float]]]:
+    """Loads as (start, end, torque) with plain floats (a list of floats for one torque per joint)."""
+    out = []
+    for item in loads:
+        try:
+            a, b, t = item
+        except (TypeError, ValueError):
+            raise ValueError(f"loads must be (start, end, torque) triples, got {item!r}") from None
+        a, b = float(a), float(b)
+        if not (np.isfinite(a) and np.isfinite(b) and 0.0 <= a < b):
+            raise ValueError(f"loads must be (start, end, torque) intervals with 0 <= start < end, got {item!r}")
+        torque = np.asarray(t, dtype=float)
+        if torque.ndim > 1 or not np.all(np.isfinite(torque)):
+            raise ValueError(f"a load's torque must be a finite number or one per joint, got {t!r}")
+        out.append((a, b, float(torque) if torque.ndim == 0 else torque.tolist()))
+    return out
+
+
+def _load_per_sample(loads, n: int, model: str, start: np.ndarray | None = None) -> np.ndarray:
+    """(n, J) external torque of every sample: the sum of the loads whose interval holds its start."""
+    joints = len(load_model(model).joints)
+    out = np.zeros((n, joints))
+    for a, b, t in loads:
+        torque = np.asarray(t, dtype=float)
+        if torque.ndim == 0:
+            torque = np.eye(joints)[-1] * float(torque)
+        if torque.shape != (joints,):
+            raise ValueError(f"a load of {t!r} on the {model} model, which has {joints} joint(s)")
+        out[_held_samples([(a, b)], n, start)] += torque
+    return out
+
+
+def load_torques(recording: Recording) -> np.ndarray:
+    """(T, J) external joint torque [N m] the world applied during each sample of ``recording``."""
+    loads = [tuple(x) for x in recording.meta.get("loads", [])]
+    return _load_per_sample(loads, recording.n_steps, recording.model, np.asarray(recording.time) - recording.dt)
+
+
+def load_mask(recording: Recording) -> np.ndarray:
+    """(T,) bool, True at the samples of ``recording`` during which a load was applied."""
+    return np.any(load_torques(recording) != 0.0, axis=1)

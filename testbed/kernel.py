@@ -37,23 +37,26 @@ def _grid(spec: ModelSpec) -> list[tuple[float, float, int]]:
 def build_kernel(spec: ModelSpec, n_substeps: int, fine_every: int) -> Kernel:
     """Compile the inner loop for ``spec``.
 
-    The returned function ``kernel(body, cid, jids, u, alpha, a, fine_out)`` runs ``n_substeps``
-    physics steps with excitations ``u`` held, activation decay factors ``alpha`` and starting
-    activations ``a`` (lists of floats), writes the muscle lengths at every ``fine_every``-th step
-    into the rows of ``fine_out`` (the last row: after the last step) and returns the final
-    activations.
+    The returned function ``kernel(body, cid, jids, u, alpha, a, fine_out, ext=None)`` runs
+    ``n_substeps`` physics steps with excitations ``u`` held, activation decay factors ``alpha`` and
+    starting activations ``a`` (lists of floats), writes the muscle lengths at every ``fine_every``-th
+    step into the rows of ``fine_out`` (the last row: after the last step) and returns the final
+    activations. ``ext`` is a list of one external joint torque [N m] per joint (the world pushing the
+    leg, :meth:`testbed.plant.Leg.apply_load`), added to the muscles' torques at every step; None is
+    no load.
     """
     m, nj, nm = spec.muscles, len(spec.joints), spec.muscles.n_muscles
     grid = _grid(spec)
     tables: dict[str, list[float]] = {}
     lines = [
-        "def kernel(body, cid, jids, u, alpha, a, fine_out):",
+        "def kernel(body, cid, jids, u, alpha, a, fine_out, ext=None):",
         "    get_state = _p.getJointState; get_states = _p.getJointStates",
         "    set_control = _p.setJointMotorControlArray",
         "    step_sim = _p.stepSimulation; exp = _exp; TORQUE = _p.TORQUE_CONTROL",
     ]
     lines += [f"    u{k} = u[{k}]; al{k} = alpha[{k}]; a{k} = a[{k}]" for k in range(nm)]
     lines += [f"    L{k} = 0.0" for k in range(nm)]
+    lines += [f"    e{j} = 0.0 if ext is None else float(ext[{j}])" for j in range(nj)]
     lines += [
         f"    LT{k}_{c}, RT{k}_{c} = _T['L{k}_{c}'], _T['R{k}_{c}']"
         for k, path in enumerate(spec.paths)
@@ -92,7 +95,7 @@ def build_kernel(spec: ModelSpec, n_substeps: int, fine_every: int) -> Kernel:
     lines += read_state("        ")
     for j in range(nj):
         stiff, neutral, damp = (float(v[j]) for v in (spec.joint_stiffness, spec.joint_neutral, spec.joint_damping))
-        lines.append(f"        t{j} = {-stiff!r} * (q{j} - {neutral!r}) - {damp!r} * w{j}")
+        lines.append(f"        t{j} = e{j} + {-stiff!r} * (q{j} - {neutral!r}) - {damp!r} * w{j}")
     for k, path in enumerate(spec.paths):
         lines.append(f"        a{k} = u{k} + (a{k} - u{k}) * al{k}")
         vel_terms = []
@@ -136,8 +139,9 @@ def build_kernel(spec: ModelSpec, n_substeps: int, fine_every: int) -> Kernel:
 def reference_kernel(spec: ModelSpec, n_substeps: int, fine_every: int) -> Kernel:
     """The same loop written plainly with numpy: slow, and the definition the generated kernel meets."""
 
-    def kernel(body, cid, jids, u, alpha, a, fine_out):
+    def kernel(body, cid, jids, u, alpha, a, fine_out, ext=None):
         u, alpha, a = np.array(u), np.array(alpha), np.array(a)
+        load = np.zeros(len(jids)) if ext is None else np.asarray(ext, dtype=float)
         lengths = np.zeros(len(u))
         for k in range(n_substeps):
             if k and k % fine_every == 0:
@@ -149,7 +153,7 @@ def reference_kernel(spec: ModelSpec, n_substeps: int, fine_every: int) -> Kerne
             lengths = spec.muscle_lengths(q)
             arms = spec.moment_arms(q)
             force = muscle_force(lengths, -arms @ qd, a, spec.muscles)
-            tau = force @ arms - spec.joint_stiffness * (q - spec.joint_neutral) - spec.joint_damping * qd
+            tau = force @ arms - spec.joint_stiffness * (q - spec.joint_neutral) - spec.joint_damping * qd + load
             p.setJointMotorControlArray(body, jids, p.TORQUE_CONTROL, forces=tau.tolist(), physicsClientId=cid)
             p.stepSimulation(physicsClientId=cid)
         states = p.getJointStates(body, jids, physicsClientId=cid)

@@ -13,6 +13,10 @@ The constraint is solved with the contacts and joint limits inside ``stepSimulat
 kernel does not change; the muscles still read their lengths from the (now fixed) joint angles and
 still apply their torques, which the constraint absorbs. :meth:`Leg.release` removes it.
 
+:meth:`Leg.apply_load` makes the world push the leg instead of stopping it: an external torque on each
+joint (a weight carried, a hand or a wall pushing the foot), held until changed, added to the muscles'
+joint torques at every 1 ms step inside the kernel.
+
 One :class:`Leg` owns one PyBullet client, so several legs in one process never share a world.
 """
 
@@ -91,6 +95,7 @@ class Leg:
         self._a = [0.0] * self._n_muscles
         self.lengths_fine = np.zeros((FINE_STEPS, self._n_muscles))
         self._hold: int | None = None
+        self._load = [0.0] * len(self._joint_ids)
         self.reset()
 
     # ----------------------------------------------------------------------------------- lifecycle
@@ -151,6 +156,7 @@ class Leg:
         else:
             q0 = self.spec.reference_posture.copy()
         self.release()
+        self.apply_load(0.0)
         for jid, q in zip(self._joint_ids, q0, strict=True):
             p.resetJointState(self._body, jid, float(q), 0.0, physicsClientId=self._client)
         self.time = 0.0
@@ -193,6 +199,34 @@ class Leg:
             p.removeConstraint(self._hold, physicsClientId=self._client)
             self._hold = None
 
+    # ----------------------------------------------------------------------------------------- load
+    @property
+    def load(self) -> np.ndarray:
+        """(J,) the external joint torques [N m] the world applies now (zeros: none)."""
+        return np.array(self._load)
+
+    def apply_load(self, torque: float | np.ndarray) -> None:
+        """Apply an external torque to the joints from the next step on, until changed (0 removes it).
+
+        Args:
+            torque: [N m], positive drives the joint angle up (flexes the knee, as the moment arms'
+                sign). A number loads the knee (the last joint) alone; a (J,) array loads every joint.
+
+        Raises:
+            ValueError: For a wrong length or a non-finite torque.
+        """
+        arr = np.asarray(torque, dtype=float)
+        if arr.ndim == 0:
+            arr = np.zeros(self.n_joints) + np.eye(self.n_joints)[-1] * float(arr)
+        if arr.shape != (self.n_joints,):
+            raise ValueError(
+                f"a load is one torque (the knee) or one per joint ({self.n_joints}: "
+                f"{', '.join(self.spec.joint_names)}); got shape {arr.shape}"
+            )
+        if not np.all(np.isfinite(arr)):
+            raise ValueError(f"load torques must be finite, got {arr}")
+        self._load = [float(x) for x in arr]
+
     # ---------------------------------------------------------------------------------------- step
     def step(self, u: np.ndarray) -> None:
         """Hold excitations ``u`` (M,) for one 10 Hz sample (100 physics steps of 1 ms).
@@ -208,7 +242,10 @@ class Leg:
             math.exp(-PHYSICS_DT / (spec.tau_act if ui > ai else spec.tau_deact))
             for ui, ai in zip(u.tolist(), self._a, strict=True)
         ]
-        self._a = self._kernel(self._body, self._client, self._joint_ids, u.tolist(), alpha, self._a, self.lengths_fine)
+        ext = self._load if any(self._load) else None
+        self._a = self._kernel(
+            self._body, self._client, self._joint_ids, u.tolist(), alpha, self._a, self.lengths_fine, ext
+        )
         self.time += SAMPLE_DT
 
     def check_excitation(self, u: np.ndarray) -> np.ndarray:

@@ -220,3 +220,77 @@ def test_record_holds_the_foot_in_the_given_intervals_only():
     assert np.abs(np.degrees(free.angles[10:25, 0]) - q[9]).max() > 1.0  # the free leg moved meanwhile
     with pytest.raises(ValueError, match="holds"):
         record("original", 1.0, seed=3, holds=[(2.0, 1.0)])
+
+
+# ------------------------------------------------------------------------------------------ loads
+def _settle(leg, seconds=30.0):
+    for _ in range(int(seconds * 10)):
+        leg.step(np.zeros(leg.n_muscles))
+
+
+@pytest.mark.parametrize("model", ["original", "six_muscle"])
+def test_a_load_shifts_the_resting_leg_to_the_torque_balance(model):
+    """Muscles off: at rest, the muscles' passive torques plus the load equal what gravity needs
+    (PyBullet's inverse dynamics at zero velocity and acceleration), and the knee moves the load's way."""
+    import pybullet as p
+
+    with Leg(model) as leg:
+        rest = {}
+        for tau in (0.0, 1.0, -1.0):
+            leg.reset()
+            leg.apply_load(tau)
+            _settle(leg)
+            q = leg.joint_angles()
+            assert np.abs(leg.joint_velocities()).max() < 1e-6
+            zeros = [0.0] * leg.n_joints
+            need = p.calculateInverseDynamics(leg._body, q.tolist(), zeros, zeros, physicsClientId=leg._client)
+            passive = leg.joint_torques() - leg.spec.joint_stiffness * (q - leg.spec.joint_neutral)
+            np.testing.assert_allclose(passive + leg.load, need, atol=1e-4)
+            rest[tau] = np.degrees(q[-1])
+        assert rest[1.0] > rest[0.0] + 2.0 and rest[-1.0] < rest[0.0] - 2.0, rest
+
+
+def test_load_is_held_until_changed_and_reset_removes_it():
+    with Leg("six_muscle") as leg:
+        leg.apply_load(2.0)
+        np.testing.assert_array_equal(leg.load, [0.0, 2.0])  # a number loads the knee
+        leg.apply_load([1.0, -1.0])
+        leg.step(np.zeros(6))
+        np.testing.assert_array_equal(leg.load, [1.0, -1.0])
+        leg.reset()
+        np.testing.assert_array_equal(leg.load, [0.0, 0.0])
+        with pytest.raises(ValueError, match="one per joint"):
+            leg.apply_load([1.0, 2.0, 3.0])
+        with pytest.raises(ValueError, match="finite"):
+            leg.apply_load(np.nan)
+
+
+def test_compiled_kernel_matches_numpy_reference_under_a_load():
+    with Leg("six_muscle") as fast, Leg("six_muscle", kernel="reference") as slow:
+        u = babble(6, 12, np.random.default_rng(9))
+        fast.reset(seed=6)
+        slow.reset(seed=6)
+        for k in range(12):
+            for leg in (fast, slow):
+                leg.apply_load([3.0, -8.0] if 3 <= k < 8 else 0.0)
+                leg.step(u[k])
+            np.testing.assert_allclose(fast.joint_angles(), slow.joint_angles(), atol=1e-9)
+            np.testing.assert_allclose(fast.lengths_fine, slow.lengths_fine, atol=1e-9)
+
+
+def test_record_loads_the_knee_in_the_given_intervals_only():
+    from testbed.collect import load_mask, load_torques
+
+    rec = record("original", 5.0, seed=3, loads=[(1.0, 2.5, 20.0), (2.0, 3.0, -5.0)])
+    free = record("original", 5.0, seed=3)
+    mask = load_mask(rec)
+    assert mask.sum() == 20 and mask[10] and not mask[9] and mask[29] and not mask[30]
+    torques = load_torques(rec)[:, 0]
+    assert torques[10] == 20.0 and torques[20] == 15.0 and torques[25] == -5.0 and torques[30] == 0.0
+    assert rec.meta["loads"] == [[1.0, 2.5, 20.0], [2.0, 3.0, -5.0]]
+    np.testing.assert_array_equal(free.angles[:10], rec.angles[:10])  # identical until the load
+    assert (np.degrees(rec.angles[10:25, 0]) - np.degrees(free.angles[10:25, 0])).max() > 5.0  # flexed
+    with pytest.raises(ValueError, match="loads"):
+        record("original", 1.0, seed=3, loads=[(2.0, 1.0, 3.0)])
+    with pytest.raises(ValueError, match="joint"):
+        record("original", 1.0, seed=3, loads=[(0.0, 1.0, [1.0, 2.0])])
