@@ -21,6 +21,7 @@ from typing import Any, BinaryIO
 import numpy as np
 import torch
 
+from estimators.calibration import PeerCalibration
 from estimators.config import EstimatorConfig
 from estimators.framework import GracefulDegradationEstimator
 from estimators.layout import SensorLayout
@@ -135,6 +136,8 @@ def save_artifact(
         "tdfnn": {k: v.detach().clone() for k, v in estimator.tdfnn.state_dict().items()},
         "normalizer": estimator.normalizer.to_state(),
     }
+    if estimator.calibration is not None:
+        payload["calibration"] = estimator.calibration.to_state()
     return atomic_write(path, lambda fh: torch.save(payload, fh))
 
 
@@ -172,6 +175,8 @@ def load_artifact(path: str | os.PathLike, expected_layout: object | None = None
         joint_names = tuple(header["joint_names"])
         normalizer = Normalizer.from_state(obj["normalizer"])
         lstm_state, tdfnn_state = obj["lstm"], obj["tdfnn"]
+        # Optional (issue 13): artifacts written before the peer test have none and keep the LSTM test.
+        calibration = PeerCalibration.from_state(obj["calibration"]) if "calibration" in obj else None
     except (KeyError, TypeError, ValueError, json.JSONDecodeError, AttributeError) as exc:
         raise ArtifactError(f"{path}: inconsistent estimator artifact ({_one_line(exc)})") from None
     if expected_layout is not None:
@@ -195,6 +200,7 @@ def load_artifact(path: str | os.PathLike, expected_layout: object | None = None
             joint_names=joint_names,
             metadata=header.get("metadata", {}),
             angle_limits=header.get("angle_limits"),
+            calibration=calibration,
         )
     except (RuntimeError, TypeError, ValueError, KeyError) as exc:
         raise ArtifactError(f"{path}: estimator artifact contents do not fit together ({_one_line(exc)})") from None

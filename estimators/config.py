@@ -12,8 +12,10 @@ import dataclasses
 from dataclasses import dataclass, field
 from typing import Any
 
+import numpy as np
+
 SCHEDULES = ("constant", "cosine")
-REPLACE_MODES = ("zero", "mu")
+REPLACE_MODES = ("zero", "mu", "peers")
 COMMON_MODES = ("median", "consensus")
 # Fields that only change how a trained estimator processes readings, not the networks; they may be
 # changed on a trained estimator (GracefulDegradationEstimator.with_options).
@@ -27,6 +29,15 @@ DETECTION_FIELDS = (
     "vote_fraction",
     "vote_window",
     "replace",
+    "peer_width",
+    "peer_prior",
+    "peer_cap",
+    "peer_min",
+    "range_margin",
+    "posture_prior",
+    "backoff_gate",
+    "cusum_limit",
+    "cusum_alarm",
 )
 
 
@@ -88,7 +99,35 @@ class EstimatorConfig:
     vote_fraction: float = 0.5
     vote_window: int = 5
     replace: str = "zero"
-    """What a flagged reading becomes: ``zero`` (the paper) or ``mu`` (the LSTM's healthy estimate)."""
+    """What a flagged reading becomes: ``zero`` (the paper), ``mu`` (the LSTM's healthy estimate) or
+    ``peers`` (the reading its muscle's trusted consensus implies; ``mu`` where there is none)."""
+    peer_width: float = 0.0
+    """Gate of the peer test in peer scales (each sensor against the other sensors of its muscle,
+    standardised by their healthy training statistics: :func:`estimators.detection.peer_test`); it needs
+    the estimator's peer calibration. 0 is the paper's LSTM test alone."""
+    peer_prior: float = 4.0
+    """Peer test: LSTM sigmas of a candidate consensus's residual that cost it one vote."""
+    peer_cap: float = 3.0
+    """Peer test: most votes the LSTM can take from a candidate (a larger group outvotes it)."""
+    peer_min: int = 3
+    """Peer test: agreeing sensors that make a muscle's consensus trusted without the LSTM's agreement."""
+    range_margin: float = 0.0
+    """Peer test: a reading outside its sensor's healthy training range widened by this many spans on
+    each side is implausible; 0 turns the range check off."""
+    posture_prior: float = 0.0
+    """Peer test: hold the vote again, charging each candidate one vote per this distance from the
+    posture the other muscles' consensus implies (analytic redundancy across muscles), in units of the
+    calibration's ``posture_scale`` (how far healthy readings lie from the training postures); 0: one
+    vote, no posture prior."""
+    backoff_gate: float = 0.0
+    """Peer test: where all muscles' consensus lies farther than this many ``posture_scale`` from every
+    training posture, the detector cannot tell good readings from bad ones and removes only invalid
+    readings (as without fault detection); 0: never back off."""
+    cusum_limit: float = 0.0
+    """Integrated excess over the gate, capped here, before a flag clears (in steps of full excess;
+    :func:`estimators.detection.integrate`); 0 judges each step alone (the paper)."""
+    cusum_alarm: float = 0.0
+    """Integrated excess over the gate that raises a flag."""
 
     # ------------------------------------------------------------------------------------- TDFNN
     window: int = 20
@@ -134,7 +173,7 @@ class EstimatorConfig:
         object.__setattr__(self, "hidden", tuple(int(h) for h in self.hidden))
         positive = (
             "lstm_hidden", "lstm_layers", "seq_len", "lstm_stride", "lstm_batch", "window", "conv_channels",
-            "kernel_size", "pool_size", "tdfnn_batch", "tdfnn_repeats", "vote_window",
+            "kernel_size", "pool_size", "tdfnn_batch", "tdfnn_repeats", "vote_window", "peer_min",
         )  # fmt: skip
         for name in positive:
             if int(getattr(self, name)) < 1:
@@ -171,6 +210,12 @@ class EstimatorConfig:
             raise ValueError(f"val_fraction must be in (0, 1), got {self.val_fraction}")
         if not 0.0 < self.scale_percentile <= 100.0:
             raise ValueError(f"scale_percentile must be in (0, 100], got {self.scale_percentile}")
+        for name in ("peer_width", "cusum_limit", "cusum_alarm", "range_margin", "posture_prior", "backoff_gate"):
+            if not (np.isfinite(getattr(self, name)) and getattr(self, name) >= 0):
+                raise ValueError(f"config field {name} must be a finite number >= 0, got {getattr(self, name)}")
+        for name in ("peer_prior", "peer_cap"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"config field {name} must be positive (inf allowed), got {getattr(self, name)}")
         if not self.n_sigma > 0:
             raise ValueError(f"n_sigma must be positive, got {self.n_sigma}")
         if not self.logvar_min < self.logvar_max:
@@ -239,7 +284,32 @@ DEFAULT = EstimatorConfig(
     # of new seeds (original Offset 8.29 -> 6.88, Deviation 12.98 -> 8.75; six_muscle Lost 6.24 -> 6.46, the
     # one loss); in the PID loop on the tuning seeds the 30 % faults cost 12.3 / 11.6 / 13.7 / 12.0 deg
     # zeroed and 8.3 / 8.9 / 9.2 / 8.7 imputed (Lost / Stretch / Offset / Deviation; healthy 9.2 / 9.7).
-    replace="mu",
+    replace="peers",
+    # Issue 13: the peer test (estimators.detection.peer_test), chosen on the validation trials (data
+    # seed 7, 10 x 100 s, fault seed 7) and held / loaded trials of validation seeds, against the
+    # per-sensor LSTM test it replaces (the consensus above, replace "mu"); original, shipped nets:
+    # - foot held: knee RMSE during the holds 8.07 -> 1.34 deg (without detection 1.34), healthy
+    #   readings removed 5.8 % -> 0.00 %; knee loaded (+-30 % of the largest muscle moment) 8.85 -> 2.53
+    #   deg (without 2.52): the sensors of a muscle agree with each other whatever the world does.
+    # - 30 % faults: Normal 2.53 -> 2.11, Lost 4.63 -> 2.15, Stretch 3.49 -> 2.14, Offset 4.38 -> 2.14,
+    #   Deviation 4.54 -> 2.14, and flagged readings imputed from their muscle's peers (replace
+    #   "peers"), not the LSTM's free-leg mu: with the true flags, imputing mu costs 6.5 / 10.1 deg at
+    #   Offset 50 / 80 %, imputing from peers 2.2 / 3.4.
+    # - width 4 peer scales (healthy tails: p99.99 of the peer distance 4.85 scales); LSTM prior 2 sigma
+    #   per vote (1, 2, 4 tried: 1 and 4 worse on Lost / Gain loss); cap 3 votes in a world event.
+    # - CUSUM limit 30 steps, alarm 1 (Noise burst recall 0.69 -> 0.95, Intermittent 0.82 -> 1.00).
+    # - posture prior 6 and back-off gate 4 posture scales (prior 4 / 6, gate 3 / 4 / 5 tried): without
+    #   them the Offset sweep was worse with detection than without from 60 % (80 %: 8.09 against 4.18);
+    #   with them it is better at every level (50 % 2.87, 80 % 3.80, 90 % 3.94 against 6.21, 4.18, 4.06).
+    # - no range check (margin 0.1 spans: sweep 90 % 8.01 -> 8.98 without the posture terms).
+    peer_width=4.0,
+    peer_prior=2.0,
+    peer_cap=3.0,
+    peer_min=3,
+    posture_prior=6.0,
+    backoff_gate=4.0,
+    cusum_limit=30.0,
+    cusum_alarm=1.0,
     extra={"preset": "default"},
 )
 

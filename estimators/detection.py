@@ -1,14 +1,26 @@
-"""Fault detection: the anomaly test of eq. 1, the zeroing rule and meta-voting (pure numpy functions).
+"""Fault detection: the anomaly test of eq. 1, the peer test, the zeroing rule and meta-voting.
 
 All functions work on arrays of shape (T, S) (or (1, S) for one streaming step) in normalised reading
 units; the ratio A does not depend on the units.
+
+Two tests judge a reading. The paper's (eq. 1) compares it with the stochastic LSTM's prediction from
+the control inputs alone: a model of the *free* leg, so a held foot or a load looks like a fault of
+every sensor. The peer test (:func:`peer_test`, issue 13) compares it with the other sensors of its
+muscle, which measure the same length: standardised by their healthy training statistics
+(:class:`estimators.calibration.PeerCalibration`) they agree whatever the world does to the leg, and a
+fault makes a sensor disagree. The LSTM then only breaks ties between groups of agreeing sensors and
+judges the muscles whose sensors no longer form a group. A CUSUM with hysteresis (:func:`integrate`)
+turns the per-step verdicts into flags, as PX4's and ArduPilot's estimators gate innovations,
+integrate the excess and switch with hysteresis.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
+
+from estimators.calibration import PeerCalibration
 
 
 def anomaly_coefficient(y: np.ndarray, mu: np.ndarray, sigma: np.ndarray, n_sigma: float = 3.0) -> np.ndarray:
@@ -164,18 +176,293 @@ def meta_vote(
     return cancel, run
 
 
+# -------------------------------------------------------------------------------------- peer test
+@dataclass(frozen=True)
+class PeerResult:
+    """What :func:`peer_test` made of a block of steps (arrays (T, S) unless noted).
+
+    Attributes:
+        ratio: Each reading's distance from its muscle's consensus in units of the gate (> 1: outside
+            it); inf for implausible readings; NaN where the muscle has no trusted consensus.
+        trusted: True where the sensor's muscle has a trusted consensus.
+        imputed: The reading its muscle's consensus implies (normalised units), NaN where untrusted.
+        backoff: (T,) True where the muscles' consensus is no posture of the healthy leg: the test
+            cannot tell good readings from bad ones there.
+        last_z: (S,) standardised readings of the last step (NaN where implausible): the next call's
+            ``prev_z``.
+    """
+
+    ratio: np.ndarray
+    trusted: np.ndarray
+    imputed: np.ndarray
+    backoff: np.ndarray
+    last_z: np.ndarray
+
+
+def peer_test(
+    y: np.ndarray,
+    mu: np.ndarray,
+    sigma: np.ndarray,
+    calibration: PeerCalibration,
+    groups: list[slice],
+    *,
+    width: float,
+    prior: float,
+    cap: float,
+    min_count: int,
+    n_sigma: float,
+    range_margin: float = np.inf,
+    posture_prior: float = 0.0,
+    backoff_gate: float = np.inf,
+    prev_z: np.ndarray | None = None,
+) -> PeerResult:
+    """Judge each reading by the other sensors of its muscle, and each muscle by the others (issue 13).
+
+    Readings are standardised (``z = (y - mean) / std``: :class:`PeerCalibration`). A reading outside
+    its sensor's healthy training range widened by ``range_margin`` spans on each side is implausible.
+    Among a muscle's plausible readings every reading is a candidate consensus, supported by the
+    readings within ``width`` peer scales of it (:meth:`PeerCalibration.peer_sigma`, both sensors');
+    its score is the support minus ``d / prior``, ``d`` being the candidate's own LSTM residual in LSTM
+    sigmas, so the LSTM breaks ties and outvotes a group of sensors failing alike. When most muscles'
+    sensors agree among themselves but not with the LSTM (and no sensor of theirs agrees with it), the
+    world is moving the leg, not the sensors failing: the LSTM, a model of the free leg, then takes at
+    most ``cap`` votes. With ``posture_prior`` > 0 the vote is held again with each candidate also
+    charged one vote per ``posture_prior`` of distance from the posture the other muscles' consensus
+    implies (:meth:`PeerCalibration.posture_predictions`): the analytic redundancy across muscles, which
+    the world acting on the leg does not break. The consensus is the median of the winner's supporters;
+    it is trusted with ``min_count`` supporters, or fewer whose median LSTM residual is within
+    ``n_sigma``. Where the trusted consensus of all muscles lies farther than ``backoff_gate`` from
+    every training posture, the result says ``backoff``.
+
+    Args:
+        y: (T, S) normalised readings (NaN where invalid).
+        mu: (T, S) the LSTM's healthy means (normalised).
+        sigma: (T, S) its standard deviations (normalised).
+        calibration: The sensors' healthy statistics.
+        groups: Sensor slices per muscle.
+        width: Gate half-width in peer scales.
+        prior: LSTM sigmas of a candidate's residual that cost one vote.
+        cap: Most votes the LSTM can take from a candidate while the world moves the leg.
+        min_count: Supporters that make a consensus trusted without the LSTM's agreement.
+        n_sigma: The LSTM's acceptance band.
+        range_margin: Plausible range around the healthy one, in spans (``inf``: no range check).
+        posture_prior: Standardised units of distance from the posture the other muscles imply that
+            cost one vote (0: no second vote).
+        backoff_gate: Largest distance of the consensus from a training posture (``inf``: never back off).
+        prev_z: (S,) standardised readings of the step before the first (NaN: unknown).
+
+    Returns:
+        The per-reading ratios, trust, imputations, back-off and the state for the next call.
+    """
+    cal = calibration
+    with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
+        z = cal.standardize(y)
+        plausible = np.isfinite(z)
+        if np.isfinite(range_margin):
+            span = range_margin * (cal.high - cal.low)
+            plausible &= (y >= cal.low - span) & (y <= cal.high + span)
+        z = np.where(plausible, z, np.nan).astype(np.float32)
+        before = np.full(z.shape[1], np.nan, np.float32) if prev_z is None else np.asarray(prev_z, np.float32)
+        dz = z - np.concatenate([before[None], z[:-1]])
+        rate = np.abs(_per_muscle(dz, groups, lambda b: _masked_median(b, np.isfinite(b), 1)))
+        peer = cal.peer_sigma(np.where(plausible, y, cal.mean), rate)
+        lstm = np.abs(z - cal.standardize(mu)) / (sigma / cal.std)
+        dist = np.where(plausible & np.isfinite(lstm), lstm, np.inf).astype(np.float32)
+        zc = np.where(plausible, z, 0.0).astype(np.float32)
+        blocks, votes = [], np.zeros(len(z))
+        for sl, g, n in _muscle_blocks(groups, z.shape[1]):
+            shape = (len(z), g, n)
+            zb, db, ok = zc[:, sl].reshape(shape), dist[:, sl].reshape(shape), plausible[:, sl].reshape(shape)
+            support, count, world = _peer_support(zb, ok, peer[:, sl].reshape(shape), db, width, n_sigma)
+            votes += world.sum(axis=1)
+            blocks.append((zb, ok, db, support, count))
+        world_event = votes >= max(1.0, np.ceil(len(groups) / 2))
+        choose = dict(prior=prior, cap=np.where(world_event, cap, np.inf)[:, None, None], min_count=min_count)
+        center, trusted, split = _vote(blocks, None, 1.0, n_sigma, choose)
+        rows = np.flatnonzero(split.any(axis=1))
+        if posture_prior > 0 and rows.size:  # again where some muscle's sensors are split into groups
+            predicted = cal.posture_predictions(center[rows], trusted[rows])
+            sub = [tuple(a[rows] for a in block) for block in blocks]
+            again = dict(choose, cap=choose["cap"][rows])
+            center[rows], trusted[rows], _ = _vote(sub, predicted, posture_prior, n_sigma, again)
+        backoff = np.zeros(len(z), bool)
+        if np.isfinite(backoff_gate):
+            backoff = cal.posture_distance(center, trusted) > backoff_gate
+        counts = [sl.stop - sl.start for sl in groups]  # a layout's groups are contiguous, in order
+        center_s, trusted_s = np.repeat(center, counts, axis=1), np.repeat(trusted, counts, axis=1)
+        ratio = np.where(plausible, np.abs(zc - center_s) / (width * peer), np.inf)
+        ratio = np.where(trusted_s, ratio, np.nan).astype(np.float32)
+        imputed = np.where(trusted_s, cal.mean + cal.std * center_s, np.nan).astype(np.float32)
+    return PeerResult(ratio=ratio, trusted=trusted_s, imputed=imputed, backoff=backoff, last_z=z[-1].copy())
+
+
+def _is_uniform(groups: list[slice], n_sensors: int) -> bool:
+    sizes = {sl.stop - sl.start for sl in groups}
+    contiguous = all(a.stop == b.start for a, b in zip(groups, groups[1:], strict=False))
+    return len(sizes) == 1 and contiguous and groups[0].start == 0 and groups[-1].stop == n_sensors
+
+
+def _muscle_blocks(groups: list[slice], n_sensors: int) -> list[tuple[slice, int, int]]:
+    """(columns, muscles, sensors per muscle) blocks: one for equal contiguous groups, else one per muscle."""
+    if _is_uniform(groups, n_sensors):
+        return [(slice(0, n_sensors), len(groups), groups[0].stop - groups[0].start)]
+    return [(sl, 1, sl.stop - sl.start) for sl in groups]
+
+
+def _members(support: np.ndarray, best: np.ndarray) -> np.ndarray:
+    """(T, G, n) the supporters of candidate ``best`` (T, G) of each muscle."""
+    pick = np.arange(support.shape[-1]) == best[..., None]
+    return (support & pick[..., :, None]).any(axis=-2)
+
+
+def _peer_support(
+    z: np.ndarray, ok: np.ndarray, peer: np.ndarray, dist: np.ndarray, width: float, n_sigma: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Pairwise agreement of (T, G, n) standardised readings, its counts, and each muscle's world vote.
+
+    A muscle votes "the world moves the leg" (T, G) when a strict majority of its sensors agree within
+    one gate, most of them not with the LSTM, and none of its sensors agrees with the LSTM: a few
+    sensors the LSTM explains beside many that agree on something else is what faults of a majority
+    look like.
+    """
+    gate = width * np.sqrt(peer[..., :, None] ** 2 + peer[..., None, :] ** 2)
+    support = (np.abs(z[..., :, None] - z[..., None, :]) <= gate) & ok[..., None, :] & ok[..., :, None]
+    count = support.sum(axis=-1)
+    largest = _members(support, np.argmax(np.where(ok, count - 1e-6 * np.minimum(dist, 1e5), -np.inf), axis=-1))
+    size = largest.sum(axis=-1)
+    majority = 2 * size > z.shape[-1]
+    disagree = 2 * (largest & (dist > n_sigma)).sum(axis=-1) > size
+    explained = (dist <= n_sigma).any(axis=-1)
+    return support, count, majority & disagree & ~explained
+
+
+def _vote(blocks, predicted: np.ndarray | None, posture_prior: float, n_sigma: float, choose: dict):
+    """Every muscle's consensus, trust and split (T, G), optionally charging distance from ``predicted``."""
+    centers, trusts, splits, col = [], [], [], 0
+    for zb, ok, dist, support, count in blocks:
+        g = zb.shape[1]
+        extra = None
+        if predicted is not None:
+            p = predicted[:, col : col + g, None]
+            extra = np.where(np.isfinite(p), np.abs(zb - np.where(np.isfinite(p), p, 0.0)) / posture_prior, 0.0)
+        c, t, sp = _peer_choose(zb, ok, dist, support, count, n_sigma=n_sigma, extra=extra, **choose)
+        centers.append(c)
+        trusts.append(t)
+        splits.append(sp)
+        col += g
+    return tuple(np.concatenate(a, axis=1) for a in (centers, trusts, splits))
+
+
+def _peer_choose(
+    z: np.ndarray,
+    ok: np.ndarray,
+    dist: np.ndarray,
+    support: np.ndarray,
+    count: np.ndarray,
+    *,
+    prior: float,
+    cap: np.ndarray,
+    min_count: int,
+    n_sigma: float,
+    extra: np.ndarray | None = None,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The winning group of each (T, G) muscle: its median (the consensus), whether it is trusted, and
+    whether some plausible sensor is left outside it (the muscle's sensors are split).
+
+    ``cap`` (T, 1, 1) is the most votes the LSTM may take from a candidate; ``extra`` (T, G, n) more
+    votes charged to each candidate. A group is trusted with ``min_count`` members, or fewer of which
+    at least half agree with the LSTM.
+    """
+    penalty = np.minimum(dist / prior, cap)
+    if extra is not None:
+        penalty = penalty + extra
+    members = _members(support, np.argmax(np.where(ok, count - penalty, -np.inf), axis=-1))
+    size = members.sum(axis=-1)
+    # The median: members at the gate's edge (a slowly drifting or gain-lost sensor) do not pull it.
+    center = _masked_median(z, members, 1)
+    agree = 2 * (members & (dist <= n_sigma)).sum(axis=-1) >= size
+    split = (ok & ~members).any(axis=-1)
+    return center.astype(np.float32), (size >= min_count) | ((size >= 1) & agree), split
+
+
+# ------------------------------------------------------------------------------- temporal filter
+def integrate(
+    ratio: np.ndarray,
+    limit: float,
+    alarm: float,
+    cusum: np.ndarray | None = None,
+    flagged: np.ndarray | None = None,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per-step test ratios to flags: integrate the excess over the gate, switch with hysteresis.
+
+    Per sensor, ``c_t = clip(c_{t-1} + ratio_t - 1, 0, limit)`` (a CUSUM of the excess: it rises by how
+    far a reading lies beyond its gate, falls by up to 1 per step inside it). A sensor is flagged once
+    ``c`` exceeds ``alarm`` and trusted again only when ``c`` has fallen back to 0, so a gross fault is
+    flagged at once, a reading just over the gate needs a few steps of evidence, and a sensor that was
+    faulty for long must read well for up to ``limit`` steps before it counts again (a noisy or loose
+    sensor whose readings are sometimes right stays flagged). ``limit`` 0 is the stateless test
+    ``ratio > 1``.
+
+    Args:
+        ratio: (T, S) test ratios (> 1: outside the gate; inf: impossible reading; NaN counts as 0).
+        limit: Cap of the integrated excess, in steps of full excess.
+        alarm: Integrated excess that raises a flag.
+        cusum: (S,) integrated excess before the first step (zeros if None).
+        flagged: (S,) flags before the first step (none if None).
+
+    Returns:
+        (T, S) flags, and the (S,) integrated excess and flags after the last step.
+    """
+    ratio = np.asarray(ratio, dtype=np.float32)
+    n = ratio.shape[1]
+    c = np.zeros(n, np.float32) if cusum is None else np.array(cusum, np.float32)
+    f = np.zeros(n, bool) if flagged is None else np.array(flagged, bool)
+    if limit <= 0:
+        out = np.nan_to_num(ratio, nan=0.0) > 1.0
+        return out, c, out[-1].copy() if len(out) else f
+    excess = np.minimum(np.nan_to_num(ratio, nan=0.0, posinf=limit + 1.0) - 1.0, limit + 1.0)
+    out = np.empty(ratio.shape, dtype=bool)
+    for t in range(len(ratio)):
+        c = np.clip(c + excess[t], 0.0, limit)
+        f = np.where(f, c > 0.0, c > alarm)
+        out[t] = f
+    return out, c, f
+
+
+# --------------------------------------------------------------------------------------- pipeline
+@dataclass(frozen=True)
+class DetectorState:
+    """What the detector carries from one step to the next (streaming); the default is a fresh start.
+
+    Attributes:
+        run: Meta-voting: consecutive over-threshold steps.
+        cusum: (S,) integrated excess of :func:`integrate`, or None.
+        flagged: (S,) flags of the last step, or None.
+        prev_z: (S,) standardised readings of the last step for the peer test's rate, or None.
+    """
+
+    run: int = 0
+    cusum: np.ndarray | None = field(default=None, compare=False)
+    flagged: np.ndarray | None = field(default=None, compare=False)
+    prev_z: np.ndarray | None = field(default=None, compare=False)
+
+
 @dataclass(frozen=True)
 class Processed:
     """The outcome of fault processing for a block of steps (arrays (T, S) unless noted).
 
     Attributes:
         rows: Readings for the proprioception net, normalised, with removed readings zeroed (or
-            replaced by mu); always finite.
-        zeroed: True where a reading was removed (zeroed, or replaced by mu).
-        anomaly: The anomaly coefficient A (inf for non-finite readings).
-        flagged: The detector's verdict, A > 1 or an invalid reading, whatever was done with it.
+            replaced); always finite.
+        zeroed: True where a reading was removed (zeroed, or replaced).
+        anomaly: The test ratio each reading was judged by (> 1: outside its gate): the peer test's
+            where its muscle has a trusted consensus, else the anomaly coefficient A of eq. 1 (with
+            the common mode removed if configured); inf for non-finite readings.
+        flagged: The detector's verdict (after :func:`integrate`, or an invalid reading), whatever was
+            done with it.
         cancelled: (T,) True where meta-voting cancelled the zeroing.
         run: Meta-voting run length after the last step (streaming state).
+        state: Everything the next step needs (streaming state).
     """
 
     rows: np.ndarray
@@ -184,6 +471,21 @@ class Processed:
     flagged: np.ndarray
     cancelled: np.ndarray
     run: int
+    state: DetectorState = field(default_factory=DetectorState)
+
+
+def _lstm_test(y, mu, sigma, n_sigma, groups, consensus_gate, common_mode_method, consensus_prior) -> np.ndarray:
+    """The anomaly coefficient A of eq. 1, after removing each muscle's common mode if configured."""
+    with np.errstate(over="ignore", invalid="ignore"):  # a reading near float32's limit is flagged, not warned
+        if consensus_gate > 0 and groups:
+            finite = np.isfinite(y)
+            z = (np.where(finite, y, mu) - mu) / sigma
+            if common_mode_method == "consensus":
+                cm = consensus_mode(z, groups, n_sigma, consensus_prior, consensus_gate)
+            else:
+                cm = common_mode(z, groups, consensus_gate)
+            return anomaly_coefficient(y, mu + cm * sigma, sigma, n_sigma)
+        return anomaly_coefficient(y, mu, sigma, n_sigma)
 
 
 def process_readings(
@@ -202,52 +504,95 @@ def process_readings(
     consensus_gate: float = 0.0,
     common_mode_method: str = "median",
     consensus_prior: float = 4.0,
+    calibration: PeerCalibration | None = None,
+    peer_width: float = 0.0,
+    peer_prior: float = 4.0,
+    peer_cap: float = 3.0,
+    peer_min: int = 3,
+    range_margin: float = np.inf,
+    posture_prior: float = 0.0,
+    backoff_gate: float = np.inf,
+    cusum_limit: float = 0.0,
+    cusum_alarm: float = 0.0,
+    state: DetectorState | None = None,
 ) -> Processed:
-    """Apply the anomaly test and the zeroing rule to normalised readings.
+    """Apply the tests and the zeroing rule to normalised readings.
 
     Args:
         y: (T, S) normalised readings (may hold NaN, inf or negative values).
         mu: (T, S) predicted healthy means (normalised).
         sigma: (T, S) predicted healthy standard deviations (normalised).
-        n_sigma: Width of the acceptance band in sigmas (paper: 3).
+        n_sigma: Width of the LSTM's acceptance band in sigmas (paper: 3).
         fault_detection: False removes only invalid readings (non-finite or negative).
         meta_voting: Cancel the anomaly-test zeroing by meta-voting; invalid readings stay removed.
         vote_fraction: Meta-voting threshold (fraction of all sensors).
         vote_window: Meta-voting consecutive steps.
-        replace: ``zero`` sets removed readings to 0; ``mu`` replaces them with ``mu``.
-        run: Meta-voting state carried over from the previous step.
-        groups: Sensor slices per muscle, for ``consensus_gate``.
+        replace: ``zero`` sets removed readings to 0; ``mu`` replaces them with ``mu``; ``peers`` with
+            the reading their muscle's trusted consensus implies (``mu`` where there is none).
+        run: Meta-voting state carried over from the previous step (ignored if ``state`` is given).
+        groups: Sensor slices per muscle, for ``consensus_gate`` and the peer test.
         consensus_gate: If > 0, subtract each muscle's common-mode residual before the n-sigma test;
             residuals at or above this size take no part in it (may be ``inf``). 0 is the paper's test of
             each sensor alone.
         common_mode_method: ``median`` (:func:`common_mode`) or ``consensus`` (:func:`consensus_mode`).
         consensus_prior: The ``prior`` of :func:`consensus_mode`.
+        calibration: The sensors' healthy statistics; the peer test needs it (None: no peer test).
+        peer_width: Gate of :func:`peer_test` in peer scales; 0 turns the peer test off.
+        peer_prior: :func:`peer_test`'s ``prior``.
+        peer_cap: :func:`peer_test`'s ``cap``.
+        peer_min: :func:`peer_test`'s ``min_count``.
+        range_margin: :func:`peer_test`'s ``range_margin``.
+        posture_prior: :func:`peer_test`'s ``posture_prior``.
+        backoff_gate: :func:`peer_test`'s ``backoff_gate``: where it backs off, only invalid readings
+            are removed (as without fault detection; ``cancelled`` says where).
+        cusum_limit: :func:`integrate`'s ``limit`` (0: each step judged alone).
+        cusum_alarm: :func:`integrate`'s ``alarm``.
+        state: The detector's state after the previous step (None: a fresh start).
 
     Returns:
-        The processed rows and masks.
+        The processed rows and masks, and the state after the last step.
     """
     y = np.asarray(y, dtype=np.float32)
-    with np.errstate(over="ignore", invalid="ignore"):  # a reading near float32's limit is flagged, not warned
-        if consensus_gate > 0 and groups:
-            finite = np.isfinite(y)
-            z = (np.where(finite, y, mu) - mu) / sigma
-            if common_mode_method == "consensus":
-                cm = consensus_mode(z, groups, n_sigma, consensus_prior, consensus_gate)
-            else:
-                cm = common_mode(z, groups, consensus_gate)
-            anomaly = anomaly_coefficient(y, mu + cm * sigma, sigma, n_sigma)
-        else:
-            anomaly = anomaly_coefficient(y, mu, sigma, n_sigma)
+    state = state or DetectorState(run=run)
     invalid = invalid_readings(y)
-    flagged = (anomaly > 1.0) | invalid
+    imputed, prev_z, backoff = None, state.prev_z, np.zeros(len(y), bool)
+    args = (y, mu, sigma, n_sigma, groups, consensus_gate, common_mode_method, consensus_prior)
+    if peer_width > 0 and calibration is not None and groups:
+        peers = peer_test(
+            np.where(invalid, np.nan, y), mu, sigma, calibration, groups,
+            width=peer_width, prior=peer_prior, cap=peer_cap, min_count=peer_min, n_sigma=n_sigma,
+            range_margin=range_margin, posture_prior=posture_prior, backoff_gate=backoff_gate,
+            prev_z=state.prev_z,
+        )  # fmt: skip
+        anomaly = peers.ratio
+        if not peers.trusted.all():  # the LSTM's test judges the muscles without a trusted consensus
+            anomaly = np.where(peers.trusted, anomaly, _lstm_test(*args))
+        anomaly = np.where(invalid, np.inf, anomaly).astype(np.float32)
+        imputed, prev_z, backoff = peers.imputed, peers.last_z, peers.backoff
+    else:
+        anomaly = _lstm_test(*args)
+    tested, cusum, last = integrate(anomaly, cusum_limit, cusum_alarm, state.cusum, state.flagged)
+    flagged = tested | invalid
     cancelled = np.zeros(y.shape[0], dtype=bool)
+    run = state.run
     if fault_detection:
         zeroed = flagged
         if meta_voting:
             cancelled, run = meta_vote(flagged.mean(axis=1), vote_fraction, vote_window, run)
-            zeroed = np.where(cancelled[:, None], invalid, flagged)
+        # The peer test's back-off: its consensus is no posture of the healthy leg, so it cannot tell
+        # good readings from bad ones and leaves them as they are.
+        cancelled = cancelled | backoff
+        zeroed = np.where(cancelled[:, None], invalid, flagged)
     else:
         zeroed = invalid
-    fill = np.float32(0.0) if replace == "zero" else mu
+    if replace == "zero":
+        fill = np.float32(0.0)
+    elif replace == "peers" and imputed is not None:
+        fill = np.where(np.isfinite(imputed), imputed, mu)
+    else:
+        fill = mu
     rows = np.where(zeroed, fill, y).astype(np.float32, copy=False)
-    return Processed(rows=rows, zeroed=zeroed, anomaly=anomaly, flagged=flagged, cancelled=cancelled, run=run)
+    new_state = DetectorState(run=run, cusum=cusum, flagged=last, prev_z=prev_z)
+    return Processed(
+        rows=rows, zeroed=zeroed, anomaly=anomaly, flagged=flagged, cancelled=cancelled, run=run, state=new_state
+    )

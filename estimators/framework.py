@@ -20,11 +20,12 @@ from typing import Any
 import numpy as np
 import torch
 
+from estimators.calibration import PeerCalibration
 from estimators.config import DETECTION_FIELDS, EstimatorConfig
-from estimators.detection import Processed, process_readings
+from estimators.detection import DetectorState, Processed, process_readings
 from estimators.layout import SensorLayout
 from estimators.lstm import FrozenLSTM, StochasticLSTM
-from estimators.normalization import Normalizer
+from estimators.normalization import Normalizer, as_list
 from estimators.tdfnn import TDFNN, FrozenTDFNN, window_index
 
 _CHUNK = 4096  # rows per TDFNN head call in batch mode (bounds memory on long recordings)
@@ -102,6 +103,9 @@ class GracefulDegradationEstimator:
         metadata: JSON-able notes carried into artifacts (data seeds, for example).
         angle_limits: Optional (J, 2) joint ranges; estimates are clipped into them (a joint never
             passes its stops, and a wild input never yields an impossible angle).
+        calibration: The sensors' healthy statistics (:class:`PeerCalibration`, fitted on the training
+            readings) the peer test needs; without it the peer test is off whatever the configuration
+            says (an artifact from before issue 13 behaves as it did).
 
     Raises:
         ValueError: If the networks, normalizer and layout disagree on sizes.
@@ -118,6 +122,7 @@ class GracefulDegradationEstimator:
         joint_names: Sequence[str] | None = None,
         metadata: dict[str, Any] | None = None,
         angle_limits: Any = None,
+        calibration: PeerCalibration | None = None,
     ) -> None:
         self._layout = SensorLayout.coerce(layout)
         self._groups = self._layout.slices()
@@ -130,6 +135,9 @@ class GracefulDegradationEstimator:
         if normalizer.n_inputs not in (0, lstm.n_inputs):
             raise ValueError(f"normalizer has {normalizer.n_inputs} inputs, the LSTM {lstm.n_inputs}")
         _check_trained_normalization(lstm, tdfnn, normalizer)
+        if calibration is not None and calibration.n_sensors != s:
+            raise ValueError(f"peer calibration has {calibration.n_sensors} sensors, the layout {s}")
+        self.calibration = calibration
         names = tuple(joint_names) if joint_names is not None else tuple(f"joint{i}" for i in range(tdfnn.n_outputs))
         if len(names) != tdfnn.n_outputs:
             raise ValueError(f"{len(names)} joint names for a TDFNN with {tdfnn.n_outputs} outputs")
@@ -188,6 +196,43 @@ class GracefulDegradationEstimator:
             joint_names=self._joint_names,
             metadata=self.metadata,
             angle_limits=self.angle_limits,
+            calibration=self.calibration,
+        )
+        other.versions = dict(self.versions)
+        return other
+
+    def calibrated(self, readings: Any, held_out: Any = None) -> GracefulDegradationEstimator:
+        """A copy with the peer calibration fitted on healthy training readings.
+
+        Args:
+            readings: (T, S) healthy readings in reading units (kOhm), or a list of them (one per
+                recording): the training data, never the data the estimator is judged on.
+            held_out: Healthy readings of the training runs held out from ``readings`` (their
+                validation split), for the posture scale (:class:`PeerCalibration`); None uses
+                ``readings``.
+        """
+
+        def norm(arrays: Any) -> list[np.ndarray]:
+            return [
+                self.normalizer.normalize_y(_negative_to_nan(np.asarray(a, np.float32)))
+                for a in as_list(arrays, "readings")
+            ]
+
+        extra = None if held_out is None else norm(held_out)
+        return self.with_calibration(PeerCalibration.fit(norm(readings), self._groups, held_out=extra))
+
+    def with_calibration(self, calibration: PeerCalibration | None) -> GracefulDegradationEstimator:
+        """A new estimator sharing the trained networks and options, with another peer calibration."""
+        other = GracefulDegradationEstimator(
+            self.lstm,
+            self.tdfnn,
+            self.normalizer,
+            self._layout,
+            self.config,
+            joint_names=self._joint_names,
+            metadata=self.metadata,
+            angle_limits=self.angle_limits,
+            calibration=calibration,
         )
         other.versions = dict(self.versions)
         return other
@@ -224,9 +269,12 @@ class GracefulDegradationEstimator:
             )
         return u, y
 
-    def _process(self, y: np.ndarray, mu: np.ndarray, logvar: np.ndarray, run: int) -> tuple[Processed, np.ndarray]:
+    def _process(
+        self, y: np.ndarray, mu: np.ndarray, logvar: np.ndarray, state: DetectorState | None
+    ) -> tuple[Processed, np.ndarray]:
         sigma = np.exp(0.5 * logvar)
         c = self.config
+        scale = self.calibration.posture_scale if self.calibration is not None else 1.0
         processed = process_readings(
             # A negative reading is invalid however small: mark it before scaling can round it to -0.
             self.normalizer.normalize_y(_negative_to_nan(y)),
@@ -238,11 +286,22 @@ class GracefulDegradationEstimator:
             vote_fraction=c.vote_fraction,
             vote_window=c.vote_window,
             replace=c.replace,
-            run=run,
             groups=self._groups,
             consensus_gate=c.consensus_gate,
             common_mode_method=c.common_mode,
             consensus_prior=c.consensus_prior,
+            calibration=self.calibration,
+            peer_width=c.peer_width,
+            peer_prior=c.peer_prior,
+            peer_cap=c.peer_cap,
+            peer_min=c.peer_min,
+            range_margin=c.range_margin if c.range_margin > 0 else np.inf,
+            # Both in units of how far healthy readings lie from the training postures (per leg).
+            posture_prior=c.posture_prior * scale,
+            backoff_gate=c.backoff_gate * scale if c.backoff_gate > 0 else np.inf,
+            cusum_limit=c.cusum_limit,
+            cusum_alarm=c.cusum_alarm,
+            state=state,
         )
         return processed, sigma
 
@@ -266,13 +325,25 @@ class GracefulDegradationEstimator:
         )
 
     # ----------------------------------------------------------------------------------------- batch
-    def estimate(self, u: Any, y: Any) -> Estimate:
+    def healthy_prediction(self, u: Any) -> tuple[np.ndarray, np.ndarray]:
+        """The LSTM's (mu, ln sigma^2) of a whole recording's healthy readings (normalised units).
+
+        It depends on the control inputs alone: pass it to :meth:`estimate` (``healthy=``) to judge
+        several readings of the same inputs (fault scenarios, detection options) without rerunning it.
+        """
+        u = self._check(u, np.zeros((np.shape(u)[0], self._layout.n_sensors)), single=False)[0]
+        with torch.inference_mode():
+            mu_t, logvar_t, _ = self.lstm(torch.from_numpy(self.normalizer.normalize_u(u))[None])
+        return mu_t[0].numpy(), logvar_t[0].numpy()
+
+    def estimate(self, u: Any, y: Any, *, healthy: tuple[np.ndarray, np.ndarray] | None = None) -> Estimate:
         """Estimate a whole recording, starting from a fresh state (the streaming state is untouched).
 
         Args:
             u: (T, M) control inputs; must be finite.
             y: (T, S) readings in reading units (kOhm); NaN, inf and negative readings are allowed and
                 always removed.
+            healthy: :meth:`healthy_prediction` of ``u`` by this estimator's LSTM, if already known.
 
         Returns:
             An :class:`Estimate` with a leading T axis.
@@ -281,11 +352,11 @@ class GracefulDegradationEstimator:
             ValueError: On wrong shapes (the message names the expected shape) or non-finite ``u``.
         """
         u, y = self._check(u, y, single=False)
+        mu, logvar = self.healthy_prediction(u) if healthy is None else healthy
+        if np.shape(mu) != y.shape or np.shape(logvar) != y.shape:
+            raise ValueError(f"healthy prediction of shape {np.shape(mu)}, readings {y.shape}")
         with torch.inference_mode():
-            x = torch.from_numpy(self.normalizer.normalize_u(u))[None]
-            mu_t, logvar_t, _ = self.lstm(x)
-            mu, logvar = mu_t[0].numpy(), logvar_t[0].numpy()
-            p, sigma = self._process(y, mu, logvar, run=0)
+            p, sigma = self._process(y, mu, logvar, None)
             fast = self._tdfnn_fast
             feats = fast.step_features(torch.from_numpy(p.rows))
             idx = torch.from_numpy(window_index(len(y), fast.window))
@@ -313,10 +384,10 @@ class GracefulDegradationEstimator:
         return [(h[0].numpy().copy(), c[0].numpy().copy()) for h, c in self._state]
 
     def reset(self) -> None:
-        """Forget the streaming state: LSTM state, TDFNN window and meta-voting run."""
+        """Forget the streaming state: LSTM state, TDFNN window and the detector's state."""
         self._state = self._lstm_step.zero_state()
         self._t = 0
-        self._run = 0
+        self._detector = DetectorState()
 
     def step(self, u_t: Any, y_t: Any) -> Estimate:
         """Estimate one step, continuing from the previous call (or from rest after :meth:`reset`).
@@ -338,8 +409,8 @@ class GracefulDegradationEstimator:
             x = torch.from_numpy(self.normalizer.normalize_u(u))
             mu_t, logvar_t, self._state = self._lstm_step.step(x, self._state)
             mu, logvar = mu_t.numpy(), logvar_t.numpy()
-            p, sigma = self._process(y, mu, logvar, run=self._run)
-            self._run = p.run
+            p, sigma = self._process(y, mu, logvar, self._detector)
+            self._detector = p.state
             f = fast.step_features(torch.from_numpy(p.rows))[0]
             i = self._t % w
             if self._t == 0:

@@ -1,0 +1,225 @@
+"""The peer test, its calibration and the CUSUM (issue 13): exact behaviour on constructed readings."""
+
+import numpy as np
+import pytest
+from estimator_helpers import LAYOUT, constant_estimator, offset_fault, synthetic_leg
+
+from estimators import load_artifact, save_artifact
+from estimators.calibration import PeerCalibration
+from estimators.detection import DetectorState, integrate, peer_test, process_readings
+
+S, G = LAYOUT.n_sensors, LAYOUT.n_muscles
+GROUPS = list(LAYOUT.slices())
+MU, SIGMA = 30.0, 0.5  # kOhm (the constant estimator's scale is 1 kOhm: normalised units are kOhm)
+PEERS = dict(peer_width=4.0, peer_prior=2.0, peer_cap=3.0, peer_min=3, replace="peers")
+
+
+def _calibration(scale: float = 1e-4) -> PeerCalibration:
+    """Healthy mean 30, spread 1 and range 25-40 for every sensor; peer scale sqrt(scale); postures on the
+    line where every muscle's consensus is equal (a leg whose muscles all read alike)."""
+    line = np.repeat(np.linspace(-3.0, 3.0, 61)[:, None], G, axis=1)
+    return PeerCalibration(
+        mean=np.full(S, 30.0),
+        std=np.ones(S),
+        low=np.full(S, 25.0),
+        high=np.full(S, 40.0),
+        scale=np.tile([scale, 0.0, 0.0], (S, 1)),
+        postures=line,
+        posture_radius=0.1,
+    )
+
+
+def _estimator(**options):
+    return constant_estimator(np.full(S, MU), np.full(S, SIGMA), **options).with_calibration(_calibration())
+
+
+# ------------------------------------------------------------------------------------ calibration
+def test_standardised_readings_of_a_muscle_agree_on_new_data():
+    train, test = synthetic_leg(2000, seed=1), synthetic_leg(600, seed=4)
+    cal = PeerCalibration.fit(train.y / 30.0, GROUPS)
+    z = cal.standardize(test.y / 30.0)
+    for g in GROUPS:
+        spread = z[:, g].max(axis=0) - z[:, g].min(axis=0)  # each sensor sweeps its range...
+        res = z[:, g] - np.median(z[:, g], axis=1, keepdims=True)  # ...in step with its muscle's others
+        assert spread.min() > 2.0
+        assert np.abs(res).max() < 0.15 * spread.min()
+
+
+def test_every_training_consensus_lies_within_the_radius_of_a_posture():
+    train = synthetic_leg(2000, seed=1)
+    cal = PeerCalibration.fit(train.y / 30.0, GROUPS, posture_radius=0.05)
+    z = cal.standardize(train.y / 30.0)
+    consensus = np.stack([np.median(z[:, g], axis=1) for g in GROUPS], axis=1)
+    known = np.ones_like(consensus, bool)
+    assert cal.posture_distance(consensus, known).max() <= 0.05 + 1e-6  # the greedy cover's guarantee
+    assert 5 < len(cal.postures) < len(consensus)
+    assert cal.posture_distance(consensus + np.array([2.0, 0, 0, 0]), known).min() > 0.5
+    # what the other three muscles say the first should read: its own consensus, to the radius
+    predicted = cal.posture_predictions(consensus, known)
+    assert np.abs(np.median(predicted - consensus, axis=0)).max() < 0.1
+
+
+def test_calibration_round_trips_and_refuses_bad_arrays():
+    cal = PeerCalibration.fit(synthetic_leg(800, seed=1).y / 30.0, GROUPS)
+    back = PeerCalibration.from_state(cal.to_state())
+    for name in ("mean", "std", "low", "high", "scale", "postures"):
+        np.testing.assert_array_equal(getattr(back, name), getattr(cal, name))
+    assert back.posture_radius == cal.posture_radius
+    with pytest.raises(ValueError, match="positive spreads"):
+        PeerCalibration(cal.mean, -cal.std, cal.low, cal.high, cal.scale, cal.postures, 0.1)
+    with pytest.raises(ValueError, match="cover"):
+        PeerCalibration.fit(np.ones((50, S)), GROUPS[:2])
+    with pytest.raises(ValueError, match="fewer than 10 healthy"):
+        PeerCalibration.fit(np.zeros((50, S)), GROUPS)
+
+
+# -------------------------------------------------------------------------------------- peer test
+def _world_shift(t: int = 6, shift: float = 2.0) -> np.ndarray:
+    """Every sensor of every muscle reads ``shift`` above the LSTM's prediction: a held or pushed leg."""
+    return np.full((t, S), MU + shift, np.float32)
+
+
+def test_a_shift_of_every_muscle_alike_is_the_world_not_a_fault():
+    y = _world_shift()
+    peer = _estimator(**PEERS).estimate(np.zeros((6, 4)), y)
+    paper = _estimator().estimate(np.zeros((6, 4)), y)
+    assert paper.zeroed.all()  # 4 sigma off the free-leg prediction: the paper's test removes every reading
+    assert not peer.zeroed.any() and not peer.vote_cancelled.any()
+
+
+def test_an_offset_minority_is_flagged_and_imputed_from_its_peers():
+    y = _world_shift()
+    y[:, [0, 4, 7]] += 5.0  # three sensors of muscle 0 offset
+    y[:, 25] = np.nan
+    out = _estimator(**PEERS).estimate(np.zeros((6, 4)), y)
+    expected = np.zeros(S, bool)
+    expected[[0, 4, 7, 25]] = True
+    assert (out.zeroed == expected).all()
+    cal = _calibration()
+    result = process_readings(y, np.full_like(y, MU), np.full_like(y, SIGMA), groups=GROUPS, calibration=cal, **PEERS)
+    np.testing.assert_allclose(result.rows[:, [0, 4, 7, 25]], MU + 2.0, atol=1e-5)  # the peers' reading, not mu
+
+
+def test_with_the_lstm_agreeing_a_minority_outvotes_a_majority_failing_alike():
+    """Six sensors of a muscle offset alike against four the LSTM explains: the LSTM breaks the tie."""
+    y = np.full((4, S), MU, np.float32)
+    y[:, 0:6] += 3.0
+    out = _estimator(**PEERS).estimate(np.zeros((4, 4)), y)
+    assert out.zeroed[:, 0:6].all() and not out.zeroed[:, 6:].any()
+
+
+def test_the_detector_backs_off_where_the_consensus_is_no_posture():
+    y = np.full((4, S), MU, np.float32)
+    y[:, 0:10] += 2.0  # a whole muscle off the posture line, the others on it
+    y[:, 33] = -1.0
+    kept = _estimator(**PEERS).estimate(np.zeros((4, 4)), y)
+    backed = _estimator(**PEERS, backoff_gate=0.5).estimate(np.zeros((4, 4)), y)
+    assert not kept.vote_cancelled.any()
+    assert backed.vote_cancelled.all()
+    assert backed.zeroed[:, 33].all() and backed.zeroed.sum() == 4  # only the invalid reading is removed
+
+
+def test_without_a_calibration_the_peer_options_change_nothing():
+    y = _world_shift()
+    y[:, 3] += 4.0
+    plain = constant_estimator(np.full(S, MU), np.full(S, SIGMA))
+    uncalibrated = constant_estimator(np.full(S, MU), np.full(S, SIGMA), **PEERS, cusum_limit=0.0)
+    a, b = plain.estimate(np.zeros((6, 4)), y), uncalibrated.estimate(np.zeros((6, 4)), y)
+    assert np.array_equal(a.zeroed, b.zeroed) and np.array_equal(a.anomaly, b.anomaly)
+
+
+def test_peer_test_on_blocks_of_unequal_muscles_matches_the_vectorised_pass():
+    cal = PeerCalibration.fit(synthetic_leg(800, seed=1).y / 30.0, GROUPS)
+    y = offset_fault(synthetic_leg(120, seed=5), np.array([1, 2, 15, 33])) / 30.0
+    mu, sigma = np.full_like(y, 1.0), np.full_like(y, 0.05)
+    kwargs = dict(width=4.0, prior=2.0, cap=3.0, min_count=3, n_sigma=3.0, posture_prior=0.3, backoff_gate=0.2)
+    whole = peer_test(y, mu, sigma, cal, GROUPS, **kwargs)
+    # the same muscles as 4 groups of unequal slices taken one by one (the non-uniform path)
+    split = [slice(0, 10), slice(10, 20), slice(20, 30), slice(30, 40)]
+    import estimators.detection as det
+
+    one_by_one = det._muscle_blocks
+    try:
+        det._muscle_blocks = lambda groups, n: [(sl, 1, sl.stop - sl.start) for sl in groups]
+        parts = peer_test(y, mu, sigma, cal, split, **kwargs)
+    finally:
+        det._muscle_blocks = one_by_one
+    np.testing.assert_array_equal(whole.trusted, parts.trusted)
+    np.testing.assert_allclose(whole.ratio, parts.ratio, rtol=1e-6)
+    np.testing.assert_array_equal(whole.backoff, parts.backoff)
+
+
+# ------------------------------------------------------------------------------------------- CUSUM
+def test_integrate_gates_integrates_and_switches_with_hysteresis():
+    ratio = np.array([0.0, 1.8, 0.0, 1.8, 1.8, 0.5, 0.5, 0.5, 0.0, 0.0])[:, None]
+    flags, c, f = integrate(ratio, limit=10.0, alarm=1.0)
+    # excess: -1, +0.8, -1, +0.8, +0.8 (c 1.6 > 1: flag), -0.5, -0.5, -0.5 (c 0.1), -1 (c 0: clear)
+    assert flags[:, 0].tolist() == [False, False, False, False, True, True, True, True, False, False]
+    assert c[0] == 0.0 and not f[0]
+
+
+def test_integrate_holds_a_gross_fault_for_limit_steps_and_continues_across_calls():
+    ratio = np.array([np.inf] + [0.0] * 12)[:, None]
+    flags, _, _ = integrate(ratio, limit=10.0, alarm=1.0)
+    assert flags[:, 0].tolist() == [True] * 10 + [False] * 3  # c: 10, 9, ..., 1, 0
+    first, c, f = integrate(ratio[:4], limit=10.0, alarm=1.0)
+    rest, _, _ = integrate(ratio[4:], limit=10.0, alarm=1.0, cusum=c, flagged=f)
+    assert np.array_equal(np.concatenate([first, rest]), flags)
+    assert integrate(ratio, limit=0.0, alarm=1.0)[0][:, 0].tolist() == [True] + [False] * 12  # stateless
+
+
+def test_process_readings_carries_its_state_across_calls():
+    cal = _calibration()
+    y = _world_shift(t=8)
+    y[:2, 5] += 6.0  # a burst on one sensor, then healthy again
+    mu, sigma = np.full_like(y, MU), np.full_like(y, SIGMA)
+    kw = dict(groups=GROUPS, calibration=cal, cusum_limit=4.0, cusum_alarm=1.0, **PEERS)
+    whole = process_readings(y, mu, sigma, **kw)
+    state, rows = DetectorState(), []
+    for t in range(len(y)):
+        p = process_readings(y[t : t + 1], mu[t : t + 1], sigma[t : t + 1], state=state, **kw)
+        state = p.state
+        rows.append(p.zeroed[0])
+    assert np.array_equal(np.array(rows), whole.zeroed)
+    assert whole.zeroed[:, 5].tolist() == [True] * 5 + [False] * 3  # c: 4, 4, 3, 2, 1, then 0 clears it
+    assert not np.delete(whole.zeroed, 5, axis=1).any()
+
+
+# ------------------------------------------------------------------------------ estimator and file
+@pytest.fixture(scope="module")
+def peer_estimator(trained):
+    return trained.estimator.calibrated(synthetic_leg(2400, seed=1).y).with_options(
+        **PEERS, posture_prior=6.0, backoff_gate=4.0, cusum_limit=20.0, cusum_alarm=1.0
+    )
+
+
+def test_streaming_equals_batch_with_the_peer_test_and_its_state(peer_estimator, trained):
+    test = trained.test
+    y = offset_fault(test, np.arange(0, 40, 4))
+    y[100:140, 10:20] *= 1.3  # a whole muscle off together
+    y[200, 3], y[201, 7], y[202, 9] = np.nan, np.inf, -5.0
+    batch = peer_estimator.estimate(test.u, y)
+    peer_estimator.reset()
+    steps = [peer_estimator.step(u_t, y_t) for u_t, y_t in zip(test.u, y, strict=True)]
+    for field in ("zeroed", "flagged", "vote_cancelled"):
+        assert np.array_equal(getattr(batch, field), np.stack([np.asarray(getattr(s, field)) for s in steps])), field
+    np.testing.assert_allclose(batch.angles, np.stack([s.angles for s in steps]), rtol=1e-5, atol=1e-5)
+    rows, offset = np.r_[60:100, 150:500], np.arange(0, 40, 4)
+    assert batch.zeroed[rows][:, offset].mean() > 0.9  # the offset sensors are found
+    assert np.delete(batch.zeroed[rows], offset, axis=1).mean() < 0.01  # and the others kept
+    assert batch.vote_cancelled[100:140].all()  # a whole muscle off together is no posture: back off
+    # reset forgets the CUSUM: a sensor flagged at the end is judged afresh
+    peer_estimator.reset()
+    again = [peer_estimator.step(u_t, y_t).zeroed for u_t, y_t in zip(test.u[:50], y[:50], strict=True)]
+    assert np.array_equal(np.stack(again), batch.zeroed[:50])
+
+
+def test_artifact_keeps_the_calibration_and_an_old_one_loads_without(peer_estimator, trained, tmp_path):
+    path = save_artifact(tmp_path / "peer.pt", peer_estimator)
+    back = load_artifact(path, expected_layout=LAYOUT)
+    np.testing.assert_array_equal(back.calibration.postures, peer_estimator.calibration.postures)
+    y = offset_fault(trained.test, np.arange(0, 40, 5))
+    a, b = peer_estimator.estimate(trained.test.u, y), back.estimate(trained.test.u, y)
+    assert np.array_equal(a.zeroed, b.zeroed)
+    old = load_artifact(save_artifact(tmp_path / "old.pt", trained.estimator), expected_layout=LAYOUT)
+    assert old.calibration is None  # written without one: the LSTM test, as before issue 13
