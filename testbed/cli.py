@@ -145,6 +145,31 @@ def _train(args: argparse.Namespace) -> int:
     return 0
 
 
+def _calibrate(args: argparse.Namespace) -> int:
+    from estimators import get_config, save_artifact
+    from estimators.config import DETECTION_FIELDS
+    from testbed import DATA_DIR
+    from testbed.experiments.training import calibrate_estimator, load_estimator
+
+    source = Path(args.estimator_path) if args.estimator_path else DATA_DIR / f"estimator_{args.model}.pt"
+    estimator = load_estimator(source, args.model)
+    estimator = calibrate_estimator(estimator, args.data or f"runs/data/{args.model}", progress=True)
+    if args.detection == "default":
+        preset = get_config("default")
+        estimator = estimator.with_options(**{name: getattr(preset, name) for name in DETECTION_FIELDS})
+    cal = estimator.calibration
+    note = {
+        "calibrated": f"peer calibration fitted on the artifact's training datasets (`softleg calibrate`), "
+        f"detection {'options of the default preset' if args.detection == 'default' else 'options kept'}"
+    }
+    path = save_artifact(args.out or source, estimator, note)
+    print(
+        f"wrote {path}: peer calibration of {cal.n_sensors} sensors, {len(cal.postures)} postures "
+        f"(radius {cal.posture_radius:g}, scale {cal.posture_scale:.3g})"
+    )
+    return 0
+
+
 def _track(args: argparse.Namespace) -> int:
     from testbed.experiments import tracking
 
@@ -381,6 +406,22 @@ def build_parser() -> argparse.ArgumentParser:
         "--proprioception-seconds", type=_POS_FLOAT, default=None, help="TDFNN set duration (default: 400 s)"
     )
     train.set_defaults(func=_train)
+
+    cal = sub.add_parser(
+        "calibrate",
+        help="fit the peer test's calibration on an artifact's training datasets and write it into the artifact",
+    )
+    cal.add_argument("--model", choices=MODELS, default="original")
+    cal.add_argument("--estimator-path", default=None, help="estimator artifact (default: the shipped one)")
+    cal.add_argument("--data", default=None, help="dataset cache folder (default: runs/data/<model>)")
+    cal.add_argument("--out", default=None, help="artifact to write (default: overwrite the input)")
+    cal.add_argument(
+        "--detection",
+        choices=("default", "keep"),
+        default="default",
+        help="default: also switch to the default preset's detection options (the peer test); keep: leave them",
+    )
+    cal.set_defaults(func=_calibrate)
 
     from testbed.faults import FAULTS
 

@@ -242,6 +242,12 @@ def train_estimator(
         joint_names=spec.joint_names,
         angle_limits=spec.limits,
     )
+    # The peer test's calibration (issue 13): healthy statistics of every reading both nets trained on,
+    # the posture scale measured on their validation split.
+    estimator = estimator.calibrated(
+        _arrays(lstm_train, "readings") + _arrays(prop_train, "readings"),
+        _arrays(lstm_val, "readings") + _arrays(prop_val, "readings"),
+    )
     metadata = {
         "model": cfg.model,
         "train_config": {**dataclasses.asdict(cfg)},
@@ -252,6 +258,45 @@ def train_estimator(
     }
     path = save_artifact(run_dir / "estimator.pt", estimator, metadata)
     return Path(path), summary
+
+
+def calibration_readings(
+    datasets: DatasetConfig, data_dir: str | os.PathLike, *, progress: bool = False
+) -> tuple[list[np.ndarray], list[np.ndarray]]:
+    """The healthy readings the peer calibration is fitted on: every training run of both nets.
+
+    Returns:
+        The training split of every LSTM and proprioception run (with their fast-babbling runs), and
+        their validation split (held out, for the posture scale).
+    """
+    fast = datasets.fast_lstm_seconds > 0 or datasets.fast_proprioception_seconds > 0
+    purposes = ("proprioception", "lstm") + (("proprioception_fast", "lstm_fast") if fast else ())
+    data = build_datasets(datasets, data_dir, progress=progress, purposes=purposes)
+    train, held_out = [], []
+    for purpose in ("lstm", "proprioception"):
+        tr, va = data.train_val(purpose, with_fast=fast)
+        train += _arrays(tr, "readings")
+        held_out += _arrays(va, "readings")
+    return train, held_out
+
+
+def calibrate_estimator(
+    estimator: GracefulDegradationEstimator, data_dir: str | os.PathLike, *, progress: bool = False
+) -> GracefulDegradationEstimator:
+    """``estimator`` with its peer calibration fitted on the datasets it was trained on (issue 13).
+
+    The datasets come from the artifact's own metadata (``datasets``: the seeds and sizes `softleg
+    train` used), rebuilt or read from ``data_dir``; so the calibration can be added to any artifact
+    trained before it existed, without retraining a network.
+
+    Raises:
+        ValueError: If the estimator's metadata does not say which datasets it was trained on.
+    """
+    spec = (estimator.metadata or {}).get("datasets")
+    if not spec:
+        raise ValueError("the estimator's metadata names no training datasets; fit with estimator.calibrated(...)")
+    train, held_out = calibration_readings(DatasetConfig(**spec), data_dir, progress=progress)
+    return estimator.calibrated(train, held_out)
 
 
 def load_estimator(path: str | os.PathLike, model: str) -> GracefulDegradationEstimator:

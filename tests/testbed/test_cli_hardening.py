@@ -9,7 +9,7 @@ import pytest
 
 from testbed.cli import build_parser, main
 
-SUBCOMMANDS = ("demo", "collect", "train", "track", "reproduce", "ablate", "train-policy")
+SUBCOMMANDS = ("demo", "collect", "train", "calibrate", "track", "reproduce", "ablate", "train-policy")
 
 
 def test_the_parser_has_exactly_these_subcommands():
