@@ -43,6 +43,7 @@ from testbed.experiments.evaluation import (
     sweep_scenarios,
 )
 from testbed.experiments.training import TrainConfig, _arrays, training_masks
+from testbed.experiments.world import PAPER_RULE
 from testbed.faults import FaultSchedule, apply_faults
 from testbed.io import atomic_save, atomic_write_text
 from testbed.recording import Recording, RecordingError
@@ -276,13 +277,13 @@ def held_trials(cfg: AblationConfig, cache: str | os.PathLike, *, progress: bool
 
 
 # ------------------------------------------------------------------------------------ meta-voting
-# Detector variants of the meta-voting study: the shipped detector (per-muscle common mode removed
-# first) and the paper's per-sensor rule, each without and with meta-voting.
+# Detector variants of the meta-voting study: the shipped detector and the paper's per-sensor rule
+# (no peer test, no common mode: issue 13's PAPER_RULE), each without and with meta-voting.
 VOTE_VARIANTS = {
     "shipped": {"meta_voting": False},
     "shipped + vote": {"meta_voting": True},
-    "paper rule": {"consensus_gate": 0.0, "meta_voting": False},
-    "paper rule + vote": {"consensus_gate": 0.0, "meta_voting": True},
+    "paper rule": {**PAPER_RULE, "meta_voting": False},
+    "paper rule + vote": {**PAPER_RULE, "meta_voting": True},
     "no detection": {"fault_detection": False},
 }
 
@@ -473,6 +474,7 @@ def run_ablations(
         cfg.eval_dataset(), run_dir / "data", progress=progress, purposes=("evaluation",)
     ).evaluation
     held = held_trials(cfg, run_dir / "data", progress=progress)
+    world = _cached(run_dir / "world.json", key, lambda: world_study(cfg, estimator, held, run_dir / "data", progress))
     steps = tqdm(total=3, desc="ablations", unit="study", disable=not progress)
     vote = _cached(
         run_dir / "meta_voting.json", key, lambda: meta_voting_study(cfg, estimator, held, trials, progress=progress)
@@ -490,7 +492,7 @@ def run_ablations(
                                                           "scaling": scaling, "scaling_points": info}, indent=1,
                                                          default=_json_default))  # fmt: skip
     extra = _hold_figure(cfg, estimator, held[0], out)
-    return write_report(cfg, vote, impute, scaling, info, out, held, extra_figures=(extra,))
+    return write_report(cfg, vote, impute, scaling, info, out, held, extra_figures=(extra,), world=world)
 
 
 def _hold_figure(cfg: AblationConfig, estimator: Any, trial: Recording, out: Path) -> Path:
@@ -563,8 +565,9 @@ def write_report(
     out: Path,
     held: list[Recording],
     extra_figures: tuple[Path, ...] = (),
+    world: list[dict] | None = None,
 ) -> Path:
-    """Write ``out/ablations.md`` with its three figures from the studies' rows."""
+    """Write ``out/ablations.md`` with its three figures from the studies' rows (and the world rows)."""
     cmd = f"softleg ablate --model {cfg.model}{' --quick' if cfg.quick else ''}"
     hold_s = [b - a for r in held for a, b in r.meta.get("holds", [])]
     lines = [
@@ -666,11 +669,49 @@ def write_report(
             f"- Not trained when this report was written: {', '.join(f'{s:g} s' for s in missing)} (`softleg ablate` "
             "continues them from their checkpoints; `--no-train` reports without them)."
         ]
+    lines += _world_section(cfg, world) if world else []
     figures = [*extra_figures, *_figures(cfg, vote, impute, scaling, info, out)]
     lines += [""] + [f"![{p.stem}]({p.name})" for p in figures]
     report = out / "ablations.md"
     atomic_write_text(report, "\n".join(lines) + "\n")
     return report
+
+
+# ------------------------------------------------------------------------ the world (issue 13)
+def world_study(cfg: AblationConfig, estimator: Any, held: list[Recording], cache: Path, progress: bool) -> list[dict]:
+    """Holds (this study's held trials) and knee loads (as many trials, seeded like the holds) with the
+    shipped detector, without detection, the detector before issue 13 and the paper's rule + vote."""
+    from testbed.experiments import world as W
+    from testbed.splits import TrialSet
+
+    variants = W.study_variants(estimator) | {
+        "paper + vote": estimator.with_options(**VOTE_VARIANTS["paper rule + vote"])
+    }
+    trials = TrialSet("ablate", "validation", cfg.hold_seed, cfg.fault_seed, cfg.trials, cfg.trial_seconds)
+    lengths = (min(cfg.hold_seconds), max(cfg.hold_seconds))
+    wcfg = W.WorldConfig(cfg.model, "load", events_per_trial=cfg.holds_per_trial, event_seconds=lengths)
+    loaded = W.world_trials(wcfg, trials, cache, progress=progress)
+    return W.world_rows(variants, held, "hold", progress=progress) + W.world_rows(
+        variants, loaded, "load", progress=progress
+    )
+
+
+def _world_section(cfg: AblationConfig, world: list[dict]) -> list[str]:
+    from testbed.experiments.world import max_muscle_moment, world_report_lines
+
+    torque = 0.3 * max_muscle_moment(cfg.model)
+    return [
+        "",
+        "## 4. The world acting on the leg (issue 13)",
+        "",
+        f"The held trials above, and as many trials with a knee load of ±{torque:.1f} N m (30 % of the largest "
+        f"muscle's moment, `Leg.apply_load`) switched on {cfg.holds_per_trial} times per trial for "
+        f"{min(cfg.hold_seconds):g}-{max(cfg.hold_seconds):g} s. *detection*: shipped (the peer test); *without*: no "
+        "detection; *before*: the detector before issue 13 (LSTM test after each muscle's consensus, flagged "
+        "readings replaced by mu). Knee RMSE [deg]; healthy readings flagged / removed during the events.",
+        "",
+        *world_report_lines(world, cfg.model),
+    ]
 
 
 def _vote_findings(vote: list[dict]) -> list[str]:

@@ -15,6 +15,7 @@ from testbed.experiments.ablations import (
     run_ablations,
 )
 from testbed.experiments.tracking import shipped_estimator
+from testbed.experiments.world import PAPER_RULE
 
 
 def _tiny() -> AblationConfig:
@@ -79,7 +80,7 @@ def test_held_trials_hold_the_knee_and_the_shipped_lstm_is_surprised(tmp_path):
     assert held.sum() == 60
     knee = np.degrees(trial.angles[:, 0])
     assert np.ptp(knee[held]) < 0.01 and np.ptp(knee[~held]) > 5.0
-    est = shipped_estimator("original").with_options(consensus_gate=0.0)
+    est = shipped_estimator("original").with_options(**PAPER_RULE)
     out = est.estimate(trial.u, trial.readings)
     assert out.flagged_fraction[held][-20:].mean() > out.flagged_fraction[~held][50:].mean() + 0.2
 

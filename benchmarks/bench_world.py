@@ -1,0 +1,308 @@
+"""The world acting on the leg, most sensors failing alike, and subtle faults (issue 13).
+
+Per model, on a named trial set (``--set validation`` to choose, ``--set test`` to report): the shipped
+estimator with its detector ("detection"), without detection ("without") and with the detector it
+had before issue 13 ("before": the LSTM's per-sensor test after each muscle's consensus, flagged
+readings replaced by mu), on
+
+- held trials (the foot fixed twice per trial for 8-15 s) and loaded trials (a knee torque of 30 % of
+  the largest muscle's moment, twice per trial for 8-15 s, flexing then extending or the reverse);
+- Normal, Lost, Stretch, Offset, Deviation on 30 % (Separate) and the Consecutive run (Table 2/4);
+- the Offset sweep 0-90 % (Table 3; original only);
+- Drift, Stuck, Intermittent, Gain loss, Noise burst on 30 %, with precision and recall counted on the
+  readings the fault moved (``testbed.experiments.world.moved_mask``: beyond 3x the sensor noise).
+
+    python benchmarks/bench_world.py --set validation [--models original,rflb,six_muscle] [--no-write]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from _results import machine, today, update_section
+from testbed import DATA_DIR
+from testbed.datasets import DatasetConfig, build_datasets
+from testbed.experiments import world as W
+from testbed.experiments.evaluation import extra_scenarios, paper_scenarios, sweep_scenarios
+from testbed.experiments.training import calibrate_estimator, load_estimator
+from testbed.io import atomic_save, atomic_write_text
+from testbed.splits import check_selection, trial_set
+
+PAPER = ("normal", "lost", "stretch", "offset", "deviation")
+SUBTLE = ("drift", "stuck", "intermittent", "gain_loss", "noise_burst")
+VARIANTS = ("detection", "without", "before")
+FIGURES = Path(__file__).with_name("figures")
+
+
+def run_model(model: str, set_name: str, data: Path, progress: bool) -> dict:
+    """Every row of one model on one trial set (cached in ``data/world_<set>.json`` by artifact digest)."""
+    from testbed.experiments.executors import file_digest
+
+    artifact = DATA_DIR / f"estimator_{model}.pt"
+    est = load_estimator(artifact, model)
+    note = ""
+    if est.calibration is None:
+        est, note = calibrate_estimator(est, data), "calibrated on the fly (the artifact has no calibration)"
+    ts = trial_set(set_name)
+    if ts.split != "test":
+        check_selection(data_seeds=[ts.data_seed], fault_seeds=[ts.fault_seed], what="bench_world")
+    cache = data / f"world_{set_name}.json"
+    key = {"artifact": file_digest(artifact), "code": _code_digest(), "set": set_name}
+    if cache.is_file():
+        stored = json.loads(cache.read_text())
+        if stored.get("key") == key:
+            return stored["value"]
+    config = DatasetConfig(model, seed=ts.data_seed, eval_trials=ts.trials, eval_seconds=ts.seconds)
+    trials = build_datasets(config, data, workers=1, progress=progress, purposes=("evaluation",)).evaluation
+    variants = W.study_variants(est)
+    scenarios = paper_scenarios() + extra_scenarios() + (sweep_scenarios()[1:] if model == "original" else [])
+    t0 = time.perf_counter()
+    rows = W.scenario_rows(variants, trials, scenarios, ts.fault_seed, progress=progress)
+    world = []
+    for kind in W.WORLD_KINDS:
+        recs = W.world_trials(W.WorldConfig(model, kind), ts, data, progress=progress)
+        world += W.world_rows(variants, recs, kind, progress=progress)
+    value = {"rows": rows, "world": world, "note": note, "seconds": time.perf_counter() - t0,
+             "latency_ms": _latency(est, trials[0])}  # fmt: skip
+    atomic_write_text(cache, json.dumps({"key": key, "value": value}))
+    return value
+
+
+def _code_digest() -> str:
+    from testbed.experiments.evaluation import code_digest
+
+    return code_digest() + "-" + str(hash(Path(W.__file__).read_bytes()) & 0xFFFF)
+
+
+def _latency(est, trial, steps: int = 2000) -> list[float]:
+    """Median and 99th percentile of one streaming step [ms] (1 torch thread; noisy on a shared machine)."""
+    est.reset()
+    lat = []
+    for k in range(steps):
+        t = time.perf_counter()
+        est.step(trial.u[k % trial.n_steps], trial.readings[k % trial.n_steps])
+        lat.append(time.perf_counter() - t)
+    lat = np.array(lat[100:]) * 1e3
+    return [float(np.median(lat)), float(np.percentile(lat, 99))]
+
+
+# ------------------------------------------------------------------------------------------ tables
+def _cell(rows, variant, scenario, joint=-1, segment=None) -> float:
+    if segment is None:
+        return W.mean_of(rows, "rmse", joint, variant=variant, scenario=scenario)
+    vals = [r["segments"][segment][joint] for r in rows if r["variant"] == variant and r["scenario"] == scenario
+            and segment in r["segments"]]  # fmt: skip
+    return float(np.mean(vals)) if vals else float("nan")
+
+
+def table2(rows, joints: list[str]) -> tuple[list[str], dict]:
+    """Separate and Consecutive cells per joint and variant: the markdown and the numbers."""
+    head = "| scenario | joint | Separate: detection / without / before | Consecutive: detection / without / before |"
+    lines = [head, "|---|---|---|---|"]
+    cells = {}
+    for s in PAPER:
+        for j, joint in enumerate(joints):
+            sep = [_cell(rows, v, s, j) for v in VARIANTS]
+            con = [_cell(rows, v, "consecutive", j, s) for v in VARIANTS]
+            cells[(s, joint)] = (sep, con)
+            lines.append(f"| {s} | {joint} | " + " / ".join(f"{x:.2f}" for x in sep) + " | "
+                         + " / ".join(f"{x:.2f}" for x in con) + " |")  # fmt: skip
+    return lines, cells
+
+
+def sweep_table(rows) -> tuple[list[str], dict]:
+    lines = ["| Offset [%] | detection | without | before |", "|---|---|---|---|"]
+    out = {}
+    for p in range(0, 100, 10):
+        name = "normal" if p == 0 else f"offset_{p}"
+        vals = [_cell(rows, v, name) for v in VARIANTS]
+        out[p] = vals
+        lines.append(f"| {p} | " + " | ".join(f"{x:.2f}" for x in vals) + " |")
+    return lines, out
+
+
+def subtle_table(rows) -> tuple[list[str], dict]:
+    lines = ["| fault | knee RMSE detection / without / before | precision | recall | moved share | "
+             "precision / recall before |", "|---|---|---|---|---|---|"]  # fmt: skip
+    out = {}
+    for s in SUBTLE:
+        rm = [_cell(rows, v, s) for v in VARIANTS]
+        pr = [W.mean_of(rows, f, variant="detection", scenario=s) for f in ("precision", "recall", "moved_share")]
+        before = [W.mean_of(rows, f, variant="before", scenario=s) for f in ("precision", "recall")]
+        out[s] = (rm, pr)
+        lines.append(f"| {s} | " + " / ".join(f"{x:.2f}" for x in rm) + f" | {pr[0]:.3f} | {pr[1]:.3f} | "
+                     f"{100 * pr[2]:.0f} % | {before[0]:.3f} / {before[1]:.3f} |")  # fmt: skip
+    return lines, out
+
+
+def world_table(world) -> list[str]:
+    return W.world_report_lines(world, "")
+
+
+# ------------------------------------------------------------------------------------------- goals
+def _verdict(ok: bool) -> str:
+    return "met" if ok else "**missed**"
+
+
+def goals(model: str, value: dict, joints: list[str]) -> list[str]:
+    rows, world = value["rows"], value["world"]
+    out = []
+    _, t2 = table2(rows, joints)
+    normal = {j: t2[("normal", j)][0][0] for j in joints}
+    fa = W.mean_of(rows, "false_alarm_rate", variant="detection", scenario="normal")
+    if model == "original":
+        hold = [W.mean_of(world, f, case="hold", variant="detection") for f in ("rmse_during", "flagged_during")]
+        out.append(
+            f"- Foot held: knee RMSE during the holds {hold[0]:.2f} deg (<= 3.0: {_verdict(hold[0] <= 3.0)}), "
+            f"healthy readings flagged during the holds {100 * hold[1]:.2f} % (<= 2 %: {_verdict(hold[1] <= 0.02)})."
+        )
+        load = [W.mean_of(world, f, case="load", variant="detection") for f in ("rmse", "rmse_during")]
+        nofd = W.mean_of(world, "rmse_during", case="load", variant="without")
+        out.append(
+            f"- Knee loaded: RMSE {load[0]:.2f} deg over the trials (<= 3.0: {_verdict(load[0] <= 3.0)}); "
+            f"during the loads {load[1]:.2f} deg (without detection {nofd:.2f}: the TDFNN's own error there)."
+        )
+        _, sw = sweep_table(rows)
+        worse = [p for p, v in sw.items() if v[0] > v[1]]
+        out.append(
+            f"- Offset sweep with detection never worse than without: {_verdict(not worse)}"
+            + (f" (worse at {', '.join(f'{p} %' for p in worse)})" if worse else "")
+            + f"; 50 % {sw[50][0] - sw[0][0]:+.2f} deg above 0 % (<= +2.0: {_verdict(sw[50][0] - sw[0][0] <= 2.0)}), "
+            f"80 % {sw[80][0] - sw[0][0]:+.2f} (<= +4.0: {_verdict(sw[80][0] - sw[0][0] <= 4.0)})."
+        )
+        _, sub = subtle_table(rows)
+        for s, (rm, pr) in sub.items():
+            ok = rm[0] <= rm[1] and pr[0] >= 0.95 and pr[1] >= 0.8
+            out.append(
+                f"- {s}: {rm[0]:.2f} deg with detection against {rm[1]:.2f} without, precision {pr[0]:.3f}, "
+                f"recall {pr[1]:.3f} (not worse, >= 0.95, >= 0.8: {_verdict(ok)})."
+            )
+        deltas = [t2[(s, "knee")][0][0] - t2[(s, "knee")][0][2] for s in PAPER]
+        out.append(
+            "- Normal/Lost/Stretch/Offset/Deviation 30 % with detection against the detector before issue 13: "
+            + ", ".join(f"{s} {d:+.2f}" for s, d in zip(PAPER, deltas, strict=True))
+            + f" deg (each <= +0.3: {_verdict(max(deltas) <= 0.3)})."
+        )
+        out.append(f"- Healthy false alarms (Normal): {100 * fa:.2f} % (< 1 %: {_verdict(fa < 0.01)}).")
+        out.append(
+            f"- Streaming step (1 thread, this run, shared machine): median {value['latency_ms'][0]:.3f} ms, "
+            f"p99 {value['latency_ms'][1]:.3f} ms (< 1 ms: {_verdict(value['latency_ms'][1] < 1.0)})."
+        )
+    else:
+        worst = max(((t2[(s, j)][k][0] - normal[j], s, j, "Separate" if k == 0 else "Consecutive")
+                     for s in PAPER[1:] for j in joints for k in (0, 1)), key=lambda x: x[0])  # fmt: skip
+        out.append(
+            f"- Every 30 % scenario with detection at most +2.0 deg above Normal: worst {worst[1]} {worst[3]} "
+            f"{worst[2]} {worst[0]:+.2f}: {_verdict(worst[0] <= 2.0)}."
+        )
+    diffs = [(t2[(s, j)][k][0] - t2[(s, j)][k][1], s, j, "Separate" if k == 0 else "Consecutive")
+             for s in PAPER for j in joints for k in (0, 1)]  # fmt: skip
+    if model == "original":
+        _, sw = sweep_table(rows)
+        diffs += [(v[0] - v[1], f"Offset {p} %", "knee", "sweep") for p, v in sw.items()]
+    worst = max(diffs, key=lambda x: x[0])
+    out.append(
+        f"- No cell of Tables 2-4 more than +0.3 deg worse with detection than without: worst {worst[1]} "
+        f"{worst[3]} {worst[2]} {worst[0]:+.2f}: {_verdict(worst[0] <= 0.3)}."
+    )
+    return out
+
+
+# ------------------------------------------------------------------------------------------ figure
+def figure(model: str, set_name: str, value: dict, joints: list[str]) -> Path:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    rows, world = value["rows"], value["world"]
+    fig, axes = plt.subplots(1, 3, figsize=(15, 4))
+    names = list(PAPER) + ["consecutive"] + list(SUBTLE)
+    x = np.arange(len(names))
+    for i, v in enumerate(VARIANTS):
+        axes[0].bar(x + (i - 1) * 0.27, [_cell(rows, v, n) for n in names], 0.27, label=v)
+    axes[0].set_xticks(x, names, rotation=45, ha="right", fontsize=8)
+    axes[0].set_ylabel("knee RMSE [deg]")
+    axes[0].set_title(f"{model}: faults on 30 % ({set_name})")
+    axes[0].legend(fontsize=8)
+    cases = ["hold", "load"]
+    x = np.arange(len(cases))
+    for i, v in enumerate(VARIANTS):
+        axes[1].bar(
+            x + (i - 1) * 0.27, [W.mean_of(world, "rmse_during", case=c, variant=v) for c in cases], 0.27, label=v
+        )
+    axes[1].set_xticks(x, ["foot held", "knee loaded"])
+    axes[1].set_ylabel("knee RMSE during the events [deg]")
+    axes[1].set_title("the world acting on the leg")
+    if model == "original":
+        _, sw = sweep_table(rows)
+        for i, v in enumerate(VARIANTS):
+            axes[2].plot(list(sw), [vals[i] for vals in sw.values()], marker="o", label=v)
+        axes[2].set_xlabel("sensors with Offset [%]")
+        axes[2].set_ylabel("knee RMSE [deg]")
+        axes[2].set_title("Offset sweep")
+        axes[2].legend(fontsize=8)
+    else:
+        axes[2].axis("off")
+    fig.tight_layout()
+    FIGURES.mkdir(exist_ok=True)
+    path = FIGURES / f"world_{model}_{set_name}.png"
+    atomic_save(path, lambda fh: fig.savefig(fh, format="png", dpi=100))
+    plt.close(fig)
+    return path
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--set", choices=("validation", "test"), default="validation")
+    parser.add_argument("--models", default="original,rflb,six_muscle")
+    parser.add_argument("--data", default="runs/data", help="dataset cache root (one folder per model)")
+    parser.add_argument("--no-write", action="store_true")
+    parser.add_argument("--no-progress", action="store_true")
+    args = parser.parse_args()
+    torch.set_num_threads(1)
+    from testbed.models import load_model
+
+    ts = trial_set(args.set)
+    body = [
+        f"## The world acting on the leg, and faults of most sensors (issue 13): {args.set} set",
+        "",
+        f"- Date: {today()}; machine: {machine()}; shared with other jobs (times and latencies are upper bounds)",
+        f"- Command: `python benchmarks/bench_world.py --set {args.set} --models {args.models}`",
+        f"- Trials: the {ts.name} set ({ts.trials} x {ts.seconds:g} s, data seed {ts.data_seed}, fault seed "
+        f"{ts.fault_seed}); held and loaded trials: as many, babbling seeds {ts.data_seed} x 10,000 + 6,000 / "
+        "7,000 + k (2 events of 8-15 s each; loads of 30 % of the largest muscle's moment on the knee).",
+        "- Shipped estimators; *detection*: as shipped (the peer test); *without*: no detection; *before*: the "
+        "detector before issue 13. Knee RMSE [deg] after the first 50 steps, mean over trials. Precision and "
+        "recall on what the detector removed, recall over the readings the fault moved by more than 3x the "
+        "sensor noise (1.2 % of the healthy reading), precision over all removed readings (a removed reading "
+        "of a faulty sensor is no false alarm).",
+    ]
+    for model in args.models.split(","):
+        data = Path(args.data) / model
+        value = run_model(model, args.set, data, not args.no_progress)
+        joints = list(load_model(model).joint_names)
+        body += ["", f"### {model}" + (f" ({value['note']})" if value["note"] else ""), ""]
+        body += ["Held and loaded trials:", "", *world_table(value["world"]), ""]
+        lines, _ = table2(value["rows"], joints)
+        body += ["Faults on 30 % (Tables 2 and 4):", "", *lines, ""]
+        if model == "original":
+            body += ["Offset sweep (Table 3):", "", *sweep_table(value["rows"])[0], ""]
+        body += ["Faults beyond the paper's, 30 %:", "", *subtle_table(value["rows"])[0], ""]
+        body += ["Goals (issue 13):", "", *goals(model, value, joints), ""]
+        path = figure(model, args.set, value, joints)
+        body += [f"![{path.stem}](figures/{path.name})"]
+    text = "\n".join(body)
+    print(text)
+    if not args.no_write:
+        update_section(f"world-{args.set}", text)
+
+
+if __name__ == "__main__":
+    main()
