@@ -38,6 +38,7 @@ PAPER = ("normal", "lost", "stretch", "offset", "deviation")
 SUBTLE = ("drift", "stuck", "intermittent", "gain_loss", "noise_burst")
 VARIANTS = ("detection", "without", "before")
 FIGURES = Path(__file__).with_name("figures")
+TIE = 0.005  # deg: "not worse" allows the tables' rounding (Normal with and without detection are equal)
 
 
 def run_model(model: str, set_name: str, data: Path, progress: bool) -> dict:
@@ -129,15 +130,18 @@ def sweep_table(rows) -> tuple[list[str], dict]:
 
 def subtle_table(rows) -> tuple[list[str], dict]:
     lines = ["| fault | knee RMSE detection / without / before | precision | recall | moved share | "
-             "precision / recall before |", "|---|---|---|---|---|---|"]  # fmt: skip
+             "healthy false alarms | precision / recall / false alarms before |",
+             "|---|---|---|---|---|---|---|"]  # fmt: skip
     out = {}
     for s in SUBTLE:
         rm = [_cell(rows, v, s) for v in VARIANTS]
-        pr = [W.mean_of(rows, f, variant="detection", scenario=s) for f in ("precision", "recall", "moved_share")]
-        before = [W.mean_of(rows, f, variant="before", scenario=s) for f in ("precision", "recall")]
+        fields = ("precision", "recall", "moved_share", "false_alarm_rate")
+        pr = [W.mean_of(rows, f, variant="detection", scenario=s) for f in fields]
+        before = [W.mean_of(rows, f, variant="before", scenario=s) for f in ("precision", "recall", "false_alarm_rate")]
         out[s] = (rm, pr)
         lines.append(f"| {s} | " + " / ".join(f"{x:.2f}" for x in rm) + f" | {pr[0]:.3f} | {pr[1]:.3f} | "
-                     f"{100 * pr[2]:.0f} % | {before[0]:.3f} / {before[1]:.3f} |")  # fmt: skip
+                     f"{100 * pr[2]:.0f} % | {100 * pr[3]:.2f} % | {before[0]:.3f} / {before[1]:.3f} / "
+                     f"{100 * before[2]:.2f} % |")  # fmt: skip
     return lines, out
 
 
@@ -169,7 +173,7 @@ def goals(model: str, value: dict, joints: list[str]) -> list[str]:
             f"during the loads {load[1]:.2f} deg (without detection {nofd:.2f}: the TDFNN's own error there)."
         )
         _, sw = sweep_table(rows)
-        worse = [p for p, v in sw.items() if v[0] > v[1]]
+        worse = [p for p, v in sw.items() if v[0] > v[1] + TIE]
         out.append(
             f"- Offset sweep with detection never worse than without: {_verdict(not worse)}"
             + (f" (worse at {', '.join(f'{p} %' for p in worse)})" if worse else "")
@@ -178,7 +182,7 @@ def goals(model: str, value: dict, joints: list[str]) -> list[str]:
         )
         _, sub = subtle_table(rows)
         for s, (rm, pr) in sub.items():
-            ok = rm[0] <= rm[1] and pr[0] >= 0.95 and pr[1] >= 0.8
+            ok = rm[0] <= rm[1] + TIE and pr[0] >= 0.95 and pr[1] >= 0.8
             out.append(
                 f"- {s}: {rm[0]:.2f} deg with detection against {rm[1]:.2f} without, precision {pr[0]:.3f}, "
                 f"recall {pr[1]:.3f} (not worse, >= 0.95, >= 0.8: {_verdict(ok)})."
@@ -282,7 +286,7 @@ def main() -> None:
         "detector before issue 13. Knee RMSE [deg] after the first 50 steps, mean over trials. Precision and "
         "recall on what the detector removed, recall over the readings the fault moved by more than 3x the "
         "sensor noise (1.2 % of the healthy reading), precision over all removed readings (a removed reading "
-        "of a faulty sensor is no false alarm).",
+        'of a faulty sensor is no false alarm). "Not worse" allows 0.005 deg (the tables\' rounding).',
     ]
     for model in args.models.split(","):
         data = Path(args.data) / model

@@ -15,7 +15,7 @@ from typing import Any
 import numpy as np
 
 SCHEDULES = ("constant", "cosine")
-REPLACE_MODES = ("zero", "mu", "peers")
+REPLACE_MODES = ("zero", "mu", "peers", "auto")
 COMMON_MODES = ("median", "consensus")
 # Fields that only change how a trained estimator processes readings, not the networks; they may be
 # changed on a trained estimator (GracefulDegradationEstimator.with_options).
@@ -99,8 +99,9 @@ class EstimatorConfig:
     vote_fraction: float = 0.5
     vote_window: int = 5
     replace: str = "zero"
-    """What a flagged reading becomes: ``zero`` (the paper), ``mu`` (the LSTM's healthy estimate) or
-    ``peers`` (the reading its muscle's trusted consensus implies; ``mu`` where there is none)."""
+    """What a flagged reading becomes: ``zero`` (the paper), ``mu`` (the LSTM's healthy estimate),
+    ``peers`` (the reading its muscle's trusted consensus implies; ``mu`` where there is none) or
+    ``auto`` (``mu`` where it lies within the LSTM's band of the peers' reading, else the peers')."""
     peer_width: float = 0.0
     """Gate of the peer test in peer scales (each sensor against the other sensors of its muscle,
     standardised by their healthy training statistics: :func:`estimators.detection.peer_test`); it needs
@@ -286,22 +287,27 @@ DEFAULT = EstimatorConfig(
     # zeroed and 8.3 / 8.9 / 9.2 / 8.7 imputed (Lost / Stretch / Offset / Deviation; healthy 9.2 / 9.7).
     replace="peers",
     # Issue 13: the peer test (estimators.detection.peer_test), chosen on the validation trials (data
-    # seed 7, 10 x 100 s, fault seed 7) and held / loaded trials of validation seeds, against the
-    # per-sensor LSTM test it replaces (the consensus above, replace "mu"); original, shipped nets:
-    # - foot held: knee RMSE during the holds 8.07 -> 1.34 deg (without detection 1.34), healthy
-    #   readings removed 5.8 % -> 0.00 %; knee loaded (+-30 % of the largest muscle moment) 8.85 -> 2.53
-    #   deg (without 2.52): the sensors of a muscle agree with each other whatever the world does.
+    # seed 7, 10 x 100 s, fault seed 7) and held / loaded trials of validation seeds (benchmarks/
+    # bench_world.py --set validation), against the detector it replaces (the consensus common mode
+    # above with replace "mu"); original, shipped nets, knee RMSE [deg]:
+    # - foot held: during the holds 8.07 -> 1.34 (without detection 1.34), healthy readings removed
+    #   5.8 % -> 0.0 %; knee loaded (+-30 % of the largest muscle's moment): 8.85 -> 2.53 (without 2.52):
+    #   the sensors of a muscle agree with each other whatever the world does to the leg.
     # - 30 % faults: Normal 2.53 -> 2.11, Lost 4.63 -> 2.15, Stretch 3.49 -> 2.14, Offset 4.38 -> 2.14,
-    #   Deviation 4.54 -> 2.14, and flagged readings imputed from their muscle's peers (replace
-    #   "peers"), not the LSTM's free-leg mu: with the true flags, imputing mu costs 6.5 / 10.1 deg at
-    #   Offset 50 / 80 %, imputing from peers 2.2 / 3.4.
-    # - width 4 peer scales (healthy tails: p99.99 of the peer distance 4.85 scales); LSTM prior 2 sigma
-    #   per vote (1, 2, 4 tried: 1 and 4 worse on Lost / Gain loss); cap 3 votes in a world event.
-    # - CUSUM limit 30 steps, alarm 1 (Noise burst recall 0.69 -> 0.95, Intermittent 0.82 -> 1.00).
+    #   Deviation 4.54 -> 2.14; Drift / Stuck / Intermittent / Gain loss / Noise burst recall (on the
+    #   readings the fault moved) 0.73 / 0.87 / 0.66 / 0.72 / 0.37 -> 0.96 / 0.99 / 1.00 / 0.95 / 0.95.
+    # - replace "peers": with the true flags, imputing mu costs 6.5 / 10.1 deg at Offset 50 / 80 %,
+    #   imputing from peers 2.2 / 3.4; with the peer test's flags, 30 % faults: peers 2.14-2.15, auto
+    #   2.63-2.66, mu 3.39-3.78. In the PID loop (validation episodes 1000-1005, after the onset) mu
+    #   tracks better (Lost 7.96 against peers 9.30, healthy 9.0): mu damps the loop's 0.5 Hz ringing
+    #   through the estimate (its estimate error 9.0 against 13.7 deg), a loop effect, not accuracy.
+    # - width 4 peer scales (healthy peer distances: p99.99 4.85 scales); LSTM prior 2 sigma per vote
+    #   (1 and 4 worse on Lost / Gain loss); the LSTM takes at most 3 votes in a world event.
+    # - CUSUM limit 30 steps, alarm 1 (without it: Noise burst recall 0.69, Intermittent 0.82).
     # - posture prior 6 and back-off gate 4 posture scales (prior 4 / 6, gate 3 / 4 / 5 tried): without
-    #   them the Offset sweep was worse with detection than without from 60 % (80 %: 8.09 against 4.18);
-    #   with them it is better at every level (50 % 2.87, 80 % 3.80, 90 % 3.94 against 6.21, 4.18, 4.06).
-    # - no range check (margin 0.1 spans: sweep 90 % 8.01 -> 8.98 without the posture terms).
+    #   them the Offset sweep is worse with detection than without from 60 % (80 %: 8.09 against 4.18);
+    #   with them better at every level (50 / 80 / 90 %: 2.86 / 3.80 / 3.90 against 6.21 / 4.18 / 4.06).
+    # - no range check (margin 0.1 spans: sweep 80 / 90 % 3.80 / 3.90 -> 5.85 / 6.30).
     peer_width=4.0,
     peer_prior=2.0,
     peer_cap=3.0,

@@ -420,11 +420,13 @@ def integrate(
     if limit <= 0:
         out = np.nan_to_num(ratio, nan=0.0) > 1.0
         return out, c, out[-1].copy() if len(out) else f
-    excess = np.minimum(np.nan_to_num(ratio, nan=0.0, posinf=limit + 1.0) - 1.0, limit + 1.0)
+    with np.errstate(invalid="ignore"):
+        excess = np.where(ratio >= 0.0, np.minimum(ratio, limit + 2.0), 0.0).astype(np.float32) - np.float32(1.0)
     out = np.empty(ratio.shape, dtype=bool)
+    zero, top, on = np.float32(0.0), np.float32(limit), np.float32(alarm)
     for t in range(len(ratio)):
-        c = np.clip(c + excess[t], 0.0, limit)
-        f = np.where(f, c > 0.0, c > alarm)
+        c = np.minimum(np.maximum(c + excess[t], zero), top)
+        f = (c > on) | (f & (c > zero))
         out[t] = f
     return out, c, f
 
@@ -589,6 +591,10 @@ def process_readings(
         fill = np.float32(0.0)
     elif replace == "peers" and imputed is not None:
         fill = np.where(np.isfinite(imputed), imputed, mu)
+    elif replace == "auto" and imputed is not None:
+        with np.errstate(invalid="ignore"):
+            agree = np.abs(mu - imputed) <= n_sigma * sigma
+        fill = np.where(np.isfinite(imputed) & ~agree, imputed, mu)
     else:
         fill = mu
     rows = np.where(zeroed, fill, y).astype(np.float32, copy=False)

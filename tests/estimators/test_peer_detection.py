@@ -223,3 +223,17 @@ def test_artifact_keeps_the_calibration_and_an_old_one_loads_without(peer_estima
     assert np.array_equal(a.zeroed, b.zeroed)
     old = load_artifact(save_artifact(tmp_path / "old.pt", trained.estimator), expected_layout=LAYOUT)
     assert old.calibration is None  # written without one: the LSTM test, as before issue 13
+
+
+def test_auto_imputes_mu_only_where_it_agrees_with_the_peers():
+    cal = _calibration()
+    y = _world_shift(t=2, shift=0.2)  # the peers read 30.2: within the LSTM's band of mu (30 +- 1.5)
+    y[:, 0] += 5.0
+    y[1, 10:] += 3.0  # in step 1 the other muscles read 33.2: outside the band
+    y[1, 11] += 5.0
+    mu, sigma = np.full_like(y, MU), np.full_like(y, SIGMA)
+    kw = dict(PEERS, replace="auto")
+    out = process_readings(y, mu, sigma, groups=GROUPS, calibration=cal, **kw)
+    assert out.zeroed[0, 0] and out.zeroed[1, 11]
+    assert out.rows[0, 0] == MU  # mu agrees with the peers' 30.2: mu
+    np.testing.assert_allclose(out.rows[1, 11], MU + 3.2, atol=1e-5)  # it does not: the peers' reading
