@@ -62,6 +62,13 @@ def test_quick_report_tables_are_complete(tmp_path):
         assert row.count("±") == 3, row
     (row,) = [r for r in rows if r.startswith("| 20 | ")]
     assert row.count("±") == 5 and "6 epochs" in row, row
+    assert "## 4. The world acting on the leg (issue 13)" in text
+    for case in ("hold", "load"):  # the world section: one row per case and detector, finite numbers
+        for variant in ("detection", "without", "before", "paper + vote"):
+            (row,) = [r for r in rows if r.startswith(f"| {case} | {variant} |")]
+            assert re.match(
+                r"\| \w+ \| [\w +]+ \| \d+\.\d\d \| \d+\.\d\d \| \d+\.\d\d \| [\d.]+ % \| [\d.]+ % \|$", row
+            ), row
     for name in ("ablation_hold_trial", "ablation_meta_voting", "ablation_imputation", "ablation_scaling"):
         assert (tmp_path / "out" / f"{name}.png").read_bytes()[:4] == b"\x89PNG"
         assert f"]({name}.png)" in text
