@@ -58,7 +58,7 @@ def run_model(model: str, set_name: str, data: Path, progress: bool) -> dict:
     if cache.is_file():
         stored = json.loads(cache.read_text())
         if stored.get("key") == key:
-            return stored["value"]
+            return stored["value"] | {"latency_ms": _latency(W.study_variants(est), data, ts)}
     config = DatasetConfig(model, seed=ts.data_seed, eval_trials=ts.trials, eval_seconds=ts.seconds)
     trials = build_datasets(config, data, workers=1, progress=progress, purposes=("evaluation",)).evaluation
     variants = W.study_variants(est)
@@ -69,10 +69,9 @@ def run_model(model: str, set_name: str, data: Path, progress: bool) -> dict:
     for kind in W.WORLD_KINDS:
         recs = W.world_trials(W.WorldConfig(model, kind), ts, data, progress=progress)
         world += W.world_rows(variants, recs, kind, progress=progress)
-    value = {"rows": rows, "world": world, "note": note, "seconds": time.perf_counter() - t0,
-             "latency_ms": _latency(est, trials[0])}  # fmt: skip
+    value = {"rows": rows, "world": world, "note": note, "seconds": time.perf_counter() - t0}
     atomic_write_text(cache, json.dumps({"key": key, "value": value}))
-    return value
+    return value | {"latency_ms": _latency(variants, data, ts)}
 
 
 def _code_digest() -> str:
@@ -81,16 +80,21 @@ def _code_digest() -> str:
     return code_digest() + "-" + str(hash(Path(W.__file__).read_bytes()) & 0xFFFF)
 
 
-def _latency(est, trial, steps: int = 2000) -> list[float]:
-    """Median and 99th percentile of one streaming step [ms] (1 torch thread; noisy on a shared machine)."""
-    est.reset()
-    lat = []
+def _latency(variants: dict, data: Path, ts, steps: int = 2000) -> dict[str, list[float]]:
+    """CPU time of one streaming step [ms], median and 99th percentile, per variant, interleaved step by
+    step on the same healthy trial of the set (1 torch thread), so a loaded machine slows all alike."""
+    from testbed.recording import Recording
+
+    trial = Recording.load(next(data.glob(f"*_evaluation0_seed{ts.babbling_seeds()[0]}_*.npz")))
+    for est in variants.values():
+        est.reset()
+    lat: dict[str, list[float]] = {name: [] for name in variants}
     for k in range(steps):
-        t = time.perf_counter()
-        est.step(trial.u[k % trial.n_steps], trial.readings[k % trial.n_steps])
-        lat.append(time.perf_counter() - t)
-    lat = np.array(lat[100:]) * 1e3
-    return [float(np.median(lat)), float(np.percentile(lat, 99))]
+        for name, est in variants.items():
+            t = time.thread_time()
+            est.step(trial.u[k % trial.n_steps], trial.readings[k % trial.n_steps])
+            lat[name].append(time.thread_time() - t)
+    return {n: [float(np.median(v[100:]) * 1e3), float(np.percentile(v[100:], 99) * 1e3)] for n, v in lat.items()}
 
 
 # ------------------------------------------------------------------------------------------ tables
@@ -194,9 +198,12 @@ def goals(model: str, value: dict, joints: list[str]) -> list[str]:
             + f" deg (each <= +0.3: {_verdict(max(deltas) <= 0.3)})."
         )
         out.append(f"- Healthy false alarms (Normal): {100 * fa:.2f} % (< 1 %: {_verdict(fa < 0.01)}).")
+        lat = value["latency_ms"]
         out.append(
-            f"- Streaming step (1 thread, this run, shared machine): median {value['latency_ms'][0]:.3f} ms, "
-            f"p99 {value['latency_ms'][1]:.3f} ms (< 1 ms: {_verdict(value['latency_ms'][1] < 1.0)})."
+            "- Streaming step, CPU time (1 thread, interleaved, on this shared machine; the goal's p99 < 1 ms is "
+            "judged by `bench_estimator.py` on an idle machine): "
+            + "; ".join(f"{n} median {v[0]:.3f} p99 {v[1]:.3f} ms" for n, v in lat.items())
+            + f" (detection {lat['detection'][0] / lat['before'][0]:.2f}x the detector before issue 13 at the median)."
         )
     else:
         worst = max(((t2[(s, j)][k][0] - normal[j], s, j, "Separate" if k == 0 else "Consecutive")
