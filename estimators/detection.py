@@ -1,7 +1,11 @@
 """Fault detection: the anomaly test of eq. 1, the peer test, the zeroing rule and meta-voting.
 
 All functions work on arrays of shape (T, S) (or (1, S) for one streaming step) in normalised reading
-units; the ratio A does not depend on the units.
+units; the ratio A does not depend on the units. Axes between the first (time) and the last (sensors)
+are independent streams: (1, N, S) is one step of N legs, and the streaming state (the meta-voting
+``run``, the CUSUM, the last flags and readings: :class:`DetectorState`) then has the shape of those
+axes ((N,) or (N, S)). Every per-stream state is carried that way, so a single leg's step is a batch
+of one.
 
 Two tests judge a reading. The paper's (eq. 1) compares it with the stochastic LSTM's prediction from
 the control inputs alone: a model of the *free* leg, so a held foot or a load looks like a fault of
@@ -46,31 +50,31 @@ def common_mode(z: np.ndarray, groups: list[slice], gate: float, min_count: int 
     muscle's sensors may fail without dragging it); with fewer than ``min_count`` such sensors it is 0.
 
     Args:
-        z: (T, S) standardized residuals (finite).
+        z: (T, ..., S) standardized residuals (finite).
         groups: One slice of sensor indices per muscle.
         gate: Residuals at or above this size take no part in the median.
         min_count: Fewest plausible sensors for a common mode.
 
     Returns:
-        (T, S) the common mode of each sensor's muscle.
+        (T, ..., S) the common mode of each sensor's muscle.
     """
     return _per_muscle(z, groups, lambda block: _gated_median(block, gate, min_count))
 
 
 def _per_muscle(z: np.ndarray, groups: list[slice], reduce) -> np.ndarray:
-    """Apply ``reduce`` ((T, G, n) residuals -> (T, G) values) per muscle and spread each value over its sensors.
+    """Apply ``reduce`` ((..., G, n) residuals -> (..., G) values) per muscle and spread each over its sensors.
 
     Equal, contiguous groups (the usual layout) go through one vectorized pass over all muscles; any
     other layout one muscle at a time.
     """
     sizes = {sl.stop - sl.start for sl in groups}
     contiguous = all(a.stop == b.start for a, b in zip(groups, groups[1:], strict=False))
-    if len(sizes) == 1 and contiguous and groups[0].start == 0 and groups[-1].stop == z.shape[1]:
+    if len(sizes) == 1 and contiguous and groups[0].start == 0 and groups[-1].stop == z.shape[-1]:
         n = sizes.pop()
-        return np.repeat(reduce(z.reshape(len(z), len(groups), n)), n, axis=1)
+        return np.repeat(reduce(z.reshape(*z.shape[:-1], len(groups), n)), n, axis=-1)
     out = np.zeros_like(z)
     for sl in groups:
-        out[:, sl] = reduce(z[:, None, sl])
+        out[..., sl] = reduce(z[..., None, sl])
     return out
 
 
@@ -116,7 +120,7 @@ def consensus_mode(
     only one muscle's readings can tell that case from a model error).
 
     Args:
-        z: (T, S) standardized residuals (non-finite entries never vote).
+        z: (T, ..., S) standardized residuals (non-finite entries never vote).
         groups: One slice of sensor indices per muscle.
         width: Residuals within this distance of a candidate support it (the test's ``n_sigma``).
         prior: Sigmas of common mode that cost one vote (> 0; ``inf`` only breaks ties).
@@ -124,13 +128,13 @@ def consensus_mode(
         min_count: Fewest supporters for a common mode; with fewer it is 0.
 
     Returns:
-        (T, S) the common mode of each sensor's muscle.
+        (T, ..., S) the common mode of each sensor's muscle.
     """
     return _per_muscle(z, groups, lambda block: _consensus_block(block, width, prior, gate, min_count))
 
 
 def _consensus_block(block: np.ndarray, width: float, prior: float, gate: float, min_count: int) -> np.ndarray:
-    """:func:`consensus_mode` of (T, G, n) residuals -> (T, G)."""
+    """:func:`consensus_mode` of (..., G, n) residuals -> (..., G)."""
     with np.errstate(invalid="ignore"):
         ok = np.abs(block) < gate  # False for NaN
         support = (np.abs(block[..., :, None] - block[..., None, :]) <= width) & ok[..., None, :] & ok[..., :, None]
@@ -150,8 +154,8 @@ def invalid_readings(y: np.ndarray) -> np.ndarray:
 
 
 def meta_vote(
-    flagged_fraction: np.ndarray, vote_fraction: float, vote_window: int, run: int = 0
-) -> tuple[np.ndarray, int]:
+    flagged_fraction: np.ndarray, vote_fraction: float, vote_window: int, run: int | np.ndarray = 0
+) -> tuple[np.ndarray, int | np.ndarray]:
     """Meta-voting (paper §4.2): cancel the zeroing once many sensors have been flagged for a while.
 
     At step t the zeroing is cancelled if more than ``vote_fraction`` of the sensors were flagged at
@@ -160,35 +164,45 @@ def meta_vote(
     zeroing: an online estimator cannot undo the past.
 
     Args:
-        flagged_fraction: (T,) fraction of sensors flagged at each step.
+        flagged_fraction: (T,) fraction of sensors flagged at each step, or (T, ...) for independent
+            streams (time first).
         vote_fraction: Threshold fraction (strictly exceeded).
         vote_window: Consecutive steps needed.
-        run: Consecutive over-threshold steps before the first one (streaming state).
+        run: Consecutive over-threshold steps before the first one (streaming state): an int, or an
+            int array of the stream axes' shape.
 
     Returns:
-        (T,) bool, True where the zeroing is cancelled, and the run length after the last step.
+        (T, ...) bool, True where the zeroing is cancelled, and the run length after the last step
+        (an int for an int ``run`` and one stream, else an array of the stream axes' shape).
     """
     over = np.asarray(flagged_fraction) > vote_fraction
     cancel = np.zeros(over.shape, dtype=bool)
+    if over.ndim == 1 and np.ndim(run) == 0:  # one stream: plain ints (long recordings loop fast)
+        run = int(run)
+        for t, o in enumerate(over):
+            run = run + 1 if o else 0
+            cancel[t] = run >= vote_window
+        return cancel, run
+    runs = np.broadcast_to(np.asarray(run, dtype=np.int64), over.shape[1:]).copy()
     for t, o in enumerate(over):
-        run = run + 1 if o else 0
-        cancel[t] = run >= vote_window
-    return cancel, run
+        runs = np.where(o, runs + 1, 0)
+        cancel[t] = runs >= vote_window
+    return cancel, runs
 
 
 # -------------------------------------------------------------------------------------- peer test
 @dataclass(frozen=True)
 class PeerResult:
-    """What :func:`peer_test` made of a block of steps (arrays (T, S) unless noted).
+    """What :func:`peer_test` made of a block of steps (arrays (T, ..., S) unless noted).
 
     Attributes:
         ratio: Each reading's distance from its muscle's consensus in units of the gate (> 1: outside
             it); inf for implausible readings; NaN where the muscle has no trusted consensus.
         trusted: True where the sensor's muscle has a trusted consensus.
         imputed: The reading its muscle's consensus implies (normalised units), NaN where untrusted.
-        backoff: (T,) True where the muscles' consensus is no posture of the healthy leg: the test
+        backoff: (T, ...) True where the muscles' consensus is no posture of the healthy leg: the test
             cannot tell good readings from bad ones there.
-        last_z: (S,) standardised readings of the last step (NaN where implausible): the next call's
+        last_z: (..., S) standardised readings of the last step (NaN where implausible): the next call's
             ``prev_z``.
     """
 
@@ -235,9 +249,9 @@ def peer_test(
     every training posture, the result says ``backoff``.
 
     Args:
-        y: (T, S) normalised readings (NaN where invalid).
-        mu: (T, S) the LSTM's healthy means (normalised).
-        sigma: (T, S) its standard deviations (normalised).
+        y: (T, S) normalised readings (NaN where invalid), or (T, ..., S) for independent streams.
+        mu: The LSTM's healthy means (normalised), shaped like ``y``.
+        sigma: Its standard deviations (normalised), shaped like ``y``.
         calibration: The sensors' healthy statistics.
         groups: Sensor slices per muscle.
         width: Gate half-width in peer scales.
@@ -249,7 +263,7 @@ def peer_test(
         posture_prior: Standardised units of distance from the posture the other muscles imply that
             cost one vote (0: no second vote).
         backoff_gate: Largest distance of the consensus from a training posture (``inf``: never back off).
-        prev_z: (S,) standardised readings of the step before the first (NaN: unknown).
+        prev_z: (..., S) standardised readings of the step before the first (NaN: unknown).
 
     Returns:
         The per-reading ratios, trust, imputations, back-off and the state for the next call.
@@ -262,8 +276,12 @@ def peer_test(
             span = range_margin * (cal.high - cal.low)
             plausible &= (y >= cal.low - span) & (y <= cal.high + span)
         z = np.where(plausible, z, np.nan).astype(np.float32)
-        before = np.full(z.shape[1], np.nan, np.float32) if prev_z is None else np.asarray(prev_z, np.float32)
-        dz = z - np.concatenate([before[None], z[:-1]])
+        before = np.full(z.shape[1:], np.nan, np.float32) if prev_z is None else np.asarray(prev_z, np.float32)
+        dz = z - np.concatenate([np.broadcast_to(before, z.shape[1:])[None], z[:-1]])
+        last_z = z[-1].copy()
+        # Past the rate every row (a step of a stream) is judged alone: streams join the rows.
+        full, s_count = z.shape, z.shape[-1]
+        y, mu, sigma, z, dz, plausible = (np.reshape(a, (-1, s_count)) for a in (y, mu, sigma, z, dz, plausible))
         rate = np.abs(_per_muscle(dz, groups, lambda b: _masked_median(b, np.isfinite(b), 1)))
         peer = cal.peer_sigma(np.where(plausible, y, cal.mean), rate)
         lstm = np.abs(z - cal.standardize(mu)) / (sigma / cal.std)
@@ -293,7 +311,13 @@ def peer_test(
         ratio = np.where(plausible, np.abs(zc - center_s) / (width * peer), np.inf)
         ratio = np.where(trusted_s, ratio, np.nan).astype(np.float32)
         imputed = np.where(trusted_s, cal.mean + cal.std * center_s, np.nan).astype(np.float32)
-    return PeerResult(ratio=ratio, trusted=trusted_s, imputed=imputed, backoff=backoff, last_z=z[-1].copy())
+    return PeerResult(
+        ratio=ratio.reshape(full),
+        trusted=trusted_s.reshape(full),
+        imputed=imputed.reshape(full),
+        backoff=backoff.reshape(full[:-1]),
+        last_z=last_z,
+    )
 
 
 def _is_uniform(groups: list[slice], n_sensors: int) -> bool:
@@ -404,19 +428,20 @@ def integrate(
     ``ratio > 1``.
 
     Args:
-        ratio: (T, S) test ratios (> 1: outside the gate; inf: impossible reading; NaN counts as 0).
+        ratio: (T, S) test ratios (> 1: outside the gate; inf: impossible reading; NaN counts as 0), or
+            (T, ..., S) for independent streams.
         limit: Cap of the integrated excess, in steps of full excess.
         alarm: Integrated excess that raises a flag.
-        cusum: (S,) integrated excess before the first step (zeros if None).
-        flagged: (S,) flags before the first step (none if None).
+        cusum: (..., S) integrated excess before the first step (zeros if None).
+        flagged: (..., S) flags before the first step (none if None).
 
     Returns:
-        (T, S) flags, and the (S,) integrated excess and flags after the last step.
+        (T, ..., S) flags, and the (..., S) integrated excess and flags after the last step.
     """
     ratio = np.asarray(ratio, dtype=np.float32)
-    n = ratio.shape[1]
-    c = np.zeros(n, np.float32) if cusum is None else np.array(cusum, np.float32)
-    f = np.zeros(n, bool) if flagged is None else np.array(flagged, bool)
+    n = ratio.shape[1:]
+    c = np.zeros(n, np.float32) if cusum is None else np.array(np.broadcast_to(cusum, n), np.float32)
+    f = np.zeros(n, bool) if flagged is None else np.array(np.broadcast_to(flagged, n), bool)
     if limit <= 0:
         out = np.nan_to_num(ratio, nan=0.0) > 1.0
         return out, c, out[-1].copy() if len(out) else f
@@ -436,14 +461,16 @@ def integrate(
 class DetectorState:
     """What the detector carries from one step to the next (streaming); the default is a fresh start.
 
+    Per stream (see the module docstring): for N streams ``run`` is (N,) and the arrays (N, S).
+
     Attributes:
         run: Meta-voting: consecutive over-threshold steps.
-        cusum: (S,) integrated excess of :func:`integrate`, or None.
-        flagged: (S,) flags of the last step, or None.
-        prev_z: (S,) standardised readings of the last step for the peer test's rate, or None.
+        cusum: (..., S) integrated excess of :func:`integrate`, or None.
+        flagged: (..., S) flags of the last step, or None.
+        prev_z: (..., S) standardised readings of the last step for the peer test's rate, or None.
     """
 
-    run: int = 0
+    run: int | np.ndarray = 0
     cusum: np.ndarray | None = field(default=None, compare=False)
     flagged: np.ndarray | None = field(default=None, compare=False)
     prev_z: np.ndarray | None = field(default=None, compare=False)
@@ -451,7 +478,7 @@ class DetectorState:
 
 @dataclass(frozen=True)
 class Processed:
-    """The outcome of fault processing for a block of steps (arrays (T, S) unless noted).
+    """The outcome of fault processing for a block of steps (arrays (T, ..., S) unless noted).
 
     Attributes:
         rows: Readings for the proprioception net, normalised, with removed readings zeroed (or
@@ -462,8 +489,9 @@ class Processed:
             the common mode removed if configured); inf for non-finite readings.
         flagged: The detector's verdict (after :func:`integrate`, or an invalid reading), whatever was
             done with it.
-        cancelled: (T,) True where meta-voting cancelled the zeroing.
-        run: Meta-voting run length after the last step (streaming state).
+        cancelled: (T, ...) True where meta-voting (or the peer test's back-off) cancelled the zeroing.
+        run: Meta-voting run length after the last step (streaming state; per stream, see the module
+            docstring).
         state: Everything the next step needs (streaming state).
     """
 
@@ -472,7 +500,7 @@ class Processed:
     anomaly: np.ndarray
     flagged: np.ndarray
     cancelled: np.ndarray
-    run: int
+    run: int | np.ndarray
     state: DetectorState = field(default_factory=DetectorState)
 
 
@@ -501,7 +529,7 @@ def process_readings(
     vote_fraction: float = 0.5,
     vote_window: int = 5,
     replace: str = "zero",
-    run: int = 0,
+    run: int | np.ndarray = 0,
     groups: list[slice] | None = None,
     consensus_gate: float = 0.0,
     common_mode_method: str = "median",
@@ -521,9 +549,10 @@ def process_readings(
     """Apply the tests and the zeroing rule to normalised readings.
 
     Args:
-        y: (T, S) normalised readings (may hold NaN, inf or negative values).
-        mu: (T, S) predicted healthy means (normalised).
-        sigma: (T, S) predicted healthy standard deviations (normalised).
+        y: (T, S) normalised readings (may hold NaN, inf or negative values), or (T, ..., S) for
+            independent streams (time first; see the module docstring).
+        mu: Predicted healthy means (normalised), shaped like ``y``.
+        sigma: Predicted healthy standard deviations (normalised), shaped like ``y``.
         n_sigma: Width of the LSTM's acceptance band in sigmas (paper: 3).
         fault_detection: False removes only invalid readings (non-finite or negative).
         meta_voting: Cancel the anomaly-test zeroing by meta-voting; invalid readings stay removed.
@@ -531,7 +560,8 @@ def process_readings(
         vote_window: Meta-voting consecutive steps.
         replace: ``zero`` sets removed readings to 0; ``mu`` replaces them with ``mu``; ``peers`` with
             the reading their muscle's trusted consensus implies (``mu`` where there is none).
-        run: Meta-voting state carried over from the previous step (ignored if ``state`` is given).
+        run: Meta-voting state carried over from the previous step (per stream: an int array of the
+            stream axes' shape; ignored if ``state`` is given).
         groups: Sensor slices per muscle, for ``consensus_gate`` and the peer test.
         consensus_gate: If > 0, subtract each muscle's common-mode residual before the n-sigma test;
             residuals at or above this size take no part in it (may be ``inf``). 0 is the paper's test of
@@ -557,7 +587,7 @@ def process_readings(
     y = np.asarray(y, dtype=np.float32)
     state = state or DetectorState(run=run)
     invalid = invalid_readings(y)
-    imputed, prev_z, backoff = None, state.prev_z, np.zeros(len(y), bool)
+    imputed, prev_z, backoff = None, state.prev_z, np.zeros(y.shape[:-1], bool)
     args = (y, mu, sigma, n_sigma, groups, consensus_gate, common_mode_method, consensus_prior)
     if peer_width > 0 and calibration is not None and groups:
         peers = peer_test(
@@ -575,16 +605,16 @@ def process_readings(
         anomaly = _lstm_test(*args)
     tested, cusum, last = integrate(anomaly, cusum_limit, cusum_alarm, state.cusum, state.flagged)
     flagged = tested | invalid
-    cancelled = np.zeros(y.shape[0], dtype=bool)
+    cancelled = np.zeros(y.shape[:-1], dtype=bool)
     run = state.run
     if fault_detection:
         zeroed = flagged
         if meta_voting:
-            cancelled, run = meta_vote(flagged.mean(axis=1), vote_fraction, vote_window, run)
+            cancelled, run = meta_vote(flagged.mean(axis=-1), vote_fraction, vote_window, run)
         # The peer test's back-off: its consensus is no posture of the healthy leg, so it cannot tell
         # good readings from bad ones and leaves them as they are.
         cancelled = cancelled | backoff
-        zeroed = np.where(cancelled[:, None], invalid, flagged)
+        zeroed = np.where(cancelled[..., None], invalid, flagged)
     else:
         zeroed = invalid
     if replace == "zero":
