@@ -75,9 +75,12 @@ def run_model(model: str, set_name: str, data: Path, progress: bool) -> dict:
 
 
 def _code_digest() -> str:
+    import hashlib
+
     from testbed.experiments.evaluation import code_digest
 
-    return code_digest() + "-" + str(hash(Path(W.__file__).read_bytes()) & 0xFFFF)
+    # hashlib, not hash(): bytes' hash() is salted per process, so the cache would never hit.
+    return code_digest() + "-" + hashlib.sha256(Path(W.__file__).read_bytes()).hexdigest()[:16]
 
 
 def _latency(variants: dict, data: Path, ts, steps: int = 2000) -> dict[str, list[float]]:
@@ -132,12 +135,14 @@ def sweep_table(rows) -> tuple[list[str], dict]:
     return lines, out
 
 
-def subtle_table(rows) -> tuple[list[str], dict]:
+def subtle_table(rows, faults: tuple[str, ...] = SUBTLE) -> tuple[list[str], dict]:
+    """Knee RMSE of every variant and what the detector removed, on 30 % of ``faults`` (the new
+    detector's precision, recall, moved share and healthy false alarms, and the detector before's)."""
     lines = ["| fault | knee RMSE detection / without / before | precision | recall | moved share | "
              "healthy false alarms | precision / recall / false alarms before |",
              "|---|---|---|---|---|---|---|"]  # fmt: skip
     out = {}
-    for s in SUBTLE:
+    for s in faults:
         rm = [_cell(rows, v, s) for v in VARIANTS]
         fields = ("precision", "recall", "moved_share", "false_alarm_rate")
         pr = [W.mean_of(rows, f, variant="detection", scenario=s) for f in fields]
@@ -233,7 +238,7 @@ def figure(model: str, set_name: str, value: dict, joints: list[str]) -> Path:
     import matplotlib.pyplot as plt
 
     rows, world = value["rows"], value["world"]
-    fig, axes = plt.subplots(1, 3, figsize=(15, 4))
+    fig, axes = plt.subplots(1, 4, figsize=(19, 4))
     names = list(PAPER) + ["consecutive"] + list(SUBTLE)
     x = np.arange(len(names))
     for i, v in enumerate(VARIANTS):
@@ -248,9 +253,21 @@ def figure(model: str, set_name: str, value: dict, joints: list[str]) -> Path:
         axes[1].bar(
             x + (i - 1) * 0.27, [W.mean_of(world, "rmse_during", case=c, variant=v) for c in cases], 0.27, label=v
         )
+        axes[3].bar(
+            x + (i - 1) * 0.27,
+            [100 * W.mean_of(world, "flagged_during", case=c, variant=v) for c in cases],
+            0.27,
+            label=v,
+        )
     axes[1].set_xticks(x, ["foot held", "knee loaded"])
     axes[1].set_ylabel("knee RMSE during the events [deg]")
-    axes[1].set_title("the world acting on the leg")
+    axes[1].set_title("the world acting on the leg: error")
+    axes[1].legend(fontsize=8)
+    axes[3].set_xticks(x, ["foot held", "knee loaded"])
+    axes[3].set_ylabel("healthy readings flagged during the events [%]")
+    axes[3].set_title("the world acting on the leg: false alarms")
+    axes[3].axhline(2.0, color="k", lw=0.8, ls="--")
+    axes[3].legend(fontsize=8)
     if model == "original":
         _, sw = sweep_table(rows)
         for i, v in enumerate(VARIANTS):
@@ -305,6 +322,8 @@ def main() -> None:
         body += ["Faults on 30 % (Tables 2 and 4):", "", *lines, ""]
         if model == "original":
             body += ["Offset sweep (Table 3):", "", *sweep_table(value["rows"])[0], ""]
+        body += ["The paper's faults on 30 % (Separate), what the detectors removed:", ""]
+        body += [*subtle_table(value["rows"], PAPER[1:])[0], ""]
         body += ["Faults beyond the paper's, 30 %:", "", *subtle_table(value["rows"])[0], ""]
         body += ["Goals (issue 13):", "", *goals(model, value, joints), ""]
         path = figure(model, args.set, value, joints)
