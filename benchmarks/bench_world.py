@@ -316,7 +316,10 @@ def main() -> None:
         data = Path(args.data) / model
         value = run_model(model, args.set, data, not args.no_progress)
         joints = list(load_model(model).joint_names)
-        body += ["", f"### {model}" + (f" ({value['note']})" if value["note"] else ""), ""]
+        shipped = load_estimator(DATA_DIR / f"estimator_{model}.pt", model).config
+        note = f"shipped detector: the peer test, `replace` {shipped.replace}" if shipped.peer_width > 0 else ""
+        note = "; ".join(n for n in (note, value["note"]) if n)
+        body += ["", f"### {model}" + (f" ({note})" if note else ""), ""]
         body += ["Held and loaded trials:", "", *world_table(value["world"]), ""]
         lines, _ = table2(value["rows"], joints)
         body += ["Faults on 30 % (Tables 2 and 4):", "", *lines, ""]

@@ -301,6 +301,15 @@ DEFAULT = EstimatorConfig(
     #   2.63-2.66, mu 3.39-3.78. In the PID loop (validation episodes 1000-1005, after the onset) mu
     #   tracks better (Lost 7.96 against peers 9.30, healthy 9.0): mu damps the loop's 0.5 Hz ringing
     #   through the estimate (its estimate error 9.0 against 13.7 deg), a loop effect, not accuracy.
+    #   So the shipped `original` artifact (the one model with PID gains tuned on the estimate) uses
+    #   replace "auto" (mu where it lies in the LSTM's band of the peers' reading, else the peers'): in
+    #   that loop (validation episodes 1000-1005, tracking after the onset; healthy / Lost / Stretch /
+    #   Offset / Deviation) auto 9.06 / 8.45 / 8.31 / 8.18 / 8.24, peers 9.00 / 9.30 / 9.55 / 9.36 / 9.52,
+    #   the detector before issue 13 9.02 / 7.74 / 8.20 / 8.44 / 8.18 deg; open loop (validation trials)
+    #   auto keeps the world goals (held 1.34, loaded 2.53) and the sweep (50 / 80 / 90 %: 4.07 / 4.10 /
+    #   3.97 against 6.21 / 4.18 / 4.06 without) at 2.63-2.66 deg on the 30 % faults. rflb and six_muscle
+    #   keep "peers" (this default): on six_muscle auto costs 1.5-2 deg (knee Lost 4.55 against 2.88,
+    #   Offset 4.99 against 3.41, more than +2.0 above Normal), and neither has estimate-tuned gains.
     # - width 4 peer scales (healthy peer distances: p99.99 4.85 scales); LSTM prior 2 sigma per vote
     #   (1 and 4 worse on Lost / Gain loss); the LSTM takes at most 3 votes in a world event.
     # - CUSUM limit 30 steps, alarm 1 (without it: Noise burst recall 0.69, Intermittent 0.82).
