@@ -53,6 +53,7 @@ from testbed.experiments.evaluation import (
 )
 from testbed.experiments.stats import Samples, mean_std, t_interval
 from testbed.experiments.training import TrainConfig, _arrays, training_masks
+from testbed.experiments.world import PAPER_RULE
 from testbed.faults import FaultSchedule, apply_faults
 from testbed.io import atomic_save, atomic_write_text
 from testbed.recording import Recording, RecordingError
@@ -331,13 +332,13 @@ def held_trials(cfg: AblationConfig, cache: str | os.PathLike, *, progress: bool
 
 
 # ------------------------------------------------------------------------------------ meta-voting
-# Detector variants of the meta-voting study: the shipped detector (per-muscle common mode removed
-# first) and the paper's per-sensor rule, each without and with meta-voting.
+# Detector variants of the meta-voting study: the shipped detector and the paper's per-sensor rule
+# (no peer test, no common mode: issue 13's PAPER_RULE), each without and with meta-voting.
 VOTE_VARIANTS = {
     "shipped": {"meta_voting": False},
     "shipped + vote": {"meta_voting": True},
-    "paper rule": {"consensus_gate": 0.0, "meta_voting": False},
-    "paper rule + vote": {"consensus_gate": 0.0, "meta_voting": True},
+    "paper rule": {**PAPER_RULE, "meta_voting": False},
+    "paper rule + vote": {**PAPER_RULE, "meta_voting": True},
     "no detection": {"fault_detection": False},
 }
 
@@ -538,8 +539,11 @@ def run_ablations(
         cfg.eval_dataset(), run_dir / "data", progress=progress, purposes=("evaluation",)
     ).evaluation
     held = held_trials(cfg, run_dir / "data", progress=progress)
-    steps = tqdm(total=3, desc="ablations", unit="study", disable=not progress)
     tag = cfg.trial_set  # one cache per trial set: validation and test runs share the folder, not results
+    world = _cached(
+        run_dir / f"world_{tag}.json", key, lambda: world_study(cfg, estimator, held, run_dir / "data", progress)
+    )
+    steps = tqdm(total=3, desc="ablations", unit="study", disable=not progress)
     vote = _cached(
         run_dir / f"meta_voting_{tag}.json",
         key,
@@ -573,6 +577,7 @@ def run_ablations(
         provenance=provenance_line([artifact]),
         estimator_label=label,
         train=train,
+        world=world,
     )
 
 
@@ -649,6 +654,10 @@ def detector_text(estimator: Any) -> str:
             parts.append(f"`consensus_prior` {c.consensus_prior:g}")
     else:
         parts.append("`consensus_gate` 0 (the paper's per-sensor test)")
+    if c.peer_width > 0 and getattr(estimator, "calibration", None) is not None:  # issue 13's checks
+        parts += [f"the peer test (`peer_width` {c.peer_width:g}, `peer_prior` {c.peer_prior:g}, `peer_cap` "
+                  f"{c.peer_cap:g}, `posture_prior` {c.posture_prior:g}, `backoff_gate` {c.backoff_gate:g})",
+                  f"CUSUM (`cusum_limit` {c.cusum_limit:g}, `cusum_alarm` {c.cusum_alarm:g})"]  # fmt: skip
     parts += [f"`meta_voting` {c.meta_voting}", f"`replace` {c.replace}"]
     return ", ".join(parts)
 
@@ -811,8 +820,9 @@ def write_report(
     provenance: str = "",
     estimator_label: str = "the shipped estimator",
     train: bool = True,
+    world: list[dict] | None = None,
 ) -> Path:
-    """Write ``out/ablations.md`` with its three figures from the studies' rows.
+    """Write ``out/ablations.md`` with its three figures from the studies' rows (and the world rows).
 
     ``detector`` names the estimator's detection options (:func:`detector_text`), ``provenance`` is the
     report's provenance line (:func:`testbed.experiments.provenance.provenance_line`).
@@ -821,11 +831,50 @@ def write_report(
     lines += _vote_lines(cfg, vote, held, detector or "see the estimator's configuration") + [""]
     lines += _impute_lines(impute) + [""]
     lines += _scaling_lines(cfg, scaling, info)
+    lines += _world_section(cfg, world) if world else []
     figures = [*extra_figures, *_figures(cfg, vote, impute, scaling, info, out)]
     lines += [""] + [f"![{p.stem}]({p.name})" for p in figures]
     report = out / "ablations.md"
     atomic_write_text(report, "\n".join(lines) + "\n")
     return report
+
+
+# ------------------------------------------------------------------------ the world (issue 13)
+def world_study(cfg: AblationConfig, estimator: Any, held: list[Recording], cache: Path, progress: bool) -> list[dict]:
+    """Holds (this study's held trials) and knee loads (as many trials, seeded like the holds) with the
+    shipped detector, without detection, the detector before issue 13 and the paper's rule + vote."""
+    from testbed.experiments import world as W
+    from testbed.splits import TrialSet
+
+    variants = W.study_variants(estimator) | {
+        "paper + vote": estimator.with_options(**VOTE_VARIANTS["paper rule + vote"])
+    }
+    # The loaded trials are seeded from the held trials' data seed (testbed.experiments.world.world_seeds).
+    trials = TrialSet("ablate", cfg.set.split, cfg.data_seed, cfg.fault_base, cfg.n_trials, cfg.trial_seconds)
+    lengths = (min(cfg.hold_seconds), max(cfg.hold_seconds))
+    wcfg = W.WorldConfig(cfg.model, "load", events_per_trial=cfg.holds_per_trial, event_seconds=lengths)
+    loaded = W.world_trials(wcfg, trials, cache, progress=progress)
+    return W.world_rows(variants, held, "hold", progress=progress) + W.world_rows(
+        variants, loaded, "load", progress=progress
+    )
+
+
+def _world_section(cfg: AblationConfig, world: list[dict]) -> list[str]:
+    from testbed.experiments.world import max_muscle_moment, world_report_lines
+
+    torque = 0.3 * max_muscle_moment(cfg.model)
+    return [
+        "",
+        "## 4. The world acting on the leg (issue 13)",
+        "",
+        f"The held trials above, and as many trials with a knee load of ±{torque:.1f} N m (30 % of the largest "
+        f"muscle's moment, `Leg.apply_load`) switched on {cfg.holds_per_trial} times per trial for "
+        f"{min(cfg.hold_seconds):g}-{max(cfg.hold_seconds):g} s. *detection*: shipped (the peer test); *without*: no "
+        "detection; *before*: the detector before issue 13 (LSTM test after each muscle's consensus, flagged "
+        "readings replaced by mu). Knee RMSE [deg]; healthy readings flagged / removed during the events.",
+        "",
+        *world_report_lines(world, cfg.model),
+    ]
 
 
 def _vote_findings(vote: list[dict]) -> list[str]:
