@@ -149,13 +149,14 @@ def _track(args: argparse.Namespace) -> int:
     from testbed import splits
     from testbed.experiments import tracking
 
+    _check_track_mode(args)
     if args.grid:
         report = tracking.run_grid(
             args.model,
             args.out or "results/tracking",
-            seeds=splits.TEST_EPISODES.first(args.seeds),  # the report's episodes: never a choice's (splits)
+            seeds=splits.TEST_EPISODES.first(args.seeds or 5),  # the report's episodes: never a choice's (splits)
             target=args.target,
-            controllers=tuple(args.controllers.split(",")),
+            controllers=tuple((args.controllers or "pid,ppo").split(",")),
             policy_dir=args.policy_dir,
             fraction=args.fraction,
             onset=args.onset,
@@ -164,37 +165,55 @@ def _track(args: argparse.Namespace) -> int:
         )
         print(f"wrote {report}")
         return 0
+    given = {name: getattr(args, name) for name in _SINGLE_RUN_ONLY if getattr(args, name) is not None}
+    given.pop("policy", None)
     cfg = tracking.TrackConfig(
-        args.model,
-        args.controller,
-        args.estimator,
-        args.fault,
-        args.fraction,
-        onset=args.onset,
-        target=args.target,
-        seconds=args.seconds,
-        seed=args.seed,
+        args.model, fraction=args.fraction, onset=args.onset, target=args.target, seconds=args.seconds, **given
     )
     estimator = None
-    if args.estimator != "oracle":
+    if cfg.estimator != "oracle":
         from testbed.experiments.artifacts import load_estimator
 
-        estimator = load_estimator(args.estimator_path, args.model, fault_detection=args.estimator == "fd")
+        estimator = load_estimator(args.estimator_path, args.model, fault_detection=cfg.estimator == "fd")
     controller = tracking.load_controller(
-        args.controller, args.model, args.policy, tracking.feedback_source(args.estimator)
+        cfg.controller, args.model, args.policy, tracking.feedback_source(cfg.estimator)
     )
     episode = tracking.run_episode(cfg, estimator, controller)
     out = Path(args.out or "runs/track")
     png = tracking.plot_episodes(
-        {f"{args.controller} / {args.estimator}": episode},
-        out / f"track_{args.model}_{args.controller}_{args.estimator}_{args.fault}.png",
-        f"{args.model}: {args.controller}, estimator {args.estimator}, {args.fault} on "
+        {f"{cfg.controller} / {cfg.estimator}": episode},
+        out / f"track_{args.model}_{cfg.controller}_{cfg.estimator}_{cfg.fault}.png",
+        f"{args.model}: {cfg.controller}, estimator {cfg.estimator}, {cfg.fault} on "
         f"{100 * args.fraction:.0f} % from {args.onset:g} s",
     )
     rmse = ", ".join(f"{v:.2f}" for v in episode.rmse_deg())
     print(f"tracking RMSE {rmse} deg ({', '.join(f'{v:.2f}' for v in episode.rmse_deg(args.onset))} after onset)")
     print(f"wrote {png}")
     return 0
+
+
+# Flags of one `softleg track` run that the grid does not apply (it runs every estimator mode and fault),
+# and the grid's own flags; a flag given in the other mode is refused, not ignored.
+_SINGLE_RUN_ONLY = ("controller", "estimator", "fault", "seed", "policy")
+_GRID_ONLY = ("seeds", "controllers", "policy_dir")
+
+
+def _flags(names) -> str:
+    return ", ".join("--" + name.replace("_", "-") for name in names)
+
+
+def _check_track_mode(args: argparse.Namespace) -> None:
+    if args.grid:
+        given = [name for name in _SINGLE_RUN_ONLY if getattr(args, name) is not None]
+        if given:
+            raise UsageError(
+                f"--grid runs every estimator mode and fault; it takes no {_flags(given)} "
+                "(choose its controllers, seeds and policies with --controllers, --seeds and --policy-dir)"
+            )
+    else:
+        given = [name for name in _GRID_ONLY if getattr(args, name) is not None]
+        if given:
+            raise UsageError(f"{_flags(given)} only apply with --grid")
 
 
 def _train_policy(args: argparse.Namespace) -> int:
@@ -399,21 +418,21 @@ def build_parser() -> argparse.ArgumentParser:
 
     track = sub.add_parser("track", help="closed-loop tracking through the estimator, faults switched on mid-episode")
     track.add_argument("--model", choices=MODELS, default="original")
-    track.add_argument("--controller", choices=("pid", "ppo", "sac", "residual_ppo", "residual_sac"), default="pid")
-    track.add_argument("--estimator", choices=("fd", "nofd", "oracle"), default="fd")
-    track.add_argument("--fault", choices=("none", *FAULTS), default="offset")
+    track.add_argument("--controller", choices=("pid", "ppo", "sac", "residual_ppo", "residual_sac"), help="(pid)")
+    track.add_argument("--estimator", choices=("fd", "nofd", "oracle"), help="(fd)")
+    track.add_argument("--fault", choices=("none", *FAULTS), help="(offset)")
     track.add_argument("--fraction", type=float, default=0.3)
     track.add_argument("--onset", type=_NONNEG_FLOAT, default=10.0, help="fault onset [s]")
     track.add_argument("--target", choices=("steps", "sine", "waypoints"), default="waypoints")
     track.add_argument("--seconds", type=_POS_FLOAT, default=30.0)
-    track.add_argument("--seed", type=int, default=0)
+    track.add_argument("--seed", type=int, help="episode seed (0); not with --grid")
     track.add_argument("--policy", default=None, help="SB3 policy file (default: the shipped one)")
     track.add_argument("--estimator-path", default=None, help="estimator artifact (default: the shipped one)")
     track.add_argument("--grid", action="store_true", help="run controllers x estimators x faults x seeds")
     track.add_argument(
-        "--seeds", type=_POS_INT, default=5, help="seeds of the grid: the first N of splits.TEST_EPISODES (at most 20)"
+        "--seeds", type=_POS_INT, help="seeds of the grid: the first N of splits.TEST_EPISODES (at most 20)"
     )
-    track.add_argument("--controllers", default="pid,ppo", help="comma-separated controllers of the grid")
+    track.add_argument("--controllers", help="comma-separated controllers of the grid (pid,ppo)")
     track.add_argument("--policy-dir", default=None, help="folder of policy_<algo>_<model>.zip for the grid")
     track.add_argument("--out", default=None, help="output folder")
     track.set_defaults(func=_track)

@@ -174,3 +174,33 @@ def test_pid_through_the_shipped_estimator_settles_after_a_step():
     settle = (np.nonzero(after > 5.0)[0].max() + 1) * 0.1
     assert settle < 6.0, settle
     assert np.sqrt(np.mean(after[-100:] ** 2)) < 3.5
+
+
+def test_what_the_policies_cite_exists():
+    """``policies.tune_pid`` was cited for years while the tuner lived in ``benchmarks/``: every module,
+    attribute and benchmark script a policies file names must exist."""
+    import importlib
+    import re
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[2]
+    cited = set()
+    for path in (root / "policies").glob("*.py"):
+        cited |= set(
+            re.findall(r"\b(?:policies|testbed|estimators)(?:\.[A-Za-z_]+)+|benchmarks/\w+\.py", path.read_text())
+        )
+    assert "benchmarks/tune_pid.py" in cited  # pid.py names where its gains come from
+    for name in sorted(cited):
+        if name.startswith("benchmarks/"):
+            assert (root / name).is_file(), name
+            continue
+        parts = name.split(".")
+        for k in range(len(parts), 0, -1):  # the longest importable prefix, then attributes
+            try:
+                obj = importlib.import_module(".".join(parts[:k]))
+                break
+            except ModuleNotFoundError:
+                continue
+        for attr in parts[k:]:
+            assert hasattr(obj, attr), f"{name}: {'.'.join(parts[:k])} has no {attr}"
+            obj = getattr(obj, attr)

@@ -100,3 +100,54 @@ def test_grid_cli_passes_fraction_onset_seconds_and_estimator_to_the_grid(tmp_pa
     capsys.readouterr()
     assert main(["track", "--grid", "--estimator-path", str(tmp_path / "none.pt"), "--out", str(tmp_path / "x")]) == 1
     assert "none.pt: no such softleg estimator artifact file" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize(
+    ("flags", "named"),
+    [
+        (["--controller", "ppo"], "--controller"),
+        (["--estimator", "nofd"], "--estimator"),
+        (["--fault", "lost"], "--fault"),
+        (["--seed", "3"], "--seed"),
+        (["--policy", "p.zip"], "--policy"),
+        (["--seed", "3", "--fault", "lost"], "--fault, --seed"),
+    ],
+)
+def test_grid_refuses_the_single_run_flags_it_does_not_apply(flags, named, capsys, monkeypatch):
+    from testbed.experiments import tracking
+
+    monkeypatch.setattr(tracking, "run_grid", lambda *a, **kw: pytest.fail("the grid ran"))
+    assert main(["track", "--grid", *flags]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1
+    assert err.startswith(f"softleg track: error: --grid runs every estimator mode and fault; it takes no {named} ")
+
+
+@pytest.mark.parametrize(
+    ("flags", "named"),
+    [
+        (["--seeds", "3"], "--seeds"),
+        (["--controllers", "pid"], "--controllers"),
+        (["--policy-dir", "p"], "--policy-dir"),
+    ],
+)
+def test_one_run_refuses_the_grid_flags(flags, named, capsys, monkeypatch):
+    from testbed.experiments import tracking
+
+    monkeypatch.setattr(tracking, "run_episode", lambda *a, **kw: pytest.fail("the episode ran"))
+    assert main(["track", *flags]) == 2
+    assert capsys.readouterr().err == f"softleg track: error: {named} only apply with --grid\n"
+
+
+def test_one_run_cli_takes_the_config_defaults_and_the_given_flags(tmp_path, monkeypatch):
+    from testbed.experiments import tracking
+
+    seen = {}
+
+    def fake(cfg, estimator, controller):
+        seen["cfg"] = cfg
+        raise KeyboardInterrupt  # stop before plotting
+
+    monkeypatch.setattr(tracking, "run_episode", fake)
+    assert main(["track", "--estimator", "oracle", "--seed", "4", "--seconds", "2", "--out", str(tmp_path)]) == 130
+    assert seen["cfg"] == TrackConfig(estimator="oracle", seed=4, seconds=2.0)
