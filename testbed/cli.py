@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import re
 import sys
 import time
 from pathlib import Path
@@ -88,14 +89,12 @@ def _demo(args: argparse.Namespace) -> int:
 
 
 def _collect(args: argparse.Namespace) -> int:
+    sizes = {name: getattr(args, name) for name in DATASET_FLAGS if getattr(args, name) is not None}
     if args.dataset == "paper":
         from testbed.datasets import DatasetConfig, build_datasets
 
-        sizes = {
-            name: getattr(args, name)
-            for name in ("proprioception_seconds", "lstm_seconds", "run_seconds", "eval_trials", "eval_seconds")
-            if getattr(args, name) is not None
-        }
+        if args.seconds is not None:
+            raise UsageError("--dataset paper sets its lengths with the --*-seconds flags; it takes no --seconds")
         config = DatasetConfig(args.model, leg_seed=args.leg_seed, seed=args.seed, **sizes)
         start = time.perf_counter()
         ds = build_datasets(config, args.out, workers=args.workers)
@@ -107,6 +106,8 @@ def _collect(args: argparse.Namespace) -> int:
     from testbed.collect import record
     from testbed.sensors import add_sensors
 
+    if sizes or args.workers is not None:
+        raise UsageError(f"{_flags([*sizes, *(['workers'] if args.workers else [])])} only apply with --dataset paper")
     if args.seconds is None:
         raise ValueError("give --seconds for one recording, or --dataset paper for the paper's datasets")
     rec = add_sensors(record(args.model, args.seconds, args.seed, progress=True), args.leg_seed, noise_seed=args.seed)
@@ -122,16 +123,7 @@ def _train(args: argparse.Namespace) -> int:
     if (out / "checkpoints").is_dir() and any((out / "checkpoints").iterdir()) and not args.resume:
         raise ValueError(f"{out} already holds checkpoints; pass --resume to continue, or choose another --out")
     cfg = TrainConfig(
-        args.model,
-        args.config,
-        leg_seed=args.leg_seed,
-        data_seed=args.data_seed,
-        seed=args.seed,
-        threads=args.threads,
-        lstm_seconds=args.lstm_seconds,
-        proprioception_seconds=args.proprioception_seconds,
-        fast_seconds=args.fast_seconds,
-        extra_masks=args.extra_masks,
+        **{name: getattr(args, name) for name in TRAIN_FLAGS},
         overrides={
             f"{net}_epochs": getattr(args, f"{net}_epochs")
             for net in ("lstm", "tdfnn")
@@ -349,95 +341,173 @@ _POS_FLOAT, _NONNEG_FLOAT = _number(float, 0.0, True), _number(float, 0.0, False
 
 
 class _Parser(argparse.ArgumentParser):
-    """argparse with a one-line error (argparse prints the whole usage first): exit 2."""
+    """argparse with a one-line error (argparse prints the whole usage first): exit 2; its flags may be
+    added on first use (``add_flags``)."""
+
+    def __init__(self, *args, add_flags=None, **kwargs):
+        super().__init__(*args, **kwargs)
+        self._add_flags = add_flags
+
+    def complete(self) -> _Parser:
+        """Add the deferred flags (once); returns the parser."""
+        add, self._add_flags = self._add_flags, None
+        if add is not None:
+            add(self)
+        return self
+
+    def parse_known_args(self, args=None, namespace=None):
+        self.complete()
+        return super().parse_known_args(args, namespace)
 
     def error(self, message: str):
         self.exit(2, f"{self.prog}: error: {message} (see `{self.prog} --help`)\n")
 
 
-def build_parser() -> argparse.ArgumentParser:
-    parser = _Parser(prog="softleg", description=__doc__.splitlines()[0])
-    parser.add_argument("--debug", action="store_true", help="show tracebacks on errors")
-    sub = parser.add_subparsers(dest="command", required=True)
+def _attribute_docs(cls: type) -> dict[str, str]:
+    """The ``Attributes:`` entries of a dataclass's Google-style docstring, one line each."""
+    docs: dict[str, str] = {}
+    lines = (cls.__doc__ or "").splitlines()
+    start = next((i + 1 for i, line in enumerate(lines) if line.strip() == "Attributes:"), len(lines))
+    name = None
+    for line in lines[start:]:
+        text = line.strip()
+        if not text:
+            break
+        head, sep, rest = text.partition(": ")
+        if sep and head.isidentifier() and line.startswith(" " * 8) and not line.startswith(" " * 9):
+            name, docs[head] = head, rest
+        elif name is not None:
+            docs[name] += " " + text
+    # Plain text for --help: ``x`` and :class:`a.B` as x and a.B.
+    return {k: re.sub(r"(:\w+:)?`+([^`]+)`+", r"\2", v) for k, v in docs.items()}
 
-    demo = sub.add_parser(
-        "demo", help="the leg tracks a target while 30 %% of its sensors fail: with and without fault detection"
-    )
+
+def _add_config_flags(
+    parser: argparse.ArgumentParser, cls: type, flags: dict[str, dict], skip: tuple[str, ...] = ()
+) -> None:
+    """One ``--flag`` per field of the config dataclass ``cls`` except ``skip``, so the command line
+    cannot drift from the config: the help is the field's docstring entry, the default the field's
+    (unless ``flags[name]`` sets one: ``None`` marks a flag whose use is checked), ``flags[name]`` adds
+    the argparse type and choices. Every field not skipped needs an entry in ``flags``."""
+    docs = _attribute_docs(cls)
+    for f in dataclasses.fields(cls):
+        if f.name in skip:
+            continue
+        if f.name not in flags:
+            raise TypeError(f"{cls.__name__}.{f.name} has no command-line flag: add it to the flags or to skip")
+        kw = dict(flags[f.name])
+        default = f.default if f.default is not dataclasses.MISSING else f.default_factory()
+        kw.setdefault("default", default)
+        help_text = docs.get(f.name, "").replace("%", "%%")
+        if default is not None and not isinstance(default, bool):
+            help_text += f" (default: {default})"
+        parser.add_argument("--" + f.name.replace("_", "-"), help=help_text, **kw)
+
+
+def _demo_flags(demo: argparse.ArgumentParser) -> None:
     demo.add_argument("--plant", action="store_true", help="instead: babble the leg and plot angle and forces")
     demo.add_argument("--no-gif", action="store_true", help="skip the GIF of the leg")
     demo.add_argument("--model", choices=MODELS, default="original")
     demo.add_argument("--seconds", type=_POS_FLOAT, default=60.0)
     demo.add_argument("--seed", type=int, default=0)
     demo.add_argument("--out", default="runs/demo", help="output folder")
-    demo.set_defaults(func=_demo)
 
-    collect = sub.add_parser(
-        "collect",
-        help="record motor babbling with sensors: one run (--seconds) or the paper's datasets (--dataset paper)",
-    )
+
+#: Fields of DatasetConfig that `softleg collect --dataset paper` takes (the others: model, seeds).
+DATASET_FLAGS = {
+    "proprioception_seconds": {"type": _POS_FLOAT},
+    "lstm_seconds": {"type": _POS_FLOAT},
+    "run_seconds": {"type": _POS_FLOAT},
+    "eval_trials": {"type": _POS_INT},
+    "eval_seconds": {"type": _POS_FLOAT},
+    "train_fraction": {"type": float},
+    "fast_proprioception_seconds": {"type": _NONNEG_FLOAT},
+    "fast_lstm_seconds": {"type": _NONNEG_FLOAT},
+}
+DATASET_SHARED = ("model", "leg_seed", "seed")  # also apply to one recording
+
+
+def _collect_flags(collect: argparse.ArgumentParser) -> None:
+    from testbed.datasets import DatasetConfig
+
     collect.add_argument("--model", choices=MODELS, default="original")
     collect.add_argument("--seconds", type=_POS_FLOAT, help="duration of one recording")
     collect.add_argument("--dataset", choices=("paper",), help="build the paper's datasets into the --out folder")
     collect.add_argument("--seed", type=int, default=0, help="babbling seed (base seed for --dataset)")
     collect.add_argument("--leg-seed", type=int, default=0, help="the physical leg: fixes its sensors")
     collect.add_argument("--workers", type=_POS_INT, default=None, help="processes for --dataset (default: CPUs)")
-    collect.add_argument("--proprioception-seconds", type=_POS_FLOAT, help="--dataset: TDFNN set (400 s)")
-    collect.add_argument("--lstm-seconds", type=_POS_FLOAT, help="--dataset: LSTM set (1,600 s)")
-    collect.add_argument("--run-seconds", type=_POS_FLOAT, help="--dataset: length of each cached run (400 s)")
-    collect.add_argument("--eval-trials", type=_POS_INT, help="--dataset: evaluation trials (5)")
-    collect.add_argument("--eval-seconds", type=_POS_FLOAT, help="--dataset: length of each trial (100 s)")
+    # None: only the sizes given are passed, and they need --dataset.
+    _add_config_flags(
+        collect, DatasetConfig, {k: {**v, "default": None} for k, v in DATASET_FLAGS.items()}, skip=DATASET_SHARED
+    )
     collect.add_argument("--out", required=True, help="output .npz file, or folder with --dataset")
-    collect.set_defaults(func=_collect)
 
-    train = sub.add_parser("train", help="train the estimator (stochastic LSTM + TDFNN) on the paper's datasets")
-    train.add_argument("--model", choices=MODELS, default="original")
-    train.add_argument("--config", choices=("default", "paper", "tiny"), default="default")
-    train.add_argument("--leg-seed", type=int, default=0, help="the physical leg whose sensors are learned")
-    train.add_argument("--data-seed", type=int, default=0, help="base seed of the babbling runs")
-    train.add_argument("--seed", type=int, default=0, help="network initialisation and shuffling")
-    train.add_argument("--threads", type=_POS_INT, default=2, help="torch threads")
+
+#: argparse types of TrainConfig's fields (``overrides`` is --lstm-epochs / --tdfnn-epochs).
+TRAIN_FLAGS = {
+    "model": {"choices": MODELS},
+    "config": {"choices": ("default", "paper", "tiny")},
+    "leg_seed": {"type": int},
+    "data_seed": {"type": int},
+    "seed": {"type": int},
+    "threads": {"type": _POS_INT},
+    "lstm_seconds": {"type": _POS_FLOAT},
+    "proprioception_seconds": {"type": _POS_FLOAT},
+    "fast_seconds": {"type": _NONNEG_FLOAT},
+    "extra_masks": {"type": _NONNEG_INT},
+    "extra_mask_rate": {"type": _POS_FLOAT},
+    "closed_loop_seconds": {"type": _NONNEG_FLOAT},
+}
+
+
+def _train_flags(train: argparse.ArgumentParser) -> None:
+    from testbed.experiments.training import TrainConfig
+
+    _add_config_flags(train, TrainConfig, TRAIN_FLAGS, skip=("overrides",))
     train.add_argument("--data", default=None, help="dataset cache folder (default: <out>/data)")
     train.add_argument("--out", default=None, help="run folder (default: runs/train/<model>_<config>_leg<N>)")
     train.add_argument("--lstm-epochs", type=_POS_INT, default=None, help="override the configuration's LSTM epochs")
     train.add_argument("--tdfnn-epochs", type=_POS_INT, default=None, help="override the configuration's TDFNN epochs")
     train.add_argument("--resume", action="store_true", help="continue from the run folder's checkpoints")
-    train.add_argument(
-        "--fast-seconds",
-        type=_NONNEG_FLOAT,
-        default=0.0,
-        help="extra fast-babbling seconds per set, for closed-loop use (0: the paper's protocol)",
-    )
-    train.add_argument("--extra-masks", type=_NONNEG_INT, default=0, help="random masks added to the paper's mask bank")
-    train.add_argument("--lstm-seconds", type=_POS_FLOAT, default=None, help="LSTM set duration (default: 1,600 s)")
-    train.add_argument(
-        "--proprioception-seconds", type=_POS_FLOAT, default=None, help="TDFNN set duration (default: 400 s)"
-    )
-    train.set_defaults(func=_train)
 
-    from testbed.faults import FAULTS
 
-    track = sub.add_parser("track", help="closed-loop tracking through the estimator, faults switched on mid-episode")
-    track.add_argument("--model", choices=MODELS, default="original")
-    track.add_argument("--controller", choices=("pid", "ppo", "sac", "residual_ppo", "residual_sac"), help="(pid)")
-    track.add_argument("--estimator", choices=("fd", "nofd", "oracle"), help="(fd)")
-    track.add_argument("--fault", choices=("none", *FAULTS), help="(offset)")
-    track.add_argument("--fraction", type=float, default=0.3)
-    track.add_argument("--onset", type=_NONNEG_FLOAT, default=10.0, help="fault onset [s]")
-    track.add_argument("--target", choices=("steps", "sine", "waypoints"), default="waypoints")
-    track.add_argument("--seconds", type=_POS_FLOAT, default=30.0)
-    track.add_argument("--seed", type=int, help="episode seed (0); not with --grid")
+def _track_config_flags() -> dict[str, dict]:
+    """argparse types of TrackConfig's fields; the single-run-only ones default to None (see _track)."""
+    from testbed.envs import TARGET_KINDS
+    from testbed.experiments import tracking
+
+    flags = {
+        "model": {"choices": MODELS},
+        "controller": {"choices": tracking.CONTROLLERS},
+        "estimator": {"choices": tracking.ESTIMATOR_MODES},
+        "fault": {"choices": tracking.FAULT_CHOICES},
+        "fraction": {"type": float},
+        "onset": {"type": _NONNEG_FLOAT},
+        "target": {"choices": TARGET_KINDS},
+        "seconds": {"type": _POS_FLOAT},
+        "seed": {"type": int},
+    }
+    for name in _SINGLE_RUN_ONLY:
+        flags.get(name, {})["default"] = None
+    return flags
+
+
+def _track_flags(track: argparse.ArgumentParser) -> None:
+    from testbed.experiments.tracking import TrackConfig
+
+    _add_config_flags(track, TrackConfig, _track_config_flags())
     track.add_argument("--policy", default=None, help="SB3 policy file (default: the shipped one)")
     track.add_argument("--estimator-path", default=None, help="estimator artifact (default: the shipped one)")
     track.add_argument("--grid", action="store_true", help="run controllers x estimators x faults x seeds")
     track.add_argument(
-        "--seeds", type=_POS_INT, help="seeds of the grid: the first N of splits.TEST_EPISODES (at most 20)"
+        "--seeds", type=_POS_INT, help="seeds of the grid: the first N of splits.TEST_EPISODES (at most 20; 5)"
     )
     track.add_argument("--controllers", help="comma-separated controllers of the grid (pid,ppo)")
     track.add_argument("--policy-dir", default=None, help="folder of policy_<algo>_<model>.zip for the grid")
     track.add_argument("--out", default=None, help="output folder")
-    track.set_defaults(func=_track)
 
-    rp = sub.add_parser("reproduce", help="the paper's Tables 2-4 and Figs. 5-7 beside the paper's numbers")
+
+def _reproduce_flags(rp: argparse.ArgumentParser) -> None:
     # --model and --backend are checked in _reproduce, so a bad value is one line (exit 2), not the usage.
     rp.add_argument("--model", default="original", help=f"{', '.join(MODELS)} or all (default: original)")
     rp.add_argument(
@@ -473,12 +543,9 @@ def build_parser() -> argparse.ArgumentParser:
         default=None,
         help="per-task result cache, so an interrupted run resumes (default: <data>/reproduce)",
     )
-    rp.set_defaults(func=_reproduce)
 
-    ab = sub.add_parser(
-        "ablate",
-        help="beyond the paper: meta-voting with the foot held, zeroing vs imputing, TDFNN data scaling",
-    )
+
+def _ablate_flags(ab: argparse.ArgumentParser) -> None:
     ab.add_argument("--model", choices=MODELS, default="original")
     ab.add_argument("--quick", action="store_true", help="a miniature of all three studies (tiny TDFNNs)")
     ab.add_argument(
@@ -496,9 +563,9 @@ def build_parser() -> argparse.ArgumentParser:
     ab.add_argument(
         "--out", default=None, help="report folder (default: results/<model> for --set test, else runs/<set>/<model>)"
     )
-    ab.set_defaults(func=_ablate)
 
-    tp = sub.add_parser("train-policy", help="train a stable-baselines3 policy with the estimator in the loop")
+
+def _train_policy_flags(tp: argparse.ArgumentParser) -> None:
     tp.add_argument("--algo", choices=("ppo", "sac"), default="ppo")
     tp.add_argument("--model", choices=MODELS, default="original")
     tp.add_argument("--timesteps", type=_POS_INT, default=200_000)
@@ -510,7 +577,45 @@ def build_parser() -> argparse.ArgumentParser:
         "--residual", action="store_true", help="learn a correction on top of the tuned PID (residual RL), not u itself"
     )
     tp.add_argument("--out", default=None, help="run folder")
-    tp.set_defaults(func=_train_policy)
+
+
+#: Subcommand -> (help, the function adding its flags, the function running it).
+SUBCOMMANDS = {
+    "demo": (
+        "the leg tracks a target while 30 %% of its sensors fail: with and without fault detection",
+        _demo_flags,
+        _demo,
+    ),
+    "collect": (
+        "record motor babbling with sensors: one run (--seconds) or the paper's datasets (--dataset paper)",
+        _collect_flags,
+        _collect,
+    ),
+    "train": ("train the estimator (stochastic LSTM + TDFNN) on the paper's datasets", _train_flags, _train),
+    "track": ("closed-loop tracking through the estimator, faults switched on mid-episode", _track_flags, _track),
+    "reproduce": ("the paper's Tables 2-4 and Figs. 5-7 beside the paper's numbers", _reproduce_flags, _reproduce),
+    "ablate": (
+        "beyond the paper: meta-voting with the foot held, zeroing vs imputing, TDFNN data scaling",
+        _ablate_flags,
+        _ablate,
+    ),
+    "train-policy": (
+        "train a stable-baselines3 policy with the estimator in the loop",
+        _train_policy_flags,
+        _train_policy,
+    ),
+}
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The ``softleg`` parser: one subcommand per job, each declared by its ``_add_*`` function."""
+    parser = _Parser(prog="softleg", description=__doc__.splitlines()[0])
+    parser.add_argument("--debug", action="store_true", help="show tracebacks on errors")
+    sub = parser.add_subparsers(dest="command", required=True)
+    for name, (help_text, add_flags, func) in SUBCOMMANDS.items():
+        # The flags are added when the subcommand is parsed: a config dataclass's module (torch, pybullet)
+        # is imported only by the subcommand that needs it, and `softleg --help` stays quick.
+        sub.add_parser(name, help=help_text, add_flags=add_flags).set_defaults(func=func)
     return parser
 
 
