@@ -152,6 +152,37 @@ def load_model_file(data_file: str | Path) -> ModelSpec:
         raise ModelFileError(f"{data_file}: field 'reference_posture' lacks joint(s) {', '.join(missing)}")
     reference = np.radians([float(posture[j.name]) for j in joints])
 
+    params, paths, babbling_max = _parse_muscles(f, data_file, joints, joint_index, bodies)
+    spm = f.get("sensors_per_muscle", int)
+    if spm < 3:
+        raise ModelFileError(f"{data_file}: field 'sensors_per_muscle' must be at least 3, got {spm}")
+    stiffness, neutral, damping = _parse_joint_elements(f, joints, joint_index, reference)
+    sets = f.get("augmentation_sets", int) if "augmentation_sets" in raw else 1
+    if sets < 1:
+        raise ModelFileError(f"{data_file}: field 'augmentation_sets' must be at least 1, got {sets}")
+    lengths = _lengths_over_range(joints, paths)
+    return ModelSpec(
+        name=data_file.stem,
+        urdf=urdf,
+        data_file=data_file,
+        joints=tuple(joints),
+        muscles=params,
+        paths=tuple(paths),
+        reference_posture=reference,
+        sensors_per_muscle=spm,
+        l_min=lengths.min(axis=0),
+        l_max=lengths.max(axis=0),
+        joint_stiffness=stiffness,
+        joint_neutral=neutral,
+        joint_damping=damping,
+        babbling_max=np.array(babbling_max),
+        augmentation_sets=sets,
+    )
+
+
+def _parse_muscles(f: _Fields, data_file: Path, joints: list, joint_index: dict[str, int], bodies) -> tuple:
+    """The ``[[muscle]]`` entries with the ``[activation]`` and ``[hill]`` defaults: (params, paths,
+    babbling_max)."""
     activation = f.table("activation")
     tau_act = activation.positive("tau_act")
     tau_deact = activation.positive("tau_deact")
@@ -192,14 +223,16 @@ def load_model_file(data_file: str | Path) -> ModelSpec:
         tau_act=tau_act,
         tau_deact=tau_deact,
     )
-    spm = f.get("sensors_per_muscle", int)
-    if spm < 3:
-        raise ModelFileError(f"{data_file}: field 'sensors_per_muscle' must be at least 3, got {spm}")
+    return params, paths, babbling_max
+
+
+def _parse_joint_elements(f: _Fields, joints: list, joint_index: dict[str, int], reference: np.ndarray) -> tuple:
+    """The optional ``[joint.<name>]`` passive elements: (stiffness, neutral, damping) per joint."""
     # Optional passive joint element per joint (capsule, ligaments): [joint.<name>] tables.
-    joint_tables = f.get("joint", dict) if "joint" in raw else {}
+    joint_tables = f.get("joint", dict) if "joint" in f.data else {}
     unknown = [name for name in joint_tables if name not in joint_index]
     if unknown:
-        raise ModelFileError(f"{data_file}: field 'joint' names unknown joint(s) {', '.join(unknown)}")
+        raise ModelFileError(f"{f.file}: field 'joint' names unknown joint(s) {', '.join(unknown)}")
     stiffness, neutral, damping = np.zeros(len(joints)), reference.copy(), np.zeros(len(joints))
     for name, table in joint_tables.items():
         jf = f.table("joint").table(name)
@@ -208,31 +241,15 @@ def load_model_file(data_file: str | Path) -> ModelSpec:
         neutral[i] = math.radians(jf.number("neutral")) if "neutral" in table else reference[i]
         damping[i] = jf.number("damping") if "damping" in table else 0.0
         if stiffness[i] < 0 or damping[i] < 0:
-            raise ModelFileError(f"{data_file}: field 'joint.{name}' stiffness and damping must be >= 0")
-    sets = f.get("augmentation_sets", int) if "augmentation_sets" in raw else 1
-    if sets < 1:
-        raise ModelFileError(f"{data_file}: field 'augmentation_sets' must be at least 1, got {sets}")
-    # Shortest and longest lengths over the range of motion, on a grid over every joint.
+            raise ModelFileError(f"{f.file}: field 'joint.{name}' stiffness and damping must be >= 0")
+    return stiffness, neutral, damping
+
+
+def _lengths_over_range(joints: list, paths: list) -> np.ndarray:
+    """Muscle lengths on a grid over every joint's range of motion (for the shortest and longest)."""
     axes = [np.linspace(j.lower, j.upper, 141) for j in joints]
     grid = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, len(joints))
-    lengths = np.stack([p.length(grid) for p in paths], axis=-1)
-    return ModelSpec(
-        name=data_file.stem,
-        urdf=urdf,
-        data_file=data_file,
-        joints=tuple(joints),
-        muscles=params,
-        paths=tuple(paths),
-        reference_posture=reference,
-        sensors_per_muscle=spm,
-        l_min=lengths.min(axis=0),
-        l_max=lengths.max(axis=0),
-        joint_stiffness=stiffness,
-        joint_neutral=neutral,
-        joint_damping=damping,
-        babbling_max=np.array(babbling_max),
-        augmentation_sets=sets,
-    )
+    return np.stack([p.length(grid) for p in paths], axis=-1)
 
 
 class _Fields:
