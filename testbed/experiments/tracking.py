@@ -268,23 +268,15 @@ def run_grid(
 
     from tqdm.auto import tqdm
 
-    out = Path(out)
-    if not seeds:
-        raise ValueError("the grid needs at least one seed")
     from testbed.artifacts import artifact_path
     from testbed.experiments.artifacts import load_estimator
 
+    out = Path(out)
+    if not seeds:
+        raise ValueError("the grid needs at least one seed")
     base = load_estimator(estimator_path, model)
     variants = {"fd": base, "nofd": base.with_options(fault_detection=False), "oracle": None}
-    ctrls, policy_files, policy_paths = {}, {}, {}
-    for name in controllers:
-        path = None if policy_dir is None or name == "pid" else Path(policy_dir) / f"policy_{name}_{model}.zip"
-        for e in estimators:
-            ctrls[name, e] = load_controller(name, model, path, feedback_source(e))
-        if name != "pid":
-            policy_paths[name] = artifact_path(path, model, "policy", name=name)
-            policy_files[name] = _sha1(policy_paths[name])
-    cells = out / "cells"
+    ctrls, policy_paths = _grid_controllers(model, controllers, estimators, policy_dir)
     stamp = {
         "model": model,
         "fraction": fraction,
@@ -292,21 +284,10 @@ def run_grid(
         "seconds": seconds,
         "onset": onset,
         "estimator_sha1": _sha1(artifact_path(estimator_path, model)),
-        "policies_sha1": policy_files,
+        "policies_sha1": {name: _sha1(path) for name, path in policy_paths.items()},
     }
-    stamp_path = cells / "grid.json"
-    if stamp_path.is_file():
-        try:
-            old = json.loads(stamp_path.read_text())
-        except (json.JSONDecodeError, UnicodeDecodeError):
-            old = None
-        if old != stamp:
-            raise ValueError(
-                f"{cells} holds episodes of another grid ({stamp_path} differs); "
-                "choose another --out or delete that folder to start over"
-            )
-    else:
-        atomic_write_text(stamp_path, json.dumps(stamp, indent=1))
+    cells = out / "cells"
+    _claim_cells(cells, stamp)
     rows = []
     examples: dict[str, Episode] = {}
     jobs = [(c, e, f, s) for c in controllers for e in estimators for f in faults for s in seeds]
@@ -321,6 +302,57 @@ def run_grid(
         if s == seeds[0] and f == "offset":
             examples[f"{c} / {e}"] = ep
     atomic_write_text(out / "results.json", json.dumps(rows, indent=1))
+    plots = _plot_examples(out, model, controllers, examples, fraction, onset)
+    spec = {"model": model, "controllers": controllers, "estimators": estimators, "faults": faults, "seeds": seeds,
+            "fraction": fraction, "target": target, "seconds": seconds, "onset": onset,
+            "estimator_path": estimator_path}  # fmt: skip
+    from policies.pid import GAINS_FILE
+
+    policies = [policy_paths[n] for n in controllers if n in policy_paths]
+    return write_report(
+        out, rows, spec, plots=plots, artifacts=[artifact_path(estimator_path, model), *policies, GAINS_FILE]
+    )
+
+
+def _grid_controllers(
+    model: str, controllers: tuple[str, ...], estimators: tuple[str, ...], policy_dir: str | os.PathLike | None
+) -> tuple[dict[tuple[str, str], Any], dict[str, Path]]:
+    """The grid's controller per (controller, estimator mode), and the policy file of each SB3 one."""
+    from testbed.artifacts import artifact_path
+
+    ctrls, policy_paths = {}, {}
+    for name in controllers:
+        path = None if policy_dir is None or name == "pid" else Path(policy_dir) / f"policy_{name}_{model}.zip"
+        for e in estimators:
+            ctrls[name, e] = load_controller(name, model, path, feedback_source(e))
+        if name != "pid":
+            policy_paths[name] = artifact_path(path, model, "policy", name=name)
+    return ctrls, policy_paths
+
+
+def _claim_cells(cells: Path, stamp: dict[str, Any]) -> None:
+    """Record what the cells of ``cells`` are run with, or refuse a folder holding another grid's."""
+    import json
+
+    stamp_path = cells / "grid.json"
+    if stamp_path.is_file():
+        try:
+            old = json.loads(stamp_path.read_text())
+        except (json.JSONDecodeError, UnicodeDecodeError):
+            old = None
+        if old != stamp:
+            raise ValueError(
+                f"{cells} holds episodes of another grid ({stamp_path} differs); "
+                "choose another --out or delete that folder to start over"
+            )
+    else:
+        atomic_write_text(stamp_path, json.dumps(stamp, indent=1))
+
+
+def _plot_examples(
+    out: Path, model: str, controllers: tuple[str, ...], examples: dict[str, Episode], fraction: float, onset: float
+) -> list[Path]:
+    """One figure per controller of its Offset episodes on the first seed (each estimator mode)."""
     plots = []
     for c in controllers:
         picked = {k: v for k, v in examples.items() if k.startswith(f"{c} /")}
@@ -332,15 +364,7 @@ def run_grid(
                     f"{model}: {c}, Offset on {100 * fraction:.0f} % of sensors from {onset:g} s",
                 )
             )
-    spec = {"model": model, "controllers": controllers, "estimators": estimators, "faults": faults, "seeds": seeds,
-            "fraction": fraction, "target": target, "seconds": seconds, "onset": onset,
-            "estimator_path": estimator_path}  # fmt: skip
-    from policies.pid import GAINS_FILE
-
-    policies = [policy_paths[n] for n in controllers if n in policy_paths]
-    return write_report(
-        out, rows, spec, plots=plots, artifacts=[artifact_path(estimator_path, model), *policies, GAINS_FILE]
-    )
+    return plots
 
 
 _CELL_FIELDS = ("time", "target", "true", "estimate", "action", "fault_mask", "zeroed")

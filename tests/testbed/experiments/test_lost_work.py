@@ -198,7 +198,16 @@ GRID_SCRIPT = (
 
 
 @pytest.fixture(scope="module")
-def grid_reference(tmp_path_factory):
+def one_thread():
+    """Torch on one thread, as GRID_SCRIPT: its sums differ in the last digits with the thread count."""
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)
+
+
+@pytest.fixture(scope="module")
+def grid_reference(tmp_path_factory, one_thread):
     out = tmp_path_factory.mktemp("grid")
     tracking.run_grid("original", out, **GRID)
     return json.loads((out / "results.json").read_text())
