@@ -206,7 +206,6 @@ def train_scaling_point(
     import torch
 
     import estimators
-    from estimators import GracefulDegradationEstimator, save_artifact
     from testbed.experiments.artifacts import layout_for_model
     from testbed.experiments.training import load_estimator
     from testbed.models import load_model
@@ -256,10 +255,21 @@ def train_scaling_point(
         "tdfnn_val_rmse_deg_masked": float(np.degrees(best.get("val_rmse", np.nan))),
         "tdfnn_val_rmse_deg_clean": float(np.degrees(best.get("val_rmse_clean", np.nan))),
     }
+    _save_scaling_point(cfg, tcfg, artifact, base, result.model, config, layout, spec, summary)
+    return artifact, summary
+
+
+def _save_scaling_point(
+    cfg: AblationConfig, tcfg: TrainConfig, artifact: Path, base: Any, tdfnn, config, layout, spec, summary
+) -> None:
+    """The retrained TDFNN joined with ``base``'s LSTM and detection settings, saved at ``artifact``."""
+    import estimators
+    from estimators import GracefulDegradationEstimator, save_artifact
+
     detection = {f: getattr(base.config, f) for f in estimators.config.DETECTION_FIELDS}
     estimator = GracefulDegradationEstimator(
         base.lstm,
-        result.model,
+        tdfnn,
         base.normalizer,
         layout,
         config.replace_fields(**detection),
@@ -273,7 +283,6 @@ def train_scaling_point(
         "summary": summary,
     }
     save_artifact(artifact, estimator, metadata)
-    return artifact, summary
 
 
 def _trained_with(base: Any, tcfg: TrainConfig) -> bool:

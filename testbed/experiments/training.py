@@ -237,8 +237,15 @@ def train_estimator(
     )
     t_tdfnn = time.perf_counter() - t2
 
+    summary = _summary(t_data, t_lstm, t_tdfnn, lstm, tdfnn)
+    path = _save_estimator(cfg, run_dir / "estimator.pt", lstm, tdfnn, spec, layout, est_config, summary)
+    return path, summary
+
+
+def _summary(t_data: float, t_lstm: float, t_tdfnn: float, lstm, tdfnn) -> dict[str, Any]:
+    """Timings and validation numbers of one training (stored in the artifact's metadata)."""
     last = tdfnn.history[tdfnn.best_epoch - 1].extras if tdfnn.history else {}
-    summary = {
+    return {
         "seconds_data": round(t_data, 1),
         "seconds_lstm": round(t_lstm, 1),
         "seconds_tdfnn": round(t_tdfnn, 1),
@@ -249,6 +256,12 @@ def train_estimator(
         "tdfnn_val_rmse_deg_masked": float(np.degrees(last.get("val_rmse", float("nan")))),
         "tdfnn_val_rmse_deg_clean": float(np.degrees(last.get("val_rmse_clean", float("nan")))),
     }
+
+
+def _save_estimator(
+    cfg: TrainConfig, path: Path, lstm, tdfnn, spec, layout, est_config, summary: dict[str, Any]
+) -> Path:
+    """The trained networks as one estimator artifact at ``path``, with what made them."""
     estimator = GracefulDegradationEstimator(
         lstm.model,
         tdfnn.model,
@@ -266,8 +279,7 @@ def train_estimator(
         "python": platform.python_version(),
         "summary": summary,
     }
-    path = save_artifact(run_dir / "estimator.pt", estimator, metadata)
-    return Path(path), summary
+    return Path(save_artifact(path, estimator, metadata))
 
 
 def load_estimator(path: str | os.PathLike, model: str) -> GracefulDegradationEstimator:
