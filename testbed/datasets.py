@@ -24,9 +24,11 @@ from pathlib import Path
 from tqdm.auto import tqdm
 
 from testbed.babbling import BabblingParams
+from testbed.cache import MISSING, RecordingStore, load, save
 from testbed.collect import record
 from testbed.models import check_model_name
-from testbed.recording import Recording, RecordingError
+from testbed.plant import SAMPLE_DT
+from testbed.recording import Recording
 from testbed.sensors import add_sensors
 
 # Seed offsets of the three purposes: every run of a dataset gets its own babbling seed, and no two
@@ -164,22 +166,15 @@ def _simulate_to(config: DatasetConfig, run: Run, path: Path) -> Path:
     return path
 
 
-def _load_cached(path: Path, config: DatasetConfig, run: Run) -> Recording | None:
-    if not path.is_file():
-        return None
-    try:
-        rec = Recording.load(path)
-    except RecordingError:
-        return None  # unreadable: simulate it again (the atomic write replaces it)
-    meta = rec.meta
-    if (rec.model, meta.get("seed"), meta.get("leg_seed"), rec.n_steps) != (
-        config.model,
-        run.seed,
-        config.leg_seed,
-        int(round(run.seconds / rec.dt)),
-    ):
-        return None
-    return rec
+def _run_key(config: DatasetConfig, run: Run) -> tuple:
+    """What a cached run must have been simulated with: model, seeds and length."""
+    return (config.model, run.seed, config.leg_seed, int(round(run.seconds / SAMPLE_DT)), SAMPLE_DT)
+
+
+#: A babbling run's file; its key from the recording itself (see :func:`_run_key`).
+_RUNS = RecordingStore(
+    key_of=lambda rec: (rec.model, rec.meta.get("seed"), rec.meta.get("leg_seed"), rec.n_steps, rec.dt)
+)
 
 
 def build_datasets(
@@ -206,15 +201,15 @@ def build_datasets(
     cache.mkdir(parents=True, exist_ok=True)
     runs = [run for run in config.runs() if run.purpose in purposes]
     paths = {run: cache / run.filename(config) for run in runs}
-    done = {run: rec for run in runs if (rec := _load_cached(paths[run], config, run)) is not None}
+    found = {run: load(paths[run], _run_key(config, run), _RUNS) for run in runs}
+    done = {run: rec for run, rec in found.items() if rec is not MISSING}  # the others: simulate (again)
     todo = [run for run in runs if run not in done]
     workers = max(1, min(workers or os.cpu_count() or 1, len(todo) or 1))
     bar = tqdm(total=len(runs), initial=len(done), desc=f"datasets {config.model}", unit="run", disable=not progress)
     try:
         if workers == 1:
             for run in todo:
-                done[run] = simulate_run(config, run)
-                done[run].save(paths[run])
+                done[run] = save(paths[run], _run_key(config, run), simulate_run(config, run), _RUNS)
                 bar.update()
         else:
             # Workers ignore Ctrl-C: this process decides. On an interrupt it cancels the runs not yet

@@ -29,6 +29,7 @@ checkpoints, per-study results), so an interrupted run resumes; every file is wr
 from __future__ import annotations
 
 import dataclasses
+import functools
 import json
 import os
 import time
@@ -40,6 +41,7 @@ import numpy as np
 from tqdm.auto import tqdm
 
 from testbed import splits
+from testbed.cache import JsonStore, RecordingStore, cached
 from testbed.collect import hold_mask, record
 from testbed.datasets import DatasetConfig, build_datasets
 from testbed.experiments.evaluation import (
@@ -55,7 +57,7 @@ from testbed.experiments.stats import Samples, mean_std, t_interval
 from testbed.experiments.training import TrainConfig, _arrays, training_masks
 from testbed.faults import FaultSchedule, apply_faults
 from testbed.io import atomic_save, atomic_write_text
-from testbed.recording import Recording, RecordingError
+from testbed.recording import Recording
 from testbed.sensors import add_sensors
 
 # Babbling seeds of the held trials: apart from every dataset purpose (testbed.datasets._PURPOSE_BASE).
@@ -324,19 +326,17 @@ def held_trials(cfg: AblationConfig, cache: str | os.PathLike, *, progress: bool
         seed = cfg.held_seeds()[k]
         holds = draw_holds(cfg, np.random.default_rng([cfg.data_seed, k]))
         path = cache / f"{cfg.model}_leg0_held{k}_seed{seed}_{cfg.trial_seconds:g}s.npz"
-        rec = None
-        if path.is_file():
-            try:
-                rec = Recording.load(path)
-            except RecordingError:
-                rec = None
-            if rec is not None and (rec.meta.get("seed"), rec.meta.get("holds")) != (seed, [list(h) for h in holds]):
-                rec = None
-        if rec is None:
-            rec = add_sensors(record(cfg.model, cfg.trial_seconds, seed, holds=holds), 0, noise_seed=seed)
-            rec.save(path)
-        out.append(rec)
+        simulate = functools.partial(_held_trial, cfg.model, cfg.trial_seconds, seed, holds)
+        out.append(cached(path, (seed, [list(h) for h in holds]), simulate, _HELD))
     return out
+
+
+def _held_trial(model: str, seconds: float, seed: int, holds: list[tuple[float, float]]) -> Recording:
+    return add_sensors(record(model, seconds, seed, holds=holds), 0, noise_seed=seed)
+
+
+#: A held trial's key: its babbling seed and hold intervals.
+_HELD = RecordingStore(key_of=lambda rec: (rec.meta.get("seed"), rec.meta.get("holds")))
 
 
 # ------------------------------------------------------------------------------------ meta-voting
@@ -496,16 +496,7 @@ def _checkpoint_progress(path: Path) -> dict[str, Any]:
 # ---------------------------------------------------------------------------------------- driver
 def _cached(path: Path, key: dict[str, Any], compute) -> Any:
     """``compute()``'s JSON-able result, reused from ``path`` when it was computed for ``key``."""
-    if path.is_file():
-        try:
-            stored = json.loads(path.read_text())
-            if stored.get("key") == key:
-                return stored["value"]
-        except (OSError, ValueError, KeyError):
-            pass
-    value = compute()
-    atomic_write_text(path, json.dumps({"key": key, "value": value}, indent=1, default=_json_default))
-    return json.loads(json.dumps(value, default=_json_default))
+    return cached(path, key, compute, JsonStore(default=_json_default))
 
 
 def _json_default(obj: Any) -> Any:

@@ -28,7 +28,7 @@ from typing import Any
 
 from tqdm import tqdm
 
-from testbed.io import atomic_write_text
+from testbed import cache
 
 BACKENDS = ("local", "ray")
 
@@ -194,6 +194,10 @@ def file_digest(path: str | os.PathLike) -> str:
     return h.hexdigest()
 
 
+#: A task's result: JSON on one line, the key being the file's name (:func:`task_key`).
+_RESULTS = cache.JsonStore(keyed=False, indent=None)
+
+
 def run_cached(
     fn: TaskFn,
     tasks: Sequence[Task],
@@ -218,23 +222,16 @@ def run_cached(
     named = [p for p in paths if p is not None]
     if len(set(named)) != len(named):
         raise ValueError("two tasks share one cache file")
-    results: list[Any] = [None] * len(tasks)
-    todo = []
-    for i, path in enumerate(paths):
-        try:
-            if path is None:
-                raise FileNotFoundError
-            results[i] = json.loads(path.read_text())
-        except (OSError, ValueError):  # missing, or unreadable: run it (again)
-            todo.append(i)
+    results: list[Any] = [cache.load(p, None, _RESULTS) for p in paths]
+    todo = [i for i, result in enumerate(results) if result is cache.MISSING]  # missing or unreadable: run it
     bar = tqdm(total=len(tasks), initial=len(tasks) - len(todo), desc=desc, unit="task", disable=not progress)
     try:
         for j, result in executor.imap(fn, [tasks[i] for i in todo]):
             i = todo[j]
-            text = json.dumps(result)
-            results[i] = json.loads(text)  # a fresh result reads exactly as a cached one will
-            if paths[i] is not None:
-                atomic_write_text(paths[i], text)
+            # A fresh result reads exactly as a cached one will.
+            results[i] = (
+                json.loads(json.dumps(result)) if paths[i] is None else cache.save(paths[i], None, result, _RESULTS)
+            )
             bar.update()
     finally:
         bar.close()

@@ -11,7 +11,6 @@ it, and with the true angle.
 from __future__ import annotations
 
 import os
-import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -19,6 +18,7 @@ from typing import Any
 import numpy as np
 
 from testbed import splits
+from testbed.cache import MISSING, ArrayStore, load, save
 from testbed.envs import TARGET_KINDS, KneeTrackingEnv
 from testbed.experiments.rollout import rollout
 from testbed.experiments.tracking_report import episode_row, write_report
@@ -367,23 +367,15 @@ def _plot_examples(
     return plots
 
 
-_CELL_FIELDS = ("time", "target", "true", "estimate", "action", "fault_mask", "zeroed")
+#: A grid cell: one episode's arrays, keyed by its configuration's ``repr``.
+_CELLS = ArrayStore(names=("time", "target", "true", "estimate", "action", "fault_mask", "zeroed"))
 
 
 def _save_cell(path: Path, ep: Episode) -> None:
-    arrays = {name: getattr(ep, name) for name in _CELL_FIELDS}
-    atomic_save(path, lambda fh: np.savez(fh, config=np.array(repr(ep.config)), **arrays))
+    save(path, repr(ep.config), {name: getattr(ep, name) for name in _CELLS.names}, _CELLS)
 
 
 def _load_cell(path: Path, cfg: TrackConfig) -> Episode | None:
-    """A saved episode of ``cfg``, or None (missing, unreadable or of another configuration: run it again)."""
-    if not path.is_file():
-        return None
-    try:
-        with np.load(path, allow_pickle=False) as npz:
-            if str(npz["config"]) != repr(cfg):
-                return None
-            arrays = {name: npz[name] for name in _CELL_FIELDS}
-    except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile):
-        return None
-    return Episode(cfg, **arrays)
+    """A saved episode of ``cfg``, or None (missing, of another configuration, or unreadable: run it again)."""
+    arrays = load(path, repr(cfg), _CELLS)
+    return None if arrays is MISSING else Episode(cfg, **arrays)
