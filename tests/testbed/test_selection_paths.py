@@ -40,12 +40,13 @@ def test_pid_tuning_reads_validation_episodes_and_refuses_test_ones():
 
 
 def test_policy_training_and_its_checkpoint_choice_refuse_test_episodes():
-    from policies.sb3 import EVAL_SEED_BASE, policy_env_seeds
+    from policies.sb3 import PolicyTrainConfig, train_seeds, validation_seeds
 
-    train, evaluation = policy_env_seeds(0, 2)
+    train, evaluation = train_seeds(PolicyTrainConfig(n_envs=2)), validation_seeds(8)
     assert set(train) <= set(splits.TRAIN_EPISODES.seeds) and set(evaluation) <= set(splits.VALIDATION_EPISODES.seeds)
-    with pytest.raises(splits.TestSeedError):
-        policy_env_seeds(TEST_EPISODE - EVAL_SEED_BASE, 1)
+    seed = (TEST_EPISODE - splits.TRAIN_EPISODES.seeds[0]) // 1000  # sub-env 0 would start from TEST_EPISODE
+    with pytest.raises(splits.TestSeedError, match="SB3 policy training"):
+        train_seeds(PolicyTrainConfig(n_envs=1, seed=seed))
 
 
 def test_ablations_for_choosing_refuse_test_trials():
