@@ -6,6 +6,7 @@ import dataclasses
 
 import pytest
 
+from policies.sb3 import PolicyTrainConfig
 from testbed.cli import build_parser, main
 from testbed.datasets import DatasetConfig
 from testbed.experiments.ablations import AblationConfig
@@ -20,8 +21,12 @@ def _flags(command: str) -> dict[str, object]:
     return {opt: a for a in parser._actions for opt in a.option_strings}
 
 
+# Fields whose flag is named otherwise (ablate's --set; train-policy's --envs, and --estimator-path or --oracle).
+RENAMED = {"trial_set": "--set", "n_envs": "--envs", "estimator": "--estimator-path"}
+
+
 def _flag(name: str) -> str:
-    return {"trial_set": "--set"}.get(name, "--" + name.replace("_", "-"))  # ablate's --set
+    return RENAMED.get(name, "--" + name.replace("_", "-"))
 
 
 # (subcommand, config, fields deliberately without a flag of their own, and why)
@@ -35,6 +40,7 @@ HAND = [
     ("reproduce", ReproduceConfig, ("trial_seconds", "fault_seed", "fraction", "paper_trials")),
     ("ablate", AblationConfig, ("trial_seconds", "fault_seed", "holds_per_trial", "hold_seconds",
                                 "vote_faults", "scaling_seconds", "train_config", "fast_seconds", "extra_masks")),
+    ("train-policy", PolicyTrainConfig, ("faults", "episode_seconds", "normalize", "hyperparams")),
 ]  # fmt: skip
 
 
