@@ -22,6 +22,8 @@ def _demo(args: argparse.Namespace) -> int:
     if not args.plant:
         from testbed.experiments.tracking import demo
 
+        if args.seconds is not None:
+            raise UsageError("--seconds only applies with --plant (the closed-loop demo is 30 s)")
         start = time.perf_counter()
         result = demo(args.out, args.model, seed=args.seed, gif=not args.no_gif)
         labels = {"fd": "with fault detection", "nofd": "without fault detection", "oracle": "true angle (oracle)"}
@@ -44,8 +46,11 @@ def _demo(args: argparse.Namespace) -> int:
     from testbed.plant import SAMPLE_DT, Leg
 
     out = Path(args.out)
+    if args.no_gif:
+        raise UsageError("--no-gif applies to the closed-loop demo; --plant writes no GIF")
+    seconds = 60.0 if args.seconds is None else args.seconds
     with Leg(args.model) as leg:
-        n = int(round(args.seconds / SAMPLE_DT))
+        n = int(round(seconds / SAMPLE_DT))
         u = babble(leg.n_muscles, n, np.random.default_rng(args.seed))
         leg.reset(seed=args.seed)
         angles, forces = np.empty((n, leg.n_joints)), np.empty((n, leg.n_muscles))
@@ -57,9 +62,7 @@ def _demo(args: argparse.Namespace) -> int:
         spec = leg.spec
     t = (np.arange(n) + 1) * SAMPLE_DT
     deg, limits = np.degrees(angles), np.degrees(spec.limits)
-    print(
-        f"{args.model}: {args.seconds:.0f} s of motor babbling in {wall:.1f} s ({args.seconds / wall:.0f}x real time)"
-    )
+    print(f"{args.model}: {seconds:.0f} s of motor babbling in {wall:.1f} s ({seconds / wall:.0f}x real time)")
     for j, name in enumerate(spec.joint_names):
         lo, hi = limits[j]
         covered = (np.histogram(deg[:, j], bins=np.arange(lo, hi + 1e-9, 1.0))[0] > 0).mean()
@@ -411,7 +414,7 @@ def _demo_flags(demo: argparse.ArgumentParser) -> None:
     demo.add_argument("--plant", action="store_true", help="instead: babble the leg and plot angle and forces")
     demo.add_argument("--no-gif", action="store_true", help="skip the GIF of the leg")
     demo.add_argument("--model", choices=MODELS, default="original")
-    demo.add_argument("--seconds", type=_POS_FLOAT, default=60.0)
+    demo.add_argument("--seconds", type=_POS_FLOAT, help="--plant: seconds of babbling (60)")
     demo.add_argument("--seed", type=int, default=0)
     demo.add_argument("--out", default="runs/demo", help="output folder")
 

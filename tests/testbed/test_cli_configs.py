@@ -94,3 +94,18 @@ def test_the_parser_imports_no_config_module_until_a_subcommand_is_parsed():
     code = "import sys; from testbed.cli import build_parser; build_parser(); print('torch' in sys.modules)"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
     assert out.strip() == "False"
+
+
+@pytest.mark.parametrize(
+    ("argv", "message"),
+    [
+        (["demo", "--seconds", "5"], "--seconds only applies with --plant (the closed-loop demo is 30 s)"),
+        (["demo", "--plant", "--no-gif"], "--no-gif applies to the closed-loop demo; --plant writes no GIF"),
+    ],
+)
+def test_demo_refuses_the_flags_of_the_other_mode(argv, message, tmp_path, capsys, monkeypatch):
+    from testbed.experiments import tracking
+
+    monkeypatch.setattr(tracking, "demo", lambda *a, **kw: pytest.fail("the demo ran"))
+    assert main([*argv, "--out", str(tmp_path)]) == 2
+    assert capsys.readouterr().err == f"softleg demo: error: {message}\n"
