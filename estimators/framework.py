@@ -21,7 +21,7 @@ import numpy as np
 import torch
 
 from estimators.calibration import PeerCalibration
-from estimators.config import DETECTION_FIELDS, RUNTIME_FIELDS, EstimatorConfig
+from estimators.config import RUNTIME_FIELDS, EstimatorConfig
 from estimators.delay import delay_model
 from estimators.detection import DetectorState, Processed, process_readings
 from estimators.layout import SensorLayout

@@ -357,8 +357,18 @@ def train_estimator(
         cfg, est_config, layout, sets, estimator, lstm, tdfnn, build, checkpoints, resume, progress
     )
     t_dagger = time.perf_counter() - t3
+    summary = _summary(t_data, t_lstm, t_tdfnn, t_dagger, lstm, tdfnn)
+    # The peer test's calibration (issue 13): healthy statistics of the babbling both nets trained on
+    # (the same readings `softleg calibrate` fits an older artifact on), the posture scale on their
+    # validation split.
+    estimator = estimator.calibrated(*calibration_readings(cfg.datasets(), data_dir, progress=progress))
+    return _save_estimator(cfg, run_dir / "estimator.pt", estimator, summary), summary
+
+
+def _summary(t_data: float, t_lstm: float, t_tdfnn: float, t_dagger: float, lstm, tdfnn) -> dict[str, Any]:
+    """Timings and validation numbers of one training (stored in the artifact's metadata)."""
     last = tdfnn.history[tdfnn.best_epoch - 1].extras if tdfnn.history else {}
-    summary = {
+    return {
         "seconds_data": round(t_data, 1),
         "seconds_lstm": round(t_lstm, 1),
         "seconds_tdfnn": round(t_tdfnn, 1),
@@ -370,10 +380,10 @@ def train_estimator(
         "tdfnn_val_rmse_deg_masked": float(np.degrees(last.get("val_rmse", float("nan")))),
         "tdfnn_val_rmse_deg_clean": float(np.degrees(last.get("val_rmse_clean", float("nan")))),
     }
-    # The peer test's calibration (issue 13): healthy statistics of the babbling both nets trained on
-    # (the same readings `softleg calibrate` fits an older artifact on), the posture scale on their
-    # validation split.
-    estimator = estimator.calibrated(*calibration_readings(cfg.datasets(), data_dir, progress=progress))
+
+
+def _save_estimator(cfg: TrainConfig, path: Path, estimator, summary: dict[str, Any]) -> Path:
+    """The trained estimator as one artifact at ``path``, with what made it."""
     metadata = {
         "model": cfg.model,
         "train_config": {**dataclasses.asdict(cfg)},
@@ -382,8 +392,7 @@ def train_estimator(
         "python": platform.python_version(),
         "summary": summary,
     }
-    path = save_artifact(run_dir / "estimator.pt", estimator, metadata)
-    return Path(path), summary
+    return Path(save_artifact(path, estimator, metadata))
 
 
 def _dagger(cfg, est_config, layout, sets, estimator, lstm, tdfnn, build, checkpoints: Path, resume, progress):
