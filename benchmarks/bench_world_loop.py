@@ -1,0 +1,94 @@
+"""The PID loop through the estimator under 30 % faults, per imputation of flagged readings (issue 13).
+
+What a flagged reading becomes changes the closed loop more than the open-loop RMSE says: the LSTM's
+mu (a free leg's prediction) damps the loop's 0.5 Hz ringing, the peers' reading does not. On the
+validation episodes (for choosing ``replace``; the test episodes are the grid of ``make results``):
+
+    python benchmarks/bench_world_loop.py [--variants auto,peers,before] [--seeds 6] [--first 1000] [--no-write]
+"""
+
+from __future__ import annotations
+
+import argparse
+
+import numpy as np
+import torch
+
+from _results import machine, today, update_section
+from testbed.experiments import tracking as T
+from testbed.experiments.world import BEFORE_ISSUE_13
+from testbed.splits import check_selection, episode_set
+
+FAULTS = ("none", "lost", "stretch", "offset", "deviation")
+
+
+def variant(est, name: str):
+    """The shipped estimator with ``replace`` = ``name``, or the detector before issue 13 (``before``)."""
+    return est.with_options(**BEFORE_ISSUE_13) if name == "before" else est.with_options(replace=name)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--variants", default="auto,peers,before")
+    parser.add_argument("--seeds", type=int, default=6)
+    parser.add_argument("--first", type=int, default=1000, help="first episode seed (of the validation set)")
+    parser.add_argument("--no-write", action="store_true")
+    args = parser.parse_args()
+    torch.set_num_threads(1)
+    seeds = tuple(range(args.first, args.first + args.seeds))
+    if not set(seeds) <= set(episode_set("validation").seeds):
+        parser.error(f"episodes {seeds[0]}-{seeds[-1]} are not all validation episodes (testbed/splits.py)")
+    check_selection(episodes=seeds, what="bench_world_loop")
+    est = T.shipped_estimator("original")
+    ctrl = T.load_controller("pid", "original", source="estimate")
+    names = args.variants.split(",")
+    track, error = {}, {}
+    for fault in FAULTS:
+        for name in names:
+            e = variant(est, name)
+            rows = []
+            for s in seeds:
+                cfg = T.TrackConfig("original", "pid", "fd", fault, 0.3, seed=s)
+                ep = T.run_episode(cfg, e, ctrl)
+                after = ep.time > cfg.onset
+                err = np.degrees(np.sqrt(np.mean((ep.estimate[after] - ep.true[after]) ** 2)))
+                rows.append((ep.rmse_deg(cfg.onset)[-1], err))
+            track[(fault, name)], error[(fault, name)] = np.mean(rows, axis=0)
+            print(
+                fault,
+                name,
+                f"tracking {track[(fault, name)]:.2f} estimate error {error[(fault, name)]:.2f}",
+                flush=True,
+            )
+    head = "| replace | " + " | ".join(FAULTS) + " |"
+    lines = [
+        "## The PID loop per imputation of flagged readings (issue 13): validation episodes",
+        "",
+        f"- Date: {today()}; machine: {machine()}; shared with other jobs",
+        f"- Command: `python benchmarks/bench_world_loop.py --variants {args.variants} --seeds {args.seeds} "
+        f"--first {args.first}`",
+        f"- `original`, PID on the estimate (fd), 30 % of the sensors faulty from the onset, validation episodes "
+        f"{seeds[0]}-{seeds[-1]}; the shipped estimator with `replace` as named (*before*: the detector before "
+        "issue 13, replace mu). Tracking RMSE of the true angle after the onset [deg], mean over episodes, and "
+        "the estimate's own error there.",
+        "",
+        "Tracking:",
+        "",
+        head,
+        "|---|" + "---|" * len(FAULTS),
+        *(f"| {n} | " + " | ".join(f"{track[(f, n)]:.2f}" for f in FAULTS) + " |" for n in names),
+        "",
+        "Estimate error:",
+        "",
+        head,
+        "|---|" + "---|" * len(FAULTS),
+        *(f"| {n} | " + " | ".join(f"{error[(f, n)]:.2f}" for f in FAULTS) + " |" for n in names),
+    ]
+    text = "\n".join(lines)
+    print(text)
+    if not args.no_write:
+        update_section("world-loop", text)
+
+
+if __name__ == "__main__":
+    main()
