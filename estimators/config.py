@@ -307,7 +307,9 @@ DEFAULT = EstimatorConfig(
     #   Offset / Deviation) auto 9.06 / 8.45 / 8.31 / 8.18 / 8.24, peers 9.00 / 9.30 / 9.55 / 9.36 / 9.52,
     #   the detector before issue 13 9.02 / 7.74 / 8.20 / 8.44 / 8.18 deg; open loop (validation trials)
     #   auto keeps the world goals (held 1.34, loaded 2.53) and the sweep (50 / 80 / 90 %: 4.07 / 4.10 /
-    #   3.97 against 6.21 / 4.18 / 4.06 without) at 2.63-2.66 deg on the 30 % faults. rflb and six_muscle
+    #   3.97 against 6.21 / 4.18 / 4.06 without) at 2.63-2.66 deg on the 30 % faults, but costs one goal
+    #   there: Noise burst 2.66 with detection against 2.38 without (peers 2.16; on the test trials auto
+    #   2.35 against 2.41). The loop's 1-1.5 deg on four fault cells weighed more. rflb and six_muscle
     #   keep "peers" (this default): on six_muscle auto costs 1.5-2 deg (knee Lost 4.55 against 2.88,
     #   Offset 4.99 against 3.41, more than +2.0 above Normal), and neither has estimate-tuned gains.
     # - width 4 peer scales (healthy peer distances: p99.99 4.85 scales); LSTM prior 2 sigma per vote
