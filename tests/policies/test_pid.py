@@ -85,7 +85,8 @@ def test_bad_gains():
 def test_gains_file_holds_one_table_per_feedback_source(tmp_path):
     oracle, estimate = load_gains("original", "oracle"), load_gains("original", "estimate")
     assert oracle.feedforward is None and estimate.feedforward is not None
-    assert estimate.kp[0] < oracle.kp[0]  # the loop through the estimate needs the gentler feedback
+    # The estimate's table is its own (tuned on the estimate: a different integral gain), not the oracle's.
+    assert (estimate.kp, estimate.ki, estimate.kd) != (oracle.kp, oracle.ki, oracle.kd)
     assert load_gains("rflb", "estimate") == load_gains("rflb", "oracle")  # no estimate table: shared keys
     path = tmp_path / "gains.toml"
     path.write_text(
@@ -187,7 +188,7 @@ def test_what_the_policies_cite_exists():
     cited = set()
     for path in (root / "policies").glob("*.py"):
         cited |= set(
-            re.findall(r"\b(?:policies|testbed|estimators)(?:\.[A-Za-z_]+)+|benchmarks/\w+\.py", path.read_text())
+            re.findall(r"\b(?:policies|testbed|estimators)(?:\.[A-Za-z_][A-Za-z0-9_]*)+|benchmarks/\w+\.py", path.read_text())
         )
     assert "benchmarks/tune_pid.py" in cited  # pid.py names where its gains come from
     for name in sorted(cited):
