@@ -33,9 +33,12 @@ from testbed import splits
 from testbed.envs import KneeTrackingEnv
 from testbed.experiments.artifacts import load_estimator
 from testbed.experiments.rollout import rollout
+from testbed.faults import FaultSchedule
 from testbed.models import load_model
 
 TUNING_SEEDS = (1000, 1001, 1002, 1003)
+FAULT_ONSET, FAULT_FRACTION = 10.0, 0.3
+PAPER_FAULTS = ("lost", "stretch", "offset", "deviation")
 FF_ANGLES = tuple(float(a) for a in range(0, 145, 5))
 START = {"kp": 0.5, "ki": 0.3, "kd": 0.0, "derivative_tau": 0.0, "feedforward_lead": 1.5, "co_contraction": 0.2}
 # The gentle values the estimate of session 2 needed (it resonated near 0.65 Hz) and the stiff ones of the
@@ -50,16 +53,20 @@ CANDIDATES = {
 }
 
 
-def score(model: str, estimator, gains: PIDGains, seeds=TUNING_SEEDS, skip_seconds: float = 5.0) -> float:
-    """Mean tracking RMSE [deg] of healthy waypoint episodes through ``estimator``.
+def score(
+    model: str, estimator, gains: PIDGains, seeds=TUNING_SEEDS, skip_seconds: float = 5.0, faults=("none",)
+) -> float:
+    """Mean tracking RMSE [deg] of waypoint episodes through ``estimator``: healthy (``none``) and with each
+    fault of ``faults`` on 30 % of the sensors from 10 s (the tracking grid's faults), every seed.
 
     Raises:
         splits.TestSeedError: For a test episode seed: tuning is a choice, made on validation episodes.
     """
     splits.check_selection(episodes=seeds, what="benchmarks/tune_pid.py")
     out = []
-    for seed in seeds:
-        env = KneeTrackingEnv(model, estimator, target="waypoints")
+    for seed, fault in ((s, f) for f in faults for s in seeds):
+        schedule = None if fault == "none" else FaultSchedule([(FAULT_ONSET, fault, FAULT_FRACTION)])
+        env = KneeTrackingEnv(model, estimator, target="waypoints", faults=schedule)
         try:
             errors = rollout(env, PIDController(model, gains), seed=seed, fields=("tracking_error_deg",))
         finally:
@@ -131,6 +138,12 @@ def main(argv=None) -> int:
     ap.add_argument("--passes", type=int, default=2)
     ap.add_argument("--gains-file", default=str(GAINS_FILE))
     ap.add_argument("--artifact", default=None, help="estimator to tune for (default: the shipped one)")
+    ap.add_argument("--seeds", type=int, default=len(TUNING_SEEDS), help="the first N tuning seeds")
+    ap.add_argument(
+        "--with-faults",
+        action="store_true",
+        help="score healthy episodes and each paper fault on 30 %% from 10 s (the grid's), not healthy only",
+    )
     args = ap.parse_args(argv)
     import torch
 
@@ -147,13 +160,15 @@ def main(argv=None) -> int:
         feedforward = None
         candidates.pop("feedforward_lead")
     estimator = load_estimator(args.artifact or "shipped", args.model)
+    seeds = TUNING_SEEDS[: args.seeds]
+    faults = ("none", *PAPER_FAULTS) if args.with_faults else ("none",)
     best = dict(START)
     cache: dict[tuple, float] = {}
 
     def evaluate(p: dict) -> float:
         key = tuple(sorted(p.items()))
         if key not in cache:
-            cache[key] = score(args.model, estimator, make_gains(p, feedforward, n_joints))
+            cache[key] = score(args.model, estimator, make_gains(p, feedforward, n_joints), seeds, faults=faults)
             print(f"  {json.dumps(p)} -> {cache[key]:.2f} deg", flush=True)
         return cache[key]
 
@@ -162,6 +177,12 @@ def main(argv=None) -> int:
     stiff = {**START, "kp": 6.0, "ki": 2.0, "kd": 1.0, "derivative_tau": 0.0, "feedforward_lead": 0.0}
     if (s := evaluate(stiff)) < best_score:
         best, best_score = stiff, s
+    # And from the gentle gains the babbling-trained estimator of session 2 was tuned to (its oscillation
+    # near 0.65 Hz needed them): under faults the loop may need the low feedback gain again.
+    gentle = {**START, "kp": 0.8, "ki": 0.1, "kd": 0.2, "derivative_tau": 0.5, "feedforward_lead": 2.0}
+    gentle["co_contraction"] = 0.3
+    if (s := evaluate(gentle)) < best_score:
+        best, best_score = gentle, s
     for n in range(args.passes):
         for name, values in candidates.items():
             for v in values:
@@ -181,6 +202,7 @@ def main(argv=None) -> int:
         "co_contraction": gains.co_contraction,
         "derivative_tau": gains.derivative_tau,
         "tuning_score_deg": round(best_score, 3),
+        "tuning_episodes": f"waypoints, seeds {seeds[0]}-{seeds[-1]}, " + ", ".join(faults),
     }
     if ff is not None:
         entry["feedforward_lead"] = gains.feedforward_lead
