@@ -3,18 +3,20 @@
 1. Measures the feedforward (the excitation pattern that holds each knee angle, every 5 deg) from
    the plant at each candidate co-contraction (:func:`policies.pid.measure_feedforward`).
 2. Coordinate search (two passes, each parameter over a fixed candidate list, the others held; from
-   the better of a gentle start and the oracle's stiff gains) of
-   kp, ki, kd, the derivative filter, the feedforward lead and the co-contraction, scored by the mean
-   tracking RMSE (true angle against target, after the first 5 s) of healthy waypoint episodes with
-   the shipped estimator and fault detection in the loop, on the tuning seeds 1000-1003 (validation
-   episodes of ``testbed.splits``; the tracking grid evaluates the test episodes, and ``score`` refuses
-   any of them through ``splits.check_selection``).
+   the best of three starts: a gentle one, the oracle's stiff gains and session 2's gentle estimate
+   gains) of kp, ki, kd, the derivative filter, the feedforward lead and the co-contraction, scored by
+   the mean tracking RMSE (true angle against target, after the first 5 s) of waypoint episodes with
+   the shipped estimator and fault detection in the loop: healthy, and with ``--with-faults`` also each
+   paper fault on 30 % of the sensors from 10 s (the tracking grid's; gains tuned on healthy episodes
+   alone can let the loop run away under faults), on the tuning seeds 1000-1003 (``--seeds N``: the
+   first N; validation episodes of ``testbed.splits``; the tracking grid evaluates the test episodes,
+   and ``score`` refuses any of them through ``splits.check_selection``).
 3. Writes ``[<model>.estimate]`` (gains and feedforward) into the gains file, keeping every other
    table, and prints the search.
 
 The search is deterministic (fixed candidates, fixed seeds): re-running it gives the same file.
 
-    python benchmarks/tune_pid.py --model original [--artifact runs/.../estimator.pt]
+    python benchmarks/tune_pid.py --model original [--with-faults] [--seeds N] [--artifact runs/.../estimator.pt]
 """
 
 from __future__ import annotations
@@ -127,9 +129,10 @@ excitation per unit). The model's table is the oracle loop's (tuned on step targ
 angle: see tests/policies/test_pid.py for the settling bound they meet); a [<model>.estimate]
 sub-table overrides it for the loop through the estimator. One entry per tracked joint
 (six_muscle: hip, knee). The estimate tables are written by `python benchmarks/tune_pid.py`
-(coordinate search on tuning seeds 1000-1003, healthy waypoints, shipped estimator with fault
-detection); their feedforward is the excitation pattern that holds each angle, measured from the
-plant (policies.pid.measure_feedforward)."""
+(coordinate search on the tuning seeds 1000-1003, validation episodes; waypoints, healthy or with
+--with-faults also each paper fault on 30 % from 10 s, as `tuning_episodes` says; shipped estimator
+with fault detection); their feedforward is the excitation pattern that holds each angle, measured
+from the plant (policies.pid.measure_feedforward)."""
 
 
 def main(argv=None) -> int:
