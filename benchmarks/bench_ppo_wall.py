@@ -1,0 +1,117 @@
+"""What PPO training costs (issue 14): wall time of a user's 50k-step PPO on the vector env and on one env.
+
+A user's SB3 script, SB3's PPO defaults but for ``n_steps``, which is ``2048 // N`` so both runs
+update on rollouts of 2,048 transitions (SB3's single-env default): on the batched vector env
+(``SB3VecEnv.make(id, N)``, i.e. ``gym.make_vec`` in SAME_STEP autoreset) and on one ``gym.make`` env
+(``DummyVecEnv``), both with the shipped estimator in the loop and no faults, 1 torch thread, pinned
+to one core. Reported: wall and CPU time of ``learn``, env steps per wall second, and the mean
+tracking error (whole episode, deg) of the trained policy and of the zero-action policy on the first
+4 test episodes (``splits.TEST_EPISODES``: a report, nothing is chosen on them).
+
+    python benchmarks/bench_ppo_wall.py [--timesteps 50000] [--envs 16] [--cpu 0] [--no-write]
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import time
+
+import gymnasium as gym
+import numpy as np
+import torch
+from stable_baselines3 import PPO
+from stable_baselines3.common.vec_env import DummyVecEnv
+
+import testbed
+from _results import machine, today, update_section
+from policies.vec_env import SB3VecEnv
+from testbed.splits import TEST_EPISODES
+
+ID = testbed.ENV_IDS["original"]
+EVAL_SEEDS = TEST_EPISODES.first(4)
+
+
+def tracking_error(predict, seeds: tuple[int, ...]) -> float:
+    """Mean |true angle - target| [deg] over whole episodes of ``seeds`` (one batched env, one sub-env each)."""
+    venv = gym.make_vec(ID, len(seeds), estimator="shipped", autoreset_mode="Disabled")
+    obs, _ = venv.reset(seed=list(seeds))
+    errors = []
+    for _ in range(venv.episode_steps):
+        obs, _, _, _, info = venv.step(predict(obs))
+        errors.append(info["tracking_error_deg"])
+    venv.close()
+    return float(np.mean(errors))
+
+
+def train(kind: str, n: int, timesteps: int) -> dict:
+    venv = SB3VecEnv.make(ID, n, estimator="shipped") if kind == "vector" else DummyVecEnv(
+        [lambda: gym.make(ID, estimator="shipped")]
+    )  # fmt: skip
+    venv.seed(20_000)  # training episode seeds (splits.TRAIN_EPISODES)
+    agent = PPO("MlpPolicy", venv, n_steps=2048 // venv.num_envs, seed=0, device="cpu", verbose=0)
+    wall, cpu = time.perf_counter(), time.process_time()
+    agent.learn(timesteps)
+    wall, cpu = time.perf_counter() - wall, time.process_time() - cpu
+    venv.close()
+    err = tracking_error(lambda o: agent.predict(o, deterministic=True)[0], EVAL_SEEDS)
+    out = {"kind": kind, "n": venv.num_envs, "steps": agent.num_timesteps, "wall": wall, "cpu": cpu, "err": err}
+    print(out, flush=True)
+    return out
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--timesteps", type=int, default=50_000)
+    parser.add_argument("--envs", type=int, default=16)
+    parser.add_argument("--cpu", type=int, default=0, help="pin to this core (-1: do not pin)")
+    parser.add_argument("--no-write", action="store_true")
+    args = parser.parse_args()
+    torch.set_num_threads(1)
+    if args.cpu >= 0 and hasattr(os, "sched_setaffinity"):
+        os.sched_setaffinity(0, {args.cpu})
+    zero = tracking_error(lambda o: np.zeros((len(o), 4), np.float32), EVAL_SEEDS)
+    runs = [train("vector", args.envs, args.timesteps), train("single", 1, args.timesteps)]
+    vec, one = runs
+    label = {"vector": f"`SB3VecEnv.make(id, {vec['n']})` (batched)", "single": "one `gym.make` env (DummyVecEnv)"}
+    rows = [
+        f"| {label[r['kind']]} | {r['steps']:,} | {r['wall'] / 60:.1f} | {r['cpu'] / 60:.1f} | "
+        f"{r['steps'] / r['wall']:.0f} | {r['err']:.2f} |"
+        for r in runs
+    ]
+    per_m = {r["kind"]: r["wall"] / r["steps"] * 1e6 / 3600 for r in runs}  # hours per 1M steps
+    body = "\n".join(
+        [
+            "## What PPO training costs on the vector env (issue 14)",
+            "",
+            f"- Date: {today()}; machine: {machine()}; pinned to one core, 1 torch thread, `nice -n 10`; the "
+            "machine was shared with other jobs (wall times are under that load; both runs back to back).",
+            f"- Command: `nice -n 10 python benchmarks/bench_ppo_wall.py --timesteps {args.timesteps} "
+            f"--envs {args.envs}`",
+            "- SB3 PPO defaults but `n_steps = 2048 // N` (rollouts of 2,048 transitions in both), the shipped "
+            "estimator in the loop, no faults, training episode seeds from 20000. Tracking error: mean over "
+            f"whole episodes of test seeds {', '.join(map(str, EVAL_SEEDS))}; the zero-action policy: "
+            f"**{zero:.2f} deg**.",
+            "",
+            "| env | steps | wall [min] | CPU [min] | env steps / wall s | tracking error [deg] |",
+            "|---|---|---|---|---|---|",
+            *rows,
+            "",
+            f"- Speed-up of the whole training loop (rollouts + PPO updates): **{one['wall'] / vec['wall']:.2f}x** "
+            f"wall, **{one['cpu'] / vec['cpu']:.2f}x** CPU time (the CPU ratio is the one the load distorts less). "
+            f"At these wall rates 1M steps would cost {per_m['vector']:.1f} h on the vector env and "
+            f"{per_m['single']:.1f} h on one env, on one shared core.",
+            f"- Beats the zero-action policy after {args.timesteps:,} steps: vector env "
+            f"{'yes' if vec['err'] < zero else 'no'} ({vec['err']:.2f} vs {zero:.2f} deg), one env "
+            f"{'yes' if one['err'] < zero else 'no'} ({one['err']:.2f} deg). Not SB3's bare defaults: with "
+            f"`n_steps=2048` per sub-env, {vec['n']} sub-envs gather {2048 * vec['n']:,} transitions per update, so "
+            f"{args.timesteps:,} steps would be {-(-args.timesteps // (2048 * vec['n']))} updates (not measured).",
+        ]
+    )
+    print(body)
+    if not args.no_write:
+        update_section("ppo-wall", body)
+
+
+if __name__ == "__main__":
+    main()
