@@ -4,7 +4,11 @@ What a flagged reading becomes changes the closed loop more than the open-loop R
 mu (a free leg's prediction) damps the loop's 0.5 Hz ringing, the peers' reading does not. On the
 validation episodes (for choosing ``replace``; the test episodes are the grid of ``make results``):
 
-    python benchmarks/bench_world_loop.py [--variants auto,peers,before] [--seeds 6] [--first 1000] [--no-write]
+    python benchmarks/bench_world_loop.py [--variants auto,peers,before,w6] [--seeds 6] [--first 1000] [--no-write]
+
+A variant ``w<N>`` is the shipped estimator with the peer test's gate ``peer_width`` = N (its ``replace``
+kept; ``w<N>-<replace>`` sets both). Besides tracking and estimate error it counts the healthy readings
+the detector removed.
 """
 
 from __future__ import annotations
@@ -23,8 +27,14 @@ FAULTS = ("none", "lost", "stretch", "offset", "deviation")
 
 
 def variant(est, name: str):
-    """The shipped estimator with ``replace`` = ``name``, or the detector before issue 13 (``before``)."""
-    return est.with_options(**BEFORE_ISSUE_13) if name == "before" else est.with_options(replace=name)
+    """The shipped estimator with ``replace`` = ``name``, the detector before issue 13 (``before``), or the
+    peer test's gate width N (``w<N>``)."""
+    if name == "before":
+        return est.with_options(**BEFORE_ISSUE_13)
+    if name.startswith("w"):  # w<N> or w<N>-<replace>
+        width, _, replace = name[1:].partition("-")
+        return est.with_options(peer_width=float(width), **({"replace": replace} if replace else {}))
+    return est.with_options(replace=name)
 
 
 def main() -> None:
@@ -42,7 +52,7 @@ def main() -> None:
     est = T.shipped_estimator("original")
     ctrl = T.load_controller("pid", "original", source="estimate")
     names = args.variants.split(",")
-    track, error = {}, {}
+    track, error, alarms = {}, {}, {}
     for fault in FAULTS:
         for name in names:
             e = variant(est, name)
@@ -52,15 +62,16 @@ def main() -> None:
                 ep = T.run_episode(cfg, e, ctrl)
                 after = ep.time > cfg.onset
                 err = np.degrees(np.sqrt(np.mean((ep.estimate[after] - ep.true[after]) ** 2)))
-                rows.append((ep.rmse_deg(cfg.onset)[-1], err))
-            track[(fault, name)], error[(fault, name)] = np.mean(rows, axis=0)
+                healthy = ~ep.fault_mask.astype(bool)
+                rows.append((ep.rmse_deg(cfg.onset)[-1], err, 100 * np.mean(ep.zeroed.astype(bool)[healthy])))
+            track[(fault, name)], error[(fault, name)], alarms[(fault, name)] = np.mean(rows, axis=0)
             print(
                 fault,
                 name,
                 f"tracking {track[(fault, name)]:.2f} estimate error {error[(fault, name)]:.2f}",
                 flush=True,
             )
-    head = "| replace | " + " | ".join(FAULTS) + " |"
+    head = "| variant | " + " | ".join(FAULTS) + " |"
     lines = [
         "## The PID loop per imputation of flagged readings (issue 13): validation episodes",
         "",
@@ -83,6 +94,12 @@ def main() -> None:
         head,
         "|---|" + "---|" * len(FAULTS),
         *(f"| {n} | " + " | ".join(f"{error[(f, n)]:.2f}" for f in FAULTS) + " |" for n in names),
+        "",
+        "Healthy readings removed over the whole episode [%]:",
+        "",
+        head,
+        "|---|" + "---|" * len(FAULTS),
+        *(f"| {n} | " + " | ".join(f"{alarms[(f, n)]:.2f}" for f in FAULTS) + " |" for n in names),
     ]
     text = "\n".join(lines)
     print(text)

@@ -188,7 +188,7 @@ def test_what_the_policies_cite_exists():
     cited = set()
     for path in (root / "policies").glob("*.py"):
         cited |= set(
-            re.findall(r"\b(?:policies|testbed|estimators)(?:\.[A-Za-z_][A-Za-z0-9_]*)+|benchmarks/\w+\.py", path.read_text())
+            re.findall(r"\b(?:policies|testbed|estimators)(?:\.[A-Za-z_]\w*)+|benchmarks/\w+\.py", path.read_text())
         )
     assert "benchmarks/tune_pid.py" in cited  # pid.py names where its gains come from
     for name in sorted(cited):
