@@ -75,7 +75,8 @@ def test_bad_gains():
         PIDGains((1.0,), (1.0,), (1.0,), 1.0)
     with pytest.raises(ValueError, match="tracks 1 joint"):
         PIDController("original", PIDGains((1.0, 1.0), (1.0, 1.0), (1.0, 1.0), 0.2))
-    assert load_gains("six_muscle").kp == (6.0, 6.0)
+    assert load_gains("six_muscle", "oracle").kp == (6.0, 6.0)
+    assert len(load_gains("six_muscle").kp) == 2  # one entry per tracked joint (hip, knee)
     with pytest.raises(ValueError, match="unknown feedback source 'truth'"):
         load_gains("original", "truth")
     with pytest.raises(ValueError, match="one-joint model"):
@@ -86,13 +87,15 @@ def test_gains_file_holds_one_table_per_feedback_source(tmp_path):
     oracle, estimate = load_gains("original", "oracle"), load_gains("original", "estimate")
     assert oracle.feedforward is None and estimate.feedforward is not None
     assert estimate.kp[0] < oracle.kp[0]  # the loop through the estimate needs the gentler feedback
-    assert load_gains("rflb", "estimate") == load_gains("rflb", "oracle")  # no estimate table: shared keys
     path = tmp_path / "gains.toml"
     path.write_text(
         "[original]\nkp = [1.0]\nki = [0.5]\nkd = [0.0]\nco_contraction = 0.3\n[original.estimate]\nkp = [0.2]\n"
+        "[rflb]\nkp = [2.0]\nki = [0.5]\nkd = [0.0]\nco_contraction = 0.3\n"
     )
     g = load_gains("original", "estimate", path)
     assert (g.kp, g.ki, g.co_contraction) == ((0.2,), (0.5,), 0.3)
+    # No estimate table: the shared keys.
+    assert load_gains("rflb", "estimate", path) == load_gains("rflb", "oracle", path)
     path.write_text("[original]\nkp = [1.0]\n")
     with pytest.raises(ValueError, match="lacks 'ki'"):
         load_gains("original", "oracle", path)
