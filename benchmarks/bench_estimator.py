@@ -77,7 +77,8 @@ def main() -> None:
     diff = (fd - nofd).interval()
     meta = dict(getattr(est, "metadata", {}) or {})
     summary = meta.get("summary", {})
-    train_s = sum(summary.get(k, 0.0) for k in ("seconds_lstm", "seconds_tdfnn"))
+    # DAgger rounds (the closed-loop recipe) train both nets again: they count as training time.
+    train_s = sum(summary.get(k, 0.0) for k in ("seconds_lstm", "seconds_tdfnn", "seconds_dagger"))
     p99, p50 = np.percentile(lat, 99), np.median(lat)
     # A latency tail measured while other jobs hold the cores says more about them than about the estimator.
     busy = load > (os.cpu_count() or 1)
@@ -100,7 +101,8 @@ def main() -> None:
             f"- `estimate` over a 100 s trial ({trial.n_steps} steps x {trial.n_sensors} sensors): {batch_ms:.1f} ms "
             f"(goal < 50 ms: **{speed(batch_ms < 50)}**).",
             f"- Training on 2 cores: LSTM {summary.get('seconds_lstm', float('nan')):.0f} s + TDFNN "
-            f"{summary.get('seconds_tdfnn', float('nan')):.0f} s = {train_s:.0f} s "
+            f"{summary.get('seconds_tdfnn', float('nan')):.0f} s + DAgger {summary.get('seconds_dagger', 0.0):.0f} s "
+            f"= {train_s:.0f} s "
             f"(goal < 10 min: **{'met' if train_s < 600 else 'missed'}**); dataset simulation "
             f"{summary.get('seconds_data', float('nan')):.0f} s on top (cached after the first run).",
             f"- Healthy-sensor false-alarm rate on the Normal trials of the held-out `{heldout.trial_set.name}` set "

@@ -107,9 +107,11 @@ def main() -> None:
             *lines,
             "",
             "Reading: the first row is the open-loop error on closed-loop trajectories; the second is the loop "
-            "through the estimate with the oracle's stiff gains, whose estimation error sits in the 0.3-0.9 Hz band "
-            "where the estimate over-reads the true angle (gain above 1, growing phase lag: the sensors' "
-            "second-order delay, which the TDFNN does not invert). A large second row against a small first one "
+            "through the estimate with the oracle's stiff gains, whose estimation error sits where the estimate "
+            "over-reads the true angle (the frequency table: gain above 1 with growing phase lag is the sensors' "
+            "second-order delay, which the session-2 TDFNN did not invert, 2.9x at 0.7 Hz with 110 deg of lag; "
+            "the closed-loop recipe's delay inverse, issue 11, brings it to the table's). A large second row "
+            "against a small first one "
             "means the tracking error is loop instability, not estimation error; the third row is the loop with "
             "the gains and feedforward of `policies/pid_gains.toml` for the estimate. Tracking RMSE is measured "
             "against each step's own target (runs before 2026-12-15 used the next step's, one step ahead, which "
