@@ -264,8 +264,8 @@ def test_shipped_ppo_policy_loads_and_tracks():
     """The shipped PPO keeps its excitations in [0, 1], flexes for a higher target and tracks far better than
     any constant excitation (with the true angle, on validation episodes); a policy answering 7.5, or 0.5,
     everywhere fails."""
-    policy = load_policy("ppo", "original")  # trained before VecNormalize: no statistics, none applied
-    assert not isinstance(policy, NormalizedPolicy)
+    policy = load_policy("ppo", "original")  # trained with VecNormalize: its statistics ship beside it
+    assert isinstance(policy, NormalizedPolicy)
     assert controller_faults(policy) == []
     assert "outside [0, 1]" in controller_faults(_Constant(7.5))[0]
     assert controller_faults(_Constant(0.5)) == ["does not flex more for a higher target"]
