@@ -12,8 +12,10 @@ import dataclasses
 from dataclasses import dataclass, field
 from typing import Any
 
+import numpy as np
+
 SCHEDULES = ("constant", "cosine")
-REPLACE_MODES = ("zero", "mu")
+REPLACE_MODES = ("zero", "mu", "peers", "auto")
 COMMON_MODES = ("median", "consensus")
 # Fields that only change how a trained estimator processes readings, not the networks; they may be
 # changed on a trained estimator (GracefulDegradationEstimator.with_options).
@@ -27,7 +29,21 @@ DETECTION_FIELDS = (
     "vote_fraction",
     "vote_window",
     "replace",
+    "peer_width",
+    "peer_prior",
+    "peer_cap",
+    "peer_min",
+    "range_margin",
+    "posture_prior",
+    "backoff_gate",
+    "cusum_limit",
+    "cusum_alarm",
 )
+# Fields of the output filter that inverts the sensors' delay: they act after the networks, so they may
+# change on a trained estimator too (the delay model itself, delay_zeta and delay_omega_n, may not: the
+# TDFNN was trained to it).
+OUTPUT_FIELDS = ("inverse_tau", "inverse_lead")
+RUNTIME_FIELDS = DETECTION_FIELDS + OUTPUT_FIELDS
 
 
 @dataclass(frozen=True)
@@ -88,7 +104,36 @@ class EstimatorConfig:
     vote_fraction: float = 0.5
     vote_window: int = 5
     replace: str = "zero"
-    """What a flagged reading becomes: ``zero`` (the paper) or ``mu`` (the LSTM's healthy estimate)."""
+    """What a flagged reading becomes: ``zero`` (the paper), ``mu`` (the LSTM's healthy estimate),
+    ``peers`` (the reading its muscle's trusted consensus implies; ``mu`` where there is none) or
+    ``auto`` (``mu`` where it lies within the LSTM's band of the peers' reading, else the peers')."""
+    peer_width: float = 0.0
+    """Gate of the peer test in peer scales (each sensor against the other sensors of its muscle,
+    standardised by their healthy training statistics: :func:`estimators.detection.peer_test`); it needs
+    the estimator's peer calibration. 0 is the paper's LSTM test alone."""
+    peer_prior: float = 4.0
+    """Peer test: LSTM sigmas of a candidate consensus's residual that cost it one vote."""
+    peer_cap: float = 3.0
+    """Peer test: most votes the LSTM can take from a candidate (a larger group outvotes it)."""
+    peer_min: int = 3
+    """Peer test: agreeing sensors that make a muscle's consensus trusted without the LSTM's agreement."""
+    range_margin: float = 0.0
+    """Peer test: a reading outside its sensor's healthy training range widened by this many spans on
+    each side is implausible; 0 turns the range check off."""
+    posture_prior: float = 0.0
+    """Peer test: hold the vote again, charging each candidate one vote per this distance from the
+    posture the other muscles' consensus implies (analytic redundancy across muscles), in units of the
+    calibration's ``posture_scale`` (how far healthy readings lie from the training postures); 0: one
+    vote, no posture prior."""
+    backoff_gate: float = 0.0
+    """Peer test: where all muscles' consensus lies farther than this many ``posture_scale`` from every
+    training posture, the detector cannot tell good readings from bad ones and removes only invalid
+    readings (as without fault detection); 0: never back off."""
+    cusum_limit: float = 0.0
+    """Integrated excess over the gate, capped here, before a flag clears (in steps of full excess;
+    :func:`estimators.detection.integrate`); 0 judges each step alone (the paper)."""
+    cusum_alarm: float = 0.0
+    """Integrated excess over the gate that raises a flag."""
 
     # ------------------------------------------------------------------------------------- TDFNN
     window: int = 20
@@ -101,12 +146,19 @@ class EstimatorConfig:
     sensor_dropout: float = 0.0
     """Probability of zeroing a whole sensor for a training window (paper §4.2's alternative to mask
     augmentation); 0 disables."""
+    linear_skip: bool = False
+    """A linear map of the window's pooled features added to the TDFNN's output (not in the paper)."""
     tdfnn_batch: int = 512
     tdfnn_lr: float = 1e-4
     tdfnn_epochs: int = 30
     tdfnn_patience: int = 0
     tdfnn_weight_decay: float = 0.0
     tdfnn_schedule: str = "constant"
+    tdfnn_rate_weight: float = 0.0
+    """Weight of a second loss term on the change of the estimate from one step to the next (against the
+    target's change), in the same standardised units: it weighs errors at frequency f by about
+    (2 pi f dt)^2 more, so the net cannot ignore how it responds at the 0.3-1 Hz a loop lives at; 0 is
+    the paper's position loss alone."""
     tdfnn_repeats: int = 1
     """Passes over the training windows per epoch, each with fresh random masks (the paper's 150
     masked copies of the data correspond to 150 passes per epoch, the ``paper`` preset)."""
@@ -118,6 +170,29 @@ class EstimatorConfig:
     flicker_rate: float = 0.0
     """Probability that any reading of a training window is also zeroed at one step: what the
     detector's scattered false alarms look like to the TDFNN. 0 in the paper."""
+
+    # ------------------------------------------------------------------------------ delay inverse
+    delay_inverse: bool = False
+    """Train the TDFNN to the angle passed through the sensors' nominal delay (``delay_zeta``,
+    ``delay_omega_n``; a near-static function of the readings) and invert that delay on its output
+    (:mod:`estimators.delay`). False is the paper's TDFNN, which maps readings to the angle itself."""
+    delay_zeta: float = 0.3087
+    """Damping ratio of the sensors' nominal delay (the paper's sensor, SPEC §2)."""
+    delay_omega_n: float = 3.587
+    """Natural frequency of the sensors' nominal delay [rad/s] (the paper's sensor)."""
+    delay_cutoff_hz: float = 3.0
+    """Cutoff [Hz] of the readings' causal low-pass (second-order Butterworth; the paper's 3 Hz), the last
+    stage of the nominal sensor the TDFNN learns (0: none). It is not inverted. Measured (ridge maps of
+    one step of readings, sinusoids through the sensor chain): without it in the target a static map
+    over-reads 1.2x at 0.7 Hz and 1.4x at 1 Hz (it would have to undo the filter's lag), with it 0.99x
+    and 1.07x."""
+    inverse_tau: float = 0.1
+    """Time constant [s] of the low-pass that keeps the inverse causal (``L(s) = (1 + lead s)/(1 + tau s)^3``)."""
+    inverse_lead: float = 0.2
+    """Lead [s] of that low-pass, in [0, 1]: 0 is a plain low-pass, 3 tau cancels its lag at low frequency,
+    3 tau + sqrt(2) / (2 pi delay_cutoff_hz) also the readings' low-pass lag (see :mod:`estimators.delay`)."""
+    sample_dt: float = 0.1
+    """Sample interval of the readings [s] (the inverse filter's discretisation)."""
 
     # -------------------------------------------------------------------------------------- shared
     val_fraction: float = 0.25
@@ -134,7 +209,7 @@ class EstimatorConfig:
         object.__setattr__(self, "hidden", tuple(int(h) for h in self.hidden))
         positive = (
             "lstm_hidden", "lstm_layers", "seq_len", "lstm_stride", "lstm_batch", "window", "conv_channels",
-            "kernel_size", "pool_size", "tdfnn_batch", "tdfnn_repeats", "vote_window",
+            "kernel_size", "pool_size", "tdfnn_batch", "tdfnn_repeats", "vote_window", "peer_min",
         )  # fmt: skip
         for name in positive:
             if int(getattr(self, name)) < 1:
@@ -171,8 +246,25 @@ class EstimatorConfig:
             raise ValueError(f"val_fraction must be in (0, 1), got {self.val_fraction}")
         if not 0.0 < self.scale_percentile <= 100.0:
             raise ValueError(f"scale_percentile must be in (0, 100], got {self.scale_percentile}")
+        for name in ("peer_width", "cusum_limit", "cusum_alarm", "range_margin", "posture_prior", "backoff_gate"):
+            if not (np.isfinite(getattr(self, name)) and getattr(self, name) >= 0):
+                raise ValueError(f"config field {name} must be a finite number >= 0, got {getattr(self, name)}")
+        for name in ("peer_prior", "peer_cap"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"config field {name} must be positive (inf allowed), got {getattr(self, name)}")
         if not self.n_sigma > 0:
             raise ValueError(f"n_sigma must be positive, got {self.n_sigma}")
+        if not self.tdfnn_rate_weight >= 0:
+            raise ValueError(f"tdfnn_rate_weight must be >= 0, got {self.tdfnn_rate_weight}")
+        if not 0 <= self.delay_cutoff_hz < 0.5 / self.sample_dt:
+            raise ValueError(
+                f"delay_cutoff_hz must lie in [0, {0.5 / self.sample_dt:g}) Hz, got {self.delay_cutoff_hz}"
+            )
+        for name in ("delay_zeta", "delay_omega_n", "inverse_tau", "sample_dt"):
+            if not (float(getattr(self, name)) > 0 and np.isfinite(float(getattr(self, name)))):
+                raise ValueError(f"config field {name} must be a positive number, got {getattr(self, name)}")
+        if not 0.0 <= self.inverse_lead <= 1.0:
+            raise ValueError(f"inverse_lead must lie in [0, 1] s, got {self.inverse_lead}")
         if not self.logvar_min < self.logvar_max:
             raise ValueError(f"logvar_min ({self.logvar_min}) must be below logvar_max ({self.logvar_max})")
 
@@ -219,11 +311,30 @@ DEFAULT = EstimatorConfig(
     lstm_schedule="cosine",
     tdfnn_batch=256,
     tdfnn_lr=1e-3,
-    tdfnn_epochs=200,
-    tdfnn_patience=40,
+    # 25 epochs (was 200, patience 40 on 600 s of babbling): the closed-loop recipe trains on about 4x the
+    # windows (excited loops and kinematic episodes, testbed.experiments.loop_data) and scores the rate too
+    # (2x per window); on validation the best epoch came at 21-24 of 25 (val 0.91 deg of the delayed angle),
+    # and 25 epochs cost about 11 min on a loaded 2-core machine.
+    tdfnn_epochs=25,
+    tdfnn_patience=10,
     tdfnn_weight_decay=1e-4,
     tdfnn_schedule="cosine",
     unmasked_fraction=0.1,
+    # The closed loop (issue 11, benchmarks/RESULTS.md loop-variants): a TDFNN mapping readings to the angle
+    # learns from babbling to over-read the angle 2-3x at 0.5-0.7 Hz with 40-110 deg of lag, and a PID through
+    # it oscillates there (estimate error 12.6 deg on the loop's own waypoint trajectories). Trained to the
+    # angle as the nominal sensor shows it (delay, then the readings' 3 Hz low-pass) and passed through the
+    # delay's causal inverse, the same data give 1.22x / -36 deg at 0.7 Hz and 2.0 deg in the loop.
+    delay_inverse=True,
+    # The inverse's low-pass, chosen on the validation episodes among tau 0.06-0.1 s, lead 0.18-0.3 s: the
+    # largest lead whose gain stays within 1.25x up to 0.7 Hz (more lead: less lag on slow motion, but
+    # overshoot near 1 Hz and more of the net's noise).
+    inverse_tau=0.08,
+    inverse_lead=0.2,
+    # Also score the estimate's change per step (weight 10): same data, q_d target; the TDFNN over-read
+    # sinusoids through the sensor chain 1.3-1.5x at 0.7 Hz without it, 1.2x with it, and its validation error
+    # fell from 1.10 to 0.91 deg.
+    tdfnn_rate_weight=10.0,
     # Measured on the simulator (5 x 100 s trials): the paper's per-sensor test zeroes 2.7 % of healthy
     # readings, in bursts where the LSTM misjudges a motion, and costs 14 deg of Normal RMSE; removing
     # each muscle's common mode first (median, gate 10) zeroes 0.03 % and costs 0.06 deg. On trials of
@@ -239,7 +350,48 @@ DEFAULT = EstimatorConfig(
     # of new seeds (original Offset 8.29 -> 6.88, Deviation 12.98 -> 8.75; six_muscle Lost 6.24 -> 6.46, the
     # one loss); in the PID loop on the tuning seeds the 30 % faults cost 12.3 / 11.6 / 13.7 / 12.0 deg
     # zeroed and 8.3 / 8.9 / 9.2 / 8.7 imputed (Lost / Stretch / Offset / Deviation; healthy 9.2 / 9.7).
-    replace="mu",
+    replace="peers",
+    # Issue 13: the peer test (estimators.detection.peer_test), chosen on the validation trials (data
+    # seed 7, 10 x 100 s, fault seed 7) and held / loaded trials of validation seeds (benchmarks/
+    # bench_world.py --set validation), against the detector it replaces (the consensus common mode
+    # above with replace "mu"); original, shipped nets, knee RMSE [deg]:
+    # - foot held: during the holds 8.07 -> 1.34 (without detection 1.34), healthy readings removed
+    #   5.8 % -> 0.0 %; knee loaded (+-30 % of the largest muscle's moment): 8.85 -> 2.53 (without 2.52):
+    #   the sensors of a muscle agree with each other whatever the world does to the leg.
+    # - 30 % faults: Normal 2.53 -> 2.11, Lost 4.63 -> 2.15, Stretch 3.49 -> 2.14, Offset 4.38 -> 2.14,
+    #   Deviation 4.54 -> 2.14; Drift / Stuck / Intermittent / Gain loss / Noise burst recall (on the
+    #   readings the fault moved) 0.73 / 0.87 / 0.66 / 0.72 / 0.37 -> 0.96 / 0.99 / 1.00 / 0.95 / 0.95.
+    # - replace "peers": with the true flags, imputing mu costs 6.5 / 10.1 deg at Offset 50 / 80 %,
+    #   imputing from peers 2.2 / 3.4; with the peer test's flags, 30 % faults: peers 2.14-2.15, auto
+    #   2.63-2.66, mu 3.39-3.78. In the PID loop (validation episodes 1000-1005, after the onset) mu
+    #   tracks better (Lost 7.96 against peers 9.30, healthy 9.0): mu damps the loop's 0.5 Hz ringing
+    #   through the estimate (its estimate error 9.0 against 13.7 deg), a loop effect, not accuracy.
+    #   So the shipped `original` artifact (the one model with PID gains tuned on the estimate) uses
+    #   replace "auto" (mu where it lies in the LSTM's band of the peers' reading, else the peers'): in
+    #   that loop (validation episodes 1000-1005, tracking after the onset; healthy / Lost / Stretch /
+    #   Offset / Deviation) auto 9.06 / 8.45 / 8.31 / 8.18 / 8.24, peers 9.00 / 9.30 / 9.55 / 9.36 / 9.52,
+    #   the detector before issue 13 9.02 / 7.74 / 8.20 / 8.44 / 8.18 deg; open loop (validation trials)
+    #   auto keeps the world goals (held 1.34, loaded 2.53) and the sweep (50 / 80 / 90 %: 4.07 / 4.10 /
+    #   3.97 against 6.21 / 4.18 / 4.06 without) at 2.63-2.66 deg on the 30 % faults, but costs one goal
+    #   there: Noise burst 2.66 with detection against 2.38 without (peers 2.16; on the test trials auto
+    #   2.35 against 2.41). The loop's 1-1.5 deg on four fault cells weighed more. rflb and six_muscle
+    #   keep "peers" (this default): on six_muscle auto costs 1.5-2 deg (knee Lost 4.55 against 2.88,
+    #   Offset 4.99 against 3.41, more than +2.0 above Normal), and neither has estimate-tuned gains.
+    # - width 4 peer scales (healthy peer distances: p99.99 4.85 scales); LSTM prior 2 sigma per vote
+    #   (1 and 4 worse on Lost / Gain loss); the LSTM takes at most 3 votes in a world event.
+    # - CUSUM limit 30 steps, alarm 1 (without it: Noise burst recall 0.69, Intermittent 0.82).
+    # - posture prior 6 and back-off gate 4 posture scales (prior 4 / 6, gate 3 / 4 / 5 tried): without
+    #   them the Offset sweep is worse with detection than without from 60 % (80 %: 8.09 against 4.18);
+    #   with them better at every level (50 / 80 / 90 %: 2.86 / 3.80 / 3.90 against 6.21 / 4.18 / 4.06).
+    # - no range check (margin 0.1 spans: sweep 80 / 90 % 3.80 / 3.90 -> 5.85 / 6.30).
+    peer_width=4.0,
+    peer_prior=2.0,
+    peer_cap=3.0,
+    peer_min=3,
+    posture_prior=6.0,
+    backoff_gate=4.0,
+    cusum_limit=30.0,
+    cusum_alarm=1.0,
     extra={"preset": "default"},
 )
 

@@ -20,11 +20,13 @@ from typing import Any
 import numpy as np
 import torch
 
-from estimators.config import DETECTION_FIELDS, EstimatorConfig
-from estimators.detection import Processed, process_readings
+from estimators.calibration import PeerCalibration
+from estimators.config import RUNTIME_FIELDS, EstimatorConfig
+from estimators.delay import delay_model
+from estimators.detection import DetectorState, Processed, process_readings
 from estimators.layout import SensorLayout
 from estimators.lstm import FrozenLSTM, StochasticLSTM
-from estimators.normalization import Normalizer
+from estimators.normalization import Normalizer, as_list
 from estimators.tdfnn import TDFNN, FrozenTDFNN, window_index
 
 _CHUNK = 4096  # rows per TDFNN head call in batch mode (bounds memory on long recordings)
@@ -102,6 +104,9 @@ class GracefulDegradationEstimator:
         metadata: JSON-able notes carried into artifacts (data seeds, for example).
         angle_limits: Optional (J, 2) joint ranges; estimates are clipped into them (a joint never
             passes its stops, and a wild input never yields an impossible angle).
+        calibration: The sensors' healthy statistics (:class:`PeerCalibration`, fitted on the training
+            readings) the peer test needs; without it the peer test is off whatever the configuration
+            says (an artifact from before issue 13 behaves as it did).
 
     Raises:
         ValueError: If the networks, normalizer and layout disagree on sizes.
@@ -118,6 +123,7 @@ class GracefulDegradationEstimator:
         joint_names: Sequence[str] | None = None,
         metadata: dict[str, Any] | None = None,
         angle_limits: Any = None,
+        calibration: PeerCalibration | None = None,
     ) -> None:
         self._layout = SensorLayout.coerce(layout)
         self._groups = self._layout.slices()
@@ -130,6 +136,9 @@ class GracefulDegradationEstimator:
         if normalizer.n_inputs not in (0, lstm.n_inputs):
             raise ValueError(f"normalizer has {normalizer.n_inputs} inputs, the LSTM {lstm.n_inputs}")
         _check_trained_normalization(lstm, tdfnn, normalizer)
+        if calibration is not None and calibration.n_sensors != s:
+            raise ValueError(f"peer calibration has {calibration.n_sensors} sensors, the layout {s}")
+        self.calibration = calibration
         names = tuple(joint_names) if joint_names is not None else tuple(f"joint{i}" for i in range(tdfnn.n_outputs))
         if len(names) != tdfnn.n_outputs:
             raise ValueError(f"{len(names)} joint names for a TDFNN with {tdfnn.n_outputs} outputs")
@@ -145,6 +154,9 @@ class GracefulDegradationEstimator:
             raise ValueError(f"angle_limits must have one (low, high) row per joint ({tdfnn.n_outputs})")
         self._n_inputs = lstm.n_inputs
         self._mu_scale = normalizer.y_scale
+        # With delay_inverse the TDFNN outputs the delayed angle; this filter turns it into the angle
+        # (batch: :meth:`estimate`; streaming: each stream of :class:`EstimatorBatch` keeps its state).
+        self._inverse = delay_model(config).inverse() if config.delay_inverse else None
         self.refresh()
 
     # ----------------------------------------------------------------------------------- properties
@@ -164,17 +176,18 @@ class GracefulDegradationEstimator:
         return self._n_inputs
 
     def with_options(self, **changes: Any) -> GracefulDegradationEstimator:
-        """A new estimator sharing the trained networks, with some detection options changed.
+        """A new estimator sharing the trained networks, with some detection or output options changed.
 
-        Only the fields in ``DETECTION_FIELDS`` may change (for example ``fault_detection=False`` for
-        the paper's "without fault detection" rows, or ``meta_voting=True``).
+        Only the fields in ``RUNTIME_FIELDS`` may change: the detection options (for example
+        ``fault_detection=False`` for the paper's "without fault detection" rows, or ``meta_voting=True``)
+        and the delay inverse's low-pass (``inverse_tau``, ``inverse_lead``).
 
         Raises:
             ValueError: For any other field.
         """
-        bad = sorted(set(changes) - set(DETECTION_FIELDS))
+        bad = sorted(set(changes) - set(RUNTIME_FIELDS))
         if bad:
-            raise ValueError(f"only detection options {DETECTION_FIELDS} can change, not {bad}")
+            raise ValueError(f"only detection options and the output filter's {RUNTIME_FIELDS} can change, not {bad}")
         other = GracefulDegradationEstimator(
             self.lstm,
             self.tdfnn,
@@ -184,6 +197,43 @@ class GracefulDegradationEstimator:
             joint_names=self._joint_names,
             metadata=self.metadata,
             angle_limits=self.angle_limits,
+            calibration=self.calibration,
+        )
+        other.versions = dict(self.versions)
+        return other
+
+    def calibrated(self, readings: Any, held_out: Any = None) -> GracefulDegradationEstimator:
+        """A copy with the peer calibration fitted on healthy training readings.
+
+        Args:
+            readings: (T, S) healthy readings in reading units (kOhm), or a list of them (one per
+                recording): the training data, never the data the estimator is judged on.
+            held_out: Healthy readings of the training runs held out from ``readings`` (their
+                validation split), for the posture scale (:class:`PeerCalibration`); None uses
+                ``readings``.
+        """
+
+        def norm(arrays: Any) -> list[np.ndarray]:
+            return [
+                self.normalizer.normalize_y(_negative_to_nan(np.asarray(a, np.float32)))
+                for a in as_list(arrays, "readings")
+            ]
+
+        extra = None if held_out is None else norm(held_out)
+        return self.with_calibration(PeerCalibration.fit(norm(readings), self._groups, held_out=extra))
+
+    def with_calibration(self, calibration: PeerCalibration | None) -> GracefulDegradationEstimator:
+        """A new estimator sharing the trained networks and options, with another peer calibration."""
+        other = GracefulDegradationEstimator(
+            self.lstm,
+            self.tdfnn,
+            self.normalizer,
+            self._layout,
+            self.config,
+            joint_names=self._joint_names,
+            metadata=self.metadata,
+            angle_limits=self.angle_limits,
+            calibration=calibration,
         )
         other.versions = dict(self.versions)
         return other
@@ -220,9 +270,12 @@ class GracefulDegradationEstimator:
             )
         return u, y
 
-    def _process(self, y: np.ndarray, mu: np.ndarray, logvar: np.ndarray, run: int) -> tuple[Processed, np.ndarray]:
+    def _process(
+        self, y: np.ndarray, mu: np.ndarray, logvar: np.ndarray, state: DetectorState | None
+    ) -> tuple[Processed, np.ndarray]:
         sigma = np.exp(0.5 * logvar)
         c = self.config
+        scale = self.calibration.posture_scale if self.calibration is not None else 1.0
         processed = process_readings(
             # A negative reading is invalid however small: mark it before scaling can round it to -0.
             self.normalizer.normalize_y(_negative_to_nan(y)),
@@ -234,11 +287,22 @@ class GracefulDegradationEstimator:
             vote_fraction=c.vote_fraction,
             vote_window=c.vote_window,
             replace=c.replace,
-            run=run,
             groups=self._groups,
             consensus_gate=c.consensus_gate,
             common_mode_method=c.common_mode,
             consensus_prior=c.consensus_prior,
+            calibration=self.calibration,
+            peer_width=c.peer_width,
+            peer_prior=c.peer_prior,
+            peer_cap=c.peer_cap,
+            peer_min=c.peer_min,
+            range_margin=c.range_margin if c.range_margin > 0 else np.inf,
+            # Both in units of how far healthy readings lie from the training postures (per leg).
+            posture_prior=c.posture_prior * scale,
+            backoff_gate=c.backoff_gate * scale if c.backoff_gate > 0 else np.inf,
+            cusum_limit=c.cusum_limit,
+            cusum_alarm=c.cusum_alarm,
+            state=state,
         )
         return processed, sigma
 
@@ -262,13 +326,25 @@ class GracefulDegradationEstimator:
         )
 
     # ----------------------------------------------------------------------------------------- batch
-    def estimate(self, u: Any, y: Any) -> Estimate:
+    def healthy_prediction(self, u: Any) -> tuple[np.ndarray, np.ndarray]:
+        """The LSTM's (mu, ln sigma^2) of a whole recording's healthy readings (normalised units).
+
+        It depends on the control inputs alone: pass it to :meth:`estimate` (``healthy=``) to judge
+        several readings of the same inputs (fault scenarios, detection options) without rerunning it.
+        """
+        u = self._check(u, np.zeros((np.shape(u)[0], self._layout.n_sensors)), single=False)[0]
+        with torch.inference_mode():
+            mu_t, logvar_t, _ = self.lstm(torch.from_numpy(self.normalizer.normalize_u(u))[None])
+        return mu_t[0].numpy(), logvar_t[0].numpy()
+
+    def estimate(self, u: Any, y: Any, *, healthy: tuple[np.ndarray, np.ndarray] | None = None) -> Estimate:
         """Estimate a whole recording, starting from a fresh state (the streaming state is untouched).
 
         Args:
             u: (T, M) control inputs; must be finite.
             y: (T, S) readings in reading units (kOhm); NaN, inf and negative readings are allowed and
                 always removed.
+            healthy: :meth:`healthy_prediction` of ``u`` by this estimator's LSTM, if already known.
 
         Returns:
             An :class:`Estimate` with a leading T axis.
@@ -277,17 +353,19 @@ class GracefulDegradationEstimator:
             ValueError: On wrong shapes (the message names the expected shape) or non-finite ``u``.
         """
         u, y = self._check(u, y, single=False)
+        mu, logvar = self.healthy_prediction(u) if healthy is None else healthy
+        if np.shape(mu) != y.shape or np.shape(logvar) != y.shape:
+            raise ValueError(f"healthy prediction of shape {np.shape(mu)}, readings {y.shape}")
         with torch.inference_mode():
-            x = torch.from_numpy(self.normalizer.normalize_u(u))[None]
-            mu_t, logvar_t, _ = self.lstm(x)
-            mu, logvar = mu_t[0].numpy(), logvar_t[0].numpy()
-            p, sigma = self._process(y, mu, logvar, run=0)
+            p, sigma = self._process(y, mu, logvar, None)
             fast = self._tdfnn_fast
             feats = fast.step_features(torch.from_numpy(p.rows))
             idx = torch.from_numpy(window_index(len(y), fast.window))
             angles = torch.cat(
                 [fast.head(feats[idx[i : i + _CHUNK]].flatten(1)) for i in range(0, len(y), _CHUNK)]
             ).numpy()
+        if self._inverse is not None:
+            angles = self._inverse.filter(angles).astype(angles.dtype)
         return self._estimate(self._clip(angles), p, mu, sigma)
 
     # ------------------------------------------------------------------------------------- streaming
@@ -316,7 +394,7 @@ class GracefulDegradationEstimator:
         return [(h[0].copy(), c[0].copy()) for h, c in self._stream.lstm_state]
 
     def reset(self) -> None:
-        """Forget the streaming state: LSTM state, TDFNN window and meta-voting run."""
+        """Forget the streaming state: LSTM state, TDFNN window, the detector's state and the output filter."""
         self._stream.reset()
 
     def step(self, u_t: Any, y_t: Any) -> Estimate:
@@ -387,8 +465,19 @@ class EstimatorBatch:
         self._all = np.arange(self.n)
         self._state = [(torch.zeros(self.n, self._lstm.hidden_size), torch.zeros(self.n, self._lstm.hidden_size))
                        for _ in self._lstm.layers]  # fmt: skip
+        # The delay inverse's IIR state per stream (past inputs and outputs, newest first): (n, order, J).
+        self._inverse = estimator._inverse
+        if self._inverse is not None:
+            shape = (self.n, self._inverse.order, estimator.tdfnn.n_outputs)
+            self._fx, self._fy = np.zeros(shape), np.zeros(shape)
         self._t = np.zeros(self.n, dtype=np.int64)  # steps since each stream's reset
-        self._run = np.zeros(self.n, dtype=np.int64)  # meta-voting runs
+        # The detector's state per stream (estimators.detection.DetectorState with the stream axis):
+        # meta-voting runs, the CUSUM's integrated excess and flags, the peer test's last readings.
+        s = estimator.layout.n_sensors
+        self._run = np.zeros(self.n, dtype=np.int64)
+        self._cusum = np.zeros((self.n, s), dtype=np.float32)
+        self._flagged = np.zeros((self.n, s), dtype=bool)
+        self._prev_z = np.full((self.n, s), np.nan, dtype=np.float32)
         self.reset()
 
     @property
@@ -440,6 +529,22 @@ class EstimatorBatch:
         sel = slice(None) if idx is None else idx
         self._t[sel] = 0
         self._run[sel] = 0
+        self._cusum[sel] = 0.0
+        self._flagged[sel] = False
+        self._prev_z[sel] = np.nan
+
+    def _detector_state(self, rows: np.ndarray) -> DetectorState:
+        """The detector's state of some streams, as :func:`estimators.detection.process_readings` takes it."""
+        return DetectorState(
+            run=self._run[rows], cusum=self._cusum[rows], flagged=self._flagged[rows], prev_z=self._prev_z[rows]
+        )
+
+    def _keep_detector_state(self, rows: np.ndarray, state: DetectorState) -> None:
+        """Store the detector's state of some streams after a step (what it did not carry stays)."""
+        self._run[rows] = state.run
+        for mine, theirs in ((self._cusum, state.cusum), (self._flagged, state.flagged), (self._prev_z, state.prev_z)):
+            if theirs is not None:
+                mine[rows] = theirs
 
     def step(self, u: Any, y: Any, index: Any = None) -> Estimate:
         """Estimate one step of some streams (default all), each continuing from its previous step.
@@ -471,6 +576,21 @@ class EstimatorBatch:
             raise ValueError(f"u contains non-finite control inputs for stream(s) {np.flatnonzero(bad).tolist()}")
         return self._step(u, y, idx)
 
+    def _filter(self, x: np.ndarray, rows: np.ndarray, fresh: np.ndarray) -> np.ndarray:
+        """The delay inverse on one step of the streams ``rows`` (k, J); a fresh stream starts from rest at
+        its first sample. The same arithmetic as :meth:`estimators.delay.IIRFilter.step`."""
+        f = self._inverse
+        x64 = x.astype(float)
+        if fresh.any():
+            self._fx[rows[fresh]] = x64[fresh][:, None, :]
+            self._fy[rows[fresh]] = f.dc_gain * x64[fresh][:, None, :]
+        px, py = self._fx[rows], self._fy[rows]
+        out = f.b[0] * x64 + np.matmul(f.b[1:], px) - np.matmul(f.a[1:], py)
+        if f.order:
+            self._fx[rows] = np.concatenate([x64[:, None], px[:, :-1]], axis=1)
+            self._fy[rows] = np.concatenate([out[:, None], py[:, :-1]], axis=1)
+        return out.astype(x.dtype)
+
     def _step(self, u: np.ndarray, y: np.ndarray, idx: np.ndarray | None) -> Estimate:
         """:meth:`step` on checked float32 arrays; ``idx`` None (all streams) or int indices."""
         est, fast = self.estimator, self._tdfnn
@@ -488,8 +608,8 @@ class EstimatorBatch:
                     c[sel] = c_new
                 rows = idx
             mu, logvar = mu_t.numpy(), logvar_t.numpy()
-            p, sigma = est._process(y[None], mu[None], logvar[None], run=self._run[rows])
-            self._run[rows] = p.run
+            p, sigma = est._process(y[None], mu[None], logvar[None], self._detector_state(rows))
+            self._keep_detector_state(rows, p.state)
             feats = fast.step_features(torch.from_numpy(p.rows[0])).numpy()
             t = self._t[rows]
             i = t % w
@@ -503,6 +623,8 @@ class EstimatorBatch:
                 self._ring[r, j + w] = f
             windows = self._ring[rows[:, None], i[:, None] + self._offsets]
             angles = fast.head(torch.from_numpy(windows.reshape(len(rows), -1))).numpy()
+        if self._inverse is not None:
+            angles = self._filter(angles, rows, fresh)
         self._t[rows] = t + 1
         zeroed, flagged = p.zeroed[0], p.flagged[0]
         return Estimate(

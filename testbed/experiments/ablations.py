@@ -29,6 +29,7 @@ checkpoints, per-study results), so an interrupted run resumes; every file is wr
 from __future__ import annotations
 
 import dataclasses
+import functools
 import json
 import os
 import time
@@ -40,6 +41,7 @@ import numpy as np
 from tqdm.auto import tqdm
 
 from testbed import splits
+from testbed.cache import JsonStore, RecordingStore, cached
 from testbed.collect import hold_mask, record
 from testbed.datasets import DatasetConfig, build_datasets
 from testbed.experiments.evaluation import (
@@ -53,9 +55,10 @@ from testbed.experiments.evaluation import (
 )
 from testbed.experiments.stats import Samples, mean_std, t_interval
 from testbed.experiments.training import TrainConfig, _arrays, training_masks
+from testbed.experiments.world import PAPER_RULE
 from testbed.faults import FaultSchedule, apply_faults
 from testbed.io import atomic_save, atomic_write_text
-from testbed.recording import Recording, RecordingError
+from testbed.recording import Recording
 from testbed.sensors import add_sensors
 
 # Babbling seeds of the held trials: apart from every dataset purpose (testbed.datasets._PURPOSE_BASE).
@@ -206,7 +209,6 @@ def train_scaling_point(
     import torch
 
     import estimators
-    from estimators import GracefulDegradationEstimator, save_artifact
     from testbed.experiments.artifacts import layout_for_model
     from testbed.experiments.training import load_estimator
     from testbed.models import load_model
@@ -256,10 +258,21 @@ def train_scaling_point(
         "tdfnn_val_rmse_deg_masked": float(np.degrees(best.get("val_rmse", np.nan))),
         "tdfnn_val_rmse_deg_clean": float(np.degrees(best.get("val_rmse_clean", np.nan))),
     }
+    _save_scaling_point(cfg, tcfg, artifact, base, result.model, config, layout, spec, summary)
+    return artifact, summary
+
+
+def _save_scaling_point(
+    cfg: AblationConfig, tcfg: TrainConfig, artifact: Path, base: Any, tdfnn, config, layout, spec, summary
+) -> None:
+    """The retrained TDFNN joined with ``base``'s LSTM and detection settings, saved at ``artifact``."""
+    import estimators
+    from estimators import GracefulDegradationEstimator, save_artifact
+
     detection = {f: getattr(base.config, f) for f in estimators.config.DETECTION_FIELDS}
     estimator = GracefulDegradationEstimator(
         base.lstm,
-        result.model,
+        tdfnn,
         base.normalizer,
         layout,
         config.replace_fields(**detection),
@@ -273,7 +286,6 @@ def train_scaling_point(
         "summary": summary,
     }
     save_artifact(artifact, estimator, metadata)
-    return artifact, summary
 
 
 def _trained_with(base: Any, tcfg: TrainConfig) -> bool:
@@ -315,29 +327,27 @@ def held_trials(cfg: AblationConfig, cache: str | os.PathLike, *, progress: bool
         seed = cfg.held_seeds()[k]
         holds = draw_holds(cfg, np.random.default_rng([cfg.data_seed, k]))
         path = cache / f"{cfg.model}_leg0_held{k}_seed{seed}_{cfg.trial_seconds:g}s.npz"
-        rec = None
-        if path.is_file():
-            try:
-                rec = Recording.load(path)
-            except RecordingError:
-                rec = None
-            if rec is not None and (rec.meta.get("seed"), rec.meta.get("holds")) != (seed, [list(h) for h in holds]):
-                rec = None
-        if rec is None:
-            rec = add_sensors(record(cfg.model, cfg.trial_seconds, seed, holds=holds), 0, noise_seed=seed)
-            rec.save(path)
-        out.append(rec)
+        simulate = functools.partial(_held_trial, cfg.model, cfg.trial_seconds, seed, holds)
+        out.append(cached(path, (seed, [list(h) for h in holds]), simulate, _HELD))
     return out
 
 
+def _held_trial(model: str, seconds: float, seed: int, holds: list[tuple[float, float]]) -> Recording:
+    return add_sensors(record(model, seconds, seed, holds=holds), 0, noise_seed=seed)
+
+
+#: A held trial's key: its babbling seed and hold intervals.
+_HELD = RecordingStore(key_of=lambda rec: (rec.meta.get("seed"), rec.meta.get("holds")))
+
+
 # ------------------------------------------------------------------------------------ meta-voting
-# Detector variants of the meta-voting study: the shipped detector (per-muscle common mode removed
-# first) and the paper's per-sensor rule, each without and with meta-voting.
+# Detector variants of the meta-voting study: the shipped detector and the paper's per-sensor rule
+# (no peer test, no common mode: issue 13's PAPER_RULE), each without and with meta-voting.
 VOTE_VARIANTS = {
     "shipped": {"meta_voting": False},
     "shipped + vote": {"meta_voting": True},
-    "paper rule": {"consensus_gate": 0.0, "meta_voting": False},
-    "paper rule + vote": {"consensus_gate": 0.0, "meta_voting": True},
+    "paper rule": {**PAPER_RULE, "meta_voting": False},
+    "paper rule + vote": {**PAPER_RULE, "meta_voting": True},
     "no detection": {"fault_detection": False},
 }
 
@@ -487,16 +497,7 @@ def _checkpoint_progress(path: Path) -> dict[str, Any]:
 # ---------------------------------------------------------------------------------------- driver
 def _cached(path: Path, key: dict[str, Any], compute) -> Any:
     """``compute()``'s JSON-able result, reused from ``path`` when it was computed for ``key``."""
-    if path.is_file():
-        try:
-            stored = json.loads(path.read_text())
-            if stored.get("key") == key:
-                return stored["value"]
-        except (OSError, ValueError, KeyError):
-            pass
-    value = compute()
-    atomic_write_text(path, json.dumps({"key": key, "value": value}, indent=1, default=_json_default))
-    return json.loads(json.dumps(value, default=_json_default))
+    return cached(path, key, compute, JsonStore(default=_json_default))
 
 
 def _json_default(obj: Any) -> Any:
@@ -538,8 +539,11 @@ def run_ablations(
         cfg.eval_dataset(), run_dir / "data", progress=progress, purposes=("evaluation",)
     ).evaluation
     held = held_trials(cfg, run_dir / "data", progress=progress)
-    steps = tqdm(total=3, desc="ablations", unit="study", disable=not progress)
     tag = cfg.trial_set  # one cache per trial set: validation and test runs share the folder, not results
+    world = _cached(
+        run_dir / f"world_{tag}.json", key, lambda: world_study(cfg, estimator, held, run_dir / "data", progress)
+    )
+    steps = tqdm(total=3, desc="ablations", unit="study", disable=not progress)
     vote = _cached(
         run_dir / f"meta_voting_{tag}.json",
         key,
@@ -573,6 +577,7 @@ def run_ablations(
         provenance=provenance_line([artifact]),
         estimator_label=label,
         train=train,
+        world=world,
     )
 
 
@@ -649,6 +654,10 @@ def detector_text(estimator: Any) -> str:
             parts.append(f"`consensus_prior` {c.consensus_prior:g}")
     else:
         parts.append("`consensus_gate` 0 (the paper's per-sensor test)")
+    if c.peer_width > 0 and getattr(estimator, "calibration", None) is not None:  # issue 13's checks
+        parts += [f"the peer test (`peer_width` {c.peer_width:g}, `peer_prior` {c.peer_prior:g}, `peer_cap` "
+                  f"{c.peer_cap:g}, `posture_prior` {c.posture_prior:g}, `backoff_gate` {c.backoff_gate:g})",
+                  f"CUSUM (`cusum_limit` {c.cusum_limit:g}, `cusum_alarm` {c.cusum_alarm:g})"]  # fmt: skip
     parts += [f"`meta_voting` {c.meta_voting}", f"`replace` {c.replace}"]
     return ", ".join(parts)
 
@@ -811,8 +820,9 @@ def write_report(
     provenance: str = "",
     estimator_label: str = "the shipped estimator",
     train: bool = True,
+    world: list[dict] | None = None,
 ) -> Path:
-    """Write ``out/ablations.md`` with its three figures from the studies' rows.
+    """Write ``out/ablations.md`` with its three figures from the studies' rows (and the world rows).
 
     ``detector`` names the estimator's detection options (:func:`detector_text`), ``provenance`` is the
     report's provenance line (:func:`testbed.experiments.provenance.provenance_line`).
@@ -821,11 +831,50 @@ def write_report(
     lines += _vote_lines(cfg, vote, held, detector or "see the estimator's configuration") + [""]
     lines += _impute_lines(impute) + [""]
     lines += _scaling_lines(cfg, scaling, info)
+    lines += _world_section(cfg, world) if world else []
     figures = [*extra_figures, *_figures(cfg, vote, impute, scaling, info, out)]
     lines += [""] + [f"![{p.stem}]({p.name})" for p in figures]
     report = out / "ablations.md"
     atomic_write_text(report, "\n".join(lines) + "\n")
     return report
+
+
+# ------------------------------------------------------------------------ the world (issue 13)
+def world_study(cfg: AblationConfig, estimator: Any, held: list[Recording], cache: Path, progress: bool) -> list[dict]:
+    """Holds (this study's held trials) and knee loads (as many trials, seeded like the holds) with the
+    shipped detector, without detection, the detector before issue 13 and the paper's rule + vote."""
+    from testbed.experiments import world as W
+    from testbed.splits import TrialSet
+
+    variants = W.study_variants(estimator) | {
+        "paper + vote": estimator.with_options(**VOTE_VARIANTS["paper rule + vote"])
+    }
+    # The loaded trials are seeded from the held trials' data seed (testbed.experiments.world.world_seeds).
+    trials = TrialSet("ablate", cfg.set.split, cfg.data_seed, cfg.fault_base, cfg.n_trials, cfg.trial_seconds)
+    lengths = (min(cfg.hold_seconds), max(cfg.hold_seconds))
+    wcfg = W.WorldConfig(cfg.model, "load", events_per_trial=cfg.holds_per_trial, event_seconds=lengths)
+    loaded = W.world_trials(wcfg, trials, cache, progress=progress)
+    return W.world_rows(variants, held, "hold", progress=progress) + W.world_rows(
+        variants, loaded, "load", progress=progress
+    )
+
+
+def _world_section(cfg: AblationConfig, world: list[dict]) -> list[str]:
+    from testbed.experiments.world import max_muscle_moment, world_report_lines
+
+    torque = 0.3 * max_muscle_moment(cfg.model)
+    return [
+        "",
+        "## 4. The world acting on the leg (issue 13)",
+        "",
+        f"The held trials above, and as many trials with a knee load of ±{torque:.1f} N m (30 % of the largest "
+        f"muscle's moment, `Leg.apply_load`) switched on {cfg.holds_per_trial} times per trial for "
+        f"{min(cfg.hold_seconds):g}-{max(cfg.hold_seconds):g} s. *detection*: shipped (the peer test); *without*: no "
+        "detection; *before*: the detector before issue 13 (LSTM test after each muscle's consensus, flagged "
+        "readings replaced by mu). Knee RMSE [deg]; healthy readings flagged / removed during the events.",
+        "",
+        *world_report_lines(world, cfg.model),
+    ]
 
 
 def _vote_findings(vote: list[dict]) -> list[str]:

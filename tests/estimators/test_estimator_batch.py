@@ -5,7 +5,8 @@ kernel (and with it the summation order) by the row count, so floats agree to fl
 (rtol = atol = 1e-5, the bound the streaming-vs-batch test of the estimator already uses), except the
 anomaly coefficient A = |y - mu| / (3 sigma), which divides the rounding of mu (~1e-7 of a reading) by
 3 sigma (~1e-2 of a reading here) and gets atol 1e-4; every mask is compared exactly. A batch of one is
-the single estimator's own path: bit for bit.
+the single estimator's own path: bit for bit. The detector's state (meta-voting runs, the peer test's
+last readings, the CUSUM and its flags: issue 13) is per stream like the LSTM's.
 """
 
 import numpy as np
@@ -13,11 +14,19 @@ import pytest
 from estimator_helpers import LAYOUT, offset_fault, synthetic_leg
 
 from estimators import EstimatorBatch
-from estimators.detection import process_readings
+from estimators.detection import DetectorState, process_readings
 
 FLOATS = ("angles", "mu", "sigma", "anomaly", "flagged_fraction", "zeroed_fraction")
 MASKS = ("zeroed", "flagged", "vote_cancelled")
 N, T = 4, 160
+# The shipped detector's options (estimators.config.DEFAULT; issue 13), with a shorter CUSUM.
+PEER = dict(peer_width=4.0, peer_prior=2.0, peer_cap=3.0, peer_min=3, replace="peers", posture_prior=6.0,
+            backoff_gate=4.0, cusum_limit=20.0, cusum_alarm=1.0)  # fmt: skip
+
+
+@pytest.fixture(scope="module")
+def peer_estimator(trained):
+    return trained.estimator.calibrated(synthetic_leg(2400, seed=1).y).with_options(**PEER)
 
 
 def _streams():
@@ -77,8 +86,28 @@ def test_a_batch_step_equals_separate_streams(trained, options):
         assert vc[65:90, 1].any() and not vc[65:90, 0].any()
 
 
-def test_a_batch_of_one_is_the_single_step_bit_for_bit(trained):
-    est = trained.estimator.with_options(meta_voting=True)
+def test_a_batch_with_the_peer_test_and_cusum_equals_separate_streams(peer_estimator):
+    u, y = _streams()
+    batch = peer_estimator.batch(N)
+    steps = []
+    for t in range(T):
+        if t == 100:
+            batch.reset(2)  # forgets leg 2's CUSUM and last readings only
+        steps.append(batch.step(u[t], y[t]))
+    got = _collect(steps)
+    want = _single(peer_estimator, u, y)
+    _assert_same(got, want, np.s_[:, [0, 1, 3]])
+    restarted = _single(peer_estimator, u[100:, 2:3], y[100:, 2:3])
+    _assert_same({f: v[100:, 2:3] for f, v in got.items()}, restarted)
+    for i in range(N):  # each leg's own offset sensors are found, and its other sensors kept
+        offset = np.arange(i, 40, 5)
+        assert got["zeroed"][20:60, i][:, offset].mean() > 0.9, i
+        assert np.delete(got["zeroed"][20:60, i], offset, axis=1).mean() < 0.05, i
+
+
+@pytest.mark.parametrize("peer", [False, True], ids=["meta_voting", "peer_test"])
+def test_a_batch_of_one_is_the_single_step_bit_for_bit(trained, peer_estimator, peer):
+    est = peer_estimator if peer else trained.estimator.with_options(meta_voting=True)
     u, y = _streams()
     batch = est.batch(1)
     est.reset()
@@ -145,6 +174,34 @@ def test_detection_over_stream_axes_equals_each_stream_alone():
                 assert np.array_equal(getattr(together, f)[:, i], getattr(alone, f)), (kwargs, f)
             assert together.run[i] == alone.run
     assert together.cancelled[:, 1].any() and not together.cancelled[:, 0].any()
+
+
+def test_peer_detection_over_stream_axes_equals_each_stream_alone(peer_estimator):
+    """The peer test and the CUSUM on (T, N, S) with per-stream state are N separate (T, S) calls."""
+    rng = np.random.default_rng(1)
+    t, n, s = 12, 3, LAYOUT.n_sensors
+    norm = peer_estimator.normalizer
+    y = np.stack([norm.normalize_y(synthetic_leg(t, seed=20 + i).y) for i in range(n)], 1)
+    mu = (y + rng.normal(0, 0.005, y.shape)).astype(np.float32)
+    sigma = np.full(y.shape, 0.01, np.float32)
+    y[2:, 0, :8] *= 1.5  # stream 0: offset sensors
+    y[4:7, 1, 13] = np.nan
+    groups = list(LAYOUT.slices())
+    cal = peer_estimator.calibration
+    opts = dict(groups=groups, calibration=cal, peer_width=4.0, peer_prior=2.0, peer_cap=3.0, peer_min=3,
+                replace="peers", posture_prior=6.0 * cal.posture_scale, cusum_limit=20.0, cusum_alarm=1.0)  # fmt: skip
+    first = process_readings(y[:4], mu[:4], sigma[:4], run=np.array([0, 2, 4]), **opts)  # a state to carry
+    assert first.state.cusum.shape == (n, s) and first.state.cusum[0, :8].min() > 0
+    together = process_readings(y[4:], mu[4:], sigma[4:], state=first.state, **opts)
+    for i in range(n):
+        own = DetectorState(run=int(first.state.run[i]), cusum=first.state.cusum[i],
+                            flagged=first.state.flagged[i], prev_z=first.state.prev_z[i])  # fmt: skip
+        alone = process_readings(y[4:, i], mu[4:, i], sigma[4:, i], state=own, **opts)
+        for f in ("rows", "zeroed", "anomaly", "flagged", "cancelled"):
+            assert np.array_equal(getattr(together, f)[:, i], getattr(alone, f), equal_nan=True), (i, f)
+        for f in ("cusum", "flagged", "prev_z"):
+            assert np.array_equal(getattr(together.state, f)[i], getattr(alone.state, f), equal_nan=True), (i, f)
+    assert together.zeroed[:, 0, :8].all() and not together.zeroed[:, 2].any()
 
 
 def test_bad_batch_input_is_refused_with_the_expected_shape(trained):

@@ -75,7 +75,8 @@ def test_bad_gains():
         PIDGains((1.0,), (1.0,), (1.0,), 1.0)
     with pytest.raises(ValueError, match="tracks 1 joint"):
         PIDController("original", PIDGains((1.0, 1.0), (1.0, 1.0), (1.0, 1.0), 0.2))
-    assert load_gains("six_muscle").kp == (6.0, 6.0)
+    assert load_gains("six_muscle", "oracle").kp == (6.0, 6.0)
+    assert len(load_gains("six_muscle").kp) == 2  # one entry per tracked joint (hip, knee)
     with pytest.raises(ValueError, match="unknown feedback source 'truth'"):
         load_gains("original", "truth")
     with pytest.raises(ValueError, match="one-joint model"):
@@ -86,13 +87,15 @@ def test_gains_file_holds_one_table_per_feedback_source(tmp_path):
     oracle, estimate = load_gains("original", "oracle"), load_gains("original", "estimate")
     assert oracle.feedforward is None and estimate.feedforward is not None
     assert estimate.kp[0] < oracle.kp[0]  # the loop through the estimate needs the gentler feedback
-    assert load_gains("rflb", "estimate") == load_gains("rflb", "oracle")  # no estimate table: shared keys
     path = tmp_path / "gains.toml"
     path.write_text(
         "[original]\nkp = [1.0]\nki = [0.5]\nkd = [0.0]\nco_contraction = 0.3\n[original.estimate]\nkp = [0.2]\n"
+        "[rflb]\nkp = [2.0]\nki = [0.5]\nkd = [0.0]\nco_contraction = 0.3\n"
     )
     g = load_gains("original", "estimate", path)
     assert (g.kp, g.ki, g.co_contraction) == ((0.2,), (0.5,), 0.3)
+    # No estimate table: the shared keys.
+    assert load_gains("rflb", "estimate", path) == load_gains("rflb", "oracle", path)
     path.write_text("[original]\nkp = [1.0]\n")
     with pytest.raises(ValueError, match="lacks 'ki'"):
         load_gains("original", "oracle", path)
@@ -174,3 +177,33 @@ def test_pid_through_the_shipped_estimator_settles_after_a_step():
     settle = (np.nonzero(after > 5.0)[0].max() + 1) * 0.1
     assert settle < 6.0, settle
     assert np.sqrt(np.mean(after[-100:] ** 2)) < 3.5
+
+
+def test_what_the_policies_cite_exists():
+    """``policies.tune_pid`` was cited for years while the tuner lived in ``benchmarks/``: every module,
+    attribute and benchmark script a policies file names must exist."""
+    import importlib
+    import re
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[2]
+    cited = set()
+    for path in (root / "policies").glob("*.py"):
+        cited |= set(
+            re.findall(r"\b(?:policies|testbed|estimators)(?:\.[A-Za-z_]\w*)+|benchmarks/\w+\.py", path.read_text())
+        )
+    assert "benchmarks/tune_pid.py" in cited  # pid.py names where its gains come from
+    for name in sorted(cited):
+        if name.startswith("benchmarks/"):
+            assert (root / name).is_file(), name
+            continue
+        parts = name.split(".")
+        for k in range(len(parts), 0, -1):  # the longest importable prefix, then attributes
+            try:
+                obj = importlib.import_module(".".join(parts[:k]))
+                break
+            except ModuleNotFoundError:
+                continue
+        for attr in parts[k:]:
+            assert hasattr(obj, attr), f"{name}: {'.'.join(parts[:k])} has no {attr}"
+            obj = getattr(obj, attr)

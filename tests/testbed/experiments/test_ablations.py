@@ -17,6 +17,7 @@ from testbed.experiments.ablations import (
     run_ablations,
 )
 from testbed.experiments.tracking import shipped_estimator
+from testbed.experiments.world import PAPER_RULE
 
 
 def _tiny() -> AblationConfig:
@@ -63,6 +64,13 @@ def test_quick_report_tables_are_complete(tmp_path):
         assert row.count("±") == 3, row
     (row,) = [r for r in rows if r.startswith("| 20 | ")]
     assert row.count("±") == 5 and "6 epochs" in row, row
+    assert "## 4. The world acting on the leg (issue 13)" in text
+    for case in ("hold", "load"):  # the world section: one row per case and detector, finite numbers
+        for variant in ("detection", "without", "before", "paper + vote"):
+            (row,) = [r for r in rows if r.startswith(f"| {case} | {variant} |")]
+            assert re.match(
+                r"\| \w+ \| [\w +]+ \| \d+\.\d\d \| \d+\.\d\d \| \d+\.\d\d \| [\d.]+ % \| [\d.]+ % \|$", row
+            ), row
     for name in ("ablation_hold_trial", "ablation_meta_voting", "ablation_imputation", "ablation_scaling"):
         assert (tmp_path / "out" / f"{name}.png").read_bytes()[:4] == b"\x89PNG"
         assert f"]({name}.png)" in text
@@ -87,7 +95,7 @@ def test_held_trials_hold_the_knee_and_the_shipped_lstm_is_surprised(tmp_path):
     assert held.sum() == 60
     knee = np.degrees(trial.angles[:, 0])
     assert np.ptp(knee[held]) < 0.01 and np.ptp(knee[~held]) > 5.0
-    est = shipped_estimator("original").with_options(consensus_gate=0.0)
+    est = shipped_estimator("original").with_options(**PAPER_RULE)
     out = est.estimate(trial.u, trial.readings)
     assert out.flagged_fraction[held][-20:].mean() > out.flagged_fraction[~held][50:].mean() + 0.2
 
