@@ -54,7 +54,7 @@ from testbed.experiments.evaluation import (
     trial_fault_seed,
 )
 from testbed.experiments.stats import Samples, mean_std, t_interval
-from testbed.experiments.training import TrainConfig, _arrays, training_masks
+from testbed.experiments.training import TrainConfig, _fit_tdfnn
 from testbed.experiments.world import PAPER_RULE
 from testbed.faults import FaultSchedule, apply_faults
 from testbed.io import atomic_save, atomic_write_text
@@ -208,7 +208,6 @@ def train_scaling_point(
     """
     import torch
 
-    import estimators
     from testbed.experiments.artifacts import layout_for_model
     from testbed.experiments.training import load_estimator
     from testbed.models import load_model
@@ -231,19 +230,9 @@ def train_scaling_point(
     train, val = data.train_val("proprioception", with_fast=tcfg.fast_seconds > 0)
     t1 = time.perf_counter()
     config = tcfg.estimator_config()
-    result = estimators.train_tdfnn(
-        _arrays(train, "readings"),
-        _arrays(train, "angles"),
-        layout,
-        config,
-        masks=training_masks(tcfg, layout),
-        val_y=_arrays(val, "readings"),
-        val_angles=_arrays(val, "angles"),
-        normalizer=base.normalizer,
-        seed=tcfg.seed,
-        checkpoint=point / "checkpoints" / "tdfnn.ckpt",
-        resume=True,
-        progress=progress,
+    # The shipped recipe's TDFNN fit (the same call `softleg train` makes), on this point's data.
+    result = _fit_tdfnn(
+        tcfg, config, layout, train, val, base.normalizer, point / "checkpoints" / "tdfnn.ckpt", True, progress
     )
     t2 = time.perf_counter()
     best = result.history[result.best_epoch - 1].extras if result.history else {}
