@@ -3,26 +3,13 @@
 from __future__ import annotations
 
 import datetime
-import os
-import platform
 import re
 import sys
 from pathlib import Path
 
+from testbed.io import machine  # noqa: F401  (the benchmarks import it from here)
+
 RESULTS = Path(__file__).with_name("RESULTS.md")
-
-
-def machine() -> str:
-    """`nproc`, CPU model and Python, as one line."""
-    model = platform.processor() or "unknown CPU"
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                model = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    return f"nproc {os.cpu_count()}, {model}, Python {platform.python_version()}"
 
 
 def today() -> str:

@@ -34,7 +34,6 @@ import importlib.util
 import json
 import os
 import pickle
-import platform
 import time
 from pathlib import Path
 from typing import Any
@@ -350,19 +349,6 @@ def load_policy(algo: str, model: str, path: str | os.PathLike | None = None, *,
     from policies.residual import ResidualPolicy
 
     return ResidualPolicy(policy, model)
-
-
-def machine() -> str:
-    """`nproc`, CPU model and Python, as one line (for reports)."""
-    model = platform.processor() or "unknown CPU"
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                model = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    return f"nproc {os.cpu_count()}, {model}, Python {platform.python_version()}"
 
 
 def write_json(path: Path, data: dict) -> None:

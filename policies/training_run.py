@@ -191,7 +191,8 @@ def command(cfg, out: Path) -> str:
 
 def finish(out: Path, cfg, history: dict[str, Any], segment: dict[str, Any], steps: int) -> dict[str, Any]:
     """Write ``summary.json``, ``learning_curve.png`` and ``report.md`` for the run so far (also after an interrupt)."""
-    from policies.sb3 import machine, write_json
+    from policies.sb3 import write_json
+    from testbed.io import machine
 
     segments = [*history.get("segments", []), segment]
     wall = sum(s["wall_seconds"] for s in segments)

@@ -1,4 +1,4 @@
-"""Crash-safe file writing shared by everything that saves results.
+"""Crash-safe file writing shared by everything that saves results, and the machine line reports carry.
 
 A file is written next to its destination under a temporary name, flushed to disk, and renamed over the
 destination in one step, so a reader (or a rerun after a crash) sees either the old complete file or the
@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import contextlib
 import os
+import platform
 import tempfile
 from collections.abc import Callable, Iterator
 from pathlib import Path
@@ -64,3 +65,16 @@ def atomic_save(path: str | os.PathLike, writer: Callable[[IO], None]) -> None:
     """
     with atomic_open(path, "wb") as fh:
         writer(fh)
+
+
+def machine() -> str:
+    """`nproc`, CPU model and Python, as one line (for reports and benchmark results)."""
+    model = platform.processor() or "unknown CPU"
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                model = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    return f"nproc {os.cpu_count()}, {model}, Python {platform.python_version()}"
