@@ -39,14 +39,6 @@ FAULTS = FaultSchedule([(0.0, "offset", 0.3)])
 PNG = Path(__file__).with_name("vec_env.png")
 
 
-def rss_mb() -> float:
-    """Resident set size of this process [MB] (Linux)."""
-    for line in Path("/proc/self/status").read_text().splitlines():
-        if line.startswith("VmRSS:"):
-            return float(line.split()[1]) / 1024
-    return float("nan")
-
-
 class Stack:
     """N legs' plant, optionally with sensors and the batched estimator, stepped as one."""
 
@@ -152,10 +144,11 @@ def stack_rss(n: int, model: str) -> float:
     code = (
         f"import sys; sys.path.insert(0, {here!r}); import torch; torch.set_num_threads(1)\n"
         "import bench_vec_env as b\n"
+        "from testbed.experiments.soak import rss_mb\n"
         "from testbed.experiments.tracking import shipped_estimator\n"
-        f"est = shipped_estimator({model!r}); before = b.rss_mb(); s = b.Stack({n}, True, est, {model!r})\n"
+        f"est = shipped_estimator({model!r}); before = rss_mb(); s = b.Stack({n}, True, est, {model!r})\n"
         "for _ in range(3): s.step()\n"
-        "print(b.rss_mb() - before)"
+        "print(rss_mb() - before)"
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     return float(out.stdout.strip().splitlines()[-1])

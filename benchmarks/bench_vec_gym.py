@@ -35,15 +35,7 @@ from testbed.io import atomic_save
 ID = testbed.ENV_IDS["original"]
 FAULTS = FaultSchedule([(10.0, "offset", 0.3)])
 PNG = Path(__file__).with_name("vec_gym.png")
-HERE = Path(__file__).resolve().parent
 MODES = {"estimator": "shipped", "oracle": None}
-
-
-def rss_mb() -> float:
-    for line in Path("/proc/self/status").read_text().splitlines():
-        if line.startswith("VmRSS:"):
-            return float(line.split()[1]) / 1024
-    return float("nan")
 
 
 class Runner:
@@ -109,8 +101,8 @@ def vec_rss(n: int) -> float:
     code = (
         "import torch; torch.set_num_threads(1); import gymnasium as gym, numpy as np, testbed\n"
         "from testbed.experiments.envs import resolve_estimator\n"
-        f"est = resolve_estimator('shipped', 'original'); import sys; sys.path.insert(0, {str(HERE)!r})\n"
-        "from bench_vec_gym import rss_mb; before = rss_mb()\n"
+        "from testbed.experiments.soak import rss_mb\n"
+        "est = resolve_estimator('shipped', 'original'); before = rss_mb()\n"
         f"v = gym.make_vec({ID!r}, {n}, estimator=est); v.reset(seed=0)\n"
         f"for _ in range(3): v.step(np.full(({n}, 4), 0.3, np.float32))\n"
         "print(rss_mb() - before)"
