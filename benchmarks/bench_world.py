@@ -54,7 +54,7 @@ def run_model(model: str, set_name: str, data: Path, progress: bool) -> dict:
     if ts.split != "test":
         check_selection(data_seeds=[ts.data_seed], fault_seeds=[ts.fault_seed], what="bench_world")
     cache = data / f"world_{set_name}.json"
-    key = {"artifact": file_digest(artifact), "code": _code_digest(), "set": set_name}
+    key = {"artifact": file_digest(artifact), "code": W.code_digest(), "set": set_name}
     if cache.is_file():
         stored = json.loads(cache.read_text())
         if stored.get("key") == key:
@@ -72,15 +72,6 @@ def run_model(model: str, set_name: str, data: Path, progress: bool) -> dict:
     value = {"rows": rows, "world": world, "note": note, "seconds": time.perf_counter() - t0}
     atomic_write_text(cache, json.dumps({"key": key, "value": value}))
     return value | {"latency_ms": _latency(variants, data, ts)}
-
-
-def _code_digest() -> str:
-    import hashlib
-
-    from testbed.experiments.evaluation import code_digest
-
-    # hashlib, not hash(): bytes' hash() is salted per process, so the cache would never hit.
-    return code_digest() + "-" + hashlib.sha256(Path(W.__file__).read_bytes()).hexdigest()[:16]
 
 
 def _latency(variants: dict, data: Path, ts, steps: int = 2000) -> dict[str, list[float]]:

@@ -148,6 +148,42 @@ def open_loop_goals(model: str, joints: tuple[str, ...]) -> tuple[Goal, ...]:
     return tuple(g for j in joints for g in joint_goals(j))
 
 
+#: Issue 13's goals on the held and loaded trials of the held-out set (``original``). World lookup
+#: (``softleg reproduce``: :func:`testbed.experiments.world.world_samples` on the world rows)::
+#:
+#:     w(case, variant, field)  # per-trial values; case hold|load, variant detection|without
+WORLD_GOALS: tuple[Goal, ...] = (
+    Goal(
+        "Foot held, with fault detection: knee RMSE during the holds",
+        lambda w: w("hold", "detection", "rmse_during"),
+        "<=",
+        3.0,
+        issue=13,
+    ),  # fmt: skip
+    Goal(
+        "Foot held: healthy readings flagged during the holds",
+        lambda w: w("hold", "detection", "flagged_during"),
+        "<=",
+        0.02,
+        issue=13,
+        unit="%",
+        scale=100,
+    ),
+    Goal(
+        "Knee loaded, with fault detection: knee RMSE over the trial",
+        lambda w: w("load", "detection", "rmse"),
+        "<=",
+        3.0,
+        issue=13,
+    ),  # fmt: skip
+)
+
+
+def world_goals(model: str) -> tuple[Goal, ...]:
+    """The world goals `softleg reproduce` checks for ``model`` (issue 13 sets them for ``original``)."""
+    return WORLD_GOALS if model == "original" else ()
+
+
 # -------------------------------------------------------------------------------------- closed loop
 def _pid(c, fault: str, metric: str = "rmse", mode: str = "fd"):
     return c("pid", mode, fault, metric)

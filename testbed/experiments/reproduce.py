@@ -47,9 +47,10 @@ from testbed.experiments.evaluation import (
     sweep_scenarios,
     trial_fault_seed,
 )
-from testbed.experiments.goals import open_loop_goals
+from testbed.experiments.goals import open_loop_goals, world_goals
 from testbed.experiments.provenance import provenance_line
 from testbed.experiments.stats import Samples, check, goal_section
+from testbed.experiments.world import world_samples
 from testbed.faults import FaultSchedule, apply_faults, make_fault
 from testbed.io import atomic_save, atomic_write_text
 from testbed.models import load_model
@@ -216,6 +217,7 @@ class _Prepared:
     parts: dict[str, _Part]
     out: Path
     run_dir: Path | None
+    data_dir: Path
 
     @property
     def tasks(self) -> list:
@@ -267,7 +269,7 @@ def set_tasks(cfg: ReproduceConfig, estimator: str, data_dir: str | os.PathLike,
 
 def _prepare(cfg, estimator, out, data_dir, run_dir, progress) -> _Prepared:
     parts = set_tasks(cfg, estimator, data_dir, progress=progress)
-    return _Prepared(cfg, estimator, parts, Path(out), None if run_dir == "" else Path(run_dir))
+    return _Prepared(cfg, estimator, parts, Path(out), None if run_dir == "" else Path(run_dir), Path(data_dir))
 
 
 def default_run_dir(data_dir: str | os.PathLike) -> Path:
@@ -346,20 +348,107 @@ def reproduce_many(
         desc=desc,
     )
     wall = time.perf_counter() - start
-    reports, per_model, i = [], {}, 0
+    reports, per_model, world, i = [], {}, {}, 0
     for p in prepared:
         mine = {}
         for role, part in p.parts.items():
             mine[role] = results[i : i + len(part.tasks)]
             i += len(part.tasks)
         per_model[p.cfg.model] = (p, mine)
-        reports.append(_write_report(p, mine))
+        world[p.cfg.model] = world_rows_of(p, progress)
+        reports.append(_write_report(p, mine, world[p.cfg.model]))
     if table4 is not None:
-        _write_table4(Path(table4), per_model)
+        _write_table4(Path(table4), per_model, world)
     if progress:
         where = executor.describe() if executor is not None else "this process"
         print(f"evaluated {len(tasks)} tasks ({ran} run, {len(tasks) - ran} cached) in {wall:.0f} s on {where}")
     return reports
+
+
+# ------------------------------------------------------------------------------ the world (issue 13)
+def world_trial_set(cfg: ReproduceConfig) -> splits.TrialSet:
+    """The held-out set as this run uses it (its first ``n_trials``, ``seconds`` long): the held and loaded
+    trials are as many and as long, seeded from it (:func:`testbed.experiments.world.world_seeds`)."""
+    import dataclasses
+
+    return dataclasses.replace(cfg.trial_set("heldout"), trials=cfg.n_trials("heldout"), seconds=cfg.seconds())
+
+
+def world_rows_of(p: _Prepared, progress: bool = True) -> list[dict]:
+    """The held and loaded trials of the held-out set, with and without fault detection (cached in the run
+    folder by estimator digest, code digest and trial set; the trials themselves beside the evaluation trials).
+
+    A hold or a load is the world acting on a healthy leg: a detector that flags it replaces good readings by
+    the prediction of a free leg (issue 13). Two events per trial, 8-15 s each (shorter in a quick run).
+    """
+    from testbed import cache
+    from testbed.experiments import world as W
+    from testbed.experiments.executors import file_digest
+    from testbed.experiments.training import load_estimator
+
+    cfg, tset = p.cfg, world_trial_set(p.cfg)
+    artifact = resolve_estimator_path(p.estimator)
+    try:
+        lengths = W.fitting_events(tset.seconds)
+    except ValueError:
+        return []  # trials within the warm-up: the report says so
+    key = {"artifact": file_digest(artifact), "code": W.code_digest(), "set": [tset.name, tset.trials, tset.seconds]}
+
+    def compute() -> list[dict]:
+        est = load_estimator(artifact, cfg.model)
+        variants = {"detection": est, "without": est.with_options(fault_detection=False)}
+        rows = []
+        for kind in W.WORLD_KINDS:
+            wcfg = W.WorldConfig(cfg.model, kind, event_seconds=lengths)
+            rows += W.world_rows(
+                variants, W.world_trials(wcfg, tset, p.data_dir, progress=progress), kind, progress=progress
+            )
+        return rows
+
+    name = f"world_{cfg.model}_{tset.name}_{tset.trials}x{tset.seconds:g}s.json"
+    return cache.cached(None if p.run_dir is None else p.run_dir / name, key, compute, cache.JsonStore())
+
+
+WORLD_CASES = {"hold": "foot held", "load": "knee loaded"}
+
+
+def _world_lines(p: _Prepared, rows: list[dict]) -> list[str]:
+    """The held-out set's world table: knee RMSE during the events with and without detection (paired by
+    trial), outside them, and the healthy readings flagged and removed during them."""
+    from testbed.experiments.world import fitting_events, max_muscle_moment, world_samples
+
+    tset = world_trial_set(p.cfg)
+    title = "### The world acting on the leg: held and loaded trials (issue 13)"
+    if not rows:
+        return [title, "", f"Not run: {tset.seconds:g} s trials leave no time after the warm-up for a hold or a load."]
+    lo, hi = fitting_events(tset.seconds)
+    torque = 0.3 * max_muscle_moment(p.cfg.model)
+    lines = [
+        "### The world acting on the leg: held and loaded trials (issue 13)",
+        "",
+        f"{tset.trials} healthy trials x {tset.seconds:g} s of new babbling per case, seeded from the held-out set "
+        f"(`testbed.experiments.world`): *foot held*, the tibia fixed twice per trial for {lo:g}-{hi:g} s "
+        f"(`Leg.hold`); *knee loaded*, a knee torque of ±{torque:.1f} N m (30 % of the largest muscle's moment, "
+        f"`Leg.apply_load`) twice per trial for {lo:g}-{hi:g} s, flexing then extending or the reverse. No sensor "
+        "is faulty: every flagged reading is a false alarm. Knee RMSE [deg], mean [95 % interval] over trials; "
+        "*with minus without* is paired by trial.",
+        "",
+        "| case | during the events, with fault detection | without | with minus without | outside the events, "
+        "with | whole trial, with | healthy readings flagged during | removed during |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for case, label in WORLD_CASES.items():
+        try:
+            w = {f: world_samples(rows, case, "detection", f) for f in (
+                "rmse_during", "rmse_outside", "rmse", "flagged_during", "removed_during")}  # fmt: skip
+            nofd = world_samples(rows, case, "without", "rmse_during")
+        except KeyError:
+            continue
+        cells = [w["rmse_during"].interval().fmt(), nofd.interval().fmt(), (w["rmse_during"] - nofd).interval().fmt()]
+        cells += [w["rmse_outside"].interval().fmt(), w["rmse"].interval().fmt()]
+        cells += [w[f].interval().fmt(2, 100.0, " %") for f in ("flagged_during", "removed_during")]
+        lines.append(f"| {label} | " + " | ".join(cells) + " |")
+    return lines
 
 
 # ---------------------------------------------------------------------------------------- reports
@@ -571,7 +660,7 @@ def _part_lines(p: _Prepared, t: TrialTable, role: str, joints) -> list[str]:
     return lines + _detection(t, main + sweep, ci)
 
 
-def _write_report(p: _Prepared, results: dict[str, list[TrialResult]]) -> Path:
+def _write_report(p: _Prepared, results: dict[str, list[TrialResult]], world: list[dict]) -> Path:
     cfg, out = p.cfg, p.out
     joints = tuple(load_model(cfg.model).joint_names)
     tables = {role: TrialTable(rows, joints, p.parts[role].trial_set.name) for role, rows in results.items()}
@@ -589,7 +678,9 @@ def _write_report(p: _Prepared, results: dict[str, list[TrialResult]]) -> Path:
     lines += _part_lines(p, tables["paper"], "paper", joints)
     lines += ["", f"## Held-out {heldout} set: mean [95 % interval] over {tables['heldout'].trials} trials", ""]
     lines += _part_lines(p, tables["heldout"], "heldout", joints)
+    lines += [""] + _world_lines(p, world)
     goals = check(open_loop_goals(cfg.model, joints), tables["heldout"])
+    goals += check(world_goals(cfg.model), lambda *a: world_samples(world, *a))
     lines += goal_section(
         goals,
         f"Goals, on the held-out {heldout} set",
@@ -618,7 +709,35 @@ def _table4_lines(columns, fmt, paper: bool) -> list[str]:
     return lines
 
 
-def _write_table4(path: Path, per_model: dict[str, tuple[_Prepared, dict[str, list[TrialResult]]]]) -> None:
+def _world_table4(world: dict[str, list[dict]]) -> list[str]:
+    """Knee RMSE during the holds and loads of the held-out set, with and without detection, per model."""
+    models = [m for m, rows in world.items() if rows]
+    if not models:
+        return []
+    lines = [
+        "## The world acting on the leg (held-out set, healthy sensors): knee RMSE during the events, "
+        "mean [95 % interval]",
+        "",
+        "| case | " + " | ".join(f"{m}, with fault detection | {m}, without" for m in models) + " |",
+        "|---|" + "---|" * (2 * len(models)),
+    ]
+    for case, label in WORLD_CASES.items():
+        cells = []
+        for m in models:
+            for variant in ("detection", "without"):
+                try:
+                    cells.append(world_samples(world[m], case, variant, "rmse_during").interval().fmt())
+                except KeyError:
+                    cells.append("—")
+        lines.append(f"| {label} | " + " | ".join(cells) + " |")
+    return ["", *lines]
+
+
+def _write_table4(
+    path: Path,
+    per_model: dict[str, tuple[_Prepared, dict[str, list[TrialResult]]]],
+    world: dict[str, list[dict]] | None = None,
+) -> None:
     """The paper's Table 4 layout (with fault detection) for every model run: the paper's protocol with the
     paper's numbers beside, then the held-out set with intervals."""
     columns = {role: [] for role in ROLES}
@@ -652,8 +771,9 @@ def _write_table4(path: Path, per_model: dict[str, tuple[_Prepared, dict[str, li
         f"## Held-out set ({_set_text(first, 'heldout')}): mean [95 % interval]",
         "",
         *_table4_lines(columns["heldout"], _ci, False),
+        *_world_table4(world or {}),
         "",
-        f"Beyond the paper's faults ({', '.join(EXTRA_FAULTS)}): see each model's report.",
+        f"Beyond the paper's faults ({', '.join(EXTRA_FAULTS)}) and the world's rows in full: see each model's report.",
     ]
     atomic_write_text(path, "\n".join(lines) + "\n")
 

@@ -31,6 +31,7 @@ from tqdm.auto import tqdm
 
 from testbed.collect import hold_mask, load_mask, record
 from testbed.experiments.evaluation import SKIP_STEPS
+from testbed.experiments.stats import Samples
 from testbed.models import ModelSpec, load_model
 from testbed.recording import Recording, RecordingError
 from testbed.sensors import SensorParams, add_sensors
@@ -81,6 +82,20 @@ def max_muscle_moment(spec: ModelSpec | str, joint: str = "knee", points: int = 
         posture[j] = q
         best = max(best, float(np.max(spec.muscles.f_max * np.abs(spec.moment_arms(posture)[:, j]))))
     return best
+
+
+def fitting_events(seconds: float, events_per_trial: int = 2, lengths: tuple[float, float] = (8.0, 15.0)):
+    """``lengths`` of the events, shrunk in proportion when ``events_per_trial`` of them do not fit into a
+    ``seconds`` trial (a quick 30 s trial holds the foot for 2.4-4.5 s instead of 8-15 s)."""
+    share = (seconds - 2 * SKIP_STEPS * 0.1) / events_per_trial
+    if share <= 0:
+        raise ValueError(
+            f"a {seconds:g} s trial is too short for world events (the first {2 * SKIP_STEPS * 0.1:g} s are warm-up)"
+        )
+    if lengths[1] <= share:
+        return lengths
+    scale = seconds / 100.0 if lengths[1] * seconds / 100.0 <= share else share / lengths[1]
+    return (round(lengths[0] * scale, 1), round(lengths[1] * scale, 1))
 
 
 def world_seeds(trials: TrialSet, kind: str) -> tuple[int, ...]:
@@ -321,6 +336,28 @@ def world_rows(
                 }
             )
     return rows
+
+
+def world_samples(rows: Sequence[dict], case: str, variant: str, field: str) -> Samples:
+    """Per-trial values of ``field`` (e.g. ``rmse_during``) of one case and detector, for intervals and goals.
+
+    Raises:
+        KeyError: If no row has that case and variant (a goal on it is then "not measured").
+    """
+    vals = {r["trial"]: r[field] for r in rows if r["case"] == case and r["variant"] == variant}
+    if not vals:
+        raise KeyError(f"{case} trials with {variant}")
+    return Samples(vals, f"{case}/{variant}/{field}")
+
+
+def code_digest() -> str:
+    """Digest of the code a world row depends on: the task code (:func:`evaluation.code_digest`) and this module."""
+    import hashlib
+
+    from testbed.experiments.evaluation import code_digest as task_digest
+
+    # hashlib, not hash(): bytes' hash() is salted per process, so a cache would never hit.
+    return task_digest() + "-" + hashlib.sha256(Path(__file__).read_bytes()).hexdigest()[:16]
 
 
 def mean_of(rows: Sequence[dict], field: str, joint: int | None = None, **match: Any) -> float:

@@ -72,8 +72,16 @@ def test_quick_reproduce_writes_complete_tables_and_detection_helps_offset(tmp_p
             assert 0.0 <= float(value) <= 1.0, beyond[name]
         assert alarms.endswith(" %") and float(delay) >= 0.0, beyond[name]
     assert beyond["drift"][0] == "rate 0.005" and beyond["stuck"][0] == "—"
+    world = _rows(_section(heldout, "### The world acting on the leg", "## Goals"))
+    assert list(world)[1:] == ["foot held", "knee loaded"]
+    assert "2.4-4.5 s" in heldout  # the 8-15 s events shrunk to fit the quick 30 s trials
+    for case, cells in world.items():
+        if case != "case":
+            assert all(re.fullmatch(r"-?\d+\.\d\d \[-?\d+\.\d\d, -?\d+\.\d\d\]( %)?", c) for c in cells), cells
+            assert cells[-1].endswith(" %") and float(cells[0].split()[0]) > 0.0
     goals = [line for line in _section(text, "## Goals", "Verdicts:").splitlines() if line.startswith("- [issue")]
-    assert len(goals) >= 10
+    assert len(goals) >= 13
+    assert sum("[issue 13] Foot held" in g or "[issue 13] Knee loaded" in g for g in goals) == 3
     assert all(re.search(r": (met|\*\*missed\*\*|\*undecided\*|not measured)[ .(]", g) for g in goals), goals
     for fig in ("fig5_scenarios.png", "fig6_consecutive.png", "fig7_sweep.png"):
         assert (out / fig).read_bytes()[:4] == b"\x89PNG"
@@ -82,6 +90,7 @@ def test_quick_reproduce_writes_complete_tables_and_detection_helps_offset(tmp_p
     assert main(args) == 0
     assert "evaluated 112 tasks (0 run, 112 cached)" in capsys.readouterr().out
     assert (out / "report.md").read_text() == text
+    assert len(list((tmp_path / "data" / "reproduce").glob("world_original_test_2x30s.json"))) == 1
 
 
 def test_trial_counts_come_from_the_named_sets_and_quick_honours_trials():
@@ -150,8 +159,10 @@ def test_two_models_through_one_grid_give_hip_and_knee_tables_and_table4(tmp_pat
     beyond = _rows(_section(six, "### Beyond", "### Fault detection"))
     assert list(beyond)[1:] == list(EXTRA_FAULTS) and len(beyond["drift"]) == 1 + 4 + 5
 
+    assert "Not run: 10 s trials leave no time after the warm-up for a hold or a load." in six
     t4 = (tmp_path / "table4.md").read_text()
     assert "| scenario | dataset | original | six_muscle (hip) | six_muscle (knee) |" in t4
+    assert "The world acting on the leg" not in t4
     normal = next(line for line in t4.splitlines() if line.startswith("| normal | Separate"))
     assert re.search(r"\[5\.59\] \| .*\[8\.08\] \| .*\[7\.91\] \|$", normal), normal
 
@@ -210,3 +221,21 @@ def test_open_loop_goals_are_judged_on_intervals():
     assert each.verdict == "not measured" and "no scenario lost with fault detection" in each.line()
     six = check(open_loop_goals("six_muscle", ("hip", "knee")), t)
     assert [r.goal.text.split(":")[0] for r in six] == ["hip", "hip", "knee", "knee"]
+
+
+def test_table4_world_rows_are_per_trial_intervals_with_and_without_detection():
+    from testbed.experiments.reproduce import _world_table4
+
+    def rows(case, variant, values):
+        return [{"case": case, "variant": variant, "trial": k, "rmse_during": v} for k, v in enumerate(values)]
+
+    world = {
+        "original": rows("hold", "detection", [1.0, 2.0]) + rows("hold", "without", [3.0, 3.0]),
+        "rflb": [],  # not run (trials too short): left out
+    }
+    lines = _world_table4(world)
+    assert lines[3] == "| case | original, with fault detection | original, without |"
+    # mean 1.5, t(0.975, 1) = 12.706, std 0.7071 / sqrt(2) = 0.5: half-width 6.35
+    assert lines[5] == "| foot held | 1.50 [-4.85, 7.85] | 3.00 [3.00, 3.00] |"
+    assert lines[6] == "| knee loaded | — | — |"
+    assert _world_table4({"rflb": []}) == []

@@ -77,3 +77,13 @@ def test_moved_metrics_count_exactly():
     # flagged 5: 4 under a fault, 1 healthy; moved 5, of which flagged 2 ([0,0], [1,0])
     assert m["precision"] == 4 / 5 and m["recall"] == 2 / 5 and m["false_alarm_rate"] == 1 / 3
     assert m["moved_share"] == 5 / 9
+
+
+def test_world_events_shrink_to_fit_short_trials_and_refuse_trials_inside_the_warm_up():
+    from testbed.experiments.world import fitting_events
+
+    assert fitting_events(100.0) == (8.0, 15.0)  # 2 shares of 45 s: the 8-15 s events fit
+    assert fitting_events(30.0) == (2.4, 4.5)  # 2 shares of 10 s: scaled by 30 / 100
+    assert fitting_events(14.0) == (1.1, 2.0)  # 2 shares of 2 s: 4.5 s would not fit, scaled to the share
+    with pytest.raises(ValueError, match="10 s trial is too short for world events"):
+        fitting_events(10.0)
