@@ -32,6 +32,7 @@ import dataclasses
 import functools
 import json
 import os
+import shutil
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -219,8 +220,11 @@ def train_scaling_point(
     point = run_dir / "scaling" / f"prop{seconds:g}s"
     artifact = point / "estimator.pt"
     if artifact.is_file():
-        est = load_estimator(artifact, cfg.model)
-        return artifact, dict(est.metadata.get("summary", {}))
+        if point_is_current(artifact, cfg.model, tcfg, base):
+            est = load_estimator(artifact, cfg.model)
+            return artifact, dict(est.metadata.get("summary", {}))
+        # Another recipe's or another LSTM's point (and its checkpoint): trained again from scratch.
+        shutil.rmtree(point)
     torch.set_num_threads(cfg.threads)
     layout = layout_for_model(cfg.model)
     spec = load_model(cfg.model)
@@ -272,9 +276,19 @@ def _save_scaling_point(
         "model": cfg.model,
         "train_config": dataclasses.asdict(tcfg),
         "lstm": "the base estimator's (softleg ablate data scaling)",
+        "base_lstm": lstm_digest(base),
         "summary": summary,
     }
     save_artifact(artifact, estimator, metadata)
+
+
+#: The TrainConfig fields that decide what a TDFNN learned from (threads and the LSTM's data do not). The
+#: closed-loop sources (issue 11) are among them: an estimator trained on loop episodes as well as babbling
+#: is not a point of the babbling-only curve.
+RECIPE_FIELDS = (
+    "model", "config", "leg_seed", "data_seed", "seed", "fast_seconds", "extra_masks", "extra_mask_rate",
+    "closed_loop_seconds", "excited_seconds", "kinematic_seconds", "dagger_rounds", "dagger_seconds",
+)  # fmt: skip
 
 
 def _trained_with(base: Any, tcfg: TrainConfig) -> bool:
@@ -283,9 +297,39 @@ def _trained_with(base: Any, tcfg: TrainConfig) -> bool:
     recorded = meta.get("train_config")
     if not recorded or meta.get("datasets") != dataclasses.asdict(tcfg.datasets()):
         return False
-    keys = ("model", "config", "leg_seed", "data_seed", "seed", "fast_seconds", "extra_masks", "extra_mask_rate")
     ours = dataclasses.asdict(tcfg)
-    return all(recorded.get(k) == ours[k] for k in keys) and not recorded.get("overrides")
+    return all(recorded.get(k, 0 if k in _LOOP_FIELDS else None) == ours[k] for k in RECIPE_FIELDS) and not (
+        recorded.get("overrides")
+    )
+
+
+_LOOP_FIELDS = ("closed_loop_seconds", "excited_seconds", "kinematic_seconds", "dagger_rounds", "dagger_seconds")
+
+
+def lstm_digest(estimator: Any) -> str:
+    """SHA-256 of an estimator's LSTM weights: a scaling point is joined with one LSTM and belongs to it."""
+    import hashlib
+
+    h = hashlib.sha256()
+    for name, tensor in sorted(estimator.lstm.state_dict().items()):
+        h.update(name.encode())
+        h.update(tensor.detach().cpu().numpy().tobytes())
+    return h.hexdigest()
+
+
+def point_is_current(artifact: Path, model: str, tcfg: TrainConfig, base: Any) -> bool:
+    """True if the scaling point at ``artifact`` was trained with ``tcfg``'s recipe beside ``base``'s LSTM.
+
+    A point written by another recipe (or before the recipe was recorded), or joined with another LSTM,
+    is stale: a rerun must not score it as this curve's.
+    """
+    from testbed.experiments.training import load_estimator
+
+    meta = load_estimator(artifact, model).metadata or {}
+    ours = json.loads(json.dumps(dataclasses.asdict(tcfg)))
+    recorded = meta.get("train_config") or {}
+    same = all(recorded.get(k) == ours[k] for k in RECIPE_FIELDS + ("proprioception_seconds",))
+    return same and meta.get("base_lstm") == lstm_digest(base)
 
 
 # ------------------------------------------------------------------------------------ held trials
@@ -447,7 +491,8 @@ def scaling_study(
     for seconds in cfg.scaling_seconds:
         tcfg = cfg.train_config_for(seconds)
         point = run_dir / "scaling" / f"prop{seconds:g}s"
-        if not train and not _trained_with(base, tcfg) and not (point / "estimator.pt").is_file():
+        current = (point / "estimator.pt").is_file() and point_is_current(point / "estimator.pt", cfg.model, tcfg, base)
+        if not train and not _trained_with(base, tcfg) and not current:
             info[f"{seconds:g}"] = {"trained": False, **_checkpoint_progress(point / "checkpoints" / "tdfnn.ckpt")}
             continue
         path, summary = train_scaling_point(cfg, seconds, base, run_dir, progress=progress)
@@ -458,7 +503,29 @@ def scaling_study(
             rows.append(
                 {"seconds": float(seconds), "scenario": r.scenario, "trial": r.trial, "rmse": float(r.rmse_deg[-1])}
             )
+    if not any(v.get("shipped") for v in info.values()):
+        # The base is no point of this babbling-only curve (it learned from closed-loop episodes too):
+        # scored beside it as a reference row, so the curve still has the estimator it is read against.
+        summary = dict((getattr(base, "metadata", {}) or {}).get("summary", {}))
+        info["shipped"] = {"trained": True, "shipped": True, "recipe": recipe_text(base), **summary}
+        for r in evaluate(base, trials, scenarios, fault_seed=cfg.fault_base, both=False):
+            rows.append({"seconds": "shipped", "scenario": r.scenario, "trial": r.trial, "rmse": float(r.rmse_deg[-1])})
     return rows, info
+
+
+def recipe_text(estimator: Any) -> str:
+    """What an estimator's TDFNN learned from, from its metadata (babbling and any closed-loop sources)."""
+    tc = ((getattr(estimator, "metadata", {}) or {}).get("train_config")) or {}
+    if not tc:
+        return "recipe not recorded"
+    prop = tc.get("proprioception_seconds") or 400.0
+    parts = [f"{prop:g} s babbling", f"+{tc.get('fast_seconds', 0):g} s fast babbling"]
+    sources = {"closed_loop_seconds": "closed-loop PID", "excited_seconds": "excited PID loops",
+               "kinematic_seconds": "kinematic episodes"}  # fmt: skip
+    parts += [f"+{tc[k]:g} s {label}" for k, label in sources.items() if tc.get(k)]
+    if tc.get("dagger_rounds"):
+        parts.append(f"{tc['dagger_rounds']} DAgger round(s) of {tc.get('dagger_seconds', 0):g} s")
+    return ", ".join(parts)
 
 
 def _detection(estimator: Any) -> dict[str, Any]:
@@ -748,7 +815,8 @@ def _scaling_lines(cfg: AblationConfig, scaling: list[dict], info: dict[str, dic
         f"{cfg.threads} torch thread), beside the shipped LSTM and its normalization. Scenarios at 30 % of the "
         "sensors, with fault detection. Val RMSE: on each point's own validation split (the last quarter of "
         "its runs). TDFNN training: the epochs' wall times summed, on whatever machine load the run had (the "
-        "shipped estimator's on its own training run).",
+        "shipped estimator's on its own training run). The curve is babbling only: an estimator that also "
+        "learned from closed-loop episodes (issue 11's recipe) is no point of it and is scored as a reference row.",
         "",
         "| proprioception data [s] | " + " | ".join(scen_names) + " | mean | val RMSE, clean | TDFNN training |",
         "|---|" + "---|" * (len(scen_names) + 3),
@@ -768,6 +836,16 @@ def _scaling_lines(cfg: AblationConfig, scaling: list[dict], info: dict[str, dic
             what += " (the shipped estimator)"
         val = meta.get("tdfnn_val_rmse_deg_clean")
         lines.append(f"| {seconds:g} | " + " | ".join(cells) + f" | {overall:.2f} | {_num(val)} | {what} |")
+    ref = info.get("shipped")
+    if ref:
+        cells = [_ms(_pick(scaling, "rmse", seconds="shipped", scenario=n)) for n in scen_names]
+        overall = _mean([_mean(_pick(scaling, "rmse", seconds="shipped", scenario=n)) for n in scen_names])
+        train_s = ref.get("seconds_tdfnn")
+        what = f"{train_s:.0f} s, {ref.get('tdfnn_epochs')} epochs" if train_s is not None else "—"
+        lines.append(
+            f"| shipped estimator (reference: {ref['recipe']}) | " + " | ".join(cells)
+            + f" | {overall:.2f} | {_num(ref.get('tdfnn_val_rmse_deg_clean'))} (its own split) | {what} |"
+        )  # fmt: skip
     return lines + _scaling_findings(cfg, scaling, info)
 
 
@@ -982,6 +1060,9 @@ def _figures(cfg, vote, impute, scaling, info, out: Path) -> list[Path]:
     for name in ["normal", *PAPER_FAULTS]:
         vals = [_pick(scaling, "rmse", seconds=float(s), scenario=name) for s in done]
         ax.errorbar(done, [_mean(v) for v in vals], yerr=[_std(v) for v in vals], marker="o", capsize=3, label=name)
+    if info.get("shipped"):
+        ref = [_mean(_pick(scaling, "rmse", seconds="shipped", scenario=n)) for n in ["normal", *PAPER_FAULTS]]
+        ax.axhline(_mean(ref), color="grey", ls="--", lw=1, label="shipped estimator (with loop data), mean")
     ax.set_xscale("log", base=2)
     ax.set_xticks(list(cfg.scaling_seconds), [f"{s:g}" for s in cfg.scaling_seconds])
     ax.set_xlabel("proprioception training data [s]")

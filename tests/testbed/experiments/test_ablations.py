@@ -64,6 +64,10 @@ def test_quick_report_tables_are_complete(tmp_path):
         assert row.count("±") == 3, row
     (row,) = [r for r in rows if r.startswith("| 20 | ")]
     assert row.count("±") == 5 and "6 epochs" in row, row
+    # The shipped estimator learned from closed-loop episodes too: no point of the babbling curve, a reference row.
+    (ref,) = [r for r in rows if r.startswith("| shipped estimator (reference: ")]
+    assert "+1200 s excited PID loops, +1200 s kinematic episodes, 1 DAgger round(s) of 600 s" in ref, ref
+    assert ref.count("±") == 5, ref
     assert "## 4. The world acting on the leg (issue 13)" in text
     for case in ("hold", "load"):  # the world section: one row per case and detector, finite numbers
         for variant in ("detection", "without", "before", "paper + vote"):
@@ -147,3 +151,22 @@ def test_ablations_choose_on_validation_and_refuse_test_seeds():
         AblationConfig(trials=11)
     legacy = AblationConfig(trial_set="legacy")  # the session-2 trials and held trials, seed for seed
     assert (legacy.data_seed, legacy.fault_base, legacy.held_seeds()[:2]) == (0, 0, [6000, 6001])
+
+
+def test_a_scaling_point_of_another_recipe_or_lstm_is_trained_again_not_reused(tmp_path):
+    from testbed.experiments.ablations import point_is_current, train_scaling_point
+    from testbed.experiments.training import load_estimator
+
+    cfg = _tiny()
+    base = shipped_estimator("original")
+    path, first = train_scaling_point(cfg, 20.0, base, tmp_path, progress=False)
+    assert point_is_current(path, "original", cfg.train_config_for(20.0), base)
+    again, second = train_scaling_point(cfg, 20.0, base, tmp_path, progress=False)
+    assert again == path and second == first  # the same recipe and LSTM: reused, nothing trained
+    other = dataclasses.replace(cfg, extra_masks=cfg.extra_masks + 5)
+    assert not point_is_current(path, "original", other.train_config_for(20.0), base)
+    path2, third = train_scaling_point(other, 20.0, base, tmp_path, progress=False)
+    assert path2 == path and "seconds_this_run" in third
+    assert load_estimator(path2, "original").metadata["train_config"]["extra_masks"] == cfg.extra_masks + 5
+    # Another LSTM (here: rflb's shipped estimator's) makes the point stale too.
+    assert not point_is_current(path2, "original", other.train_config_for(20.0), shipped_estimator("rflb"))
