@@ -377,6 +377,15 @@ DEFAULT = EstimatorConfig(
     #   2.35 against 2.41). The loop's 1-1.5 deg on four fault cells weighed more. rflb and six_muscle
     #   keep "peers" (this default): on six_muscle auto costs 1.5-2 deg (knee Lost 4.55 against 2.88,
     #   Offset 4.99 against 3.41, more than +2.0 above Normal), and neither has estimate-tuned gains.
+    #   Weighed again on issue 11's closed-loop nets with gate width 6 and the fault-tuned estimate gains
+    #   (benchmarks/bench_world_loop.py --variants auto,peers,mu --seeds 8 --first 1002: validation
+    #   episodes 1002-1009, apart from the tuning seeds 1000-1001), "peers" tracks every 30 % fault better
+    #   in the loop (Lost / Stretch / Offset / Deviation 4.39 / 4.08 / 5.01 / 4.19 against auto 5.55 /
+    #   4.74 / 5.32 / 5.10 and mu 5.29 / 4.80 / 5.67 / 4.93; healthy 3.73 / 3.72 / 3.72) and open loop on the
+    #   validation trials (Lost / Stretch / Offset / Deviation 2.32 / 2.45 / 2.54 / 2.17 against auto 2.66 /
+    #   2.77 / 2.87 / 2.48; Gain loss 3.58 against 4.00, now not worse than without detection, 3.97;
+    #   sweep 80 / 90 % 6.64 / 5.26 against 6.52 / 5.16, the one loss): the shipped `original` artifact
+    #   now uses "peers" too (RESULTS.md `world-loop`, `world-validation`).
     # - width 4 peer scales (healthy peer distances: p99.99 4.85 scales); LSTM prior 2 sigma per vote
     #   (1 and 4 worse on Lost / Gain loss); the LSTM takes at most 3 votes in a world event.
     # - CUSUM limit 30 steps, alarm 1 (without it: Noise burst recall 0.69, Intermittent 0.82).
