@@ -268,6 +268,7 @@ def run_grid(
 
     from tqdm.auto import tqdm
 
+    from policies.pid import GAINS_FILE
     from testbed.artifacts import artifact_path
     from testbed.experiments.artifacts import load_estimator
 
@@ -285,6 +286,7 @@ def run_grid(
         "onset": onset,
         "estimator_sha1": _sha1(artifact_path(estimator_path, model)),
         "policies_sha1": {name: _sha1(path) for name, path in policy_paths.items()},
+        "gains_sha1": _sha1(GAINS_FILE),  # retuned PID gains make every PID cell stale
     }
     cells = out / "cells"
     _claim_cells(cells, stamp)
@@ -306,8 +308,6 @@ def run_grid(
     spec = {"model": model, "controllers": controllers, "estimators": estimators, "faults": faults, "seeds": seeds,
             "fraction": fraction, "target": target, "seconds": seconds, "onset": onset,
             "estimator_path": estimator_path}  # fmt: skip
-    from policies.pid import GAINS_FILE
-
     policies = [policy_paths[n] for n in controllers if n in policy_paths]
     return write_report(
         out, rows, spec, plots=plots, artifacts=[artifact_path(estimator_path, model), *policies, GAINS_FILE]

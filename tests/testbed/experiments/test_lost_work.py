@@ -232,3 +232,14 @@ def test_grid_refuses_cells_of_another_grid(tmp_path, grid_reference):
     tracking.run_grid("original", tmp_path, **{**GRID, "seeds": (0,), "faults": ("none",)})
     with pytest.raises(ValueError, match="holds episodes of another grid"):
         tracking.run_grid("original", tmp_path, **{**GRID, "seeds": (0,), "faults": ("none",), "seconds": 5.0})
+
+
+def test_grid_refuses_cells_run_with_other_pid_gains(tmp_path, monkeypatch):
+    import policies.pid
+
+    tracking.run_grid("original", tmp_path, **{**GRID, "seeds": (0,), "faults": ("none",)})
+    edited = tmp_path / "pid_gains.toml"  # a retuned gains file (here: the same gains, another file)
+    edited.write_text(policies.pid.GAINS_FILE.read_text() + "\n# retuned\n")
+    monkeypatch.setattr(policies.pid, "GAINS_FILE", edited)
+    with pytest.raises(ValueError, match="holds episodes of another grid"):
+        tracking.run_grid("original", tmp_path, **{**GRID, "seeds": (0,), "faults": ("none",)})
