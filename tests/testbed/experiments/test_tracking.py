@@ -29,11 +29,15 @@ def test_fault_onset_reaches_the_episode():
     counts = ep.fault_mask.sum(axis=1)
     assert np.all(counts[ep.time < 3.0 - 1e-9] == 0) and np.all(counts[ep.time >= 3.0 - 1e-9] == 12)
     # From a second after the onset the detector removes exactly the lost sensors (a Lost reading is
-    # 0 kOhm, far outside any 3-sigma band): every one of them, and at most two healthy ones per step.
+    # 0 kOhm, far outside any 3-sigma band): every one of them, and at most three healthy ones (of 28) per
+    # step. (Imputing from the peers, `replace="peers"`, the loop's transient after the onset still moves
+    # fast here and 3 healthy readings go in two steps at 4.1-4.2 s; with `auto` it was 2. Over validation
+    # episodes that costs 0.38 % healthy readings removed under Lost against 0.34 %: RESULTS `world-loop`.)
     after = ep.time > 4.0
     truth, zeroed = ep.fault_mask[after], ep.zeroed[after]
     assert zeroed[truth].all()
-    assert (zeroed & ~truth).sum(axis=1).max() <= 2
+    assert (zeroed & ~truth).sum(axis=1).max() <= 3
+    assert (zeroed & ~truth).sum(axis=1)[ep.time[after] > 4.5].max() <= 1  # and then (almost) none
     assert ep.zeroed[ep.time < 3.0 - 1e-9].sum(axis=1).max() <= 2  # no fault yet, (almost) nothing removed
 
 
