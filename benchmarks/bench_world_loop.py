@@ -7,7 +7,8 @@ validation episodes (for choosing ``replace``; the test episodes are the grid of
     python benchmarks/bench_world_loop.py [--variants auto,peers,before,w6] [--seeds 6] [--first 1000] [--no-write]
 
 A variant ``w<N>`` is the shipped estimator with the peer test's gate ``peer_width`` = N (its ``replace``
-kept; ``w<N>-<replace>`` sets both). Besides tracking and estimate error it counts the healthy readings
+kept; ``w<N>-<replace>`` sets both); ``name=value`` sets detection options
+(``peer_prior=0.5+peer_min=2``). Besides tracking and estimate error it counts the healthy readings
 the detector removed.
 """
 
@@ -31,6 +32,9 @@ def variant(est, name: str):
     peer test's gate width N (``w<N>``)."""
     if name == "before":
         return est.with_options(**BEFORE_ISSUE_13)
+    if "=" in name:  # detection options, e.g. peer_prior=0.5 (several joined by "+")
+        opts = dict(kv.split("=", 1) for kv in name.split("+"))
+        return est.with_options(**{k: v if k == "replace" else float(v) for k, v in opts.items()})
     if name.startswith("w"):  # w<N> or w<N>-<replace>
         width, _, replace = name[1:].partition("-")
         return est.with_options(peer_width=float(width), **({"replace": replace} if replace else {}))

@@ -386,6 +386,10 @@ DEFAULT = EstimatorConfig(
     #   2.77 / 2.87 / 2.48; Gain loss 3.58 against 4.00, now not worse than without detection, 3.97;
     #   sweep 80 / 90 % 6.64 / 5.26 against 6.52 / 5.16, the one loss): the shipped `original` artifact
     #   now uses "peers" too (RESULTS.md `world-loop`, `world-validation`).
+    # - peer_prior: the shipped `original` artifact sets 0.75 (RESULTS.md `sweep-explore`: on the
+    #   validation trials the Offset sweep 50 / 80 % 4.62 / 6.64 -> 3.94 / 5.81 deg, every 30 % cell within
+    #   +0.05, the PID loop on validation episodes 1002-1009 the same); this preset keeps 2 for rflb and
+    #   six_muscle, not weighed with 0.75.
     # - width 4 peer scales (healthy peer distances: p99.99 4.85 scales); LSTM prior 2 sigma per vote
     #   (1 and 4 worse on Lost / Gain loss); the LSTM takes at most 3 votes in a world event.
     # - CUSUM limit 30 steps, alarm 1 (without it: Noise burst recall 0.69, Intermittent 0.82).

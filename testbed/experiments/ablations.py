@@ -866,8 +866,8 @@ def _scaling_findings(cfg: AblationConfig, scaling: list[dict], info: dict[str, 
         lines += [
             "",
             f"- Not re-run on these trials: {', '.join(f'{s:g} s' for s in missing)} (no trained point in the run "
-            "folder, and `--no-train` trains none: about an hour of 2 cores each; `softleg ablate` without "
-            "`--no-train` trains them, resuming from their checkpoints). Their session-2 scores, on the legacy "
+            "folder, and `--no-train` trains none; `softleg ablate` without `--no-train` trains them, resuming "
+            "from their checkpoints). Their session-2 scores, on the legacy "
             "trials, are in the git history of this report and of `benchmarks/RESULTS.md`.",
         ]
     return lines
