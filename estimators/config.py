@@ -376,7 +376,8 @@ DEFAULT = EstimatorConfig(
     #   there: Noise burst 2.66 with detection against 2.38 without (peers 2.16; on the test trials auto
     #   2.35 against 2.41). The loop's 1-1.5 deg on four fault cells weighed more. rflb and six_muscle
     #   keep "peers" (this default): on six_muscle auto costs 1.5-2 deg (knee Lost 4.55 against 2.88,
-    #   Offset 4.99 against 3.41, more than +2.0 above Normal), and neither has estimate-tuned gains.
+    #   Offset 4.99 against 3.41, more than +2.0 above Normal; measured on their session-2 nets, before
+    #   they got issue 11's recipe and estimate-tuned gains).
     #   Weighed again on issue 11's closed-loop nets with gate width 6 and the fault-tuned estimate gains
     #   (benchmarks/bench_world_loop.py --variants auto,peers,mu --seeds 8 --first 1002: validation
     #   episodes 1002-1009, apart from the tuning seeds 1000-1001), "peers" tracks every 30 % fault better
