@@ -49,7 +49,8 @@ def test_a_changed_artifact_makes_a_report_stale(tmp_path):
     old = "0" * 64
     (stale,) = stale_artifacts(f"Provenance: commit `x`; artifacts: `{shipped}` sha256 `{old}`.")
     assert stale.startswith(f"{shipped}: the report says sha256 000000000000, the file is {good[:12]}")
-    gone = f"Provenance: commit `x`; artifacts: `testbed/data/policy_sac_original.zip` sha256 `{good}`."
+    # A shipped-looking name that never ships (SB3 A2C is no softleg algorithm).
+    gone = f"Provenance: commit `x`; artifacts: `testbed/data/policy_a2c_original.zip` sha256 `{good}`."
     assert "the file is missing" in stale_artifacts(gone)[0]
     # A user's own artifact (outside the shipped folders) is named by digest, not held to a file.
     assert stale_artifacts(f"artifacts: `run/estimator.pt` sha256 `{old}`") == []
