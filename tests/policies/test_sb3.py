@@ -260,11 +260,12 @@ def controller_faults(policy) -> list[str]:
     return faults
 
 
-def test_shipped_ppo_policy_loads_and_tracks():
-    """The shipped PPO keeps its excitations in [0, 1], flexes for a higher target and tracks far better than
-    any constant excitation (with the true angle, on validation episodes); a policy answering 7.5, or 0.5,
-    everywhere fails."""
-    policy = load_policy("ppo", "original")  # trained with VecNormalize: its statistics ship beside it
+@pytest.mark.parametrize("algo", ["ppo", "sac"])
+def test_shipped_policy_loads_and_tracks(algo):
+    """The shipped PPO and SAC keep their excitations in [0, 1], flex for a higher target and track far better
+    than any constant excitation (with the true angle, on validation episodes); a policy answering 7.5, or
+    0.5, everywhere fails."""
+    policy = load_policy(algo, "original")  # trained with VecNormalize: its statistics ship beside it
     assert isinstance(policy, NormalizedPolicy)
     assert controller_faults(policy) == []
     assert "outside [0, 1]" in controller_faults(_Constant(7.5))[0]

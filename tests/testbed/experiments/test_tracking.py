@@ -151,3 +151,17 @@ def test_one_run_cli_takes_the_config_defaults_and_the_given_flags(tmp_path, mon
     monkeypatch.setattr(tracking, "run_episode", fake)
     assert main(["track", "--estimator", "oracle", "--seed", "4", "--seconds", "2", "--out", str(tmp_path)]) == 130
     assert seen["cfg"] == TrackConfig(estimator="oracle", seed=4, seconds=2.0)
+
+
+def test_the_grid_loads_each_shipped_sb3_policy_for_every_estimator_mode():
+    """`softleg track --grid --controllers pid,ppo,residual_ppo,sac` finds every shipped policy file and gets a
+    controller per (controller, estimator mode); SAC's answers four excitations in [0, 1]."""
+    from testbed import DATA_DIR
+    from testbed.experiments.tracking import ESTIMATOR_MODES, _grid_controllers
+
+    names = ("pid", "ppo", "residual_ppo", "sac")
+    ctrls, paths = _grid_controllers("original", names, ESTIMATOR_MODES, None)
+    assert set(ctrls) == {(c, e) for c in names for e in ESTIMATOR_MODES}
+    assert paths == {n: DATA_DIR / f"policy_{n}_original.zip" for n in names[1:]}
+    action, _ = ctrls["sac", "fd"].predict(np.zeros(8, np.float32))
+    assert action.shape == (4,) and np.all((action >= 0.0) & (action <= 1.0))
