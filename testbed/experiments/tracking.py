@@ -263,7 +263,25 @@ def run_grid(
     same folder runs only the episodes not saved yet: an interrupted grid resumes. The folder's
     ``cells/grid.json`` records what the cells were run with (model, fraction, target, episode length,
     estimator and policy files); cells of another grid are refused, never mixed in.
+
+    The episodes run on one torch thread whatever the machine: the nets are small (a second thread
+    only contends, 10x slower on 2 shared cores), and a grid resumed on another machine or thread count
+    must not mix episodes computed with other float reduction orders.
     """
+    import torch
+
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        return _run_grid(model, out, controllers, estimators, faults, seeds, fraction, target, policy_dir,
+                         seconds, onset, progress, estimator_path)  # fmt: skip
+    finally:
+        torch.set_num_threads(threads)
+
+
+def _run_grid(model, out, controllers, estimators, faults, seeds, fraction, target, policy_dir, seconds, onset,
+              progress, estimator_path) -> Path:  # fmt: skip
+    """:func:`run_grid`'s body, on one torch thread."""
     import json
 
     from tqdm.auto import tqdm

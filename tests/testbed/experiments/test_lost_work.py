@@ -243,3 +243,21 @@ def test_grid_refuses_cells_run_with_other_pid_gains(tmp_path, monkeypatch):
     monkeypatch.setattr(policies.pid, "GAINS_FILE", edited)
     with pytest.raises(ValueError, match="holds episodes of another grid"):
         tracking.run_grid("original", tmp_path, **{**GRID, "seeds": (0,), "faults": ("none",)})
+
+
+def test_grid_runs_on_one_torch_thread_and_restores_the_callers(tmp_path, monkeypatch):
+    seen = []
+    real = tracking.run_episode
+
+    def spy(*args, **kwargs):
+        seen.append(torch.get_num_threads())
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(tracking, "run_episode", spy)
+    before = torch.get_num_threads()
+    torch.set_num_threads(2)
+    try:
+        tracking.run_grid("original", tmp_path, **{**GRID, "seeds": (0,), "faults": ("none",)})
+        assert seen == [1, 1] and torch.get_num_threads() == 2  # fd and oracle, then the caller's 2 again
+    finally:
+        torch.set_num_threads(before)
