@@ -80,14 +80,17 @@ def summary(data: dict, command: str, provenance: str = "") -> str:
             )
             lines.append(f"| {sec} | " + " | ".join("—" for _ in SCENARIOS) + f" | {note} |")
             continue
-        cells = [f"{_mean(scal, 'rmse', seconds=float(sec), scenario=s):.2f}" for s in SCENARIOS]
+        key = sec if sec == "shipped" else float(sec)  # "shipped": the reference row (not a point of the curve)
+        cells = [f"{_mean(scal, 'rmse', seconds=key, scenario=s):.2f}" for s in SCENARIOS]
         what = f"{meta.get('seconds_tdfnn', float('nan')):.0f} s" + (" (shipped)" if meta.get("shipped") else "")
-        lines.append(f"| {sec} | " + " | ".join(cells) + f" | {what} |")
+        label = f"shipped estimator ({meta['recipe']})" if sec == "shipped" else sec
+        lines.append(f"| {label} | " + " | ".join(cells) + f" | {what} |")
     lines += [
         "",
         "- TDFNN training: the epochs' wall times summed (trainings resumed after interruptions count each epoch "
-        "once), measured on the shared 2-core machine while other jobs ran; the shipped estimator's 349 s is from "
-        "its own training run.",
+        "once), measured on the shared 2-core machine while other jobs ran; the shipped estimator's from its own "
+        "training run. The curve is babbling only; the shipped estimator also learned from closed-loop episodes "
+        "and is its reference row.",
     ]
     return "\n".join(lines)
 
