@@ -210,7 +210,6 @@ def train_scaling_point(
     import torch
 
     from testbed.experiments.artifacts import layout_for_model
-    from testbed.experiments.training import load_estimator
     from testbed.models import load_model
 
     tcfg = cfg.train_config_for(seconds)
@@ -220,8 +219,8 @@ def train_scaling_point(
     point = run_dir / "scaling" / f"prop{seconds:g}s"
     artifact = point / "estimator.pt"
     if artifact.is_file():
-        if point_is_current(artifact, cfg.model, tcfg, base):
-            est = load_estimator(artifact, cfg.model)
+        est = _current_point(artifact, cfg.model, tcfg, base)
+        if est is not None:
             return artifact, dict(est.metadata.get("summary", {}))
         # Another recipe's or another LSTM's point (and its checkpoint): trained again from scratch.
         shutil.rmtree(point)
@@ -291,16 +290,23 @@ RECIPE_FIELDS = (
 )  # fmt: skip
 
 
+def _same_recipe(recorded: dict | None, tcfg: TrainConfig, fields: tuple[str, ...] = RECIPE_FIELDS) -> bool:
+    """True if a recorded ``train_config`` (artifact metadata) has ``tcfg``'s ``fields`` and no overrides.
+
+    Metadata written before the closed-loop sources existed lacks them: they count as 0 (none).
+    """
+    if not recorded or recorded.get("overrides"):
+        return False
+    ours = json.loads(json.dumps(dataclasses.asdict(tcfg)))  # as the metadata reads back
+    return all(recorded.get(k, 0 if k in _LOOP_FIELDS else None) == ours[k] for k in fields)
+
+
 def _trained_with(base: Any, tcfg: TrainConfig) -> bool:
     """True if ``base``'s metadata says its TDFNN was trained with ``tcfg``'s recipe and data."""
     meta = getattr(base, "metadata", {}) or {}
-    recorded = meta.get("train_config")
-    if not recorded or meta.get("datasets") != dataclasses.asdict(tcfg.datasets()):
+    if meta.get("datasets") != dataclasses.asdict(tcfg.datasets()):
         return False
-    ours = dataclasses.asdict(tcfg)
-    return all(recorded.get(k, 0 if k in _LOOP_FIELDS else None) == ours[k] for k in RECIPE_FIELDS) and not (
-        recorded.get("overrides")
-    )
+    return _same_recipe(meta.get("train_config"), tcfg)
 
 
 _LOOP_FIELDS = ("closed_loop_seconds", "excited_seconds", "kinematic_seconds", "dagger_rounds", "dagger_seconds")
@@ -323,13 +329,17 @@ def point_is_current(artifact: Path, model: str, tcfg: TrainConfig, base: Any) -
     A point written by another recipe (or before the recipe was recorded), or joined with another LSTM,
     is stale: a rerun must not score it as this curve's.
     """
+    return _current_point(artifact, model, tcfg, base) is not None
+
+
+def _current_point(artifact: Path, model: str, tcfg: TrainConfig, base: Any) -> Any | None:
+    """The scaling point at ``artifact``, loaded once, if :func:`point_is_current`; else None."""
     from testbed.experiments.training import load_estimator
 
-    meta = load_estimator(artifact, model).metadata or {}
-    ours = json.loads(json.dumps(dataclasses.asdict(tcfg)))
-    recorded = meta.get("train_config") or {}
-    same = all(recorded.get(k) == ours[k] for k in RECIPE_FIELDS + ("proprioception_seconds",))
-    return same and meta.get("base_lstm") == lstm_digest(base)
+    est = load_estimator(artifact, model)
+    meta = est.metadata or {}
+    same = _same_recipe(meta.get("train_config"), tcfg, RECIPE_FIELDS + ("proprioception_seconds",))
+    return est if same and meta.get("base_lstm") == lstm_digest(base) else None
 
 
 # ------------------------------------------------------------------------------------ held trials
@@ -491,8 +501,9 @@ def scaling_study(
     for seconds in cfg.scaling_seconds:
         tcfg = cfg.train_config_for(seconds)
         point = run_dir / "scaling" / f"prop{seconds:g}s"
-        current = (point / "estimator.pt").is_file() and point_is_current(point / "estimator.pt", cfg.model, tcfg, base)
-        if not train and not _trained_with(base, tcfg) and not current:
+        artifact = point / "estimator.pt"
+        untrained = not train and not _trained_with(base, tcfg)  # train mode loads no point here
+        if untrained and not (artifact.is_file() and point_is_current(artifact, cfg.model, tcfg, base)):
             info[f"{seconds:g}"] = {"trained": False, **_checkpoint_progress(point / "checkpoints" / "tdfnn.ckpt")}
             continue
         path, summary = train_scaling_point(cfg, seconds, base, run_dir, progress=progress)
