@@ -18,8 +18,10 @@ process, in a pool worker or on a Ray node (see ``testbed.experiments.executors`
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import os
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -334,16 +336,27 @@ def run_task(task: EvalTask) -> dict[str, Any]:
     single-CPU workers gets, and the same thread count gives the same floating-point sums in every
     backend.
     """
-    import torch
-
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    try:
+    with one_torch_thread():
         trial = _worker_trial(task)
         faulty = apply_faults(trial, task.scenario.schedule, seed=trial_fault_seed(task.fault_seed, task.trial))
         est = _worker_estimator(task.estimator, task.model, task.fault_detection)
         result = score(est, trial, faulty, task.scenario, task.trial, task.fault_detection, task.model, task.trial_set)
         return result.to_dict()
+
+
+@contextlib.contextmanager
+def one_torch_thread() -> Iterator[None]:
+    """Run the block on one torch thread, then give the caller its thread count back.
+
+    Small nets gain nothing from a second thread (on shared cores they lose), and the same thread count
+    gives the same floating-point sums on every machine and backend.
+    """
+    import torch
+
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        yield
     finally:
         torch.set_num_threads(threads)
 

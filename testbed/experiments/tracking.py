@@ -268,20 +268,6 @@ def run_grid(
     only contends, 10x slower on 2 shared cores), and a grid resumed on another machine or thread count
     must not mix episodes computed with other float reduction orders.
     """
-    import torch
-
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    try:
-        return _run_grid(model, out, controllers, estimators, faults, seeds, fraction, target, policy_dir,
-                         seconds, onset, progress, estimator_path)  # fmt: skip
-    finally:
-        torch.set_num_threads(threads)
-
-
-def _run_grid(model, out, controllers, estimators, faults, seeds, fraction, target, policy_dir, seconds, onset,
-              progress, estimator_path) -> Path:  # fmt: skip
-    """:func:`run_grid`'s body, on one torch thread."""
     import json
 
     from tqdm.auto import tqdm
@@ -289,6 +275,7 @@ def _run_grid(model, out, controllers, estimators, faults, seeds, fraction, targ
     from policies.pid import GAINS_FILE
     from testbed.artifacts import artifact_path
     from testbed.experiments.artifacts import load_estimator
+    from testbed.experiments.evaluation import one_torch_thread
 
     out = Path(out)
     if not seeds:
@@ -316,7 +303,8 @@ def _run_grid(model, out, controllers, estimators, faults, seeds, fraction, targ
         cell = cells / f"{c}_{e}_{f}_seed{s}.npz"
         ep = _load_cell(cell, cfg)
         if ep is None:
-            ep = run_episode(cfg, variants[e], ctrls[c, e])
+            with one_torch_thread():
+                ep = run_episode(cfg, variants[e], ctrls[c, e])
             _save_cell(cell, ep)
         rows.append(episode_row(c, e, f, s, ep, onset))
         if s == seeds[0] and f == "offset":
