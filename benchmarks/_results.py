@@ -12,6 +12,16 @@ from testbed.io import machine  # noqa: F401  (the benchmarks import it from her
 RESULTS = Path(__file__).with_name("RESULTS.md")
 
 
+def pin_to_core(cpu: int) -> bool:
+    """Pin this process to core ``cpu`` (-1: leave it free); True if it is pinned (Linux only)."""
+    import os
+
+    if cpu < 0 or not hasattr(os, "sched_setaffinity"):
+        return False
+    os.sched_setaffinity(0, {cpu})
+    return True
+
+
 def today() -> str:
     return datetime.date.today().isoformat()
 

@@ -14,7 +14,6 @@ tracking error (whole episode, deg) of the trained policy and of the zero-action
 from __future__ import annotations
 
 import argparse
-import os
 import time
 
 import gymnasium as gym
@@ -24,7 +23,7 @@ from stable_baselines3 import PPO
 from stable_baselines3.common.vec_env import DummyVecEnv
 
 import testbed
-from _results import machine, today, update_section
+from _results import machine, pin_to_core, today, update_section
 from policies.vec_env import SB3VecEnv
 from testbed.splits import TEST_EPISODES
 
@@ -68,8 +67,7 @@ def main() -> None:
     parser.add_argument("--no-write", action="store_true")
     args = parser.parse_args()
     torch.set_num_threads(1)
-    if args.cpu >= 0 and hasattr(os, "sched_setaffinity"):
-        os.sched_setaffinity(0, {args.cpu})
+    pin_to_core(args.cpu)
     zero = tracking_error(lambda o: np.zeros((len(o), 4), np.float32), EVAL_SEEDS)
     runs = [train("vector", args.envs, args.timesteps), train("single", 1, args.timesteps)]
     vec, one = runs

@@ -15,7 +15,6 @@ the RSS growth of building the full stack of the largest N, divided by N.
 from __future__ import annotations
 
 import argparse
-import os
 import subprocess
 import sys
 import time
@@ -25,7 +24,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from _results import machine, today, update_section
+from _results import machine, pin_to_core, today, update_section
 from testbed.envs import KneeTrackingEnv
 from testbed.experiments.tracking import shipped_estimator
 from testbed.faults import FaultSchedule
@@ -238,10 +237,7 @@ def main() -> None:
     parser.add_argument("--no-write", action="store_true")
     args = parser.parse_args()
     torch.set_num_threads(1)
-    pinned = False
-    if args.cpu >= 0 and hasattr(os, "sched_setaffinity"):
-        os.sched_setaffinity(0, {args.cpu})
-        pinned = True
+    pinned = pin_to_core(args.cpu)
     ns = [int(x) for x in args.legs.split(",")]
     model = args.model
     est = shipped_estimator(model)

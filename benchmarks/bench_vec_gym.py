@@ -16,7 +16,6 @@ estimator), over N - 1.
 from __future__ import annotations
 
 import argparse
-import os
 import subprocess
 import sys
 import time
@@ -28,7 +27,7 @@ import torch
 from gymnasium.vector import AutoresetMode
 
 import testbed
-from _results import machine, today, update_section
+from _results import machine, pin_to_core, today, update_section
 from testbed.faults import FaultSchedule
 from testbed.io import atomic_save
 
@@ -196,10 +195,7 @@ def main() -> None:
     parser.add_argument("--no-write", action="store_true")
     args = parser.parse_args()
     torch.set_num_threads(1)
-    pinned = False
-    if args.cpu >= 0 and hasattr(os, "sched_setaffinity"):
-        os.sched_setaffinity(0, {args.cpu})
-        pinned = True
+    pinned = pin_to_core(args.cpu)
     ns = [int(x) for x in args.legs.split(",")]
     table = measure(ns, args.rounds, args.episodes)
     big = max(ns)
