@@ -493,6 +493,7 @@ TRAIN_FLAGS = {
     "dagger_rounds": {"type": _NONNEG_INT},
     "dagger_seconds": {"type": _NONNEG_FLOAT},
     "dagger_epochs": {"type": _POS_INT},
+    "dagger_faults": {"type": _NONNEG_FLOAT},
 }
 
 

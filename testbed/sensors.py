@@ -42,6 +42,7 @@ alone; :func:`sense_recording` is the one function that runs it over a recording
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -694,6 +695,24 @@ class SensorArray:
             )
         raw, out = _stream_step(self._chains, self._state, _ONE, block[None])
         return raw[0], out[0]
+
+    def healthy_twin(self) -> SensorArray:
+        """A copy of this streaming run that goes on without faults: the same state and noise stream.
+
+        Stepped with the same lengths, the twin reads what the sensors would read had no fault ever
+        started from now on (the noise is drawn per sensor and sample whatever the faults do). Closed-loop
+        training data uses it: the motion of a faulted loop, labelled with healthy readings.
+
+        Raises:
+            SensorError: before ``reset``, or while a fault acts (the state already carries it).
+        """
+        if self._state is None:
+            raise SensorError("call reset(lengths0) before healthy_twin()")
+        if self._state.mask.any():
+            raise SensorError("a fault acts on this run already; take the healthy twin before its onset")
+        twin = copy.deepcopy(self)
+        twin._state.faults[0] = None
+        return twin
 
     # --------------------------------------------------------------------------------------- batch
     def simulate(

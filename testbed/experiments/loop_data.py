@@ -32,6 +32,8 @@ from typing import Any
 import numpy as np
 
 from testbed.envs import TARGET_KINDS, KneeTrackingEnv
+from testbed.experiments.evaluation import PAPER_FAULTS
+from testbed.faults import FaultSchedule
 from testbed.models import load_model
 from testbed.plant import FINE_STEPS, SAMPLE_DT
 from testbed.splits import TRAIN_EPISODES, check_selection
@@ -84,17 +86,25 @@ def multisine(n_steps: int, n_joints: int, rng: np.random.Generator, excitation:
     return out
 
 
-def _rollout(env: KneeTrackingEnv, seed: int, act: Callable[[np.ndarray, int], np.ndarray]) -> Any:
+def _rollout(
+    env: KneeTrackingEnv, seed: int, act: Callable[[np.ndarray, int], np.ndarray], healthy: bool = False
+) -> Any:
+    """One episode of ``act`` in ``env``; ``healthy`` records the readings of the sensors' healthy twin.
+
+    With ``healthy`` the loop runs on the (possibly faulted) readings while the episode records what the
+    same sensors would have read without faults (:meth:`testbed.sensors.SensorArray.healthy_twin`).
+    """
     from testbed.experiments.training import Episode
 
     u, y, q = [], [], []
     try:
         obs, _ = env.reset(seed=int(seed))
+        twin = env.sensed.sensors.healthy_twin() if healthy else None
         for k in range(env.episode_steps):
             a = np.clip(act(obs, k), 0.0, 1.0)
             obs, _, _, _, info = env.step(a)
             u.append(a)
-            y.append(info["readings"])
+            y.append(info["readings"] if twin is None else twin.step(env.leg.lengths_fine)[1])
             q.append(info["true_angles"])
     finally:
         env.close()
@@ -154,19 +164,37 @@ def estimator_loop_episode(
     target: str | None = None,
     seconds: float = 30.0,
     leg_seed: int = 0,
+    faults: FaultSchedule | None = None,
 ) -> Any:
     """The PID with ``gains`` on ``estimator``'s output (a DAgger episode), labelled with the true angle.
 
-    ``target`` None draws the target kind from the seed.
+    ``target`` None draws the target kind from the seed. With ``faults`` (times from the episode's
+    start) the loop runs on the faulted readings, the estimator's detection and all, and the episode
+    records the healthy twin's readings: the motion a faulted loop makes, with the readings both nets
+    must learn (the LSTM predicts healthy readings; the TDFNN's masks stand in for what detection
+    removes). The episode's targets, start and noise are those of the same seed without faults.
     """
     from policies.pid import PIDController
 
     seed = _check_seed(seed)
     if target is None:
         target = TARGET_KINDS[int(np.random.default_rng([seed, 0x4441]).integers(len(TARGET_KINDS)))]
-    env = KneeTrackingEnv(model, estimator, target=target, episode_seconds=seconds, leg_seed=leg_seed)
+    env = KneeTrackingEnv(model, estimator, target=target, episode_seconds=seconds, leg_seed=leg_seed, faults=faults)
     pid = PIDController(model, gains)
-    return _rollout(env, seed, lambda obs, _k: pid.act(obs))
+    return _rollout(env, seed, lambda obs, _k: pid.act(obs), healthy=faults is not None)
+
+
+def dagger_fault(seed: int, seconds: float = 30.0, fraction: float = 0.3) -> FaultSchedule:
+    """The fault of a faulted DAgger episode: one of the paper's four on ``fraction`` of the sensors.
+
+    Drawn from ``seed`` alone (its own stream, so the episode's other draws stay those of the healthy
+    episode): the type uniformly among Lost, Stretch, Offset and Deviation, the onset uniform over the
+    middle half of the episode.
+    """
+    rng = np.random.default_rng([_check_seed(seed), 0x4446])  # "DF"
+    fault = PAPER_FAULTS[int(rng.integers(len(PAPER_FAULTS)))]
+    onset = float(rng.uniform(0.25, 0.75) * seconds)
+    return FaultSchedule([(onset, fault, fraction)])
 
 
 def loop_seeds(first: int, n: int) -> Sequence[int]:

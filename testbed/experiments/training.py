@@ -73,6 +73,9 @@ class TrainConfig:
             ``dagger_epochs`` epochs (DAgger; 0: none).
         dagger_seconds: Seconds of loop episodes (30 s each) per DAgger round.
         dagger_epochs: Fine-tuning epochs per DAgger round (learning rates a third of the configuration's).
+        dagger_faults: Share (0-1) of each DAgger round's episodes run with one of the paper's faults on
+            30 % of the sensors from mid-episode (:func:`testbed.experiments.loop_data.dagger_fault`),
+            recorded with the sensors' healthy readings: the motion the loop makes when a fault hits.
     """
 
     model: str = "original"
@@ -93,6 +96,7 @@ class TrainConfig:
     dagger_rounds: int = 0
     dagger_seconds: float = 0.0
     dagger_epochs: int = 10
+    dagger_faults: float = 0.0
 
     def __post_init__(self) -> None:
         for name in ("excited_seconds", "kinematic_seconds", "dagger_seconds", "closed_loop_seconds"):
@@ -102,6 +106,8 @@ class TrainConfig:
             raise ValueError(
                 f"dagger_rounds must be >= 0 and dagger_epochs >= 1, got {self.dagger_rounds}, {self.dagger_epochs}"
             )
+        if not 0.0 <= self.dagger_faults <= 1.0:
+            raise ValueError(f"dagger_faults is a share of episodes, in [0, 1], got {self.dagger_faults}")
 
     def datasets(self) -> DatasetConfig:
         extra = {"fast_proprioception_seconds": self.fast_seconds, "fast_lstm_seconds": 2 * self.fast_seconds}
@@ -233,7 +239,7 @@ def loop_training_data(cfg: TrainConfig, data_dir: Path, progress: bool = False)
 def dagger_episodes(cfg: TrainConfig, estimator: Any, round_index: int) -> list[Episode]:
     """One DAgger round's loop episodes: the PID on ``estimator``, the estimate's and the oracle's gains in turn."""
     from policies.pid import GAINS_FILE, load_gains
-    from testbed.experiments.loop_data import estimator_loop_episode, loop_seeds
+    from testbed.experiments.loop_data import dagger_fault, estimator_loop_episode, loop_seeds
 
     # Frozen gains (policies/dagger_gains.toml), not the live ones: tune_pid retunes those for the
     # trained estimator, and the recipe must not change with them.
@@ -241,8 +247,19 @@ def dagger_episodes(cfg: TrainConfig, estimator: Any, round_index: int) -> list[
     gains = [load_gains(cfg.model, "estimate", frozen), load_gains(cfg.model, "oracle", frozen)]
     n = int(round(cfg.dagger_seconds / 30.0))
     seeds = loop_seeds(_LOOP_SEED_OFFSET["dagger"] + 1000 * cfg.data_seed + 100 * round_index, n)
+    # The faulted episodes are spread evenly over the pairs (estimate gains, oracle gains), so both
+    # gains meet faults; a pair p is faulted when floor((p + 1) share) > floor(p share).
+    share = cfg.dagger_faults
     return [
-        estimator_loop_episode(cfg.model, estimator, gains[k % 2], s, seconds=30.0, leg_seed=cfg.leg_seed)
+        estimator_loop_episode(
+            cfg.model,
+            estimator,
+            gains[k % 2],
+            s,
+            seconds=30.0,
+            leg_seed=cfg.leg_seed,
+            faults=dagger_fault(s) if np.floor((k // 2 + 1) * share) > np.floor(k // 2 * share) else None,
+        )
         for k, s in enumerate(seeds)
     ]
 

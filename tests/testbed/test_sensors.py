@@ -332,3 +332,27 @@ def test_add_sensors_fills_the_recording(tmp_path):
     assert add_sensors(bare, seed=3, l_min=L_MIN, counts=2).sensor_counts == (2,) * 4
     with pytest.raises(SensorError, match="dt"):
         add_sensors(rec, seed=3, params=dataclasses.replace(SensorParams(), sample_rate=20.0))
+
+
+def test_healthy_twin_goes_on_without_the_faults_on_the_same_noise():
+    from testbed.faults import FaultSchedule
+    from testbed.sensors import SensorConfig
+
+    spec = load_model("original")
+    arr = SensorConfig(seed=3, counts=spec.sensor_counts, l_min=spec.l_min).array(spec.muscle_names)
+    lengths = spec.l_min + 0.01 + 0.005 * np.sin(np.linspace(0, 6, 40 * 10))[:, None]
+    blocks = lengths.reshape(40, 10, -1)
+    with pytest.raises(SensorError, match="reset"):
+        arr.healthy_twin()
+    arr.reset(lengths[0], FaultSchedule([(1.0, "offset", 0.5)]), fault_seed=1, noise_seed=9)
+    clean = SensorConfig(seed=3, counts=spec.sensor_counts, l_min=spec.l_min).array(spec.muscle_names)
+    clean.reset(lengths[0], noise_seed=9)
+    for b in blocks[:5]:
+        arr.step(b), clean.step(b)
+    twin = arr.healthy_twin()
+    for b in blocks[5:]:
+        faulty, a, c = arr.step(b)[1], twin.step(b)[1], clean.step(b)[1]
+        np.testing.assert_array_equal(a, c)
+    assert arr.fault_mask.any() and not np.array_equal(faulty, a)
+    with pytest.raises(SensorError, match="fault acts"):
+        arr.healthy_twin()

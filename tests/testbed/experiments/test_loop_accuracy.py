@@ -141,3 +141,36 @@ def test_multisine_peak_and_band():
     assert spectrum[(f >= 0.19) & (f <= 0.41)].sum() > 0.95 * spectrum.sum()
     with pytest.raises(ValueError, match="band"):
         Excitation(band=(0.5, 6.0))
+
+
+def test_faulted_dagger_episode_records_the_healthy_twin_readings():
+    """With the true angle fed back, the motion does not depend on the sensors: a faulted episode's
+    recorded readings are then exactly those of the same seed without the fault, while the loop
+    itself read the faulted ones."""
+    from testbed.experiments.loop_data import dagger_fault
+    from testbed.faults import FaultSchedule
+
+    seed = TRAIN_EPISODES.seeds[5]
+    gains = load_gains("original", "oracle")
+    healthy = estimator_loop_episode("original", None, gains, seed, seconds=3.0)
+    stretch = FaultSchedule([(1.0, "stretch", 0.3)])
+    faulted = estimator_loop_episode("original", None, gains, seed, seconds=3.0, faults=stretch)
+    np.testing.assert_array_equal(faulted.readings, healthy.readings)
+    np.testing.assert_array_equal(faulted.angles, healthy.angles)
+    schedule = dagger_fault(seed)
+    assert schedule == dagger_fault(seed) and schedule != dagger_fault(seed + 1)
+    (event,) = schedule.events
+    assert 7.5 <= event.start <= 22.5 and event.fraction == 0.3
+    assert event.fault.name in ("lost", "stretch", "offset", "deviation")
+
+
+def test_dagger_fault_share_spreads_over_both_gains(monkeypatch):
+    from testbed.experiments import loop_data, training
+
+    calls = []
+    monkeypatch.setattr(loop_data, "estimator_loop_episode", lambda *a, faults=None, **k: calls.append(faults))
+    cfg = training.TrainConfig(dagger_rounds=1, dagger_seconds=240.0, dagger_faults=0.5)
+    training.dagger_episodes(cfg, None, 0)
+    assert [f is not None for f in calls] == [False, False, True, True, False, False, True, True]
+    with pytest.raises(ValueError, match="dagger_faults"):
+        training.TrainConfig(dagger_faults=1.5)
