@@ -8,8 +8,9 @@ validation episodes (for choosing ``replace``; the test episodes are the grid of
 
 A variant ``w<N>`` is the shipped estimator with the peer test's gate ``peer_width`` = N (its ``replace``
 kept; ``w<N>-<replace>`` sets both); ``name=value`` sets detection options
-(``peer_prior=0.5+peer_min=2``). Besides tracking and estimate error it counts the healthy readings
-the detector removed.
+(``peer_prior=0.5+peer_min=2``). ``--artifact NAME=PATH`` (repeatable) adds another trained estimator
+as a variant NAME, as saved (for weighing retrained nets in the loop: issue 11). Besides tracking and
+estimate error it counts the healthy readings the detector removed.
 """
 
 from __future__ import annotations
@@ -21,6 +22,7 @@ import torch
 
 from _results import machine, today, update_section
 from testbed.experiments import tracking as T
+from testbed.experiments.artifacts import load_estimator
 from testbed.experiments.world import BEFORE_ISSUE_13
 from testbed.splits import check_selection, episode_set
 
@@ -46,6 +48,8 @@ def main() -> None:
     parser.add_argument("--variants", default="auto,peers,before")
     parser.add_argument("--seeds", type=int, default=6)
     parser.add_argument("--first", type=int, default=1000, help="first episode seed (of the validation set)")
+    parser.add_argument("--artifact", action="append", default=[], help="NAME=PATH: a trained estimator as a variant")
+    parser.add_argument("--section", default="world-loop")
     parser.add_argument("--no-write", action="store_true")
     args = parser.parse_args()
     torch.set_num_threads(1)
@@ -55,11 +59,18 @@ def main() -> None:
     check_selection(episodes=seeds, what="bench_world_loop")
     est = T.shipped_estimator("original")
     ctrl = T.load_controller("pid", "original", source="estimate")
-    names = args.variants.split(",")
+    names = [n for n in args.variants.split(",") if n]
+    artifacts = {}
+    for spec in args.artifact:
+        name, sep, path = spec.partition("=")
+        if not sep or not name or not path:
+            parser.error(f"--artifact takes NAME=PATH, got {spec!r}")
+        artifacts[name] = load_estimator(path, "original")
+        names.append(name)
     track, error, alarms = {}, {}, {}
     for fault in FAULTS:
         for name in names:
-            e = variant(est, name)
+            e = artifacts[name] if name in artifacts else variant(est, name)
             rows = []
             for s in seeds:
                 cfg = T.TrackConfig("original", "pid", "fd", fault, 0.3, seed=s)
@@ -81,7 +92,9 @@ def main() -> None:
         "",
         f"- Date: {today()}; machine: {machine()}; shared with other jobs",
         f"- Command: `python benchmarks/bench_world_loop.py --variants {args.variants} --seeds {args.seeds} "
-        f"--first {args.first}`",
+        f"--first {args.first}"
+        + "".join(f" --artifact {a}" for a in args.artifact)
+        + (f" --section {args.section}`" if args.section != "world-loop" else "`"),
         f"- `original`, PID on the estimate (fd), 30 % of the sensors faulty from the onset, validation episodes "
         f"{seeds[0]}-{seeds[-1]}; the shipped estimator with `replace` as named (*before*: the detector before "
         "issue 13, replace mu). Tracking RMSE of the true angle after the onset [deg], mean over episodes, and "
@@ -108,7 +121,7 @@ def main() -> None:
     text = "\n".join(lines)
     print(text)
     if not args.no_write:
-        update_section("world-loop", text)
+        update_section(args.section, text)
 
 
 if __name__ == "__main__":

@@ -36,6 +36,7 @@ DETECTION_FIELDS = (
     "range_margin",
     "posture_prior",
     "backoff_gate",
+    "backoff_hold",
     "cusum_limit",
     "cusum_alarm",
 )
@@ -129,6 +130,10 @@ class EstimatorConfig:
     """Peer test: where all muscles' consensus lies farther than this many ``posture_scale`` from every
     training posture, the detector cannot tell good readings from bad ones and removes only invalid
     readings (as without fault detection); 0: never back off."""
+    backoff_hold: int = 0
+    """Peer test: readings removed before a back-off stay removed through its first this many steps
+    (:func:`estimators.detection.hold_through_backoff`: the short back-offs of fast motion must not
+    release a caught fault); 0: released at once."""
     cusum_limit: float = 0.0
     """Integrated excess over the gate, capped here, before a flag clears (in steps of full excess;
     :func:`estimators.detection.integrate`); 0 judges each step alone (the paper)."""
@@ -214,6 +219,9 @@ class EstimatorConfig:
         for name in positive:
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"config field {name} must be >= 1, got {getattr(self, name)}")
+        if not (float(self.backoff_hold) == int(self.backoff_hold) and self.backoff_hold >= 0):
+            raise ValueError(f"config field backoff_hold must be a whole number of steps >= 0, got {self.backoff_hold}")
+        object.__setattr__(self, "backoff_hold", int(self.backoff_hold))
         for name in ("lstm_epochs", "tdfnn_epochs", "lstm_patience", "tdfnn_patience", "warmup"):
             if int(getattr(self, name)) < 0:
                 raise ValueError(f"config field {name} must be >= 0, got {getattr(self, name)}")

@@ -468,12 +468,17 @@ class DetectorState:
         cusum: (..., S) integrated excess of :func:`integrate`, or None.
         flagged: (..., S) flags of the last step, or None.
         prev_z: (..., S) standardised readings of the last step for the peer test's rate, or None.
+        backoff_run: The peer test's back-off: consecutive back-off steps up to the last (per stream).
+        held: (..., S) readings removed at the last step before the current back-off (or at the last
+            step), which :func:`hold_through_backoff` keeps removed; None: none.
     """
 
     run: int | np.ndarray = 0
     cusum: np.ndarray | None = field(default=None, compare=False)
     flagged: np.ndarray | None = field(default=None, compare=False)
     prev_z: np.ndarray | None = field(default=None, compare=False)
+    backoff_run: int | np.ndarray = 0
+    held: np.ndarray | None = field(default=None, compare=False)
 
 
 @dataclass(frozen=True)
@@ -502,6 +507,45 @@ class Processed:
     cancelled: np.ndarray
     run: int | np.ndarray
     state: DetectorState = field(default_factory=DetectorState)
+
+
+def hold_through_backoff(
+    zeroed: np.ndarray,
+    backoff: np.ndarray,
+    hold: int,
+    run: int | np.ndarray = 0,
+    held: np.ndarray | None = None,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Keep the readings removed before a back-off removed through its first ``hold`` steps.
+
+    Where the peer test backs off it removes only invalid readings. Fast motion makes short back-offs
+    (the sensors' delays spread the readings away from every static posture for a few steps), and
+    releasing the sensors a fault had been caught on for those steps feeds the fault straight into the
+    estimate; a fault does not heal in a step. A back-off longer than ``hold`` steps (most sensors
+    failing alike, where the consensus itself is wrong) releases them as before.
+
+    Args:
+        zeroed: (T, ..., S) removed readings, after the back-off's cancelling.
+        backoff: (T, ...) True where the peer test backed off.
+        hold: Back-off steps through which the earlier removals hold (0: none).
+        run: Consecutive back-off steps before the first (streaming state): an int or an array of the
+            stream axes' shape.
+        held: (..., S) the removals that hold (streaming state), or None.
+
+    Returns:
+        ``(zeroed, run, held)``: the removals with the held ones added, and the state after the last step.
+    """
+    zeroed = np.array(zeroed, dtype=bool)
+    shape = zeroed.shape[1:]
+    run = np.array(np.broadcast_to(run, shape[:-1]), dtype=np.int64)
+    held = np.zeros(shape, bool) if held is None else np.array(np.broadcast_to(held, shape), bool)
+    for t in range(len(zeroed)):
+        b = backoff[t]
+        run = np.where(b, run + 1, 0)
+        keep = (b & (run <= hold))[..., None]
+        zeroed[t] = zeroed[t] | (keep & held)
+        held = np.where(b[..., None], held, zeroed[t])
+    return zeroed, run, held
 
 
 def _lstm_test(y, mu, sigma, n_sigma, groups, consensus_gate, common_mode_method, consensus_prior) -> np.ndarray:
@@ -542,6 +586,7 @@ def process_readings(
     range_margin: float = np.inf,
     posture_prior: float = 0.0,
     backoff_gate: float = np.inf,
+    backoff_hold: int = 0,
     cusum_limit: float = 0.0,
     cusum_alarm: float = 0.0,
     state: DetectorState | None = None,
@@ -577,6 +622,8 @@ def process_readings(
         posture_prior: :func:`peer_test`'s ``posture_prior``.
         backoff_gate: :func:`peer_test`'s ``backoff_gate``: where it backs off, only invalid readings
             are removed (as without fault detection; ``cancelled`` says where).
+        backoff_hold: :func:`hold_through_backoff`'s ``hold``: readings removed before a back-off stay
+            removed for its first this many steps (0: released at once).
         cusum_limit: :func:`integrate`'s ``limit`` (0: each step judged alone).
         cusum_alarm: :func:`integrate`'s ``alarm``.
         state: The detector's state after the previous step (None: a fresh start).
@@ -615,6 +662,10 @@ def process_readings(
         # good readings from bad ones and leaves them as they are.
         cancelled = cancelled | backoff
         zeroed = np.where(cancelled[..., None], invalid, flagged)
+        if backoff_hold > 0:
+            zeroed, backoff_run, held = hold_through_backoff(
+                zeroed, backoff, backoff_hold, state.backoff_run, state.held
+            )
     else:
         zeroed = invalid
     if replace == "zero":
@@ -628,7 +679,9 @@ def process_readings(
     else:
         fill = mu
     rows = np.where(zeroed, fill, y).astype(np.float32, copy=False)
-    new_state = DetectorState(run=run, cusum=cusum, flagged=last, prev_z=prev_z)
+    if not (fault_detection and backoff_hold > 0):
+        backoff_run, held = state.backoff_run, state.held
+    new_state = DetectorState(run=run, cusum=cusum, flagged=last, prev_z=prev_z, backoff_run=backoff_run, held=held)
     return Processed(
         rows=rows, zeroed=zeroed, anomaly=anomaly, flagged=flagged, cancelled=cancelled, run=run, state=new_state
     )

@@ -300,6 +300,7 @@ class GracefulDegradationEstimator:
             # Both in units of how far healthy readings lie from the training postures (per leg).
             posture_prior=c.posture_prior * scale,
             backoff_gate=c.backoff_gate * scale if c.backoff_gate > 0 else np.inf,
+            backoff_hold=c.backoff_hold,
             cusum_limit=c.cusum_limit,
             cusum_alarm=c.cusum_alarm,
             state=state,
@@ -478,6 +479,8 @@ class EstimatorBatch:
         self._cusum = np.zeros((self.n, s), dtype=np.float32)
         self._flagged = np.zeros((self.n, s), dtype=bool)
         self._prev_z = np.full((self.n, s), np.nan, dtype=np.float32)
+        self._backoff_run = np.zeros(self.n, dtype=np.int64)
+        self._held = np.zeros((self.n, s), dtype=bool)
         self.reset()
 
     @property
@@ -532,17 +535,31 @@ class EstimatorBatch:
         self._cusum[sel] = 0.0
         self._flagged[sel] = False
         self._prev_z[sel] = np.nan
+        self._backoff_run[sel] = 0
+        self._held[sel] = False
 
     def _detector_state(self, rows: np.ndarray) -> DetectorState:
         """The detector's state of some streams, as :func:`estimators.detection.process_readings` takes it."""
         return DetectorState(
-            run=self._run[rows], cusum=self._cusum[rows], flagged=self._flagged[rows], prev_z=self._prev_z[rows]
+            run=self._run[rows],
+            cusum=self._cusum[rows],
+            flagged=self._flagged[rows],
+            prev_z=self._prev_z[rows],
+            backoff_run=self._backoff_run[rows],
+            held=self._held[rows],
         )
 
     def _keep_detector_state(self, rows: np.ndarray, state: DetectorState) -> None:
         """Store the detector's state of some streams after a step (what it did not carry stays)."""
         self._run[rows] = state.run
-        for mine, theirs in ((self._cusum, state.cusum), (self._flagged, state.flagged), (self._prev_z, state.prev_z)):
+        self._backoff_run[rows] = state.backoff_run
+        pairs = (
+            (self._cusum, state.cusum),
+            (self._flagged, state.flagged),
+            (self._prev_z, state.prev_z),
+            (self._held, state.held),
+        )
+        for mine, theirs in pairs:
             if theirs is not None:
                 mine[rows] = theirs
 

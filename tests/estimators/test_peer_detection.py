@@ -6,7 +6,7 @@ from estimator_helpers import LAYOUT, constant_estimator, offset_fault, syntheti
 
 from estimators import load_artifact, save_artifact
 from estimators.calibration import PeerCalibration
-from estimators.detection import DetectorState, integrate, peer_test, process_readings
+from estimators.detection import DetectorState, hold_through_backoff, integrate, peer_test, process_readings
 
 S, G = LAYOUT.n_sensors, LAYOUT.n_muscles
 GROUPS = list(LAYOUT.slices())
@@ -119,6 +119,40 @@ def test_the_detector_backs_off_where_the_consensus_is_no_posture():
     assert backed.zeroed[:, 33].all() and backed.zeroed.sum() == 4  # only the invalid reading is removed
 
 
+def test_removals_hold_through_the_first_steps_of_a_backoff_only():
+    zeroed = np.zeros((9, 3), bool)
+    zeroed[:3, 0] = True  # sensor 0 caught before the back-off
+    zeroed[3:, 2] = True  # sensor 2 invalid (removed even while backing off)
+    zeroed[8, 1] = True  # sensor 1 caught after it
+    backoff = np.array([0, 0, 0, 1, 1, 1, 0, 1, 0], bool)
+    out, run, held = hold_through_backoff(zeroed, backoff, hold=2)
+    # steps 3-4 hold sensor 0, step 5 is the third back-off step: released; the next back-off (step 7)
+    # holds what was removed at step 6 (sensor 2 only)
+    assert out[:, 0].tolist() == [True] * 5 + [False] * 4
+    assert out[:, 2].tolist() == [False] * 3 + [True] * 6 and out[:, 1].tolist() == [False] * 8 + [True]
+    assert run == 0 and held.tolist() == [False, True, True]
+    assert np.array_equal(hold_through_backoff(zeroed, backoff, hold=0)[0], zeroed)
+    # carried across calls: the same as one pass
+    a = hold_through_backoff(zeroed[:4], backoff[:4], 2)
+    b = hold_through_backoff(zeroed[4:], backoff[4:], 2, a[1], a[2])
+    assert np.array_equal(np.concatenate([a[0], b[0]]), out)
+
+
+def test_a_caught_fault_stays_removed_through_a_short_backoff():
+    y = np.full((8, S), MU, np.float32)
+    y[:, 0:3] += 3.0  # three offset sensors of the first muscle, caught by their peers
+    y[3:5, 10:20] += 2.0  # the second muscle off the posture line for two steps: the detector backs off
+    released = _estimator(**PEERS, backoff_gate=0.5).estimate(np.zeros((8, 4)), y)
+    held = _estimator(**PEERS, backoff_gate=0.5, backoff_hold=2).estimate(np.zeros((8, 4)), y)
+    assert released.vote_cancelled[3:5].all() and not released.vote_cancelled[[0, 1, 2, 5, 6, 7]].any()
+    assert not released.zeroed[3:5].any() and held.zeroed[3:5, 0:3].all()
+    assert held.zeroed[3:5].sum() == 6 and np.array_equal(
+        held.zeroed[[0, 1, 2, 5, 6, 7]], released.zeroed[[0, 1, 2, 5, 6, 7]]
+    )
+    with pytest.raises(ValueError, match="backoff_hold"):
+        _estimator(**PEERS, backoff_hold=1.5)
+
+
 def test_without_a_calibration_the_peer_options_change_nothing():
     y = _world_shift()
     y[:, 3] += 4.0
@@ -189,7 +223,7 @@ def test_process_readings_carries_its_state_across_calls():
 @pytest.fixture(scope="module")
 def peer_estimator(trained):
     return trained.estimator.calibrated(synthetic_leg(2400, seed=1).y).with_options(
-        **PEERS, posture_prior=6.0, backoff_gate=4.0, cusum_limit=20.0, cusum_alarm=1.0
+        **PEERS, posture_prior=6.0, backoff_gate=4.0, backoff_hold=5, cusum_limit=20.0, cusum_alarm=1.0
     )
 
 
