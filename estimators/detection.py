@@ -471,6 +471,7 @@ class DetectorState:
         backoff_run: The peer test's back-off: consecutive back-off steps up to the last (per stream).
         held: (..., S) readings removed at the last step before the current back-off (or at the last
             step), which :func:`hold_through_backoff` keeps removed; None: none.
+        last_fill: (..., S) what removed readings became at that step (normalised), or None (no step yet).
     """
 
     run: int | np.ndarray = 0
@@ -479,6 +480,7 @@ class DetectorState:
     prev_z: np.ndarray | None = field(default=None, compare=False)
     backoff_run: int | np.ndarray = 0
     held: np.ndarray | None = field(default=None, compare=False)
+    last_fill: np.ndarray | None = field(default=None, compare=False)
 
 
 @dataclass(frozen=True)
@@ -511,41 +513,59 @@ class Processed:
 
 def hold_through_backoff(
     zeroed: np.ndarray,
+    fill: np.ndarray,
     backoff: np.ndarray,
     hold: int,
     run: int | np.ndarray = 0,
     held: np.ndarray | None = None,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    last_fill: np.ndarray | None = None,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Keep the readings removed before a back-off removed through its first ``hold`` steps.
 
     Where the peer test backs off it removes only invalid readings. Fast motion makes short back-offs
     (the sensors' delays spread the readings away from every static posture for a few steps), and
     releasing the sensors a fault had been caught on for those steps feeds the fault straight into the
-    estimate; a fault does not heal in a step. A back-off longer than ``hold`` steps (most sensors
-    failing alike, where the consensus itself is wrong) releases them as before.
+    estimate; a fault does not heal in a step. Through the held steps a removed reading keeps the value
+    it was given at the last step before the back-off: what the peers would impute from now on comes
+    from a consensus that is no posture of the leg (that is why the test backed off). A back-off longer
+    than ``hold`` steps (most sensors failing alike, where the consensus itself is wrong) releases them
+    as before.
 
     Args:
         zeroed: (T, ..., S) removed readings, after the back-off's cancelling.
+        fill: What removed readings become, broadcastable to ``zeroed`` (normalised units).
         backoff: (T, ...) True where the peer test backed off.
         hold: Back-off steps through which the earlier removals hold (0: none).
         run: Consecutive back-off steps before the first (streaming state): an int or an array of the
             stream axes' shape.
         held: (..., S) the removals that hold (streaming state), or None.
+        last_fill: (..., S) the fill of the last step before the back-off (streaming state; NaN or None:
+            none yet).
 
     Returns:
-        ``(zeroed, run, held)``: the removals with the held ones added, and the state after the last step.
+        ``(zeroed, fill, run, held, last_fill)``: the removals with the held ones added, the fill with the
+        held steps' values, and the state after the last step.
     """
     zeroed = np.array(zeroed, dtype=bool)
+    fill = np.array(np.broadcast_to(fill, zeroed.shape), dtype=np.float32)
     shape = zeroed.shape[1:]
     run = np.array(np.broadcast_to(run, shape[:-1]), dtype=np.int64)
     held = np.zeros(shape, bool) if held is None else np.array(np.broadcast_to(held, shape), bool)
+    last = (
+        np.full(shape, np.nan, np.float32)
+        if last_fill is None
+        else np.array(np.broadcast_to(last_fill, shape), np.float32)
+    )
     for t in range(len(zeroed)):
         b = backoff[t]
         run = np.where(b, run + 1, 0)
         keep = (b & (run <= hold))[..., None]
         zeroed[t] = zeroed[t] | (keep & held)
+        last = np.where(np.isnan(last), fill[t], last)  # nothing kept since the reset: this step's
+        fill[t] = np.where(keep, last, fill[t])
         held = np.where(b[..., None], held, zeroed[t])
-    return zeroed, run, held
+        last = np.where(b[..., None], last, fill[t])
+    return zeroed, fill, run, held, last
 
 
 def _lstm_test(y, mu, sigma, n_sigma, groups, consensus_gate, common_mode_method, consensus_prior) -> np.ndarray:
@@ -662,10 +682,6 @@ def process_readings(
         # good readings from bad ones and leaves them as they are.
         cancelled = cancelled | backoff
         zeroed = np.where(cancelled[..., None], invalid, flagged)
-        if backoff_hold > 0:
-            zeroed, backoff_run, held = hold_through_backoff(
-                zeroed, backoff, backoff_hold, state.backoff_run, state.held
-            )
     else:
         zeroed = invalid
     if replace == "zero":
@@ -678,10 +694,22 @@ def process_readings(
         fill = np.where(np.isfinite(imputed) & ~agree, imputed, mu)
     else:
         fill = mu
+    if fault_detection and backoff_hold > 0:
+        zeroed, fill, backoff_run, held, last_fill = hold_through_backoff(
+            zeroed, fill, backoff, backoff_hold, state.backoff_run, state.held, state.last_fill
+        )
+    else:
+        backoff_run, held, last_fill = state.backoff_run, state.held, state.last_fill
     rows = np.where(zeroed, fill, y).astype(np.float32, copy=False)
-    if not (fault_detection and backoff_hold > 0):
-        backoff_run, held = state.backoff_run, state.held
-    new_state = DetectorState(run=run, cusum=cusum, flagged=last, prev_z=prev_z, backoff_run=backoff_run, held=held)
+    new_state = DetectorState(
+        run=run,
+        cusum=cusum,
+        flagged=last,
+        prev_z=prev_z,
+        backoff_run=backoff_run,
+        held=held,
+        last_fill=last_fill,
+    )
     return Processed(
         rows=rows, zeroed=zeroed, anomaly=anomaly, flagged=flagged, cancelled=cancelled, run=run, state=new_state
     )
