@@ -471,7 +471,8 @@ class DetectorState:
         backoff_run: The peer test's back-off: consecutive back-off steps up to the last (per stream).
         held: (..., S) readings removed at the last step before the current back-off (or at the last
             step), which :func:`hold_through_backoff` keeps removed; None: none.
-        last_fill: (..., S) what removed readings became at that step (normalised), or None (no step yet).
+        anchor: (..., S) what removed readings became at that step minus the LSTM's mu (normalised), or
+            None (no step yet).
     """
 
     run: int | np.ndarray = 0
@@ -480,7 +481,7 @@ class DetectorState:
     prev_z: np.ndarray | None = field(default=None, compare=False)
     backoff_run: int | np.ndarray = 0
     held: np.ndarray | None = field(default=None, compare=False)
-    last_fill: np.ndarray | None = field(default=None, compare=False)
+    anchor: np.ndarray | None = field(default=None, compare=False)
 
 
 @dataclass(frozen=True)
@@ -514,36 +515,38 @@ class Processed:
 def hold_through_backoff(
     zeroed: np.ndarray,
     fill: np.ndarray,
+    mu: np.ndarray,
     backoff: np.ndarray,
     hold: int,
     run: int | np.ndarray = 0,
     held: np.ndarray | None = None,
-    last_fill: np.ndarray | None = None,
+    anchor: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Keep the readings removed before a back-off removed through its first ``hold`` steps.
 
     Where the peer test backs off it removes only invalid readings. Fast motion makes short back-offs
     (the sensors' delays spread the readings away from every static posture for a few steps), and
     releasing the sensors a fault had been caught on for those steps feeds the fault straight into the
-    estimate; a fault does not heal in a step. Through the held steps a removed reading keeps the value
-    it was given at the last step before the back-off: what the peers would impute from now on comes
-    from a consensus that is no posture of the leg (that is why the test backed off). A back-off longer
-    than ``hold`` steps (most sensors failing alike, where the consensus itself is wrong) releases them
-    as before.
+    estimate; a fault does not heal in a step. What the peers would impute during a back-off comes from
+    a consensus that is no posture of the leg (that is why the test backed off), so a held reading is
+    the value it was given at the last step before the back-off moved on by the LSTM's predicted change
+    since then (``mu`` follows the motion the excitations make). A back-off longer than ``hold`` steps
+    (most sensors failing alike, where the consensus itself is wrong) releases them as before.
 
     Args:
         zeroed: (T, ..., S) removed readings, after the back-off's cancelling.
         fill: What removed readings become, broadcastable to ``zeroed`` (normalised units).
+        mu: (T, ..., S) the LSTM's predicted healthy readings (normalised).
         backoff: (T, ...) True where the peer test backed off.
         hold: Back-off steps through which the earlier removals hold (0: none).
         run: Consecutive back-off steps before the first (streaming state): an int or an array of the
             stream axes' shape.
         held: (..., S) the removals that hold (streaming state), or None.
-        last_fill: (..., S) the fill of the last step before the back-off (streaming state; NaN or None:
-            none yet).
+        anchor: (..., S) fill minus ``mu`` at the last step before the back-off (streaming state; NaN
+            or None: none yet).
 
     Returns:
-        ``(zeroed, fill, run, held, last_fill)``: the removals with the held ones added, the fill with the
+        ``(zeroed, fill, run, held, anchor)``: the removals with the held ones added, the fill with the
         held steps' values, and the state after the last step.
     """
     zeroed = np.array(zeroed, dtype=bool)
@@ -551,21 +554,19 @@ def hold_through_backoff(
     shape = zeroed.shape[1:]
     run = np.array(np.broadcast_to(run, shape[:-1]), dtype=np.int64)
     held = np.zeros(shape, bool) if held is None else np.array(np.broadcast_to(held, shape), bool)
-    last = (
-        np.full(shape, np.nan, np.float32)
-        if last_fill is None
-        else np.array(np.broadcast_to(last_fill, shape), np.float32)
-    )
+    nan = np.full(shape, np.nan, np.float32)
+    anchor = nan if anchor is None else np.array(np.broadcast_to(anchor, shape), np.float32)
     for t in range(len(zeroed)):
         b = backoff[t]
         run = np.where(b, run + 1, 0)
         keep = (b & (run <= hold))[..., None]
         zeroed[t] = zeroed[t] | (keep & held)
-        last = np.where(np.isnan(last), fill[t], last)  # nothing kept since the reset: this step's
-        fill[t] = np.where(keep, last, fill[t])
+        offset = fill[t] - mu[t]
+        anchor = np.where(np.isnan(anchor), offset, anchor)  # nothing kept since the reset: this step's
+        fill[t] = np.where(keep, mu[t] + anchor, fill[t])
         held = np.where(b[..., None], held, zeroed[t])
-        last = np.where(b[..., None], last, fill[t])
-    return zeroed, fill, run, held, last
+        anchor = np.where(b[..., None], anchor, offset)
+    return zeroed, fill, run, held, anchor
 
 
 def _lstm_test(y, mu, sigma, n_sigma, groups, consensus_gate, common_mode_method, consensus_prior) -> np.ndarray:
@@ -695,11 +696,11 @@ def process_readings(
     else:
         fill = mu
     if fault_detection and backoff_hold > 0:
-        zeroed, fill, backoff_run, held, last_fill = hold_through_backoff(
-            zeroed, fill, backoff, backoff_hold, state.backoff_run, state.held, state.last_fill
+        zeroed, fill, backoff_run, held, anchor = hold_through_backoff(
+            zeroed, fill, mu, backoff, backoff_hold, state.backoff_run, state.held, state.anchor
         )
     else:
-        backoff_run, held, last_fill = state.backoff_run, state.held, state.last_fill
+        backoff_run, held, anchor = state.backoff_run, state.held, state.anchor
     rows = np.where(zeroed, fill, y).astype(np.float32, copy=False)
     new_state = DetectorState(
         run=run,
@@ -708,7 +709,7 @@ def process_readings(
         prev_z=prev_z,
         backoff_run=backoff_run,
         held=held,
-        last_fill=last_fill,
+        anchor=anchor,
     )
     return Processed(
         rows=rows, zeroed=zeroed, anomaly=anomaly, flagged=flagged, cancelled=cancelled, run=run, state=new_state

@@ -481,7 +481,7 @@ class EstimatorBatch:
         self._prev_z = np.full((self.n, s), np.nan, dtype=np.float32)
         self._backoff_run = np.zeros(self.n, dtype=np.int64)
         self._held = np.zeros((self.n, s), dtype=bool)
-        self._last_fill = np.full((self.n, s), np.nan, dtype=np.float32)
+        self._anchor = np.full((self.n, s), np.nan, dtype=np.float32)
         self.reset()
 
     @property
@@ -538,7 +538,7 @@ class EstimatorBatch:
         self._prev_z[sel] = np.nan
         self._backoff_run[sel] = 0
         self._held[sel] = False
-        self._last_fill[sel] = np.nan
+        self._anchor[sel] = np.nan
 
     def _detector_state(self, rows: np.ndarray) -> DetectorState:
         """The detector's state of some streams, as :func:`estimators.detection.process_readings` takes it."""
@@ -549,7 +549,7 @@ class EstimatorBatch:
             prev_z=self._prev_z[rows],
             backoff_run=self._backoff_run[rows],
             held=self._held[rows],
-            last_fill=self._last_fill[rows],
+            anchor=self._anchor[rows],
         )
 
     def _keep_detector_state(self, rows: np.ndarray, state: DetectorState) -> None:
@@ -561,7 +561,7 @@ class EstimatorBatch:
             (self._flagged, state.flagged),
             (self._prev_z, state.prev_z),
             (self._held, state.held),
-            (self._last_fill, state.last_fill),
+            (self._anchor, state.anchor),
         )
         for mine, theirs in pairs:
             if theirs is not None:

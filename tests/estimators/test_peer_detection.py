@@ -126,22 +126,27 @@ def test_removals_hold_through_the_first_steps_of_a_backoff_only():
     zeroed[8, 1] = True  # sensor 1 caught after it
     backoff = np.array([0, 0, 0, 1, 1, 1, 0, 1, 0], bool)
     fill = np.arange(27, dtype=np.float32).reshape(9, 3)  # what the peers would impute, step by step
-    out, held_fill, run, held, last = hold_through_backoff(zeroed, fill, backoff, hold=2)
+    mu = np.zeros((9, 3), np.float32)
+    out, held_fill, run, held, anchor = hold_through_backoff(zeroed, fill, mu, backoff, hold=2)
     # steps 3-4 hold sensor 0, step 5 is the third back-off step: released; the next back-off (step 7)
     # holds what was removed at step 6 (sensor 2 only)
     assert out[:, 0].tolist() == [True] * 5 + [False] * 4
     assert out[:, 2].tolist() == [False] * 3 + [True] * 6 and out[:, 1].tolist() == [False] * 8 + [True]
     assert run == 0 and held.tolist() == [False, True, True]
-    # the held steps keep the fill of the step before the back-off; other steps keep their own
+    # with mu still, the held steps keep the fill of the step before the back-off; other steps their own
     np.testing.assert_array_equal(held_fill[3], fill[2])
     np.testing.assert_array_equal(held_fill[4], fill[2])
     np.testing.assert_array_equal(held_fill[7], fill[6])
     np.testing.assert_array_equal(held_fill[[0, 1, 2, 5, 6, 8]], fill[[0, 1, 2, 5, 6, 8]])
-    np.testing.assert_array_equal(last, fill[8])
-    assert np.array_equal(hold_through_backoff(zeroed, fill, backoff, hold=0)[0], zeroed)
+    np.testing.assert_array_equal(anchor, fill[8])
+    # a moving mu carries the held value along: fill before the back-off plus mu's change since
+    moving = np.repeat(10.0 * np.arange(9, dtype=np.float32)[:, None], 3, axis=1)
+    carried = hold_through_backoff(zeroed, fill + moving, moving, backoff, hold=2)[1]
+    np.testing.assert_array_equal(carried[4], fill[2] + moving[4])
+    assert np.array_equal(hold_through_backoff(zeroed, fill, mu, backoff, hold=0)[0], zeroed)
     # carried across calls: the same as one pass
-    a = hold_through_backoff(zeroed[:4], fill[:4], backoff[:4], 2)
-    b = hold_through_backoff(zeroed[4:], fill[4:], backoff[4:], 2, a[2], a[3], a[4])
+    a = hold_through_backoff(zeroed[:4], fill[:4], mu[:4], backoff[:4], 2)
+    b = hold_through_backoff(zeroed[4:], fill[4:], mu[4:], backoff[4:], 2, a[2], a[3], a[4])
     assert np.array_equal(np.concatenate([a[0], b[0]]), out)
     np.testing.assert_array_equal(np.concatenate([a[1], b[1]]), held_fill)
 
