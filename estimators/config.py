@@ -38,6 +38,7 @@ DETECTION_FIELDS = (
     "backoff_gate",
     "cusum_limit",
     "cusum_alarm",
+    "peer_rough",
 )
 # Fields of the output filter that inverts the sensors' delay: they act after the networks, so they may
 # change on a trained estimator too (the delay model itself, delay_zeta and delay_omega_n, may not: the
@@ -134,6 +135,10 @@ class EstimatorConfig:
     :func:`estimators.detection.integrate`); 0 judges each step alone (the paper)."""
     cusum_alarm: float = 0.0
     """Integrated excess over the gate that raises a flag."""
+    peer_rough: float = 0.0
+    """Peer test: also judge each reading's step change against its muscle's median step change, in
+    gates of this width (:attr:`estimators.detection.PeerResult.roughness`; a noise burst jumps about
+    within the level gate); 0 judges the level alone (the peer test before this field)."""
 
     # ------------------------------------------------------------------------------------- TDFNN
     window: int = 20
@@ -246,7 +251,15 @@ class EstimatorConfig:
             raise ValueError(f"val_fraction must be in (0, 1), got {self.val_fraction}")
         if not 0.0 < self.scale_percentile <= 100.0:
             raise ValueError(f"scale_percentile must be in (0, 100], got {self.scale_percentile}")
-        for name in ("peer_width", "cusum_limit", "cusum_alarm", "range_margin", "posture_prior", "backoff_gate"):
+        for name in (
+            "peer_width",
+            "peer_rough",
+            "cusum_limit",
+            "cusum_alarm",
+            "range_margin",
+            "posture_prior",
+            "backoff_gate",
+        ):
             if not (np.isfinite(getattr(self, name)) and getattr(self, name) >= 0):
                 raise ValueError(f"config field {name} must be a finite number >= 0, got {getattr(self, name)}")
         for name in ("peer_prior", "peer_cap"):

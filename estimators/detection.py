@@ -202,6 +202,9 @@ class PeerResult:
         imputed: The reading its muscle's consensus implies (normalised units), NaN where untrusted.
         backoff: (T, ...) True where the muscles' consensus is no posture of the healthy leg: the test
             cannot tell good readings from bad ones there.
+        roughness: How far each reading's change since the step before departs from its muscle's
+            median change, in units of the gate (the sensors of a muscle move together; a noisy sensor
+            jumps about on its own); NaN where either reading is implausible or unknown.
         last_z: (..., S) standardised readings of the last step (NaN where implausible): the next call's
             ``prev_z``.
     """
@@ -210,6 +213,7 @@ class PeerResult:
     trusted: np.ndarray
     imputed: np.ndarray
     backoff: np.ndarray
+    roughness: np.ndarray
     last_z: np.ndarray
 
 
@@ -282,8 +286,10 @@ def peer_test(
         # Past the rate every row (a step of a stream) is judged alone: streams join the rows.
         full, s_count = z.shape, z.shape[-1]
         y, mu, sigma, z, dz, plausible = (np.reshape(a, (-1, s_count)) for a in (y, mu, sigma, z, dz, plausible))
-        rate = np.abs(_per_muscle(dz, groups, lambda b: _masked_median(b, np.isfinite(b), 1)))
+        step = _per_muscle(dz, groups, lambda b: _masked_median(b, np.isfinite(b), 1))
+        rate = np.abs(step)
         peer = cal.peer_sigma(np.where(plausible, y, cal.mean), rate)
+        roughness = (np.abs(dz - step) / (width * peer)).astype(np.float32)
         lstm = np.abs(z - cal.standardize(mu)) / (sigma / cal.std)
         dist = np.where(plausible & np.isfinite(lstm), lstm, np.inf).astype(np.float32)
         zc = np.where(plausible, z, 0.0).astype(np.float32)
@@ -316,6 +322,7 @@ def peer_test(
         trusted=trusted_s.reshape(full),
         imputed=imputed.reshape(full),
         backoff=backoff.reshape(full[:-1]),
+        roughness=roughness.reshape(full),
         last_z=last_z,
     )
 
@@ -544,6 +551,7 @@ def process_readings(
     backoff_gate: float = np.inf,
     cusum_limit: float = 0.0,
     cusum_alarm: float = 0.0,
+    peer_rough: float = 0.0,
     state: DetectorState | None = None,
 ) -> Processed:
     """Apply the tests and the zeroing rule to normalised readings.
@@ -579,6 +587,9 @@ def process_readings(
             are removed (as without fault detection; ``cancelled`` says where).
         cusum_limit: :func:`integrate`'s ``limit`` (0: each step judged alone).
         cusum_alarm: :func:`integrate`'s ``alarm``.
+        peer_rough: If > 0, a reading of a trusted muscle is also judged by its step change against its
+            muscle's (:attr:`PeerResult.roughness`), this many gates wide: its test ratio is the larger
+            of the two. 0 judges the reading's level alone.
         state: The detector's state after the previous step (None: a fresh start).
 
     Returns:
@@ -597,6 +608,9 @@ def process_readings(
             prev_z=state.prev_z,
         )  # fmt: skip
         anomaly = peers.ratio
+        if peer_rough > 0:  # a noise burst: readings within the gate that jump about on their own
+            with np.errstate(invalid="ignore"):
+                anomaly = np.fmax(anomaly, np.where(peers.trusted, peers.roughness / np.float32(peer_rough), np.nan))
         if not peers.trusted.all():  # the LSTM's test judges the muscles without a trusted consensus
             anomaly = np.where(peers.trusted, anomaly, _lstm_test(*args))
         anomaly = np.where(invalid, np.inf, anomaly).astype(np.float32)

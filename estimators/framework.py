@@ -302,6 +302,7 @@ class GracefulDegradationEstimator:
             backoff_gate=c.backoff_gate * scale if c.backoff_gate > 0 else np.inf,
             cusum_limit=c.cusum_limit,
             cusum_alarm=c.cusum_alarm,
+            peer_rough=c.peer_rough,
             state=state,
         )
         return processed, sigma

@@ -31,3 +31,16 @@ def test_round_trip_through_a_dict_and_validation():
         EstimatorConfig(seq_len=50, warmup=50)
     with pytest.raises(ValueError, match="replace"):
         EstimatorConfig(replace="median")
+    with pytest.raises(ValueError, match="peer_rough must be a finite number >= 0, got -1"):
+        EstimatorConfig(peer_rough=-1.0)
+
+
+def test_the_step_change_test_is_off_unless_asked_for():
+    """The paper's preset and the default judge a reading's level alone (issue 13's knob is opt-in)."""
+    assert get_config("paper").peer_rough == 0.0 and get_config("default").peer_rough == 0.0
+    assert (
+        EstimatorConfig.from_dict(
+            {k: v for k, v in get_config("paper").to_dict().items() if k != "peer_rough"}
+        ).peer_rough
+        == 0.0
+    )

@@ -237,3 +237,67 @@ def test_auto_imputes_mu_only_where_it_agrees_with_the_peers():
     assert out.zeroed[0, 0] and out.zeroed[1, 11]
     assert out.rows[0, 0] == MU  # mu agrees with the peers' 30.2: mu
     np.testing.assert_allclose(out.rows[1, 11], MU + 3.2, atol=1e-5)  # it does not: the peers' reading
+
+
+# -------------------------------------------------------------------- step-change test (noise burst)
+def _jumping(t: int = 8) -> np.ndarray:
+    """Every muscle's sensors ramp together by 0.1 per step; sensor 5 also jumps +-0.02 about them (half
+    its level gate of 4 x 0.01) and sensor 15 reads a steady 0.02 above them (a bias, not a jumping)."""
+    y = np.repeat((MU + 0.1 * np.arange(t, dtype=np.float32))[:, None], S, axis=1)
+    y[:, 5] += 0.02 * (-1.0) ** np.arange(t)
+    y[:, 15] += 0.02
+    return y.astype(np.float32)
+
+
+def test_roughness_is_a_readings_step_change_against_its_muscles_in_gates():
+    y = _jumping()
+    mu, sigma = np.full_like(y, MU), np.full_like(y, SIGMA)
+    out = peer_test(y, mu, sigma, _calibration(), GROUPS, width=4.0, prior=2.0, cap=3.0, min_count=3, n_sigma=3.0)
+    assert np.isnan(out.roughness[0]).all()  # no step before the first: unknown
+    np.testing.assert_allclose(out.roughness[1:, 5], 1.0, rtol=1e-3)  # jumps of 0.04 against a gate of 0.04
+    np.testing.assert_allclose(np.delete(out.roughness[1:], 5, axis=1), 0.0, atol=2e-3)
+    np.testing.assert_allclose(out.ratio[:, [5, 15]], 0.5, rtol=1e-3)  # both inside the level gate
+    y[3, 25] = np.nan  # an implausible reading has no step change, nor has the one after it
+    out = peer_test(y, mu, sigma, _calibration(), GROUPS, width=4.0, prior=2.0, cap=3.0, min_count=3, n_sigma=3.0)
+    assert np.isnan(out.roughness[3:5, 25]).all() and np.isfinite(out.roughness[5:, 25]).all()
+
+
+def test_peer_rough_flags_a_jumping_sensor_but_not_a_biased_one_and_streams_alike():
+    y = _jumping()
+    y[6, 33] = -1.0  # an invalid reading is still removed
+    mu, sigma = np.full_like(y, MU), np.full_like(y, SIGMA)
+    kw = dict(groups=GROUPS, calibration=_calibration(), cusum_limit=4.0, cusum_alarm=1.0, **PEERS)
+    off = process_readings(y, mu, sigma, **kw)
+    assert np.array_equal(off.zeroed, process_readings(y, mu, sigma, peer_rough=0.0, **kw).zeroed)
+    # the level alone: only the invalid reading (and the step after it, which the CUSUM holds)
+    assert off.zeroed.sum() == 2 and off.zeroed[6:, 33].all()
+    on = process_readings(y, mu, sigma, peer_rough=0.4, **kw)
+    # roughness 1 / 0.4 = 2.5 per step from step 1 on: the CUSUM's excess 1.5 > alarm 1 at once
+    assert on.zeroed[:, 5].tolist() == [False] + [True] * 7
+    assert not np.delete(on.zeroed, [5, 33], axis=1).any() and np.array_equal(on.zeroed[:, 33], off.zeroed[:, 33])
+    assert np.all(np.isfinite(on.rows))
+    state, rows = DetectorState(), []
+    for t in range(len(y)):
+        p = process_readings(y[t : t + 1], mu[t : t + 1], sigma[t : t + 1], state=state, peer_rough=0.4, **kw)
+        state, rows = p.state, rows + [p.zeroed[0]]
+    assert np.array_equal(np.array(rows), on.zeroed)
+
+
+def test_streaming_equals_batch_with_the_step_change_test(peer_estimator, trained):
+    test = trained.test
+    rng = np.random.default_rng(3)
+    y = test.y.copy()
+    noisy = np.array([2, 13, 27])
+    y[100:, noisy] *= 1.0 + 0.02 * rng.standard_normal((len(y) - 100, noisy.size))
+    y[200, 3], y[201, 7], y[202, 9] = np.nan, np.inf, -5.0
+    est = peer_estimator.with_options(peer_rough=0.75)
+    batch = est.estimate(test.u, y)
+    est.reset()
+    steps = [est.step(u_t, y_t) for u_t, y_t in zip(test.u, y, strict=True)]
+    for field in ("zeroed", "flagged", "anomaly"):
+        np.testing.assert_array_equal(getattr(batch, field), np.stack([np.asarray(getattr(s, field)) for s in steps]))
+    assert np.isfinite(batch.angles).all() and batch.zeroed[200, 3] and batch.zeroed[202, 9]
+    level = peer_estimator.estimate(test.u, y)
+    # a 2 % burst: the level test finds 70 % of its readings, the step change 89 % (measured)
+    assert batch.zeroed[150:, noisy].mean() > level.zeroed[150:, noisy].mean() + 0.15
+    assert np.delete(batch.zeroed[150:], noisy, axis=1).mean() < 0.01  # the other sensors kept
