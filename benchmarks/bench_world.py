@@ -13,6 +13,12 @@ readings replaced by mu), on
   readings the fault moved (``testbed.experiments.world.moved_mask``: beyond 3x the sensor noise).
 
     python benchmarks/bench_world.py --set validation [--models original,rflb,six_muscle] [--no-write]
+
+``--compare shipped,peer_rough=1,...`` weighs detection settings of the shipped ``original`` estimator
+side by side instead (each ``name=value``, several joined by ``+``, as `bench_world_loop.py`'s
+variants; ``shipped`` as it ships) on every row above, with the streaming step's CPU time of every
+setting interleaved; validation only, written to the ``--section`` section (default
+``detection-compare``).
 """
 
 from __future__ import annotations
@@ -41,8 +47,21 @@ FIGURES = Path(__file__).with_name("figures")
 TIE = 0.005  # deg: "not worse" allows the tables' rounding (Normal with and without detection are equal)
 
 
-def run_model(model: str, set_name: str, data: Path, progress: bool) -> dict:
-    """Every row of one model on one trial set (cached in ``data/world_<set>.json`` by artifact digest)."""
+def parse_options(name: str) -> dict:
+    """Detection options of a ``--compare`` setting: ``shipped`` (none) or ``a=1+b=2`` (``replace`` and
+    ``common_mode`` as text, every other option a number)."""
+    if name == "shipped":
+        return {}
+    try:
+        opts = dict(kv.split("=", 1) for kv in name.split("+"))
+    except ValueError:
+        raise SystemExit(f"a --compare setting is 'shipped' or name=value[+name=value], got {name!r}") from None
+    return {k: v if k in ("replace", "common_mode") else float(v) for k, v in opts.items()}
+
+
+def run_model(model: str, set_name: str, data: Path, progress: bool, options: dict | None = None) -> dict:
+    """Every row of one model on one trial set (cached in ``data/world_<set>.json`` by artifact digest);
+    ``options`` change the detection of the shipped estimator (cached apart, by the options)."""
     from testbed.experiments.executors import file_digest
 
     artifact = DATA_DIR / f"estimator_{model}.pt"
@@ -50,11 +69,14 @@ def run_model(model: str, set_name: str, data: Path, progress: bool) -> dict:
     note = ""
     if est.calibration is None:
         est, note = calibrate_estimator(est, data), "calibrated on the fly (the artifact has no calibration)"
+    if options:
+        est = est.with_options(**options)
     ts = trial_set(set_name)
     if ts.split != "test":
         check_selection(data_seeds=[ts.data_seed], fault_seeds=[ts.fault_seed], what="bench_world")
-    cache = data / f"world_{set_name}.json"
-    key = {"artifact": file_digest(artifact), "code": W.code_digest(), "set": set_name}
+    tag = "" if not options else "_" + "+".join(f"{k}={v}" for k, v in sorted(options.items()))
+    cache = data / f"world_{set_name}{tag}.json"
+    key = {"artifact": file_digest(artifact), "code": W.code_digest(), "set": set_name, "options": options or {}}
     if cache.is_file():
         stored = json.loads(cache.read_text())
         if stored.get("key") == key:
@@ -62,6 +84,8 @@ def run_model(model: str, set_name: str, data: Path, progress: bool) -> dict:
     config = DatasetConfig(model, seed=ts.data_seed, eval_trials=ts.trials, eval_seconds=ts.seconds)
     trials = build_datasets(config, data, workers=1, progress=progress, purposes=("evaluation",)).evaluation
     variants = W.study_variants(est)
+    if options:  # the detector before issue 13 does not change with the options: the shipped run has it
+        del variants["before"]
     scenarios = paper_scenarios() + extra_scenarios() + (sweep_scenarios()[1:] if model == "original" else [])
     t0 = time.perf_counter()
     rows = W.scenario_rows(variants, trials, scenarios, ts.fault_seed, progress=progress)
@@ -277,6 +301,128 @@ def figure(model: str, set_name: str, value: dict, joints: list[str]) -> Path:
     return path
 
 
+def compare_lines(values: dict[str, dict], latency: dict[str, list[float]]) -> list[str]:
+    """Every row of the study, one column per detection setting, and the detector off."""
+    names = list(values)
+    first = values[names[0]]["rows"]
+    head = "| row | " + " | ".join(f"`{n}`" for n in names) + " | without |"
+    out = [head, "|" + "---|" * (len(names) + 2)]
+
+    def line(label, fn, without=None, fmt="{:.2f}"):
+        cells = [fmt.format(fn(values[n])) for n in names]
+        out.append(f"| {label} | " + " | ".join(cells) + f" | {'' if without is None else fmt.format(without)} |")
+
+    def cell(v, scenario, segment=None):
+        return _cell(v["rows"], "detection", scenario, segment=segment)
+
+    line("Normal knee RMSE [deg]", lambda v: cell(v, "normal"), _cell(first, "without", "normal"))
+    pct = "{:.2f} %"
+    line("Normal healthy false alarms", lambda v: 100 * W.mean_of(v["rows"], "false_alarm_rate",
+         variant="detection", scenario="normal"), fmt=pct)  # fmt: skip
+    for s in PAPER[1:]:
+        line(f"{s} 30 % knee", lambda v, s=s: cell(v, s), _cell(first, "without", s))
+        line(f"{s} 30 % healthy false alarms", lambda v, s=s: 100 * W.mean_of(v["rows"], "false_alarm_rate",
+             variant="detection", scenario=s), fmt=pct)  # fmt: skip
+    for s in PAPER:
+        line(f"Consecutive: {s} knee", lambda v, s=s: cell(v, "consecutive", s),
+             _cell(first, "without", "consecutive", segment=s))  # fmt: skip
+    for p in range(50, 100, 10):
+        line(f"Offset sweep {p} % knee", lambda v, p=p: cell(v, f"offset_{p}"), _cell(first, "without", f"offset_{p}"))
+    for case, field in (("hold", "rmse_during"), ("load", "rmse"), ("load", "rmse_during")):
+        line(f"{case}: knee {field}", lambda v, c=case, f=field: W.mean_of(v["world"], f, case=c, variant="detection"),
+             W.mean_of(values[names[0]]["world"], field, case=case, variant="without"))  # fmt: skip
+    for case in ("hold", "load"):
+        line(f"{case}: healthy flagged during", lambda v, c=case: 100 * W.mean_of(v["world"], "flagged_during",
+             case=c, variant="detection"), fmt=pct)  # fmt: skip
+    for s in SUBTLE:
+        line(f"{s} 30 % knee", lambda v, s=s: cell(v, s), _cell(first, "without", s))
+        for f, fmt in (("precision", "{:.3f}"), ("recall", "{:.3f}")):
+            line(f"{s} {f}", lambda v, s=s, f=f: W.mean_of(v["rows"], f, variant="detection", scenario=s), fmt=fmt)
+        line(f"{s} healthy false alarms", lambda v, s=s: 100 * W.mean_of(v["rows"], "false_alarm_rate",
+             variant="detection", scenario=s), fmt=pct)  # fmt: skip
+    out.append("| step CPU time median / p99 [ms] | " + " | ".join(f"{latency[n][0]:.3f} / {latency[n][1]:.3f}"
+               for n in names) + " | |")  # fmt: skip
+    return out
+
+
+def compare_figure(values: dict[str, dict], section: str) -> Path:
+    """Knee RMSE of every 30 % fault and the beyond-paper faults' recall and precision, per setting."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    names = list(values)
+    first = values[names[0]]["rows"]
+    faults = list(PAPER) + list(SUBTLE)
+    fig, axes = plt.subplots(1, 3, figsize=(17, 4.2))
+    width = 0.8 / (len(names) + 1)
+    x = np.arange(len(faults))
+    for i, n in enumerate(names):
+        axes[0].bar(x + i * width, [_cell(values[n]["rows"], "detection", f) for f in faults], width, label=n)
+    axes[0].bar(
+        x + len(names) * width, [_cell(first, "without", f) for f in faults], width, label="without", color="0.7"
+    )
+    axes[0].set_xticks(x + 0.4 - width / 2, faults, rotation=45, ha="right", fontsize=8)
+    axes[0].set_ylabel("knee RMSE [deg]")
+    axes[0].set_ylim(0, 8)
+    axes[0].set_title("30 % faults (bars beyond 8 deg cut)")
+    axes[0].legend(fontsize=7)
+    x = np.arange(len(SUBTLE))
+    for ax, field, goal in ((axes[1], "recall", 0.8), (axes[2], "precision", 0.95)):
+        for i, n in enumerate(names):
+            vals = [W.mean_of(values[n]["rows"], field, variant="detection", scenario=f) for f in SUBTLE]
+            ax.bar(x + i * width, vals, width, label=n)
+        ax.axhline(goal, color="k", lw=0.8, ls="--")
+        ax.set_xticks(x + 0.4 - width, SUBTLE, rotation=45, ha="right", fontsize=8)
+        ax.set_ylim(0.5 if field == "recall" else 0.9, 1.0)
+        ax.set_ylabel(field)
+        ax.set_title(f"beyond-paper faults: {field} (goal {goal:g})")
+    fig.tight_layout()
+    FIGURES.mkdir(exist_ok=True)
+    path = FIGURES / f"{section}.png"
+    atomic_save(path, lambda fh: fig.savefig(fh, format="png", dpi=100))
+    plt.close(fig)
+    return path
+
+
+def compare(args) -> None:
+    """``--compare``: detection settings of the shipped ``original`` estimator side by side on validation."""
+    if args.set != "validation":
+        raise SystemExit("--compare weighs settings (a choice): it runs on --set validation only")
+    model, ts = "original", trial_set(args.set)
+    data = Path(args.data) / model
+    names = args.compare.split(",")
+    est = load_estimator(DATA_DIR / f"estimator_{model}.pt", model)
+    for n in names:  # an unknown or invalid option is one line, before any trial runs
+        try:
+            est.with_options(**parse_options(n))
+        except ValueError as err:
+            raise SystemExit(f"--compare setting {n!r}: {err}") from None
+    values = {n: run_model(model, args.set, data, not args.no_progress, parse_options(n)) for n in names}
+    latency = _latency({n: est.with_options(**parse_options(n)) for n in names}, data, ts)
+    body = [
+        f"## Detection settings compared on the {args.set} set (bench_world --compare)",
+        "",
+        f"- Date: {today()}; machine: {machine()}; shared with other jobs (latencies are upper bounds; the "
+        "settings' steps are interleaved, so they compare with each other)",
+        f"- Command: `python benchmarks/bench_world.py --set {args.set} --compare {args.compare} --section "
+        f"{args.section}`",
+        f"- Shipped `original` estimator with each setting's detection options; trials and counting as in the "
+        f"`world-{args.set}` section (knee RMSE [deg], mean over the {ts.trials} trials; recall on the readings "
+        "the fault moved by more than 3x the sensor noise; healthy false alarms: readings of sensors without a "
+        "fault removed).",
+        "",
+        *compare_lines(values, latency),
+        "",
+        f"![{args.section}](figures/{compare_figure(values, args.section).name})",
+    ]
+    text = "\n".join(body)
+    print(text)
+    if not args.no_write:
+        update_section(args.section, text)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--set", choices=("validation", "test"), default="validation")
@@ -284,8 +430,13 @@ def main() -> None:
     parser.add_argument("--data", default="runs/data", help="dataset cache root (one folder per model)")
     parser.add_argument("--no-write", action="store_true")
     parser.add_argument("--no-progress", action="store_true")
+    parser.add_argument("--compare", default=None, help="detection settings to weigh, e.g. shipped,peer_rough=1")
+    parser.add_argument("--section", default="detection-compare", help="RESULTS.md section of --compare")
     args = parser.parse_args()
     torch.set_num_threads(1)
+    if args.compare:
+        compare(args)
+        return
     from testbed.models import load_model
 
     ts = trial_set(args.set)
