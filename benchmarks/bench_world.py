@@ -14,7 +14,7 @@ readings replaced by mu), on
 
     python benchmarks/bench_world.py --set validation [--models original,rflb,six_muscle] [--no-write]
 
-``--compare shipped,peer_rough=1,...`` weighs detection settings of the shipped ``original`` estimator
+``--compare shipped,peer_rough=1,...`` weighs detection settings of each shipped estimator (``--models``)
 side by side instead (each ``name=value``, several joined by ``+``, as `bench_world_loop.py`'s
 variants; ``shipped`` as it ships) on every row above, with the streaming step's CPU time of every
 setting interleaved; validation only, written to the ``--section`` section (default
@@ -326,7 +326,8 @@ def compare_lines(values: dict[str, dict], latency: dict[str, list[float]]) -> l
     for s in PAPER:
         line(f"Consecutive: {s} knee", lambda v, s=s: cell(v, "consecutive", s),
              _cell(first, "without", "consecutive", segment=s))  # fmt: skip
-    for p in range(50, 100, 10):
+    swept = any(r["scenario"] == "offset_50" for r in first)  # the sweep runs on original only
+    for p in range(50, 100, 10) if swept else ():
         line(f"Offset sweep {p} % knee", lambda v, p=p: cell(v, f"offset_{p}"), _cell(first, "without", f"offset_{p}"))
     for case, field in (("hold", "rmse_during"), ("load", "rmse"), ("load", "rmse_during")):
         line(f"{case}: knee {field}", lambda v, c=case, f=field: W.mean_of(v["world"], f, case=c, variant="detection"),
@@ -345,7 +346,7 @@ def compare_lines(values: dict[str, dict], latency: dict[str, list[float]]) -> l
     return out
 
 
-def compare_figure(values: dict[str, dict], section: str) -> Path:
+def compare_figure(values: dict[str, dict], section: str, model: str) -> Path:
     """Knee RMSE of every 30 % fault and the beyond-paper faults' recall and precision, per setting."""
     import matplotlib
 
@@ -366,7 +367,7 @@ def compare_figure(values: dict[str, dict], section: str) -> Path:
     axes[0].set_xticks(x + 0.4 - width / 2, faults, rotation=45, ha="right", fontsize=8)
     axes[0].set_ylabel("knee RMSE [deg]")
     axes[0].set_ylim(0, 8)
-    axes[0].set_title("30 % faults (bars beyond 8 deg cut)")
+    axes[0].set_title(f"{model}: 30 % faults (bars beyond 8 deg cut)")
     axes[0].legend(fontsize=7)
     x = np.arange(len(SUBTLE))
     for ax, field, goal in ((axes[1], "recall", 0.8), (axes[2], "precision", 0.95)):
@@ -380,43 +381,49 @@ def compare_figure(values: dict[str, dict], section: str) -> Path:
         ax.set_title(f"beyond-paper faults: {field} (goal {goal:g})")
     fig.tight_layout()
     FIGURES.mkdir(exist_ok=True)
-    path = FIGURES / f"{section}.png"
+    path = FIGURES / f"{section}.png" if model == "original" else FIGURES / f"{section}_{model}.png"
     atomic_save(path, lambda fh: fig.savefig(fh, format="png", dpi=100))
     plt.close(fig)
     return path
 
 
 def compare(args) -> None:
-    """``--compare``: detection settings of the shipped ``original`` estimator side by side on validation."""
+    """``--compare``: detection settings of the shipped estimators side by side on validation."""
     if args.set != "validation":
         raise SystemExit("--compare weighs settings (a choice): it runs on --set validation only")
-    model, ts = "original", trial_set(args.set)
-    data = Path(args.data) / model
-    names = args.compare.split(",")
-    est = load_estimator(DATA_DIR / f"estimator_{model}.pt", model)
+    ts, names, models = trial_set(args.set), args.compare.split(","), args.models.split(",")
+    shipped = {m: load_estimator(DATA_DIR / f"estimator_{m}.pt", m) for m in models}
     for n in names:  # an unknown or invalid option is one line, before any trial runs
         try:
-            est.with_options(**parse_options(n))
+            shipped[models[0]].with_options(**parse_options(n))
         except ValueError as err:
             raise SystemExit(f"--compare setting {n!r}: {err}") from None
-    values = {n: run_model(model, args.set, data, not args.no_progress, parse_options(n)) for n in names}
-    latency = _latency({n: est.with_options(**parse_options(n)) for n in names}, data, ts)
     body = [
         f"## Detection settings compared on the {args.set} set (bench_world --compare)",
         "",
         f"- Date: {today()}; machine: {machine()}; shared with other jobs (latencies are upper bounds; the "
         "settings' steps are interleaved, so they compare with each other)",
-        f"- Command: `python benchmarks/bench_world.py --set {args.set} --compare {args.compare} --section "
-        f"{args.section}`",
-        f"- Shipped `original` estimator with each setting's detection options; trials and counting as in the "
+        f"- Command: `python benchmarks/bench_world.py --set {args.set} --models {args.models} --compare "
+        f"{args.compare} --section {args.section}`",
+        f"- Each shipped estimator with each setting's detection options; trials and counting as in the "
         f"`world-{args.set}` section (knee RMSE [deg], mean over the {ts.trials} trials; recall on the readings "
         "the fault moved by more than 3x the sensor noise; healthy false alarms: readings of sensors without a "
         "fault removed).",
-        "",
-        *compare_lines(values, latency),
-        "",
-        f"![{args.section}](figures/{compare_figure(values, args.section).name})",
     ]
+    for model in models:
+        data = Path(args.data) / model
+        values = {n: run_model(model, args.set, data, not args.no_progress, parse_options(n)) for n in names}
+        latency = _latency({n: shipped[model].with_options(**parse_options(n)) for n in names}, data, ts)
+        figure_path = compare_figure(values, args.section, model)
+        body += [
+            "",
+            f"### {model}",
+            "",
+            *compare_lines(values, latency),
+            "",
+            f"![{figure_path.stem}](figures/{figure_path.name})",
+        ]
+
     text = "\n".join(body)
     print(text)
     if not args.no_write:
