@@ -303,6 +303,7 @@ class GracefulDegradationEstimator:
             backoff_hold=c.backoff_hold,
             cusum_limit=c.cusum_limit,
             cusum_alarm=c.cusum_alarm,
+            peer_rough=c.peer_rough,
             state=state,
         )
         return processed, sigma
