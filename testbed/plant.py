@@ -24,10 +24,14 @@ leg's numbers those of a leg alone (see there).
 
 from __future__ import annotations
 
+import contextlib
+import ctypes
 import math
+import os
+import sys
 import tempfile
 import xml.etree.ElementTree as ET
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -705,9 +709,42 @@ def _load_branches(spec: ModelSpec, n: int, cid: int) -> tuple[int, list[list[in
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(tmp) / f"{spec.name}_x{n}.urdf"
         path.write_text(_branch_urdf(spec, n))
-        body = p.loadURDF(str(path), useFixedBase=True, physicsClientId=cid)
+        # Merging each copy's welded base link into the root leaves its moving links hanging from
+        # the fixed base as in a leg alone (the same numbers: a fixed parent's offsets only ever meet
+        # zero velocities), and a body of half the links steps about a quarter faster. A model with
+        # fixed joints of its own is not merged: that would fuse its links' inertias.
+        own_fixed = any(j.get("type") == "fixed" for j in ET.parse(spec.urdf).getroot().iter("joint"))
+        flags = 0 if own_fixed else p.URDF_MERGE_FIXED_LINKS
+        with _quiet_stdout():  # PyBullet prints every merge to the C stdout
+            body = p.loadURDF(str(path), useFixedBase=True, flags=flags, physicsClientId=cid)
     names = _joint_names(body, cid)
     _free_links(body, cid)
     for k in range(-1, len(names)):  # no link of one leg may ever touch another's
         p.setCollisionFilterGroupMask(body, k, 0, 0, physicsClientId=cid)
     return body, [[names.index(f"{j.name}_{i}") for j in spec.joints] for i in range(n)]
+
+
+@contextlib.contextmanager
+def _quiet_stdout() -> Iterator[None]:
+    """Send file descriptor 1 (what C code prints to) to the null device for the block, if it can."""
+    try:
+        sys.stdout.flush()
+        saved = os.dup(1)
+    except (OSError, ValueError):  # no fd 1 (or a closed sys.stdout): nothing to silence
+        yield
+        return
+    try:
+        with open(os.devnull, "w") as null:
+            os.dup2(null.fileno(), 1)
+            yield
+    finally:
+        _flush_c_stdout()  # into the null device: C's stdout is block-buffered when fd 1 is a pipe
+        os.dup2(saved, 1)
+        os.close(saved)
+
+
+def _flush_c_stdout() -> None:
+    try:
+        ctypes.CDLL(None).fflush(None)
+    except (OSError, AttributeError):  # no C library to ask (not a glibc-like platform)
+        pass

@@ -94,6 +94,19 @@ def test_leg_batch_getters_and_resets_match_single_legs():
         assert np.array_equal(legs.excitations(), u) and np.array_equal(legs.activations()[1], leg.activations())
 
 
+def test_a_shared_body_holds_only_the_moving_links_and_loads_silently(capfd):
+    """The welded base links merge into the root (the numbers above are those of a leg alone), and the
+    merge's chatter, which PyBullet prints from C, stays off the process's stdout."""
+    import pybullet as p
+
+    with LegBatch("original", 5, legs_per_world=4) as legs:
+        shared = legs._worlds[0]
+        names = [p.getJointInfo(shared.body, k, physicsClientId=shared.client)[1].decode() for k in range(4)]
+        assert p.getNumJoints(shared.body, physicsClientId=shared.client) == 4
+        assert sorted(names) == [f"knee_{i}" for i in range(4)]  # in the merge's order: found by name
+    assert "merge" not in capfd.readouterr().out
+
+
 def test_leg_batch_refuses_bad_input():
     with pytest.raises(ValueError, match="cannot share a PyBullet body"):
         LegBatch("six_muscle", 2, legs_per_world=2)
