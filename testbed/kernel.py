@@ -77,7 +77,9 @@ def build_kernel(spec: ModelSpec, n_substeps: int, fine_every: int, n_legs: int 
     for leg in legs:
         lines += [f"    {leg.L(k)} = 0.0" for k in range(nm)]
     for leg in legs:
-        lines += [f"    {leg.e(j)} = 0.0 if ext is None else float(ext[{leg.j0 + j}])" for j in range(len(spec.joints))]
+        lines += [
+            f"    {leg.e(j)} = 0.0 if ext is None else float(ext[{leg.j0 + j}]) + 0.0" for j in range(len(spec.joints))
+        ]
     lines += [
         f"    {kind}T{k}_{c}, D{kind}{k}_{c} = _T['{kind}{k}_{c}'], _T['D{kind}{k}_{c}']"
         for k, path in enumerate(spec.paths)
@@ -133,13 +135,18 @@ def _read_states(spec: ModelSpec, grid: list, legs: list[_LegNames], indent: str
     """Lines that read the joint states and locate each angle on its table grid."""
     nj = len(spec.joints)
     one = nj == 1 and len(legs) == 1
-    out = [f"{indent}s = (get_state(body, jids[0], cid),)" if one else f"{indent}s = get_states(body, jids, cid)"]
+    # Unpacking the (angle, velocity, reaction, torque) tuples costs less than indexing each twice.
+    states = ", ".join(f"({leg.q(j)}, {leg.w(j)}, _, _)" for leg in legs for j in range(nj))
+    out = [
+        f"{indent}{states[1:-1]} = get_state(body, jids[0], cid)"
+        if one
+        else f"{indent}{states}, = get_states(body, jids, cid)"
+    ]
     for leg in legs:
         for j in range(nj):
             start, inv_h, kmax = float(grid[j][0]), float(grid[j][1]), int(grid[j][2])
-            q, w, i, f = leg.q(j), leg.w(j), leg.i(j), leg.f(j)
+            q, i, f = leg.q(j), leg.i(j), leg.f(j)
             out += [
-                f"{indent}{q} = s[{leg.j0 + j}][0]; {w} = s[{leg.j0 + j}][1]",
                 f"{indent}x = ({q} - {start!r}) * {inv_h!r}; {i} = int(x)",
                 f"{indent}if {i} < 0: {i} = 0",
                 f"{indent}elif {i} > {kmax}: {i} = {kmax}",
@@ -151,7 +158,7 @@ def _read_states(spec: ModelSpec, grid: list, legs: list[_LegNames], indent: str
 def _length_expr(spec: ModelSpec, leg: _LegNames, k: int) -> str:
     """The expression of muscle ``k``'s length at the current state of ``leg``."""
     path = spec.paths[k]
-    terms = [repr(float(path.constant))]
+    terms = [repr(float(path.constant))] if float(path.constant) != 0.0 else []
     for c, joint in enumerate(path.joints):
         i, f = leg.i(joint), leg.f(joint)
         terms.append(f"LT{k}_{c}[{i}] + {f} * DL{k}_{c}[{i}]")
@@ -164,6 +171,9 @@ def _muscle_lines(spec: ModelSpec, leg: _LegNames, indent: str) -> list[str]:
     lines = []
     for j in range(len(spec.joints)):
         stiff, neutral, damp = (float(v[j]) for v in (spec.joint_stiffness, spec.joint_neutral, spec.joint_damping))
+        if stiff == 0.0 and damp == 0.0:  # e + -0.0 * (..) - 0.0 * w is e itself, e never being -0.0
+            lines.append(f"{indent}{leg.t(j)} = {leg.e(j)}")
+            continue
         lines.append(
             f"{indent}{leg.t(j)} = {leg.e(j)} + {-stiff!r} * ({leg.q(j)} - {neutral!r}) - {damp!r} * {leg.w(j)}"
         )
@@ -177,15 +187,18 @@ def _muscle_lines(spec: ModelSpec, leg: _LegNames, indent: str) -> list[str]:
             vel_terms.append(f"{r} * {leg.w(joint)}")
         inv_l, inv_v, inv_w = (1.0 / float(v[k]) for v in (m.l_ref, m.v_ref, m.fl_width))
         ecc, slope = float(m.fv_eccentric[k]), float(m.fv_slope[k])
+        # -(s) * c is s * (-c) exactly, and lh > 1.0 exactly when lh - 1.0 > 0.0: the same numbers as
+        # muscle_force with fewer operations.
         lines += [
             f"{indent}{leg.L(k)} = {_length_expr(spec, leg, k)}",
             f"{indent}lh = {leg.L(k)} * {inv_l!r}",
-            f"{indent}vh = -({' + '.join(vel_terms)}) * {inv_v!r}",
-            f"{indent}x = (lh - 1.0) * {inv_w!r}",
+            f"{indent}vh = ({' + '.join(vel_terms)}) * {-inv_v!r}",
+            f"{indent}d = lh - 1.0",
+            f"{indent}x = d * {inv_w!r}",
             f"{indent}F = {a} * exp(-x * x) * {ecc!r} / (1.0 + {ecc - 1.0!r} * exp({-slope!r} * vh))"
             f" + {float(m.damping[k])!r} * vh",
-            f"{indent}if lh > 1.0:",
-            f"{indent}    F += {float(m.passive_stiffness[k])!r} * (lh - 1.0) * (lh - 1.0)",
+            f"{indent}if d > 0.0:",
+            f"{indent}    F += {float(m.passive_stiffness[k])!r} * d * d",
             f"{indent}if F > 0.0:",
             f"{indent}    F *= {float(m.f_max[k])!r}",
         ]
