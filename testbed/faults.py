@@ -305,6 +305,11 @@ def _as_fault(fault: Fault | str | None) -> Fault | None:
     return fault
 
 
+def _name(fault: Any) -> str:
+    """A fault's name for an error message (built only when one is raised: it walks the dataclass fields)."""
+    return fault_spec(fault)["name"]
+
+
 def fault_spec(fault: Any) -> dict[str, Any] | None:
     """A JSON-serializable description of a fault: its name and parameters."""
     if fault is None:
@@ -515,8 +520,8 @@ class _ActiveEvent:
 
     def rows(self, t: np.ndarray) -> tuple[int, int]:
         """The contiguous rows of sorted instants ``t`` where the event is active."""
-        lo = int(np.searchsorted(t, self.start - _EPS, side="left"))
-        hi = int(np.searchsorted(t, self.stop - _EPS, side="left"))
+        lo = int(t.searchsorted(self.start - _EPS, side="left"))  # the method: np.searchsorted's wrapper costs more
+        hi = int(t.searchsorted(self.stop - _EPS, side="left"))
         return lo, hi
 
 
@@ -552,23 +557,22 @@ class FaultState:
                 continue
             cols = event.sensors
             ctx = FaultContext(t[lo:hi], event.start, event.stop, cols, event.rng, event.memory)
-            name = fault_spec(event.fault)["name"]
             if stage == "params":
                 sub = ResistanceParams(values.b_quad[lo:hi, cols], values.r_baseline[lo:hi, cols])
                 out = event.fault.apply(sub, ctx)
                 if not isinstance(out, ResistanceParams):
-                    raise FaultError(f"fault {name!r} (stage 'params') must return ResistanceParams")
-                values.b_quad[lo:hi, cols] = self._checked(name, out.b_quad, sub.b_quad.shape)
-                values.r_baseline[lo:hi, cols] = self._checked(name, out.r_baseline, sub.r_baseline.shape)
+                    raise FaultError(f"fault {_name(event.fault)!r} (stage 'params') must return ResistanceParams")
+                values.b_quad[lo:hi, cols] = self._checked(event.fault, out.b_quad, sub.b_quad.shape)
+                values.r_baseline[lo:hi, cols] = self._checked(event.fault, out.r_baseline, sub.r_baseline.shape)
             else:
                 sub = values[lo:hi, cols]
-                values[lo:hi, cols] = self._checked(name, event.fault.apply(sub, ctx), sub.shape)
+                values[lo:hi, cols] = self._checked(event.fault, event.fault.apply(sub, ctx), sub.shape)
 
     @staticmethod
-    def _checked(name: str, out: Any, shape: tuple[int, ...]) -> np.ndarray:
+    def _checked(fault: Fault, out: Any, shape: tuple[int, ...]) -> np.ndarray:
         out = np.asarray(out, dtype=float)
         if out.shape != shape:
-            raise FaultError(f"fault {name!r} returned shape {out.shape}, expected {shape}")
+            raise FaultError(f"fault {_name(fault)!r} returned shape {out.shape}, expected {shape}")
         return out
 
     def mask(self, t: np.ndarray) -> np.ndarray:

@@ -534,7 +534,8 @@ def _advance(
         r = np.empty(eps_d.shape)
     for j, f in own:  # a leg with parameter faults gets its resistance from its faulty parameters only
         shape = (n, eps_d.shape[1])
-        coeffs = ResistanceParams(np.broadcast_to(b_quad[j], shape).copy(), np.broadcast_to(r_base[j], shape).copy())
+        # np.repeat of the leg's row: the copies np.broadcast_to(...).copy() made, at a third of the cost
+        coeffs = ResistanceParams(np.repeat(b_quad[j : j + 1], shape[0], 0), np.repeat(r_base[j : j + 1], shape[0], 0))
         f.apply("params", coeffs, t[j])
         r[j * n : (j + 1) * n] = resistance(eps_d[j * n : (j + 1) * n], coeffs.b_quad, coeffs.r_baseline)
 
