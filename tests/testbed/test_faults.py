@@ -19,7 +19,7 @@ from testbed.faults import (
     make_fault,
 )
 from testbed.recording import Recording
-from testbed.sensors import SensorArray, SensorParams, add_sensors
+from testbed.sensors import ResistanceParams, SensorArray, SensorParams, add_sensors
 
 MUSCLES = ("RF", "LB", "VI", "SB")
 L_MIN = np.array([0.40, 0.38, 0.22, 0.23])
@@ -323,6 +323,36 @@ def test_user_defined_faults_need_no_library_change():
     np.testing.assert_array_equal(rec.fault_mask.any(axis=0).nonzero()[0], [0, 3, 17, 20, 21])
     np.testing.assert_array_equal(rec.fault_mask[:, 0], window)
     assert rec.meta["faults"]["events"][0]["fault"] == {"name": "saturate", "ceiling": 40.0}
+
+
+@dataclass(frozen=True)
+class _Halve(Fault):
+    """Returns half the rows it is given: a broken user fault."""
+
+    name: ClassVar[str] = "halve"
+    stage: ClassVar[str] = "reading"
+
+    def apply(self, x, ctx):
+        return x[: len(x) // 2]
+
+
+@dataclass(frozen=True)
+class _NotParams(Fault):
+    name: ClassVar[str] = "not_params"
+    stage: ClassVar[str] = "params"
+
+    def apply(self, x, ctx):
+        return x.b_quad
+
+
+def test_a_user_fault_returning_the_wrong_thing_is_named_in_the_error():
+    state = FaultSchedule([(0.0, _Halve(), [1, 2])]).start(4, seed=0)
+    with pytest.raises(FaultError, match=r"fault 'halve' returned shape \(2, 2\), expected \(4, 2\)"):
+        state.apply("reading", np.ones((4, 4)), np.arange(4) * 0.1)
+    state = FaultSchedule([(0.0, _NotParams(), [0])]).start(4, seed=0)
+    params = ResistanceParams(np.ones((3, 4)), np.ones((3, 4)))
+    with pytest.raises(FaultError, match="fault 'not_params' \\(stage 'params'\\) must return ResistanceParams"):
+        state.apply("params", params, np.arange(3) * 0.1)
 
 
 # ------------------------------------------------------------------------ streaming, seeds, errors
