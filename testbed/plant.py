@@ -374,11 +374,14 @@ class _World:
 class LegBatch:
     """``n`` legs of one model stepped together, each with the numbers of a :class:`Leg` alone.
 
-    Where the time of a leg's 10 Hz step goes is PyBullet's per-call cost (reading the joint states,
-    setting the torques and stepping the world, 100 times), not the muscles. So legs of a one-joint
-    model are branches of one multibody (``legs_per_world`` of them on a fixed root, overlapping in
-    space: they have no collision shapes), and each 1 ms step of all of them is one joint-state read,
-    one torque write and one ``stepSimulation`` (:func:`testbed.kernel.build_kernel` with ``n_legs``).
+    Much of the time of a lone leg's 10 Hz step is PyBullet's per-call cost (reading the joint states,
+    setting the torques and stepping the world, 100 times). So legs of a one-joint model are branches
+    of one multibody (``legs_per_world`` of them on a fixed root, overlapping in space: they have no
+    collision shapes; each copy's welded base link is merged into the root, so the body holds only
+    the moving links), and each 1 ms step of all of them is one joint-state read, one torque write and
+    one ``stepSimulation`` (:func:`testbed.kernel.build_kernel` with ``n_legs``). What is left per leg
+    is the muscles' Python arithmetic and PyBullet's work per link, about half each at 8 legs per body
+    (profiled for issue 14).
     The fixed root decouples the branches' dynamics and each leg runs the one-leg arithmetic, so the
     muscle lengths (and everything the sensors see) are bit for bit those of a leg alone (16 legs over
     3000 steps of strong babbling: no difference at all). The constraint rows of all branches are
