@@ -749,5 +749,5 @@ def _quiet_stdout() -> Iterator[None]:
 def _flush_c_stdout() -> None:
     try:
         ctypes.CDLL(None).fflush(None)
-    except (OSError, AttributeError):  # no C library to ask (not a glibc-like platform)
+    except (OSError, AttributeError, TypeError):  # no C library to ask this way (Windows)
         pass
