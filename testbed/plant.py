@@ -24,10 +24,14 @@ leg's numbers those of a leg alone (see there).
 
 from __future__ import annotations
 
+import contextlib
+import ctypes
 import math
+import os
+import sys
 import tempfile
 import xml.etree.ElementTree as ET
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -370,11 +374,14 @@ class _World:
 class LegBatch:
     """``n`` legs of one model stepped together, each with the numbers of a :class:`Leg` alone.
 
-    Where the time of a leg's 10 Hz step goes is PyBullet's per-call cost (reading the joint states,
-    setting the torques and stepping the world, 100 times), not the muscles. So legs of a one-joint
-    model are branches of one multibody (``legs_per_world`` of them on a fixed root, overlapping in
-    space: they have no collision shapes), and each 1 ms step of all of them is one joint-state read,
-    one torque write and one ``stepSimulation`` (:func:`testbed.kernel.build_kernel` with ``n_legs``).
+    Much of the time of a lone leg's 10 Hz step is PyBullet's per-call cost (reading the joint states,
+    setting the torques and stepping the world, 100 times). So legs of a one-joint model are branches
+    of one multibody (``legs_per_world`` of them on a fixed root, overlapping in space: they have no
+    collision shapes; each copy's welded base link is merged into the root, so the body holds only
+    the moving links), and each 1 ms step of all of them is one joint-state read, one torque write and
+    one ``stepSimulation`` (:func:`testbed.kernel.build_kernel` with ``n_legs``). What is left per leg
+    is the muscles' Python arithmetic and PyBullet's work per link, about half each at 8 legs per body
+    (profiled for issue 14).
     The fixed root decouples the branches' dynamics and each leg runs the one-leg arithmetic, so the
     muscle lengths (and everything the sensors see) are bit for bit those of a leg alone (16 legs over
     3000 steps of strong babbling: no difference at all). The constraint rows of all branches are
@@ -705,9 +712,42 @@ def _load_branches(spec: ModelSpec, n: int, cid: int) -> tuple[int, list[list[in
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(tmp) / f"{spec.name}_x{n}.urdf"
         path.write_text(_branch_urdf(spec, n))
-        body = p.loadURDF(str(path), useFixedBase=True, physicsClientId=cid)
+        # Merging each copy's welded base link into the root leaves its moving links hanging from
+        # the fixed base as in a leg alone (the same numbers: a fixed parent's offsets only ever meet
+        # zero velocities), and a body of half the links steps about a quarter faster. A model with
+        # fixed joints of its own is not merged: that would fuse its links' inertias.
+        own_fixed = any(j.get("type") == "fixed" for j in ET.parse(spec.urdf).getroot().iter("joint"))
+        flags = 0 if own_fixed else p.URDF_MERGE_FIXED_LINKS
+        with _quiet_stdout():  # PyBullet prints every merge to the C stdout
+            body = p.loadURDF(str(path), useFixedBase=True, flags=flags, physicsClientId=cid)
     names = _joint_names(body, cid)
     _free_links(body, cid)
     for k in range(-1, len(names)):  # no link of one leg may ever touch another's
         p.setCollisionFilterGroupMask(body, k, 0, 0, physicsClientId=cid)
     return body, [[names.index(f"{j.name}_{i}") for j in spec.joints] for i in range(n)]
+
+
+@contextlib.contextmanager
+def _quiet_stdout() -> Iterator[None]:
+    """Send file descriptor 1 (what C code prints to) to the null device for the block, if it can."""
+    try:
+        sys.stdout.flush()
+        saved = os.dup(1)
+    except (OSError, ValueError):  # no fd 1 (or a closed sys.stdout): nothing to silence
+        yield
+        return
+    try:
+        with open(os.devnull, "w") as null:
+            os.dup2(null.fileno(), 1)
+            yield
+    finally:
+        _flush_c_stdout()  # into the null device: C's stdout is block-buffered when fd 1 is a pipe
+        os.dup2(saved, 1)
+        os.close(saved)
+
+
+def _flush_c_stdout() -> None:
+    try:
+        ctypes.CDLL(None).fflush(None)
+    except (OSError, AttributeError, TypeError):  # no C library to ask this way (Windows)
+        pass
