@@ -381,7 +381,9 @@ DEFAULT = EstimatorConfig(
     #   the sensors of a muscle agree with each other whatever the world does to the leg.
     # - 30 % faults: Normal 2.53 -> 2.11, Lost 4.63 -> 2.15, Stretch 3.49 -> 2.14, Offset 4.38 -> 2.14,
     #   Deviation 4.54 -> 2.14; Drift / Stuck / Intermittent / Gain loss / Noise burst recall (on the
-    #   readings the fault moved) 0.73 / 0.87 / 0.66 / 0.72 / 0.37 -> 0.96 / 0.99 / 1.00 / 0.95 / 0.95.
+    #   readings the fault moved) 0.73 / 0.87 / 0.66 / 0.72 / 0.37 -> 0.96 / 0.99 / 1.00 / 0.95 / 0.95 (counted
+    #   then on every reading of a faulty sensor; on the readings the fault moved by more than 3x the noise,
+    #   the count of bench_world.py today, the shipped nets' Noise burst recall was 0.711 before peer_rough).
     # - replace "peers": with the true flags, imputing mu costs 6.5 / 10.1 deg at Offset 50 / 80 %,
     #   imputing from peers 2.2 / 3.4; with the peer test's flags, 30 % faults: peers 2.14-2.15, auto
     #   2.63-2.66, mu 3.39-3.78. In the PID loop (validation episodes 1000-1005, after the onset) mu
@@ -419,12 +421,30 @@ DEFAULT = EstimatorConfig(
     #   them the Offset sweep is worse with detection than without from 60 % (80 %: 8.09 against 4.18);
     #   with them better at every level (50 / 80 / 90 %: 2.86 / 3.80 / 3.90 against 6.21 / 4.18 / 4.06).
     # - no range check (margin 0.1 spans: sweep 80 / 90 % 3.80 / 3.90 -> 5.85 / 6.30).
+    # - backoff_hold 10 steps (session 6, RESULTS.md `backoff-hold`): in the PID loop the peer test backed off
+    #   on 0.4-2 % of the steps after a 30 % fault (fast motion spreads the readings off every static
+    #   posture), released the caught sensors and the estimate swung 18-69 deg there. Holding the removals
+    #   through a back-off's first 10 steps, each held reading its value before the back-off moved on by
+    #   mu's change: validation episodes 1002-1009 (tracking / estimate error after the onset) Lost 4.38 /
+    #   5.39 -> 3.96 / 3.86, Stretch 3.98 / 4.68 -> 3.80 / 3.30, Offset 4.91 / 5.52 -> 4.04 / 3.96,
+    #   Deviation 4.33 / 3.94 -> 3.87 / 3.10, healthy unchanged (3.73 / 2.90); validation trials every cell
+    #   as good or better (Lost / Stretch / Offset 2.32 / 2.45 / 2.55 -> 2.09 / 2.09 / 2.17, Stuck 3.08 ->
+    #   2.20, Gain loss 3.62 -> 2.67, sweep 50-90 % 3.94 / 5.56 / 5.82 / 5.81 / 4.84 -> 3.01 / 4.13 / 4.83 /
+    #   5.06 / 4.32). Holds of 3 and 5 gave less; 20 tied with 10 (sweep +-0.2); frozen values lagged in
+    #   the loop (Offset 4.62), the peers' imputation during the back-off failed at a stop (Deviation 2.71).
+    # - peer_rough 1 (RESULTS.md `noise-burst-validation`): a reading's change since the last step against
+    #   its muscle's median change; a burst makes one sensor jump about while its level stays in the gate.
+    #   Noise burst recall 0.711 -> 0.901 (precision 1.000), 2.87 -> 2.47 deg; no other row of the
+    #   validation trials moves by more than 0.06 deg, the PID loop within 0.02 deg (0.75: recall 0.962, but
+    #   Lost removes 0.68 % healthy readings in the loop and Offset's estimate error 5.52 -> 5.90).
     peer_width=4.0,
     peer_prior=2.0,
     peer_cap=3.0,
     peer_min=3,
     posture_prior=6.0,
     backoff_gate=4.0,
+    backoff_hold=10,
+    peer_rough=1.0,
     cusum_limit=30.0,
     cusum_alarm=1.0,
     extra={"preset": "default"},

@@ -35,9 +35,14 @@ def test_round_trip_through_a_dict_and_validation():
         EstimatorConfig(peer_rough=-1.0)
 
 
-def test_the_step_change_test_is_off_unless_asked_for():
-    """The paper's preset and the default judge a reading's level alone (issue 13's knob is opt-in)."""
-    assert get_config("paper").peer_rough == 0.0 and get_config("default").peer_rough == 0.0
+def test_the_paper_judges_levels_alone_and_the_default_holds_through_backoffs():
+    """The paper's preset judges a reading's level alone and never holds; the default (issue 13) judges its
+    change too and holds removals through a back-off; a config saved before either field loads without."""
+    paper, default = get_config("paper"), get_config("default")
+    assert paper.peer_rough == 0.0 and paper.backoff_hold == 0
+    assert default.peer_rough == 1.0 and default.backoff_hold == 10
+    old = {k: v for k, v in default.to_dict().items() if k not in ("peer_rough", "backoff_hold")}
+    assert EstimatorConfig.from_dict(old).backoff_hold == 0
     assert (
         EstimatorConfig.from_dict(
             {k: v for k, v in get_config("paper").to_dict().items() if k != "peer_rough"}
