@@ -9,6 +9,10 @@ tracking error (whole episode, deg) of the trained policy and of the zero-action
 4 test episodes (``splits.TEST_EPISODES``: a report, nothing is chosen on them).
 
     python benchmarks/bench_ppo_wall.py [--timesteps 50000] [--envs 16] [--cpu 0] [--no-write]
+
+``--bare 2,4,16`` instead runs SB3's PPO with nothing changed (``PPO("MlpPolicy", venv)``: ``n_steps`` 2048
+per sub-env) on the batched vector env with each of those sub-env counts, the script a user would write
+first (`examples/sb3_defaults.py`), and writes the ``ppo-bare`` section.
 """
 
 from __future__ import annotations
@@ -43,12 +47,13 @@ def tracking_error(predict, seeds: tuple[int, ...]) -> float:
     return float(np.mean(errors))
 
 
-def train(kind: str, n: int, timesteps: int) -> dict:
+def train(kind: str, n: int, timesteps: int, bare: bool = False) -> dict:
     venv = SB3VecEnv.make(ID, n, estimator="shipped") if kind == "vector" else DummyVecEnv(
         [lambda: gym.make(ID, estimator="shipped")]
     )  # fmt: skip
     venv.seed(20_000)  # training episode seeds (splits.TRAIN_EPISODES)
-    agent = PPO("MlpPolicy", venv, n_steps=2048 // venv.num_envs, seed=0, device="cpu", verbose=0)
+    n_steps = 2048 if bare else 2048 // venv.num_envs
+    agent = PPO("MlpPolicy", venv, n_steps=n_steps, seed=0, device="cpu", verbose=0)
     wall, cpu = time.perf_counter(), time.process_time()
     agent.learn(timesteps)
     wall, cpu = time.perf_counter() - wall, time.process_time() - cpu
@@ -64,11 +69,14 @@ def main() -> None:
     parser.add_argument("--timesteps", type=int, default=50_000)
     parser.add_argument("--envs", type=int, default=16)
     parser.add_argument("--cpu", type=int, default=0, help="pin to this core (-1: do not pin)")
+    parser.add_argument("--bare", default=None, help="comma-separated sub-env counts: SB3's PPO defaults unchanged")
     parser.add_argument("--no-write", action="store_true")
     args = parser.parse_args()
     torch.set_num_threads(1)
     pin_to_core(args.cpu)
     zero = tracking_error(lambda o: np.zeros((len(o), 4), np.float32), EVAL_SEEDS)
+    if args.bare:
+        return bare(args, zero)
     runs = [train("vector", args.envs, args.timesteps), train("single", 1, args.timesteps)]
     vec, one = runs
     label = {"vector": f"`SB3VecEnv.make(id, {vec['n']})` (batched)", "single": "one `gym.make` env (DummyVecEnv)"}
@@ -109,6 +117,45 @@ def main() -> None:
     print(body)
     if not args.no_write:
         update_section("ppo-wall", body)
+
+
+def bare(args, zero: float) -> None:
+    """SB3's PPO unchanged on the vector env with each sub-env count of ``--bare`` (the ``ppo-bare`` section)."""
+    counts = [int(n) for n in args.bare.split(",")]
+    runs = [train("vector", n, args.timesteps, bare=True) for n in counts]
+    rows = [
+        f"| {r['n']} | {2048 * r['n']:,} | {-(-r['steps'] // (2048 * r['n']))} | {r['steps']:,} | "
+        f"{r['wall'] / 60:.1f} | {r['cpu'] / 60:.1f} | {r['err']:.2f} | {'yes' if r['err'] < zero else 'no'} |"
+        for r in runs
+    ]
+    body = "\n".join(
+        [
+            "## A user's PPO with SB3's defaults on the vector env (issue 14)",
+            "",
+            f"- Date: {today()}; machine: {machine()}; pinned to one core, 1 torch thread, `nice -n 10`; the "
+            "machine was shared with other jobs.",
+            f"- Command: `nice -n 10 python benchmarks/bench_ppo_wall.py --timesteps {args.timesteps} --bare "
+            f"{args.bare}`",
+            '- `PPO("MlpPolicy", SB3VecEnv.make("softleg/KneeTracking-v0", N, estimator="shipped"))'
+            f".learn({args.timesteps:_})` (`examples/sb3_defaults.py`; seed 0, training episode seeds from "
+            "20000), no faults. Tracking error: mean over whole episodes of test seeds "
+            f"{', '.join(map(str, EVAL_SEEDS))}; the zero-action policy: **{zero:.2f} deg**.",
+            "",
+            "| sub-envs | transitions per update | updates | steps | wall [min] | CPU [min] | tracking error [deg] | "
+            "beats zero action |",
+            "|---|---|---|---|---|---|---|---|",
+            *rows,
+            "",
+            f"- Best margin over the zero-action policy: {zero - min(r['err'] for r in runs):.2f} deg. A margin of a "
+            "degree or two is no learned tracking (the trained policies of `ppo-wall` and `results/policies/` reach "
+            "14 and 4 deg): with SB3's default 2,048 transitions per sub-env and update, 50k steps are 2-13 updates. "
+            "The README's example sets `n_steps=128` (16 sub-envs: rollouts of 2,048 transitions, SB3's single-env "
+            "default) and tracks at 14 deg after 50k steps (`ppo-wall`).",
+        ]
+    )
+    print(body)
+    if not args.no_write:
+        update_section("ppo-bare", body)
 
 
 if __name__ == "__main__":
