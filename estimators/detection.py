@@ -96,10 +96,13 @@ def _masked_median(block: np.ndarray, mask: np.ndarray, min_count: int) -> np.nd
     Sorting with the excluded entries pushed to the end and indexing the middle is an order of
     magnitude faster than ``np.nanmedian`` on the small arrays of streaming.
     """
+    n = block.shape[-1]
     k = mask.sum(axis=-1)
-    ordered = np.sort(np.where(mask, block, np.inf), axis=-1)
-    lo = np.take_along_axis(ordered, np.maximum(k - 1, 0)[..., None] // 2, axis=-1)[..., 0]
-    hi = np.take_along_axis(ordered, np.minimum(k // 2, block.shape[-1] - 1)[..., None], axis=-1)[..., 0]
+    # Rows of the sorted entries, indexed directly (``take_along_axis`` builds index grids per call).
+    ordered = np.sort(np.where(mask, block, np.inf), axis=-1).reshape(-1, n)
+    rows, counts = np.arange(len(ordered)), k.reshape(-1)
+    lo = ordered[rows, np.maximum(counts - 1, 0) // 2].reshape(k.shape)
+    hi = ordered[rows, np.minimum(counts // 2, n - 1)].reshape(k.shape)
     with np.errstate(invalid="ignore"):
         med = (lo + hi) / 2
     return np.where(k >= min_count, med, 0.0).astype(block.dtype)
@@ -281,7 +284,10 @@ def peer_test(
             plausible &= (y >= cal.low - span) & (y <= cal.high + span)
         z = np.where(plausible, z, np.nan).astype(np.float32)
         before = np.full(z.shape[1:], np.nan, np.float32) if prev_z is None else np.asarray(prev_z, np.float32)
-        dz = z - np.concatenate([np.broadcast_to(before, z.shape[1:])[None], z[:-1]])
+        if len(z) == 1 and before.shape == z.shape[1:]:  # one streaming step: no rows to shift in
+            dz = z - before
+        else:
+            dz = z - np.concatenate([np.broadcast_to(before, z.shape[1:])[None], z[:-1]])
         last_z = z[-1].copy()
         # Past the rate every row (a step of a stream) is judged alone: streams join the rows.
         full, s_count = z.shape, z.shape[-1]
@@ -447,8 +453,8 @@ def integrate(
     """
     ratio = np.asarray(ratio, dtype=np.float32)
     n = ratio.shape[1:]
-    c = np.zeros(n, np.float32) if cusum is None else np.array(np.broadcast_to(cusum, n), np.float32)
-    f = np.zeros(n, bool) if flagged is None else np.array(np.broadcast_to(flagged, n), bool)
+    c = np.zeros(n, np.float32) if cusum is None else _state_copy(cusum, n, np.float32)
+    f = np.zeros(n, bool) if flagged is None else _state_copy(flagged, n, bool)
     if limit <= 0:
         out = np.nan_to_num(ratio, nan=0.0) > 1.0
         return out, c, out[-1].copy() if len(out) else f
@@ -464,6 +470,16 @@ def integrate(
 
 
 # --------------------------------------------------------------------------------------- pipeline
+def _state_copy(x, shape: tuple[int, ...], dtype) -> np.ndarray:
+    """A writable copy of ``x`` broadcast to ``shape``, as ``dtype``.
+
+    The same as ``np.array(np.broadcast_to(x, shape), dtype)``; a state already of that shape (every
+    streaming step) skips ``broadcast_to``, which costs more than the copy on small arrays.
+    """
+    x = np.asarray(x)
+    return x.astype(dtype) if x.shape == shape else np.array(np.broadcast_to(x, shape), dtype)
+
+
 @dataclass(frozen=True)
 class DetectorState:
     """What the detector carries from one step to the next (streaming); the default is a fresh start.
@@ -557,12 +573,11 @@ def hold_through_backoff(
         held steps' values, and the state after the last step.
     """
     zeroed = np.array(zeroed, dtype=bool)
-    fill = np.array(np.broadcast_to(fill, zeroed.shape), dtype=np.float32)
+    fill = _state_copy(fill, zeroed.shape, np.float32)
     shape = zeroed.shape[1:]
-    run = np.array(np.broadcast_to(run, shape[:-1]), dtype=np.int64)
-    held = np.zeros(shape, bool) if held is None else np.array(np.broadcast_to(held, shape), bool)
-    nan = np.full(shape, np.nan, np.float32)
-    anchor = nan if anchor is None else np.array(np.broadcast_to(anchor, shape), np.float32)
+    run = _state_copy(run, shape[:-1], np.int64)
+    held = np.zeros(shape, bool) if held is None else _state_copy(held, shape, bool)
+    anchor = np.full(shape, np.nan, np.float32) if anchor is None else _state_copy(anchor, shape, np.float32)
     for t in range(len(zeroed)):
         b = backoff[t]
         run = np.where(b, run + 1, 0)
