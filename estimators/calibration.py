@@ -222,10 +222,11 @@ class PeerCalibration:
         step = max(1, 262144 // max(1, self.postures.shape[0]))  # bounds the (rows, K) temporaries
         for i in range(0, len(c), step):
             rows = slice(i, i + step)
+            every = known[rows].all()  # the usual streaming step: no term to zero
             terms = []
             for g in range(c.shape[1]):
                 d = c[rows, g : g + 1] - self.postures[None, :, g]
-                terms.append(np.where(known[rows, g : g + 1], d * d, np.float32(0.0)))
+                terms.append(d * d if every else np.where(known[rows, g : g + 1], d * d, np.float32(0.0)))
             yield rows, terms
 
     _ARRAYS = ("mean", "std", "low", "high", "scale", "postures")

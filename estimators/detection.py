@@ -71,7 +71,7 @@ def _per_muscle(z: np.ndarray, groups: list[slice], reduce) -> np.ndarray:
     contiguous = all(a.stop == b.start for a, b in zip(groups, groups[1:], strict=False))
     if len(sizes) == 1 and contiguous and groups[0].start == 0 and groups[-1].stop == z.shape[-1]:
         n = sizes.pop()
-        return np.repeat(reduce(z.reshape(*z.shape[:-1], len(groups), n)), n, axis=-1)
+        return reduce(z.reshape(*z.shape[:-1], len(groups), n)).repeat(n, axis=-1)
     out = np.zeros_like(z)
     for sl in groups:
         out[..., sl] = reduce(z[..., None, sl])
@@ -99,7 +99,9 @@ def _masked_median(block: np.ndarray, mask: np.ndarray, min_count: int) -> np.nd
     n = block.shape[-1]
     k = mask.sum(axis=-1)
     # Rows of the sorted entries, indexed directly (``take_along_axis`` builds index grids per call).
-    ordered = np.sort(np.where(mask, block, np.inf), axis=-1).reshape(-1, n)
+    ordered = np.where(mask, block, np.inf)
+    ordered.sort(axis=-1)  # in place: np.sort's copy and wrapper cost more than the sort on small arrays
+    ordered = ordered.reshape(-1, n)
     rows, counts = np.arange(len(ordered)), k.reshape(-1)
     lo = ordered[rows, np.maximum(counts - 1, 0) // 2].reshape(k.shape)
     hi = ordered[rows, np.minimum(counts // 2, n - 1)].reshape(k.shape)
@@ -291,7 +293,7 @@ def peer_test(
         last_z = z[-1].copy()
         # Past the rate every row (a step of a stream) is judged alone: streams join the rows.
         full, s_count = z.shape, z.shape[-1]
-        y, mu, sigma, z, dz, plausible = (np.reshape(a, (-1, s_count)) for a in (y, mu, sigma, z, dz, plausible))
+        y, mu, sigma, z, dz, plausible = (np.asarray(a).reshape(-1, s_count) for a in (y, mu, sigma, z, dz, plausible))
         step = _per_muscle(dz, groups, lambda b: _masked_median(b, np.isfinite(b), 1))
         rate = np.abs(step)
         peer = cal.peer_sigma(np.where(plausible, y, cal.mean), rate)
@@ -319,7 +321,7 @@ def peer_test(
         if np.isfinite(backoff_gate):
             backoff = cal.posture_distance(center, trusted) > backoff_gate
         counts = [sl.stop - sl.start for sl in groups]  # a layout's groups are contiguous, in order
-        center_s, trusted_s = np.repeat(center, counts, axis=1), np.repeat(trusted, counts, axis=1)
+        center_s, trusted_s = center.repeat(counts, axis=1), trusted.repeat(counts, axis=1)
         ratio = np.where(plausible, np.abs(zc - center_s) / (width * peer), np.inf)
         ratio = np.where(trusted_s, ratio, np.nan).astype(np.float32)
         imputed = np.where(trusted_s, cal.mean + cal.std * center_s, np.nan).astype(np.float32)
@@ -365,7 +367,7 @@ def _peer_support(
     gate = width * np.sqrt(peer[..., :, None] ** 2 + peer[..., None, :] ** 2)
     support = (np.abs(z[..., :, None] - z[..., None, :]) <= gate) & ok[..., None, :] & ok[..., :, None]
     count = support.sum(axis=-1)
-    largest = _members(support, np.argmax(np.where(ok, count - 1e-6 * np.minimum(dist, 1e5), -np.inf), axis=-1))
+    largest = _members(support, np.where(ok, count - 1e-6 * np.minimum(dist, 1e5), -np.inf).argmax(axis=-1))
     size = largest.sum(axis=-1)
     majority = 2 * size > z.shape[-1]
     disagree = 2 * (largest & (dist > n_sigma)).sum(axis=-1) > size
@@ -413,7 +415,7 @@ def _peer_choose(
     penalty = np.minimum(dist / prior, cap)
     if extra is not None:
         penalty = penalty + extra
-    members = _members(support, np.argmax(np.where(ok, count - penalty, -np.inf), axis=-1))
+    members = _members(support, np.where(ok, count - penalty, -np.inf).argmax(axis=-1))
     size = members.sum(axis=-1)
     # The median: members at the gate's edge (a slowly drifting or gain-lost sensor) do not pull it.
     center = _masked_median(z, members, 1)

@@ -312,7 +312,7 @@ class GracefulDegradationEstimator:
         """Keep estimates inside the joints' range (when known): a stop is never passed."""
         if self.angle_limits is None:
             return angles
-        return np.clip(angles, self.angle_limits[:, 0], self.angle_limits[:, 1])
+        return angles.clip(self.angle_limits[:, 0], self.angle_limits[:, 1])
 
     def _estimate(self, angles: np.ndarray, p: Processed, mu: np.ndarray, sigma: np.ndarray) -> Estimate:
         return Estimate(
@@ -541,7 +541,7 @@ class EstimatorBatch:
         self._held[sel] = False
         self._anchor[sel] = np.nan
 
-    def _detector_state(self, rows: np.ndarray) -> DetectorState:
+    def _detector_state(self, rows: np.ndarray | slice) -> DetectorState:
         """The detector's state of some streams, as :func:`estimators.detection.process_readings` takes it."""
         return DetectorState(
             run=self._run[rows],
@@ -553,7 +553,7 @@ class EstimatorBatch:
             anchor=self._anchor[rows],
         )
 
-    def _keep_detector_state(self, rows: np.ndarray, state: DetectorState) -> None:
+    def _keep_detector_state(self, rows: np.ndarray | slice, state: DetectorState) -> None:
         """Store the detector's state of some streams after a step (what it did not carry stays)."""
         self._run[rows] = state.run
         self._backoff_run[rows] = state.backoff_run
@@ -608,9 +608,9 @@ class EstimatorBatch:
             self._fy[rows[fresh]] = f.dc_gain * x64[fresh][:, None, :]
         px, py = self._fx[rows], self._fy[rows]
         out = f.b[0] * x64 + np.matmul(f.b[1:], px) - np.matmul(f.a[1:], py)
-        if f.order:
-            self._fx[rows] = np.concatenate([x64[:, None], px[:, :-1]], axis=1)
-            self._fy[rows] = np.concatenate([out[:, None], py[:, :-1]], axis=1)
+        if f.order:  # newest first: shift the history by one and put this step in front
+            self._fx[rows, 1:], self._fx[rows, 0] = px[:, :-1], x64
+            self._fy[rows, 1:], self._fy[rows, 0] = py[:, :-1], out
         return out.astype(x.dtype)
 
     def _step(self, u: np.ndarray, y: np.ndarray, idx: np.ndarray | None) -> Estimate:
@@ -630,8 +630,10 @@ class EstimatorBatch:
                     c[sel] = c_new
                 rows = idx
             mu, logvar = mu_t.numpy(), logvar_t.numpy()
-            p, sigma = est._process(y[None], mu[None], logvar[None], self._detector_state(rows))
-            self._keep_detector_state(rows, p.state)
+            # All streams: the state as views (the detector copies what it changes), not fancy-index copies.
+            streams = slice(None) if idx is None else rows
+            p, sigma = est._process(y[None], mu[None], logvar[None], self._detector_state(streams))
+            self._keep_detector_state(streams, p.state)
             feats = fast.step_features(torch.from_numpy(p.rows[0])).numpy()
             t = self._t[rows]
             i = t % w
@@ -649,6 +651,7 @@ class EstimatorBatch:
             angles = self._filter(angles, rows, fresh)
         self._t[rows] = t + 1
         zeroed, flagged = p.zeroed[0], p.flagged[0]
+        s = flagged.shape[-1]
         return Estimate(
             angles=est._clip(angles),
             zeroed=zeroed,
@@ -656,7 +659,8 @@ class EstimatorBatch:
             mu=mu * est._mu_scale,
             sigma=sigma[0] * est._mu_scale,
             flagged=flagged,
-            flagged_fraction=flagged.mean(axis=-1),
-            zeroed_fraction=zeroed.mean(axis=-1),
+            # Counts over S: the same float64 as ``mean`` (an exact sum divided by S), without its overhead.
+            flagged_fraction=np.count_nonzero(flagged, axis=-1) / s,
+            zeroed_fraction=np.count_nonzero(zeroed, axis=-1) / s,
             vote_cancelled=p.cancelled[0],
         )
