@@ -389,6 +389,8 @@ def _vote(blocks, predicted: np.ndarray | None, posture_prior: float, n_sigma: f
         trusts.append(t)
         splits.append(sp)
         col += g
+    if len(blocks) == 1:  # equal, contiguous groups (the usual layout): nothing to join
+        return centers[0], trusts[0], splits[0]
     return tuple(np.concatenate(a, axis=1) for a in (centers, trusts, splits))
 
 

@@ -640,11 +640,12 @@ class EstimatorBatch:
             fresh = t == 0
             if fresh.any():  # pad a stream's first window with its first row (see window_index)
                 self._ring[rows[fresh]] = feats[fresh][:, None, :]
-            old = ~fresh
-            if old.any():
+                old = ~fresh
                 r, f, j = rows[old], feats[old], i[old]
-                self._ring[r, j] = f
-                self._ring[r, j + w] = f
+            else:  # the usual step: every stream goes on
+                r, f, j = rows, feats, i
+            self._ring[r, j] = f
+            self._ring[r, j + w] = f
             windows = self._ring[rows[:, None], i[:, None] + self._offsets]
             angles = fast.head(torch.from_numpy(windows.reshape(len(rows), -1))).numpy()
         if self._inverse is not None:
