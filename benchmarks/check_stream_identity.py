@@ -27,7 +27,7 @@ KEYS = ("angles", "zeroed", "anomaly", "mu", "sigma", "flagged", "flagged_fracti
 BAD_VALUES = np.array([np.nan, np.inf, -np.inf, -1.0, -1e-6, 3e38], np.float32)
 
 
-def corrupt(y: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+def corrupt(y: np.ndarray, groups: list[slice], rng: np.random.Generator) -> np.ndarray:
     """A copy of healthy (T, S) readings with sensor faults, muscle-wide shifts and invalid readings."""
     y = y.copy()
     t_len, s_len = y.shape
@@ -45,17 +45,17 @@ def corrupt(y: np.ndarray, rng: np.random.Generator) -> np.ndarray:
         else:
             y[t0:t1, s] *= 1.5  # gain
     for _ in range(6):  # a whole muscle's sensors shifted together (back-offs)
-        m, t0 = rng.integers(4), rng.integers(t_len - 60)
-        y[t0 : t0 + rng.integers(3, 40), m * 10 : (m + 1) * 10] *= rng.uniform(0.5, 1.6)
+        muscle, t0 = groups[rng.integers(len(groups))], rng.integers(t_len - 60)
+        y[t0 : t0 + rng.integers(3, 40), muscle] *= rng.uniform(0.5, 1.6)
     for _ in range(4):  # most sensors at once
-        t0, cols = rng.integers(t_len - 30), rng.choice(s_len, 25, replace=False)
+        t0, cols = rng.integers(t_len - 30), rng.choice(s_len, (5 * s_len) // 8, replace=False)
         y[t0 : t0 + 15, cols] *= 1.8
     bad = rng.random(y.shape) < 0.004
     y[bad] = rng.choice(BAD_VALUES, bad.sum())
     return y
 
 
-def streams(data: Path, steps: int, seed: int) -> list[tuple[np.ndarray, np.ndarray]]:
+def streams(data: Path, groups: list[slice], steps: int, seed: int) -> list[tuple[np.ndarray, np.ndarray]]:
     """Three cached trials: the first healthy, the others corrupted."""
     files = sorted(data.glob("*_100s.npz"))[:3]
     if len(files) < 3:
@@ -65,7 +65,7 @@ def streams(data: Path, steps: int, seed: int) -> list[tuple[np.ndarray, np.ndar
     for j, f in enumerate(files):
         d = np.load(f)
         u, y = d["u"][:steps].astype(np.float32), d["readings"][:steps].astype(np.float32)
-        out.append((u, y if j == 0 else corrupt(y, rng)))
+        out.append((u, y if j == 0 else corrupt(y, groups, rng)))
     return out
 
 
@@ -79,7 +79,7 @@ def dump(path: str, data: Path, steps: int, seed: int, model: str) -> None:
     print(f"estimators from {Path(estimators.__file__).parent}", file=sys.stderr)
     torch.set_num_threads(1)
     est = load_estimator(f"testbed/data/estimator_{model}.pt", model)
-    data_streams, out = streams(data, steps, seed), {}
+    data_streams, out = streams(data, est.layout.slices(), steps, seed), {}
     for j, (u, y) in enumerate(data_streams):
         est.reset()
         rec = {k: [] for k in KEYS}
