@@ -427,6 +427,16 @@ def _peer_choose(
 
 
 # ------------------------------------------------------------------------------- temporal filter
+def _state_copy(x, shape: tuple[int, ...], dtype) -> np.ndarray:
+    """A writable copy of ``x`` broadcast to ``shape``, as ``dtype``.
+
+    The same as ``np.array(np.broadcast_to(x, shape), dtype)``; a state already of that shape (every
+    streaming step) skips ``broadcast_to``, which costs more than the copy on small arrays.
+    """
+    x = np.asarray(x)
+    return x.astype(dtype) if x.shape == shape else np.array(np.broadcast_to(x, shape), dtype)
+
+
 def integrate(
     ratio: np.ndarray,
     limit: float,
@@ -474,16 +484,6 @@ def integrate(
 
 
 # --------------------------------------------------------------------------------------- pipeline
-def _state_copy(x, shape: tuple[int, ...], dtype) -> np.ndarray:
-    """A writable copy of ``x`` broadcast to ``shape``, as ``dtype``.
-
-    The same as ``np.array(np.broadcast_to(x, shape), dtype)``; a state already of that shape (every
-    streaming step) skips ``broadcast_to``, which costs more than the copy on small arrays.
-    """
-    x = np.asarray(x)
-    return x.astype(dtype) if x.shape == shape else np.array(np.broadcast_to(x, shape), dtype)
-
-
 @dataclass(frozen=True)
 class DetectorState:
     """What the detector carries from one step to the next (streaming); the default is a fresh start.
