@@ -71,7 +71,7 @@ def _per_muscle(z: np.ndarray, groups: list[slice], reduce) -> np.ndarray:
     contiguous = all(a.stop == b.start for a, b in zip(groups, groups[1:], strict=False))
     if len(sizes) == 1 and contiguous and groups[0].start == 0 and groups[-1].stop == z.shape[-1]:
         n = sizes.pop()
-        return np.repeat(reduce(z.reshape(*z.shape[:-1], len(groups), n)), n, axis=-1)
+        return reduce(z.reshape(*z.shape[:-1], len(groups), n)).repeat(n, axis=-1)
     out = np.zeros_like(z)
     for sl in groups:
         out[..., sl] = reduce(z[..., None, sl])
@@ -96,10 +96,15 @@ def _masked_median(block: np.ndarray, mask: np.ndarray, min_count: int) -> np.nd
     Sorting with the excluded entries pushed to the end and indexing the middle is an order of
     magnitude faster than ``np.nanmedian`` on the small arrays of streaming.
     """
+    n = block.shape[-1]
     k = mask.sum(axis=-1)
-    ordered = np.sort(np.where(mask, block, np.inf), axis=-1)
-    lo = np.take_along_axis(ordered, np.maximum(k - 1, 0)[..., None] // 2, axis=-1)[..., 0]
-    hi = np.take_along_axis(ordered, np.minimum(k // 2, block.shape[-1] - 1)[..., None], axis=-1)[..., 0]
+    # Rows of the sorted entries, indexed directly (``take_along_axis`` builds index grids per call).
+    ordered = np.where(mask, block, np.inf)
+    ordered.sort(axis=-1)  # in place: np.sort's copy and wrapper cost more than the sort on small arrays
+    ordered = ordered.reshape(-1, n)
+    rows, counts = np.arange(len(ordered)), k.reshape(-1)
+    lo = ordered[rows, np.maximum(counts - 1, 0) // 2].reshape(k.shape)
+    hi = ordered[rows, np.minimum(counts // 2, n - 1)].reshape(k.shape)
     with np.errstate(invalid="ignore"):
         med = (lo + hi) / 2
     return np.where(k >= min_count, med, 0.0).astype(block.dtype)
@@ -281,11 +286,14 @@ def peer_test(
             plausible &= (y >= cal.low - span) & (y <= cal.high + span)
         z = np.where(plausible, z, np.nan).astype(np.float32)
         before = np.full(z.shape[1:], np.nan, np.float32) if prev_z is None else np.asarray(prev_z, np.float32)
-        dz = z - np.concatenate([np.broadcast_to(before, z.shape[1:])[None], z[:-1]])
+        if len(z) == 1 and before.shape == z.shape[1:]:  # one streaming step: no rows to shift in
+            dz = z - before
+        else:
+            dz = z - np.concatenate([np.broadcast_to(before, z.shape[1:])[None], z[:-1]])
         last_z = z[-1].copy()
         # Past the rate every row (a step of a stream) is judged alone: streams join the rows.
         full, s_count = z.shape, z.shape[-1]
-        y, mu, sigma, z, dz, plausible = (np.reshape(a, (-1, s_count)) for a in (y, mu, sigma, z, dz, plausible))
+        y, mu, sigma, z, dz, plausible = (np.asarray(a).reshape(-1, s_count) for a in (y, mu, sigma, z, dz, plausible))
         step = _per_muscle(dz, groups, lambda b: _masked_median(b, np.isfinite(b), 1))
         rate = np.abs(step)
         peer = cal.peer_sigma(np.where(plausible, y, cal.mean), rate)
@@ -313,7 +321,7 @@ def peer_test(
         if np.isfinite(backoff_gate):
             backoff = cal.posture_distance(center, trusted) > backoff_gate
         counts = [sl.stop - sl.start for sl in groups]  # a layout's groups are contiguous, in order
-        center_s, trusted_s = np.repeat(center, counts, axis=1), np.repeat(trusted, counts, axis=1)
+        center_s, trusted_s = center.repeat(counts, axis=1), trusted.repeat(counts, axis=1)
         ratio = np.where(plausible, np.abs(zc - center_s) / (width * peer), np.inf)
         ratio = np.where(trusted_s, ratio, np.nan).astype(np.float32)
         imputed = np.where(trusted_s, cal.mean + cal.std * center_s, np.nan).astype(np.float32)
@@ -359,7 +367,7 @@ def _peer_support(
     gate = width * np.sqrt(peer[..., :, None] ** 2 + peer[..., None, :] ** 2)
     support = (np.abs(z[..., :, None] - z[..., None, :]) <= gate) & ok[..., None, :] & ok[..., :, None]
     count = support.sum(axis=-1)
-    largest = _members(support, np.argmax(np.where(ok, count - 1e-6 * np.minimum(dist, 1e5), -np.inf), axis=-1))
+    largest = _members(support, np.where(ok, count - 1e-6 * np.minimum(dist, 1e5), -np.inf).argmax(axis=-1))
     size = largest.sum(axis=-1)
     majority = 2 * size > z.shape[-1]
     disagree = 2 * (largest & (dist > n_sigma)).sum(axis=-1) > size
@@ -381,6 +389,8 @@ def _vote(blocks, predicted: np.ndarray | None, posture_prior: float, n_sigma: f
         trusts.append(t)
         splits.append(sp)
         col += g
+    if len(blocks) == 1:  # equal, contiguous groups (the usual layout): nothing to join
+        return centers[0], trusts[0], splits[0]
     return tuple(np.concatenate(a, axis=1) for a in (centers, trusts, splits))
 
 
@@ -407,7 +417,7 @@ def _peer_choose(
     penalty = np.minimum(dist / prior, cap)
     if extra is not None:
         penalty = penalty + extra
-    members = _members(support, np.argmax(np.where(ok, count - penalty, -np.inf), axis=-1))
+    members = _members(support, np.where(ok, count - penalty, -np.inf).argmax(axis=-1))
     size = members.sum(axis=-1)
     # The median: members at the gate's edge (a slowly drifting or gain-lost sensor) do not pull it.
     center = _masked_median(z, members, 1)
@@ -417,6 +427,16 @@ def _peer_choose(
 
 
 # ------------------------------------------------------------------------------- temporal filter
+def _state_copy(x, shape: tuple[int, ...], dtype) -> np.ndarray:
+    """A writable copy of ``x`` broadcast to ``shape``, as ``dtype``.
+
+    The same as ``np.array(np.broadcast_to(x, shape), dtype)``; a state already of that shape (every
+    streaming step) skips ``broadcast_to``, which costs more than the copy on small arrays.
+    """
+    x = np.asarray(x)
+    return x.astype(dtype) if x.shape == shape else np.array(np.broadcast_to(x, shape), dtype)
+
+
 def integrate(
     ratio: np.ndarray,
     limit: float,
@@ -447,8 +467,8 @@ def integrate(
     """
     ratio = np.asarray(ratio, dtype=np.float32)
     n = ratio.shape[1:]
-    c = np.zeros(n, np.float32) if cusum is None else np.array(np.broadcast_to(cusum, n), np.float32)
-    f = np.zeros(n, bool) if flagged is None else np.array(np.broadcast_to(flagged, n), bool)
+    c = np.zeros(n, np.float32) if cusum is None else _state_copy(cusum, n, np.float32)
+    f = np.zeros(n, bool) if flagged is None else _state_copy(flagged, n, bool)
     if limit <= 0:
         out = np.nan_to_num(ratio, nan=0.0) > 1.0
         return out, c, out[-1].copy() if len(out) else f
@@ -557,12 +577,11 @@ def hold_through_backoff(
         held steps' values, and the state after the last step.
     """
     zeroed = np.array(zeroed, dtype=bool)
-    fill = np.array(np.broadcast_to(fill, zeroed.shape), dtype=np.float32)
+    fill = _state_copy(fill, zeroed.shape, np.float32)
     shape = zeroed.shape[1:]
-    run = np.array(np.broadcast_to(run, shape[:-1]), dtype=np.int64)
-    held = np.zeros(shape, bool) if held is None else np.array(np.broadcast_to(held, shape), bool)
-    nan = np.full(shape, np.nan, np.float32)
-    anchor = nan if anchor is None else np.array(np.broadcast_to(anchor, shape), np.float32)
+    run = _state_copy(run, shape[:-1], np.int64)
+    held = np.zeros(shape, bool) if held is None else _state_copy(held, shape, bool)
+    anchor = np.full(shape, np.nan, np.float32) if anchor is None else _state_copy(anchor, shape, np.float32)
     for t in range(len(zeroed)):
         b = backoff[t]
         run = np.where(b, run + 1, 0)
