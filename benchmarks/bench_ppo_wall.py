@@ -111,7 +111,8 @@ def main() -> None:
             f"{'yes' if vec['err'] < zero else 'no'} ({vec['err']:.2f} vs {zero:.2f} deg), one env "
             f"{'yes' if one['err'] < zero else 'no'} ({one['err']:.2f} deg). Not SB3's bare defaults: with "
             f"`n_steps=2048` per sub-env, {vec['n']} sub-envs gather {2048 * vec['n']:,} transitions per update, so "
-            f"{args.timesteps:,} steps would be {-(-args.timesteps // (2048 * vec['n']))} updates (not measured).",
+            f"{args.timesteps:,} steps would be {-(-args.timesteps // (2048 * vec['n']))} updates "
+            "(`--bare`: section `ppo-bare`).",
         ]
     )
     print(body)
@@ -148,9 +149,9 @@ def bare(args, zero: float) -> None:
             "",
             f"- Best margin over the zero-action policy: {zero - min(r['err'] for r in runs):.2f} deg. A margin of a "
             "degree or two is no learned tracking (the trained policies of `ppo-wall` and `results/policies/` reach "
-            "14 and 4 deg): with SB3's default 2,048 transitions per sub-env and update, 50k steps are 2-13 updates. "
+            "11 and 4 deg): with SB3's default 2,048 transitions per sub-env and update, 50k steps are 2-13 updates. "
             "The README's example sets `n_steps=128` (16 sub-envs: rollouts of 2,048 transitions, SB3's single-env "
-            "default) and tracks at 14 deg after 50k steps (`ppo-wall`).",
+            "default) and tracks at 11-14 deg after 50k steps (`ppo-wall`).",
         ]
     )
     print(body)
