@@ -50,10 +50,12 @@ TRAIN_FAULTS = ("lost", "stretch", "offset", "deviation")
 NORMALIZATION_TAG = "vecnormalize"  # what a trained model records of its observation normalisation
 
 #: Per-algorithm settings the runs start from (SB3 defaults otherwise). PPO: a rollout of 128 steps per
-#: sub-env (2,048 transitions with 16 envs, SB3's single-env default) in minibatches of 256. SAC: one
+#: sub-env (2,048 transitions with 16 envs, SB3's single-env default) in minibatches of 256, an initial
+#: action noise of std e^-1 (SB3's 1.0 is the whole excitation range) and two hidden layers of 128
+#: (chosen on validation episodes, ``benchmarks/sweep_ppo.py``, RESULTS.md ``ppo-sweep``). SAC: one
 #: gradient step per 4 transitions of 8 sub-envs, after 5,000 random steps.
 HYPERPARAMS: dict[str, dict[str, Any]] = {
-    "ppo": {"n_steps": 128, "batch_size": 256},
+    "ppo": {"n_steps": 128, "batch_size": 256, "policy_kwargs": {"log_std_init": -1.0, "net_arch": [128, 128]}},
     "sac": {"learning_starts": 5_000, "train_freq": 1, "gradient_steps": 2, "batch_size": 256},
 }
 DEFAULT_ENVS = {"ppo": 16, "sac": 8}
@@ -135,10 +137,10 @@ class PolicyTrainConfig:
         return DEFAULT_ENVS[self.algo] if self.n_envs is None else self.n_envs
 
     def algo_kwargs(self) -> dict[str, Any]:
-        kwargs = {**HYPERPARAMS[self.algo], **self.hyperparams}
+        base = dict(HYPERPARAMS[self.algo])
         if self.residual:  # the plant turns 0.03 of excitation into tens of degrees mid-range: start gently
-            kwargs.setdefault("policy_kwargs", {"log_std_init": -2.0})
-        return kwargs
+            base["policy_kwargs"] = {"log_std_init": -2.0}
+        return {**base, **self.hyperparams}
 
 
 def make_env(cfg: PolicyTrainConfig, n_envs: int):

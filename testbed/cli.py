@@ -25,9 +25,12 @@ def _demo(args: argparse.Namespace) -> int:
         if args.seconds is not None:
             raise UsageError("--seconds only applies with --plant (the closed-loop demo is 30 s)")
         start = time.perf_counter()
-        result = demo(args.out, args.model, seed=args.seed, gif=not args.no_gif)
+        if args.controller != "pid" and args.model != "original":
+            raise UsageError(f"--controller {args.controller}: SB3 policies are shipped for original")
+        result = demo(args.out, args.model, seed=args.seed, gif=not args.no_gif, controller=args.controller)
         labels = {"fd": "with fault detection", "nofd": "without fault detection", "oracle": "true angle (oracle)"}
-        print(f"{args.model}: PID tracks waypoints for 30 s; 30 % of the sensors go Offset at 10 s")
+        who = args.controller.upper()
+        print(f"{args.model}: {who} tracks waypoints for 30 s; 30 % of the sensors go Offset at 10 s")
         for mode, label in labels.items():
             print(
                 f"  {label:26s} tracking RMSE {result['rmse'][mode]:6.2f} deg "
@@ -48,6 +51,8 @@ def _demo(args: argparse.Namespace) -> int:
     out = Path(args.out)
     if args.no_gif:
         raise UsageError("--no-gif applies to the closed-loop demo; --plant writes no GIF")
+    if args.controller != "pid":
+        raise UsageError("--controller applies to the closed-loop demo; --plant babbles the leg")
     seconds = 60.0 if args.seconds is None else args.seconds
     with Leg(args.model) as leg:
         n = int(round(seconds / SAMPLE_DT))
@@ -441,6 +446,9 @@ def _demo_flags(demo: argparse.ArgumentParser) -> None:
     demo.add_argument("--model", choices=MODELS, default="original")
     demo.add_argument("--seconds", type=_POS_FLOAT, help="--plant: seconds of babbling (60)")
     demo.add_argument("--seed", type=int, default=0)
+    demo.add_argument(
+        "--controller", choices=("pid", "ppo", "sac", "residual_ppo"), default="pid", help="the loop's controller"
+    )
     demo.add_argument("--out", default="runs/demo", help="output folder")
 
 

@@ -204,25 +204,34 @@ def shipped_estimator(model: str):
     return load_estimator("shipped", model)
 
 
-def demo(out: str | os.PathLike = "runs/demo", model: str = "original", seed: int = 0, gif: bool = True) -> dict:
-    """The leg tracks waypoints while 30 % of its sensors go Offset at 10 s: fd, nofd and oracle."""
+def demo(
+    out: str | os.PathLike = "runs/demo",
+    model: str = "original",
+    seed: int = 0,
+    gif: bool = True,
+    controller: str = "pid",
+) -> dict:
+    """The leg tracks waypoints while 30 % of its sensors go Offset at 10 s: fd, nofd and oracle.
+
+    ``controller``: ``pid`` or a shipped SB3 policy (``ppo``, ``sac``, ``residual_ppo``; ``original`` only).
+    """
     out = Path(out)
     estimator = shipped_estimator(model)
     episodes = {}
     for mode in ESTIMATOR_MODES:
-        cfg = TrackConfig(model, "pid", mode, "offset", 0.3, onset=10.0, target="waypoints", seconds=30.0, seed=seed)
+        cfg = TrackConfig(model, controller, mode, "offset", 0.3, target="waypoints", seconds=30.0, seed=seed)
         est = estimator.with_options(fault_detection=(mode == "fd"))
-        controller = load_controller("pid", model, source=feedback_source(mode))
-        episodes[mode] = run_episode(cfg, est, controller, frames_every=2 if (gif and mode == "fd") else 0)
+        ctrl = load_controller(controller, model, source=feedback_source(mode))
+        episodes[mode] = run_episode(cfg, est, ctrl, frames_every=2 if (gif and mode == "fd") else 0)
     labels = {"fd": "with fault detection", "nofd": "without fault detection", "oracle": "true angle (oracle)"}
     png = plot_episodes(
         {labels[m]: e for m, e in episodes.items()},
-        out / f"tracking_{model}.png",
-        f"softleg {model}: PID tracking, 30 % of sensors Offset from 10 s",
+        out / f"tracking_{model}{'' if controller == 'pid' else '_' + controller}.png",
+        f"softleg {model}: {controller.upper()} tracking, 30 % of sensors Offset from 10 s",
     )
     result = {m: float(e.rmse_deg()[-1]) for m, e in episodes.items()}
     result_after = {m: float(e.rmse_deg(start=10.0)[-1]) for m, e in episodes.items()}
-    gif_path = save_gif(episodes["fd"].frames, out / f"tracking_{model}.gif") if gif else None
+    gif_path = save_gif(episodes["fd"].frames, png.with_suffix(".gif")) if gif else None
     lines = [f"# softleg demo: {model}", "", f"![tracking]({png.name})", ""]
     lines += ["| estimator | tracking RMSE, whole episode [deg] | after the fault onset [deg] |", "|---|---|---|"]
     lines += [f"| {labels[m]} | {result[m]:.2f} | {result_after[m]:.2f} |" for m in ESTIMATOR_MODES]

@@ -204,6 +204,17 @@ def test_load_errors(tmp_path):
         PolicyTrainConfig(timesteps=0)
 
 
+def test_ppo_starts_from_the_swept_settings_and_residual_from_its_gentle_noise():
+    pure = PolicyTrainConfig("ppo").algo_kwargs()
+    assert pure["policy_kwargs"] == {"log_std_init": -1.0, "net_arch": [128, 128]}
+    assert (pure["n_steps"], pure["batch_size"]) == (128, 256)
+    residual = PolicyTrainConfig("ppo", residual=True).algo_kwargs()
+    assert residual["policy_kwargs"] == {"log_std_init": -2.0}  # SB3's 64-unit layers, as shipped
+    own = PolicyTrainConfig("ppo", residual=True, hyperparams={"policy_kwargs": {"log_std_init": -3.0}})
+    assert own.algo_kwargs()["policy_kwargs"] == {"log_std_init": -3.0}
+    assert "policy_kwargs" not in PolicyTrainConfig("sac").algo_kwargs()
+
+
 def test_random_faults_are_seeded_and_in_range():
     a = random_faults(np.random.default_rng(3))
     b = random_faults(np.random.default_rng(3))

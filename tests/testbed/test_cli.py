@@ -53,6 +53,14 @@ def test_closed_loop_demo_prints_three_errors_and_writes_plot_and_gif(tmp_path, 
     assert "| with fault detection |" in (tmp_path / "demo.md").read_text()
 
 
+def test_closed_loop_demo_runs_a_shipped_sb3_policy(tmp_path, capsys):
+    assert main(["demo", "--controller", "ppo", "--no-gif", "--out", str(tmp_path)]) == 0
+    out = capsys.readouterr().out
+    assert "original: PPO tracks waypoints" in out and out.count("tracking RMSE") == 3
+    assert (tmp_path / "tracking_original_ppo.png").read_bytes()[:4] == b"\x89PNG"
+    assert not (tmp_path / "tracking_original_ppo.gif").exists()
+
+
 def test_train_policy_runs_on_the_vector_env_validates_and_resumes(tmp_path, capsys):
     import json
 

@@ -101,6 +101,11 @@ def test_the_parser_imports_no_config_module_until_a_subcommand_is_parsed():
     [
         (["demo", "--seconds", "5"], "--seconds only applies with --plant (the closed-loop demo is 30 s)"),
         (["demo", "--plant", "--no-gif"], "--no-gif applies to the closed-loop demo; --plant writes no GIF"),
+        (
+            ["demo", "--plant", "--controller", "ppo"],
+            "--controller applies to the closed-loop demo; --plant babbles the leg",
+        ),
+        (["demo", "--model", "rflb", "--controller", "sac"], "--controller sac: SB3 policies are shipped for original"),
     ],
 )
 def test_demo_refuses_the_flags_of_the_other_mode(argv, message, tmp_path, capsys, monkeypatch):
