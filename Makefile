@@ -53,7 +53,7 @@ results: $(STAMP)
 	nice -n 10 $(VENV)/bin/softleg reproduce --model all
 	nice -n 10 $(VENV)/bin/softleg ablate --model original --set test --no-train
 	rm -rf results/tracking/cells
-	nice -n 10 $(VENV)/bin/softleg track --grid --model original --seeds 10 --controllers pid,ppo,residual_ppo,sac
+	nice -n 10 $(VENV)/bin/softleg track --grid --model original --seeds 20 --controllers pid,ppo,residual_ppo,sac
 	nice -n 10 $(PY) benchmarks/bench_accuracy.py
 	nice -n 10 $(PY) benchmarks/bench_estimator.py
 	$(PY) benchmarks/bench_ablations.py
