@@ -33,8 +33,8 @@ def _demo(args: argparse.Namespace) -> int:
         print(f"{args.model}: {who} tracks waypoints for 30 s; 30 % of the sensors go Offset at 10 s")
         for mode, label in labels.items():
             print(
-                f"  {label:26s} tracking RMSE {result['rmse'][mode]:6.2f} deg "
-                f"({result['rmse_after_onset'][mode]:.2f} deg after the onset)"
+                f"  {label:26s} tracking RMSE {result['rmse_after_onset'][mode]:5.2f} deg after the onset "
+                f"({result['rmse'][mode]:.2f} over the whole episode, its approach included)"
             )
         print(f"wrote {result['png']}" + (f" and {result['gif']}" if result["gif"] else ""))
         print(f"({time.perf_counter() - start:.0f} s)")

@@ -160,7 +160,12 @@ def plot_episodes(episodes: dict[str, Episode], path: str | os.PathLike, title: 
         if ep.config.fault != "none":
             ax.axvline(ep.config.onset, color="r", lw=1, ls=":", label="fault onset")
         ax.set_ylabel("angle [deg]")
-        ax.set_title(f"{name}: tracking RMSE {', '.join(f'{v:.2f}' for v in ep.rmse_deg())} deg", fontsize=10)
+        whole = ", ".join(f"{v:.2f}" for v in ep.rmse_deg())
+        if ep.config.fault != "none" and ep.time[-1] > ep.config.onset:  # the start's approach is not tracking
+            after = ", ".join(f"{v:.2f}" for v in ep.rmse_deg(start=ep.config.onset))
+            ax.set_title(f"{name}: tracking RMSE {after} deg after the fault onset ({whole} whole run)", fontsize=10)
+        else:
+            ax.set_title(f"{name}: tracking RMSE {whole} deg", fontsize=10)
         ax.legend(loc="upper right", fontsize=7, ncol=4)
     fd = next((episodes[n] for n in names if episodes[n].config.estimator == "fd"), first)
     ax = axes[-1]
