@@ -17,7 +17,6 @@ each variant at every evaluation, and the best.
 from __future__ import annotations
 
 import argparse
-import csv
 from pathlib import Path
 
 from _results import machine, today, update_section
@@ -38,11 +37,7 @@ VARIANTS: dict[str, tuple[str, dict]] = {
 
 
 def curve(folder: Path) -> list[dict[str, float]]:
-    path = folder / "eval" / "curve.csv"
-    if not path.is_file():
-        return []
-    with path.open() as fh:
-        return [{k: float(v) for k, v in row.items()} for row in csv.DictReader(fh)]
+    return training_run.read_curve(folder / "eval" / "curve.csv")
 
 
 def run(name: str, timesteps: int, out: Path) -> list[dict[str, float]]:

@@ -235,7 +235,7 @@ def demo(
         f"softleg {model}: {controller.upper()} tracking, 30 % of sensors Offset from 10 s",
     )
     result = {m: float(e.rmse_deg()[-1]) for m, e in episodes.items()}
-    result_after = {m: float(e.rmse_deg(start=10.0)[-1]) for m, e in episodes.items()}
+    result_after = {m: float(e.rmse_deg(start=e.config.onset)[-1]) for m, e in episodes.items()}
     gif_path = save_gif(episodes["fd"].frames, png.with_suffix(".gif")) if gif else None
     lines = [f"# softleg demo: {model}", "", f"![tracking]({png.name})", ""]
     lines += ["| estimator | tracking RMSE, whole episode [deg] | after the fault onset [deg] |", "|---|---|---|"]
