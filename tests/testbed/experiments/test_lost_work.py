@@ -41,7 +41,15 @@ ROOT = Path(__file__).resolve().parents[3]
 def interrupt(cmd: list[str], ready, sig: int, timeout: float = 300.0) -> tuple[int, str]:
     """Start ``cmd`` in a new process group, send ``sig`` to the group once ``ready()``; (code, stderr)."""
     proc = subprocess.Popen(
-        cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, start_new_session=True
+        cmd,
+        cwd=ROOT,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+        start_new_session=True,
+        # A shell's background job (`pytest &`, nohup) ignores SIGINT, and an ignored SIGINT is inherited
+        # through exec: Python then never raises KeyboardInterrupt. Ctrl-C at a terminal is the case tested.
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
     )
     deadline = time.monotonic() + timeout
     try:
