@@ -2,15 +2,15 @@
 
 1. Measures the feedforward (the excitation pattern that holds each knee angle, every 5 deg) from
    the plant at each candidate co-contraction (:func:`policies.pid.measure_feedforward`).
-2. Coordinate search (two passes, each parameter over a fixed candidate list, the others held; from
-   the best of three starts: a gentle one, the oracle's stiff gains and session 2's gentle estimate
-   gains) of kp, ki, kd, the derivative filter, the feedforward lead and the co-contraction, scored by
-   the mean tracking RMSE (true angle against target, after the first 5 s) of waypoint episodes with
-   the shipped estimator and fault detection in the loop: healthy, and with ``--with-faults`` also each
-   paper fault on 30 % of the sensors from 10 s (the tracking grid's; gains tuned on healthy episodes
-   alone can let the loop run away under faults), on the tuning seeds 1000-1003 (``--seeds N``: the
-   first N; validation episodes of ``testbed.splits``; the tracking grid evaluates the test episodes,
-   and ``score`` refuses any of them through ``splits.check_selection``).
+2. Coordinate search (two passes, each parameter over a fixed candidate list, the others held; from the
+   best of four starts: a gentle one, the oracle's stiff gains, session 2's gentle estimate gains and
+   the estimate gains the file holds now) of kp, ki, kd, the derivative filter, the feedforward lead and
+   the co-contraction, scored by the mean tracking RMSE (true angle against target, after the first 5 s)
+   of waypoint episodes with the shipped estimator and fault detection in the loop: healthy, and with
+   ``--with-faults`` also each paper fault on 30 % of the sensors from 10 s (the tracking grid's; gains
+   tuned on healthy episodes alone can let the loop run away under faults), on the tuning seeds
+   1000-1003 (``--seeds N``: the first N; validation episodes of ``testbed.splits``; the tracking grid
+   evaluates the test episodes, and ``score`` refuses any of them through ``splits.check_selection``).
 3. Writes ``[<model>.estimate]`` (gains and feedforward) into the gains file, keeping every other
    table, and prints the search.
 
@@ -90,6 +90,24 @@ def make_gains(p: dict, feedforward: dict | None, n_joints: int = 1) -> PIDGains
         feedforward=None if feedforward is None else feedforward[p["co_contraction"]],
         feedforward_lead=p["feedforward_lead"] if feedforward is not None else 0.0,
     )
+
+
+def _current_point(path: Path, model: str, n_joints: int) -> dict | None:
+    """The search point of the ``[<model>.estimate]`` gains in ``path`` (None: there are none, or their
+    co-contraction has no measured feedforward table, or the joints do not share their gains)."""
+    entry = tomllib.loads(path.read_text()).get(model, {}).get("estimate")
+    if entry is None or entry["co_contraction"] not in CANDIDATES["co_contraction"]:
+        return None
+    if any(len(set(entry[k])) != 1 for k in ("kp", "ki", "kd")):
+        return None
+    point = {k: float(entry[k][0]) for k in ("kp", "ki", "kd")}
+    point["derivative_tau"] = float(entry.get("derivative_tau", 0.0))
+    point["co_contraction"] = float(entry["co_contraction"])
+    if n_joints == 1:
+        point["feedforward_lead"] = float(entry.get("feedforward_lead", 0.0))
+    else:
+        point["feedforward_lead"] = START["feedforward_lead"]
+    return point
 
 
 def _toml_value(v) -> str:
@@ -186,6 +204,11 @@ def main(argv=None) -> int:
     gentle["co_contraction"] = 0.3
     if (s := evaluate(gentle)) < best_score:
         best, best_score = gentle, s
+    # And from the gains the file holds now (a re-run on more seeds or a new detector cannot end worse, on
+    # its own score, than what is shipped).
+    if (current := _current_point(Path(args.gains_file), args.model, n_joints)) is not None:
+        if (s := evaluate(current)) < best_score:
+            best, best_score = current, s
     for n in range(args.passes):
         for name, values in candidates.items():
             for v in values:

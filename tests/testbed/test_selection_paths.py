@@ -39,6 +39,39 @@ def test_pid_tuning_reads_validation_episodes_and_refuses_test_ones():
         tune.score("original", None, None, seeds=(1000, TEST_EPISODE))  # refused before anything runs
 
 
+def test_pid_tuning_starts_from_the_gains_the_file_holds(tmp_path):
+    """A re-run of the tuner searches from the shipped estimate gains too, so it cannot end worse than them
+    on its own score; gains it could not reproduce (no feedforward table at their co-contraction) are no start."""
+    tune = _benchmark("tune_pid")
+    text = (
+        "[original.estimate]\nkp = [2.0]\nki = [0.1]\nkd = [0.4]\nco_contraction = 0.3\n"
+        "derivative_tau = 0.2\nfeedforward_lead = 2.0\n"
+    )
+    (tmp_path / "g.toml").write_text(text)
+    point = tune._current_point(tmp_path / "g.toml", "original", 1)
+    assert point == {
+        "kp": 2.0,
+        "ki": 0.1,
+        "kd": 0.4,
+        "derivative_tau": 0.2,
+        "co_contraction": 0.3,
+        "feedforward_lead": 2.0,
+    }
+    assert set(point) == set(tune.START)
+    (tmp_path / "g.toml").write_text(text.replace("co_contraction = 0.3", "co_contraction = 0.25"))
+    assert tune._current_point(tmp_path / "g.toml", "original", 1) is None
+    assert tune._current_point(tmp_path / "g.toml", "rflb", 1) is None  # no table for that model
+
+
+def test_pid_gains_comparison_refuses_test_episodes(monkeypatch, capsys):
+    compare = _benchmark("compare_pid_gains")
+    monkeypatch.setattr(sys, "argv", ["compare_pid_gains.py", "--first", str(TEST_EPISODE), "--no-write"])
+    with pytest.raises(SystemExit) as exit_info:
+        compare.main()
+    assert exit_info.value.code == 2
+    assert f"episodes {TEST_EPISODE}-{TEST_EPISODE + 9} are not all validation episodes" in capsys.readouterr().err
+
+
 def test_policy_training_and_its_checkpoint_choice_refuse_test_episodes():
     from policies.sb3 import PolicyTrainConfig, train_seeds, validation_seeds
 
