@@ -10,9 +10,10 @@ tracking error (whole episode, deg) of the trained policy and of the zero-action
 
     python benchmarks/bench_ppo_wall.py [--timesteps 50000] [--envs 16] [--cpu 0] [--no-write]
 
-``--bare 2,4,16`` instead runs SB3's PPO with nothing changed (``PPO("MlpPolicy", venv)``: ``n_steps`` 2048
-per sub-env) on the batched vector env with each of those sub-env counts, the script a user would write
-first (`examples/sb3_defaults.py`), and writes the ``ppo-bare`` section.
+``--bare 1,2,4,16`` instead runs SB3's algorithms with nothing changed (``PPO("MlpPolicy", venv)``: ``n_steps``
+2048 per sub-env; ``SAC("MlpPolicy", venv)``: one gradient step per vector step) on the batched vector env
+with each of those sub-env counts, for each algorithm of ``--bare-algos`` (default ``ppo,sac``): the script a
+user would write first (`examples/sb3_defaults.py`). Writes the ``ppo-bare`` section.
 """
 
 from __future__ import annotations
@@ -23,7 +24,7 @@ import time
 import gymnasium as gym
 import numpy as np
 import torch
-from stable_baselines3 import PPO
+from stable_baselines3 import PPO, SAC
 from stable_baselines3.common.vec_env import DummyVecEnv
 
 import testbed
@@ -47,19 +48,23 @@ def tracking_error(predict, seeds: tuple[int, ...]) -> float:
     return float(np.mean(errors))
 
 
-def train(kind: str, n: int, timesteps: int, bare: bool = False) -> dict:
+def train(kind: str, n: int, timesteps: int, bare: bool = False, algo: str = "ppo") -> dict:
     venv = SB3VecEnv.make(ID, n, estimator="shipped") if kind == "vector" else DummyVecEnv(
         [lambda: gym.make(ID, estimator="shipped")]
     )  # fmt: skip
     venv.seed(20_000)  # training episode seeds (splits.TRAIN_EPISODES)
-    n_steps = 2048 if bare else 2048 // venv.num_envs
-    agent = PPO("MlpPolicy", venv, n_steps=n_steps, seed=0, device="cpu", verbose=0)
+    if algo == "sac":
+        agent = SAC("MlpPolicy", venv, seed=0, device="cpu", verbose=0)  # SB3's defaults, unchanged
+    else:
+        n_steps = 2048 if bare else 2048 // venv.num_envs
+        agent = PPO("MlpPolicy", venv, n_steps=n_steps, seed=0, device="cpu", verbose=0)
     wall, cpu = time.perf_counter(), time.process_time()
     agent.learn(timesteps)
     wall, cpu = time.perf_counter() - wall, time.process_time() - cpu
     venv.close()
     err = tracking_error(lambda o: agent.predict(o, deterministic=True)[0], EVAL_SEEDS)
-    out = {"kind": kind, "n": venv.num_envs, "steps": agent.num_timesteps, "wall": wall, "cpu": cpu, "err": err}
+    out = {"kind": kind, "algo": algo, "n": venv.num_envs, "steps": agent.num_timesteps, "wall": wall, "cpu": cpu}
+    out["err"] = err
     print(out, flush=True)
     return out
 
@@ -69,9 +74,12 @@ def main() -> None:
     parser.add_argument("--timesteps", type=int, default=50_000)
     parser.add_argument("--envs", type=int, default=16)
     parser.add_argument("--cpu", type=int, default=0, help="pin to this core (-1: do not pin)")
-    parser.add_argument("--bare", default=None, help="comma-separated sub-env counts: SB3's PPO defaults unchanged")
+    parser.add_argument("--bare", default=None, help="comma-separated sub-env counts: SB3's defaults unchanged")
+    parser.add_argument("--bare-algos", default="ppo,sac", help="the algorithms --bare runs (ppo, sac)")
     parser.add_argument("--no-write", action="store_true")
     args = parser.parse_args()
+    if unknown := sorted({a.strip() for a in args.bare_algos.split(",")} - {"ppo", "sac"}):
+        parser.error(f"--bare-algos: unknown algorithm(s) {unknown}; choose from ppo, sac")
     torch.set_num_threads(1)
     pin_to_core(args.cpu)
     zero = tracking_error(lambda o: np.zeros((len(o), 4), np.float32), EVAL_SEEDS)
@@ -120,38 +128,52 @@ def main() -> None:
         update_section("ppo-wall", body)
 
 
+def _updates(r: dict) -> str:
+    """What one run's 50k steps amount to: PPO's rollouts of 2,048 transitions per sub-env, SAC's gradient steps."""
+    if r["algo"] == "sac":
+        return f"{r['steps'] // r['n']:,} gradient steps"
+    return f"{-(-r['steps'] // (2048 * r['n']))} updates of {2048 * r['n']:,} transitions"
+
+
 def bare(args, zero: float) -> None:
-    """SB3's PPO unchanged on the vector env with each sub-env count of ``--bare`` (the ``ppo-bare`` section)."""
+    """SB3's algorithms unchanged on the vector env with each sub-env count of ``--bare`` (``ppo-bare``)."""
     counts = [int(n) for n in args.bare.split(",")]
-    runs = [train("vector", n, args.timesteps, bare=True) for n in counts]
+    algos = [a.strip() for a in args.bare_algos.split(",")]
+    runs = [train("vector", n, args.timesteps, bare=True, algo=a) for a in algos for n in counts]
     rows = [
-        f"| {r['n']} | {2048 * r['n']:,} | {-(-r['steps'] // (2048 * r['n']))} | {r['steps']:,} | "
-        f"{r['wall'] / 60:.1f} | {r['cpu'] / 60:.1f} | {r['err']:.2f} | {'yes' if r['err'] < zero else 'no'} |"
+        f"| {r['algo'].upper()} | {r['n']} | {_updates(r)} | {r['steps']:,} | {r['wall'] / 60:.1f} | "
+        f"{r['cpu'] / 60:.1f} | {r['err']:.2f} | {'**yes**' if r['err'] < zero - 5.0 else 'no'} |"
         for r in runs
     ]
+    best = min(runs, key=lambda r: r["err"])
+    learned = [f"{r['algo'].upper()} on {r['n']} sub-env(s)" for r in runs if r["err"] < zero - 5.0]
     body = "\n".join(
         [
-            "## A user's PPO with SB3's defaults on the vector env (issue 14)",
+            "## A user's SB3 script with SB3's defaults on the vector env (issue 14)",
             "",
             f"- Date: {today()}; machine: {machine()}; pinned to one core, 1 torch thread, `nice -n 10`; the "
             "machine was shared with other jobs.",
             f"- Command: `nice -n 10 python benchmarks/bench_ppo_wall.py --timesteps {args.timesteps} --bare "
-            f"{args.bare}`",
-            '- `PPO("MlpPolicy", SB3VecEnv.make("softleg/KneeTracking-v0", N, estimator="shipped"))'
-            f".learn({args.timesteps:_})` (`examples/sb3_defaults.py`; seed 0, training episode seeds from "
-            "20000), no faults. Tracking error: mean over whole episodes of test seeds "
-            f"{', '.join(map(str, EVAL_SEEDS))}; the zero-action policy: **{zero:.2f} deg**.",
+            f"{args.bare} --bare-algos {args.bare_algos}`",
+            '- `PPO("MlpPolicy", venv).learn(50_000)` and `SAC("MlpPolicy", venv).learn(50_000)` with '
+            '`venv = SB3VecEnv.make("softleg/KneeTracking-v0", N, estimator="shipped")` (`examples/sb3_defaults.py`; '
+            "seed 0, training episode seeds from 20000), no faults, nothing else set. Tracking error: mean over "
+            f"whole episodes of test seeds {', '.join(map(str, EVAL_SEEDS))}; the zero-action policy: "
+            f'**{zero:.2f} deg**. "Learned" is a margin of more than 5 deg over it (a degree or two is no '
+            "learned tracking: the trained policies of `ppo-wall` and `results/policies/` reach 11 and 3-4 deg).",
             "",
-            "| sub-envs | transitions per update | updates | steps | wall [min] | CPU [min] | tracking error [deg] | "
-            "beats zero action |",
+            "| algorithm | sub-envs | what 50k steps are | steps | wall [min] | CPU [min] | tracking error [deg] | "
+            "learned |",
             "|---|---|---|---|---|---|---|---|",
             *rows,
             "",
-            f"- Best margin over the zero-action policy: {zero - min(r['err'] for r in runs):.2f} deg. A margin of a "
-            "degree or two is no learned tracking (the trained policies of `ppo-wall` and `results/policies/` reach "
-            "11 and 4 deg): with SB3's default 2,048 transitions per sub-env and update, 50k steps are 2-13 updates. "
-            "The README's example sets `n_steps=128` (16 sub-envs: rollouts of 2,048 transitions, SB3's single-env "
-            "default) and tracks at 11-14 deg after 50k steps (`ppo-wall`).",
+            f"- Best: {best['algo'].upper()} on {best['n']} sub-env(s), {best['err']:.2f} deg against "
+            f"{zero:.2f}. SB3's defaults scale with the sub-env count: PPO gathers 2,048 transitions per "
+            "sub-env before each update and SAC takes one gradient step per vector step, so more sub-envs mean "
+            "fewer updates in the same 50k steps. Learned with nothing changed: "
+            f"{', '.join(learned) or 'none'}. To use the vector env's speed, set `n_steps=128` for 16 sub-envs "
+            "(rollouts of 2,048 transitions, SB3's single-env default: the README's snippet, 11 deg after 50k "
+            "steps, `ppo-wall`).",
         ]
     )
     print(body)
