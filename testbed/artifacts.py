@@ -86,7 +86,8 @@ def _missing(path: Path, model: str, kind: str, name: str | None, shipped: bool,
     if kind == "policy":
         algo = (name or "").removeprefix("residual_")
         flag = " --residual" if name and name.startswith("residual_") else ""
-        return f"no {name} policy at {path}; train one with `softleg train-policy --algo {algo}{flag}`"
+        on = f" --model {model}" if model else ""
+        return f"no {name} policy at {path}; train one with `softleg train-policy --algo {algo}{on}{flag}`"
     if shipped:
         return f"no shipped estimator for {model!r} ({path}); train one with `softleg train --model {model}`"
     return f"estimator artifact {ref} does not exist"

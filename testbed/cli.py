@@ -25,8 +25,13 @@ def _demo(args: argparse.Namespace) -> int:
         if args.seconds is not None:
             raise UsageError("--seconds only applies with --plant (the closed-loop demo is 30 s)")
         start = time.perf_counter()
-        if args.controller != "pid" and args.model != "original":
-            raise UsageError(f"--controller {args.controller}: SB3 policies are shipped for original")
+        if args.controller != "pid":  # before the three episodes: a missing policy is a wrong flag, said at once
+            from testbed.artifacts import artifact_path
+
+            try:
+                artifact_path(None, args.model, "policy", name=args.controller)
+            except ValueError as exc:
+                raise UsageError(f"--controller {args.controller} --model {args.model}: {exc}") from None
         result = demo(args.out, args.model, seed=args.seed, gif=not args.no_gif, controller=args.controller)
         labels = {"fd": "with fault detection", "nofd": "without fault detection", "oracle": "true angle (oracle)"}
         who = args.controller.upper()

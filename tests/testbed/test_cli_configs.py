@@ -7,6 +7,7 @@ import dataclasses
 import pytest
 
 from policies.sb3 import PolicyTrainConfig
+from testbed.artifacts import shipped_path
 from testbed.cli import build_parser, main
 from testbed.datasets import DatasetConfig
 from testbed.experiments.ablations import AblationConfig
@@ -105,7 +106,11 @@ def test_the_parser_imports_no_config_module_until_a_subcommand_is_parsed():
             ["demo", "--plant", "--controller", "ppo"],
             "--controller applies to the closed-loop demo; --plant babbles the leg",
         ),
-        (["demo", "--model", "rflb", "--controller", "sac"], "--controller sac: SB3 policies are shipped for original"),
+        (
+            ["demo", "--model", "rflb", "--controller", "sac"],
+            f"--controller sac --model rflb: no sac policy at {shipped_path('rflb', 'policy', 'sac')}; "
+            "train one with `softleg train-policy --algo sac --model rflb`",
+        ),
     ],
 )
 def test_demo_refuses_the_flags_of_the_other_mode(argv, message, tmp_path, capsys, monkeypatch):
