@@ -155,15 +155,16 @@ def bare(args, zero: float) -> None:
             "machine was shared with other jobs.",
             f"- Command: `nice -n 10 python benchmarks/bench_ppo_wall.py --timesteps {args.timesteps} --bare "
             f"{args.bare} --bare-algos {args.bare_algos}`",
-            '- `PPO("MlpPolicy", venv).learn(50_000)` and `SAC("MlpPolicy", venv).learn(50_000)` with '
+            f'- `PPO("MlpPolicy", venv).learn({args.timesteps:_})` and '
+            f'`SAC("MlpPolicy", venv).learn({args.timesteps:_})` with '
             '`venv = SB3VecEnv.make("softleg/KneeTracking-v0", N, estimator="shipped")` (`examples/sb3_defaults.py`; '
             "seed 0, training episode seeds from 20000), no faults, nothing else set. Tracking error: mean over "
             f"whole episodes of test seeds {', '.join(map(str, EVAL_SEEDS))}; the zero-action policy: "
             f'**{zero:.2f} deg**. "Learned" is a margin of more than 5 deg over it (a degree or two is no '
             "learned tracking: the trained policies of `ppo-wall` and `results/policies/` reach 11 and 3-4 deg).",
             "",
-            "| algorithm | sub-envs | what 50k steps are | steps | wall [min] | CPU [min] | tracking error [deg] | "
-            "learned |",
+            f"| algorithm | sub-envs | what {args.timesteps:,} steps are | steps | wall [min] | CPU [min] | "
+            "tracking error [deg] | learned |",
             "|---|---|---|---|---|---|---|---|",
             *rows,
             "",
