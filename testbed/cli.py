@@ -18,6 +18,18 @@ import numpy as np
 from testbed.models import MODELS
 
 
+def _check_shipped_policy(controller: str, model: str) -> None:
+    """Before the demo's three episodes: a missing shipped policy is a wrong flag, said at once."""
+    if controller == "pid":
+        return
+    from testbed.artifacts import artifact_path
+
+    try:
+        artifact_path(None, model, "policy", name=controller)
+    except ValueError as exc:
+        raise UsageError(f"--controller {controller} --model {model}: {exc}") from None
+
+
 def _demo(args: argparse.Namespace) -> int:
     if not args.plant:
         from testbed.experiments.tracking import demo
@@ -25,13 +37,7 @@ def _demo(args: argparse.Namespace) -> int:
         if args.seconds is not None:
             raise UsageError("--seconds only applies with --plant (the closed-loop demo is 30 s)")
         start = time.perf_counter()
-        if args.controller != "pid":  # before the three episodes: a missing policy is a wrong flag, said at once
-            from testbed.artifacts import artifact_path
-
-            try:
-                artifact_path(None, args.model, "policy", name=args.controller)
-            except ValueError as exc:
-                raise UsageError(f"--controller {args.controller} --model {args.model}: {exc}") from None
+        _check_shipped_policy(args.controller, args.model)
         result = demo(args.out, args.model, seed=args.seed, gif=not args.no_gif, controller=args.controller)
         labels = {"fd": "with fault detection", "nofd": "without fault detection", "oracle": "true angle (oracle)"}
         who = args.controller.upper()
