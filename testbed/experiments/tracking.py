@@ -218,7 +218,8 @@ def demo(
 ) -> dict:
     """The leg tracks waypoints while 30 % of its sensors go Offset at 10 s: fd, nofd and oracle.
 
-    ``controller``: ``pid`` or a shipped SB3 policy (``ppo``, ``sac``, ``residual_ppo``; ``original`` only).
+    ``controller``: ``pid`` or a shipped SB3 policy (``ppo``, ``sac``, ``residual_ppo``): its file for ``model``
+    must exist under ``testbed/data`` (today they ship for ``original``).
     """
     out = Path(out)
     estimator = shipped_estimator(model)
