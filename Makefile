@@ -11,7 +11,7 @@ PIP_INSTALL := $(PY) -m pip install --quiet --disable-pip-version-check
 
 $(STAMP): pyproject.toml constraints-cpu.txt
 	$(PYTHON) -m venv $(VENV)
-	$(PIP_INSTALL) -c constraints-cpu.txt -e '.[dev]'
+	$(PIP_INSTALL) -c constraints-cpu.txt -e '.[dev,fast]'
 	touch $(STAMP)
 
 install: $(STAMP)

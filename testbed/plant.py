@@ -39,6 +39,7 @@ from typing import Any
 import numpy as np
 import pybullet as p
 
+from testbed import kernel_jit
 from testbed.kernel import build_kernel, reference_kernel
 from testbed.models import ModelSpec, load_model
 from testbed.muscles import muscle_force
@@ -73,6 +74,20 @@ def _free_links(body: int, cid: int) -> None:
         p.changeDynamics(body, k, linearDamping=0.0, angularDamping=0.0, jointDamping=0.0, physicsClientId=cid)
 
 
+KERNELS = ("compiled", "jit", "generated", "reference")
+
+
+def _kernel_builder(kernel: str) -> Callable[..., Callable[..., list]]:
+    """The builder of a named inner loop; ``compiled`` is the fastest this install has (numba's when present)."""
+    if kernel not in KERNELS:
+        raise ValueError(f"unknown kernel {kernel!r}; valid: {', '.join(KERNELS)}")
+    if kernel == "reference":
+        return reference_kernel
+    if kernel == "jit" or (kernel == "compiled" and kernel_jit.available()):
+        return kernel_jit.build_jit_kernel
+    return build_kernel
+
+
 def _batch_only(*_args) -> list:
     raise RuntimeError("this leg shares its PyBullet body with other legs of a LegBatch; step the batch instead")
 
@@ -84,8 +99,11 @@ class Leg:
         model: Model name (``original``, ``rflb``, ``six_muscle``) or a loaded :class:`ModelSpec`.
         gui: Open the PyBullet GUI instead of the headless DIRECT client.
         gravity: Gravitational acceleration [m/s^2] along -z.
-        kernel: ``"compiled"`` (default) runs the model-specialised inner loop of
-            :mod:`testbed.kernel`; ``"reference"`` the plain numpy loop it is tested against.
+        kernel: ``"compiled"`` (default) runs the fastest inner loop this install has: ``"jit"``
+            (:mod:`testbed.kernel_jit`, the muscles' arithmetic compiled by numba) where numba is
+            installed, else ``"generated"`` (:mod:`testbed.kernel`, model-specialised straight-line
+            Python). All three give the same numbers bit for bit; ``"reference"`` is the plain numpy
+            loop they are tested against.
 
     Excitations ``u`` passed to :meth:`step` are clipped to [0, 1] (a muscle's drive saturates);
     NaN or infinite entries and a wrong length raise ``ValueError``.
@@ -99,15 +117,13 @@ class Leg:
         gravity: float = 9.81,
         kernel: str = "compiled",
     ):
-        if kernel not in ("compiled", "reference"):
-            raise ValueError(f"unknown kernel {kernel!r}; valid: compiled, reference")
+        build = _kernel_builder(kernel)
         spec = model if isinstance(model, ModelSpec) else load_model(model)
         cid = _connect(gui, gravity)
         self._client, self._owns_client = cid, True  # so that a failure below still disconnects
         body = p.loadURDF(str(spec.urdf), useFixedBase=True, physicsClientId=cid)
         names = _joint_names(body, cid)
         _free_links(body, cid)
-        build = reference_kernel if kernel == "reference" else build_kernel
         self._setup(spec, cid, body, [names.index(j.name) for j in spec.joints], build, owns_client=True)
 
     @classmethod
@@ -403,6 +419,7 @@ class LegBatch:
         legs_per_world: Legs per PyBullet client (1 to 32); default :data:`LEGS_PER_BODY` for a
             one-joint model, 1 otherwise (more than 1 is refused for those).
         gravity: Gravitational acceleration [m/s^2] along -z.
+        kernel: The inner loop, as for :class:`Leg` (``"reference"`` only with ``legs_per_world=1``).
     """
 
     def __init__(
@@ -412,8 +429,11 @@ class LegBatch:
         *,
         legs_per_world: int | None = None,
         gravity: float = 9.81,
+        kernel: str = "compiled",
     ):
         self.spec = model if isinstance(model, ModelSpec) else load_model(model)
+        self._build = _kernel_builder(kernel)
+        self._kernel_name = kernel
         if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 1:
             raise ValueError(f"a LegBatch needs n >= 1 legs, got {n!r}")
         one_joint = len(self.spec.joints) == 1
@@ -425,6 +445,8 @@ class LegBatch:
                 f"legs of the {self.spec.name} model ({len(self.spec.joints)} joints) cannot share a PyBullet body: "
                 "the shared constraint solve would change their numbers; use legs_per_world=1"
             )
+        if per > 1 and kernel == "reference":
+            raise ValueError("the reference kernel steps one leg per world: use legs_per_world=1 with it")
         self.n, self.legs_per_world = int(n), int(per)
         self._worlds: list[_World] = []
         self._legs: list[Leg] = []
@@ -441,7 +463,7 @@ class LegBatch:
 
     def _add_world(self, legs: range, gravity: float) -> None:
         if len(legs) == 1:
-            leg = Leg(self.spec, gravity=gravity)
+            leg = Leg(self.spec, gravity=gravity, kernel=self._kernel_name)
             self._legs.append(leg)
             self._worlds.append(_World(leg._client, leg._body, leg._joint_ids, legs, leg._kernel, shared=False))
             return
@@ -450,7 +472,7 @@ class LegBatch:
         body, joint_ids = _load_branches(self.spec, len(legs), cid)
         world = self._worlds[-1]
         world.body, world.joint_ids = body, [j for ids in joint_ids for j in ids]
-        world.kernel = build_kernel(self.spec, N_SUBSTEPS, N_SUBSTEPS // FINE_STEPS, n_legs=len(legs))
+        world.kernel = self._build(self.spec, N_SUBSTEPS, N_SUBSTEPS // FINE_STEPS, n_legs=len(legs))
         self._legs += [Leg._in_body(self.spec, cid, body, ids) for ids in joint_ids]
 
     def _sync_fine(self, i: int) -> None:
