@@ -15,6 +15,7 @@ the RSS growth of building the full stack of the largest N, divided by N.
 from __future__ import annotations
 
 import argparse
+import os
 import subprocess
 import sys
 import time
@@ -25,6 +26,7 @@ import numpy as np
 import torch
 
 from _results import machine, pin_to_core, today, update_section
+from testbed import kernel_jit
 from testbed.envs import KneeTrackingEnv
 from testbed.experiments.tracking import shipped_estimator
 from testbed.faults import FaultSchedule
@@ -36,15 +38,16 @@ from testbed.sensors import SensorBatch
 MODEL = "original"  # the default; --model picks another
 FAULTS = FaultSchedule([(0.0, "offset", 0.3)])
 PNG = Path(__file__).with_name("vec_env.png")
+KERNEL = "jit (numba)" if kernel_jit.available() else "generated"  # what kernel="compiled" runs here
 
 
 class Stack:
     """N legs' plant, optionally with sensors and the batched estimator, stepped as one."""
 
-    def __init__(self, n: int, sensors: bool, estimator, model: str = MODEL):
+    def __init__(self, n: int, sensors: bool, estimator, model: str = MODEL, kernel: str = "compiled"):
         spec = load_model(model)
         self.n, self.m = n, spec.muscles.n_muscles
-        self.legs = LegBatch(model, n)
+        self.legs = LegBatch(model, n, kernel=kernel)
         self.legs.reset(seed=list(range(n)))
         self.sensors = None
         if sensors:
@@ -168,7 +171,8 @@ def plot(ns: list[int], table: dict[int, dict[str, float]], single: dict[str, fl
     fig, ax = plt.subplots(figsize=(7, 4.2))
     for key, label in (
         ("separate", "N plain Legs (plant only)"),
-        ("plant", "LegBatch (plant only)"),
+        ("plant", f"LegBatch (plant only, {KERNEL} kernel)"),
+        ("plant generated", "LegBatch (plant only, generated kernel)"),
         ("plant+sensors", "+ SensorBatch"),
         ("full", "+ EstimatorBatch (plant, sensors, estimator)"),
     ):
@@ -192,7 +196,8 @@ def report(args, ns, table, single, mem, pinned) -> str:
     per = LEGS_PER_BODY if len(load_model(model).joints) == 1 else 1
     env, oracle = single["env"], single["oracle env"]
     rows = [
-        f"| {n} | {t['separate']:.0f} | {t['plant']:.0f} | {t['plant+sensors']:.0f} | {t['full']:.0f} "
+        f"| {n} | {t['separate']:.0f} | {t['plant generated']:.0f} | {t['plant']:.0f} | {t['plant+sensors']:.0f} "
+        f"| {t['full']:.0f} "
         f"| {t['env']:.0f} / {t['oracle env']:.0f} | **{t['full/env']:.2f}x** | {t['plant+sensors/oracle']:.2f}x |"
         for n, t in ((n, table[n]) for n in ns)
     ]
@@ -202,7 +207,8 @@ def report(args, ns, table, single, mem, pinned) -> str:
             "## Vectorized env parts (issue 14, part 1)",
             "",
             f"- Date: {today()}; machine: {machine()}; {'pinned to one core' if pinned else 'not pinned'}, "
-            "1 torch thread. The machine was shared with other jobs (load 5-9 on 2 cores), so rates are "
+            f"1 torch thread. The machine may be shared with other jobs (1-minute load average "
+            f"{os.getloadavg()[0]:.1f} on {os.cpu_count()} cores as the report was written), so rates are "
             f"per CPU second of the process, medians of {args.rounds} interleaved rounds; the ratios "
             "within the run are what to read.",
             f"- Command: `python benchmarks/bench_vec_env.py --model {model} --legs {args.legs} "
@@ -210,12 +216,14 @@ def report(args, ns, table, single, mem, pinned) -> str:
             f"- One `KneeTrackingEnv` (`{model}`, Offset on 30 % from 0 s, random actions, one long episode), "
             f"timed in every round next to the stacks: median **{env:.0f} steps/s** with the shipped estimator, "
             f"**{oracle:.0f} steps/s** in oracle mode. The speed-ups are medians of the per-round ratios.",
-            f"- Leg-steps per second of N legs stepped together (plant: `LegBatch`, {per} legs per PyBullet body; "
-            "sensors: `SensorBatch` with the same faults; estimator: `EstimatorBatch` of the shipped one):",
+            f"- Leg-steps per second of N legs stepped together (plant: `LegBatch`, {per} legs per PyBullet body, "
+            f"the {KERNEL} kernel everywhere but the generated-kernel column (`kernel='generated'`, the "
+            "straight-line Python one, the same numbers); sensors: `SensorBatch` with the same faults; "
+            "estimator: `EstimatorBatch` of the shipped one):",
             "",
-            "| N | N plain `Leg`s | `LegBatch` | + sensors | + sensors + estimator | one env (estimator / oracle) "
-            "| full stack / env with estimator | plant + sensors / oracle env |",
-            "|---|---|---|---|---|---|---|---|",
+            "| N | N plain `Leg`s | `LegBatch`, generated kernel | `LegBatch` | + sensors | + sensors + estimator "
+            "| one env (estimator / oracle) | full stack / env with estimator | plant + sensors / oracle env |",
+            "|---|---|---|---|---|---|---|---|---|",
             *rows,
             "",
             f"- Memory per leg: **{mem[0]:.2f} MB** (RSS of a fresh process after building and stepping the "
@@ -249,6 +257,7 @@ def main() -> None:
             {
                 "separate": lambda n=n: SeparateLegs(n, model),
                 "plant": lambda n=n: Stack(n, False, None, model),
+                "plant generated": lambda n=n: Stack(n, False, None, model, kernel="generated"),
                 "plant+sensors": lambda n=n: Stack(n, True, None, model),
                 "full": lambda n=n: Stack(n, True, est, model),
             },

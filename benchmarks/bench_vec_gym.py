@@ -28,12 +28,14 @@ from gymnasium.vector import AutoresetMode
 
 import testbed
 from _results import machine, pin_to_core, today, update_section
+from testbed import kernel_jit
 from testbed.faults import FaultSchedule
 from testbed.io import atomic_save
 
 ID = testbed.ENV_IDS["original"]
 FAULTS = FaultSchedule([(10.0, "offset", 0.3)])
 PNG = Path(__file__).with_name("vec_gym.png")
+KERNEL = "jit (numba)" if kernel_jit.available() else "generated"  # what the plant's kernel="compiled" runs here
 MODES = {"estimator": "shipped", "oracle": None}
 
 
@@ -179,9 +181,11 @@ def report(args, ns: list[int], table: dict, mem: tuple[float, float], pinned: b
             f"- Goal at N = 16 (at least 3x one env, moonshot 10x, both modes): {verdict}.",
             f"- Memory per leg: **{mem[0]:.2f} MB** (RSS growth of a fresh process from a 1-env to a {big}-env "
             f"batched vector env with the estimator, over {big - 1}); the 1-env vector env adds {mem[1]:.0f} MB.",
-            f"- Plot: `benchmarks/{PNG.name}`. Where the time goes at N = 16 is part 1's breakdown (`vec-env` "
-            "above): the plant (PyBullet's step and the per-leg muscle arithmetic) is most of it; the env layer "
-            "(observation, reward, info, autoreset) adds little on top of the parts.",
+            f"- Plot: `benchmarks/{PNG.name}`. The plant runs the {KERNEL} kernel. Where the time goes at N = 16 "
+            "is part 1's breakdown (`vec-env` above): the plant is most of it (with numba's kernel, mostly "
+            "PyBullet's own calls: the joint-state read, the torque write and `stepSimulation`, about 1.6 us per "
+            "leg per 1 ms step, 12.7 us for the 8-leg body); the env layer (observation, reward, info, autoreset) adds "
+            "little on top of the parts.",
         ]
     )
 
