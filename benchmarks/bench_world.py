@@ -38,6 +38,7 @@ from testbed.experiments import world as W
 from testbed.experiments.evaluation import extra_scenarios, paper_scenarios, sweep_scenarios
 from testbed.experiments.training import calibrate_estimator, load_estimator
 from testbed.io import atomic_save, atomic_write_text
+from testbed.models import load_model
 from testbed.splits import check_selection, trial_set
 
 PAPER = ("normal", "lost", "stretch", "offset", "deviation")
@@ -59,9 +60,12 @@ def parse_options(name: str) -> dict:
     return {k: v if k in ("replace", "common_mode") else float(v) for k, v in opts.items()}
 
 
-def run_model(model: str, set_name: str, data: Path, progress: bool, options: dict | None = None) -> dict:
+def run_model(
+    model: str, set_name: str, data: Path, progress: bool, options: dict | None = None, sweep: bool | None = None
+) -> dict:
     """Every row of one model on one trial set (cached in ``data/world_<set>.json`` by artifact digest);
-    ``options`` change the detection of the shipped estimator (cached apart, by the options)."""
+    ``options`` change the detection of the shipped estimator (cached apart, by the options); ``sweep``
+    adds the Offset sweep (default: for ``original`` only, as the reports show it)."""
     from testbed.experiments.executors import file_digest
 
     artifact = DATA_DIR / f"estimator_{model}.pt"
@@ -74,7 +78,9 @@ def run_model(model: str, set_name: str, data: Path, progress: bool, options: di
     ts = trial_set(set_name)
     if ts.split != "test":
         check_selection(data_seeds=[ts.data_seed], fault_seeds=[ts.fault_seed], what="bench_world")
+    sweep = model == "original" if sweep is None else sweep
     tag = "" if not options else "_" + "+".join(f"{k}={v}" for k, v in sorted(options.items()))
+    tag += "_sweep" if sweep and model != "original" else ""
     cache = data / f"world_{set_name}{tag}.json"
     key = {"artifact": file_digest(artifact), "code": W.code_digest(), "set": set_name, "options": options or {}}
     if cache.is_file():
@@ -86,7 +92,7 @@ def run_model(model: str, set_name: str, data: Path, progress: bool, options: di
     variants = W.study_variants(est)
     if options:  # the detector before issue 13 does not change with the options: the shipped run has it
         del variants["before"]
-    scenarios = paper_scenarios() + extra_scenarios() + (sweep_scenarios()[1:] if model == "original" else [])
+    scenarios = paper_scenarios() + extra_scenarios() + (sweep_scenarios()[1:] if sweep else [])
     t0 = time.perf_counter()
     rows = W.scenario_rows(variants, trials, scenarios, ts.fault_seed, progress=progress)
     world = []
@@ -301,8 +307,11 @@ def figure(model: str, set_name: str, value: dict, joints: list[str]) -> Path:
     return path
 
 
-def compare_lines(values: dict[str, dict], latency: dict[str, list[float]]) -> list[str]:
-    """Every row of the study, one column per detection setting, and the detector off."""
+def compare_lines(
+    values: dict[str, dict], latency: dict[str, list[float]], joints: tuple[str, ...] = ("knee",)
+) -> list[str]:
+    """Every row of the study, one column per detection setting, and the detector off (the paper's
+    faults once per joint of ``joints``, the model's joint names, the knee last)."""
     names = list(values)
     first = values[names[0]]["rows"]
     head = "| row | " + " | ".join(f"`{n}`" for n in names) + " | without |"
@@ -312,8 +321,10 @@ def compare_lines(values: dict[str, dict], latency: dict[str, list[float]]) -> l
         cells = [fmt.format(fn(values[n])) for n in names]
         out.append(f"| {label} | " + " | ".join(cells) + f" | {'' if without is None else fmt.format(without)} |")
 
-    def cell(v, scenario, segment=None):
-        return _cell(v["rows"], "detection", scenario, segment=segment)
+    def cell(v, scenario, segment=None, joint=-1):
+        return _cell(v["rows"], "detection", scenario, joint=joint, segment=segment)
+
+    others = list(enumerate(joints))[:-1]  # the joints besides the knee (the hip of a two-joint leg)
 
     line("Normal knee RMSE [deg]", lambda v: cell(v, "normal"), _cell(first, "without", "normal"))
     pct = "{:.2f} %"
@@ -323,12 +334,22 @@ def compare_lines(values: dict[str, dict], latency: dict[str, list[float]]) -> l
         line(f"{s} 30 % knee", lambda v, s=s: cell(v, s), _cell(first, "without", s))
         line(f"{s} 30 % healthy false alarms", lambda v, s=s: 100 * W.mean_of(v["rows"], "false_alarm_rate",
              variant="detection", scenario=s), fmt=pct)  # fmt: skip
+    for j, name in others:
+        for s in PAPER:
+            label = f"Normal {name} RMSE [deg]" if s == "normal" else f"{s} 30 % {name}"
+            line(label, lambda v, s=s, j=j: cell(v, s, joint=j), _cell(first, "without", s, joint=j))
     for s in PAPER:
         line(f"Consecutive: {s} knee", lambda v, s=s: cell(v, "consecutive", s),
              _cell(first, "without", "consecutive", segment=s))  # fmt: skip
-    swept = any(r["scenario"] == "offset_50" for r in first)  # the sweep runs on original only
-    for p in range(50, 100, 10) if swept else ():
+        for j, name in others:
+            line(f"Consecutive: {s} {name}", lambda v, s=s, j=j: cell(v, "consecutive", s, joint=j),
+                 _cell(first, "without", "consecutive", joint=j, segment=s))  # fmt: skip
+    swept = any(r["scenario"] == "offset_50" for r in first)
+    for p in range(40, 100, 10) if swept else ():
         line(f"Offset sweep {p} % knee", lambda v, p=p: cell(v, f"offset_{p}"), _cell(first, "without", f"offset_{p}"))
+        for j, name in others:
+            line(f"Offset sweep {p} % {name}", lambda v, p=p, j=j: cell(v, f"offset_{p}", joint=j),
+                 _cell(first, "without", f"offset_{p}", joint=j))  # fmt: skip
     for case, field in (("hold", "rmse_during"), ("load", "rmse"), ("load", "rmse_during")):
         line(f"{case}: knee {field}", lambda v, c=case, f=field: W.mean_of(v["world"], f, case=c, variant="detection"),
              W.mean_of(values[names[0]]["world"], field, case=case, variant="without"))  # fmt: skip
@@ -412,14 +433,17 @@ def compare(args) -> None:
     ]
     for model in models:
         data = Path(args.data) / model
-        values = {n: run_model(model, args.set, data, not args.no_progress, parse_options(n)) for n in names}
+        # A choice weighs the sweep on every model: a setting can help the 30 % cells and hurt most-sensors-faulty.
+        values = {
+            n: run_model(model, args.set, data, not args.no_progress, parse_options(n), sweep=True) for n in names
+        }
         latency = _latency({n: shipped[model].with_options(**parse_options(n)) for n in names}, data, ts)
         figure_path = compare_figure(values, args.section, model)
         body += [
             "",
             f"### {model}",
             "",
-            *compare_lines(values, latency),
+            *compare_lines(values, latency, tuple(load_model(model).joint_names)),
             "",
             f"![{figure_path.stem}](figures/{figure_path.name})",
         ]
@@ -444,8 +468,6 @@ def main() -> None:
     if args.compare:
         compare(args)
         return
-    from testbed.models import load_model
-
     ts = trial_set(args.set)
     body = [
         f"## The world acting on the leg, and faults of most sensors (issue 13): {args.set} set",

@@ -414,6 +414,9 @@ DEFAULT = EstimatorConfig(
     #   validation trials the Offset sweep 50 / 80 % 4.62 / 6.64 -> 3.94 / 5.81 deg, every 30 % cell within
     #   +0.05, the PID loop on validation episodes 1002-1009 the same); this preset keeps 2 for rflb and
     #   six_muscle, not weighed with 0.75.
+    # - posture_prior 6 weighed again on 2026-12-22 (RESULTS.md `posture-prior`) against 4 / 3 / 2 / 1.5 / 1 /
+    #   0.75 / 0.5 on original and six_muscle: smaller priors help six_muscle's 30 % cells (Offset hip
+    #   4.21 -> 3.67 at 1) but make the Offset sweep worse from 70 % on for both models; kept.
     # - width 4 peer scales (healthy peer distances: p99.99 4.85 scales); LSTM prior 2 sigma per vote
     #   (1 and 4 worse on Lost / Gain loss); the LSTM takes at most 3 votes in a world event.
     # - CUSUM limit 30 steps, alarm 1 (without it: Noise burst recall 0.69, Intermittent 0.82).
