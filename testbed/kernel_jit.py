@@ -85,18 +85,23 @@ def _locate(q: float, jp: np.ndarray, j: int) -> tuple[int, float]:
 def _length(k: int, mp: np.ndarray, tab: np.ndarray, idx: np.ndarray, frac: np.ndarray, base: int) -> float:
     """Muscle ``k``'s length, summed in the generated expression's order (constant first when non-zero)."""
     const = mp[_M_CONST, k]
-    first = True
-    out = 0.0
-    for c in range(int(mp[_M_NPATH, k])):
+    j = base + int(mp[_M_J0, k])
+    out = tab[0, k, 0, idx[j]] if const == 0.0 else const + tab[0, k, 0, idx[j]]
+    out = out + frac[j] * tab[1, k, 0, idx[j]]
+    for c in range(1, int(mp[_M_NPATH, k])):
         j = base + int(mp[_M_J0 + c, k])
-        i = idx[j]
-        if first and const == 0.0:
-            out = tab[0, k, c, i]
-        else:
-            out = (const if first else out) + tab[0, k, c, i]
-        first = False
-        out = out + frac[j] * tab[1, k, c, i]
+        out = out + tab[0, k, c, idx[j]]
+        out = out + frac[j] * tab[1, k, c, idx[j]]
     return out
+
+
+def _locate_all(states, jp: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Grid index and fraction of every joint in PyBullet's joint-state tuple (legs after legs)."""
+    nj = jp.shape[1]
+    idx, frac = np.empty(len(states), dtype=np.int64), np.empty(len(states))
+    for s in range(len(states)):
+        idx[s], frac[s] = _locate(states[s][0], jp, s % nj)
+    return idx, frac
 
 
 # Rows of the state array a kernel call keeps: u, alpha and activations, muscle lengths (per muscle of
@@ -116,9 +121,8 @@ def _substep(states, step, st, fine, every, jp, mp, tab):
         for leg in range(nl):
             for k in range(nm):
                 fine[leg, step // every - 1, k] = st[_S_L, leg * nm + k]
-    idx, frac = np.empty(nl * nj, dtype=np.int64), np.empty(nl * nj)
-    for s in range(nl * nj):
-        idx[s], frac[s] = _locate(states[s][0], jp, s % nj)
+    idx, frac = _locate_all(states, jp)
+    arms = np.empty(_MAX_PATH_JOINTS)  # a muscle's moment arms, read once for its velocity and its torques
     for leg in range(nl):
         jb, mb = leg * nj, leg * nm
         for j in range(nj):
@@ -136,8 +140,8 @@ def _substep(states, step, st, fine, every, jp, mp, tab):
             npath = int(mp[_M_NPATH, k])
             for c in range(npath):
                 j = jb + int(mp[_M_J0 + c, k])
-                r = tab[2, k, c, idx[j]] + frac[j] * tab[3, k, c, idx[j]]
-                v = r * states[j][1] if c == 0 else v + r * states[j][1]
+                arms[c] = tab[2, k, c, idx[j]] + frac[j] * tab[3, k, c, idx[j]]
+                v = arms[c] * states[j][1] if c == 0 else v + arms[c] * states[j][1]
             length = _length(k, mp, tab, idx, frac, jb)
             st[_S_L, mb + k] = length
             lh = length * mp[_M_INVL, k]
@@ -151,19 +155,15 @@ def _substep(states, step, st, fine, every, jp, mp, tab):
             if f > 0.0:
                 f *= mp[_M_FMAX, k]
                 for c in range(npath):
-                    j = jb + int(mp[_M_J0 + c, k])
-                    st[_S_TAU, j] += (tab[2, k, c, idx[j]] + frac[j] * tab[3, k, c, idx[j]]) * f
+                    st[_S_TAU, jb + int(mp[_M_J0 + c, k])] += arms[c] * f
     return 0
 
 
 def _final(states, fine, jp, mp, tab):
     """The lengths after the last step (the sample the sensors report) into the last row of ``fine``."""
     nj, nm = jp.shape[1], mp.shape[1]
-    nl = len(states) // nj
-    idx, frac = np.empty(nl * nj, dtype=np.int64), np.empty(nl * nj)
-    for s in range(nl * nj):
-        idx[s], frac[s] = _locate(states[s][0], jp, s % nj)
-    for leg in range(nl):
+    idx, frac = _locate_all(states, jp)
+    for leg in range(len(states) // nj):
         for k in range(nm):
             fine[leg, fine.shape[1] - 1, k] = _length(k, mp, tab, idx, frac, leg * nj)
     return 0
@@ -186,7 +186,8 @@ def _compiled() -> dict[str, Callable]:
 
         jit = numba.njit(cache=True, nogil=True)
         # The helpers are module globals the step functions call: rebinding them makes those calls compiled.
-        globals()["_locate"], globals()["_length"] = jit(_locate), jit(_length)
+        for name in ("_locate", "_length", "_locate_all"):
+            globals()[name] = jit(globals()[name])
         _JIT.update(substep=jit(_substep), final=jit(_final), typeof=numba.typeof)
     return _JIT
 
