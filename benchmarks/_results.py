@@ -22,6 +22,13 @@ def pin_to_core(cpu: int) -> bool:
     return True
 
 
+def plant_kernel() -> str:
+    """The inner loop the plant's default ``kernel="compiled"`` runs on this install, as the reports name it."""
+    from testbed import kernel_jit
+
+    return "jit (numba)" if kernel_jit.available() else "generated"
+
+
 def today() -> str:
     return datetime.date.today().isoformat()
 

@@ -25,8 +25,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from _results import machine, pin_to_core, today, update_section
-from testbed import kernel_jit
+from _results import machine, pin_to_core, plant_kernel, today, update_section
 from testbed.envs import KneeTrackingEnv
 from testbed.experiments.tracking import shipped_estimator
 from testbed.faults import FaultSchedule
@@ -38,7 +37,7 @@ from testbed.sensors import SensorBatch
 MODEL = "original"  # the default; --model picks another
 FAULTS = FaultSchedule([(0.0, "offset", 0.3)])
 PNG = Path(__file__).with_name("vec_env.png")
-KERNEL = "jit (numba)" if kernel_jit.available() else "generated"  # what kernel="compiled" runs here
+KERNEL = plant_kernel()  # what the plant's kernel="compiled" runs here
 
 
 class Stack:

@@ -27,15 +27,14 @@ import torch
 from gymnasium.vector import AutoresetMode
 
 import testbed
-from _results import machine, pin_to_core, today, update_section
-from testbed import kernel_jit
+from _results import machine, pin_to_core, plant_kernel, today, update_section
 from testbed.faults import FaultSchedule
 from testbed.io import atomic_save
 
 ID = testbed.ENV_IDS["original"]
 FAULTS = FaultSchedule([(10.0, "offset", 0.3)])
 PNG = Path(__file__).with_name("vec_gym.png")
-KERNEL = "jit (numba)" if kernel_jit.available() else "generated"  # what the plant's kernel="compiled" runs here
+KERNEL = plant_kernel()  # what the plant's kernel="compiled" runs here
 MODES = {"estimator": "shipped", "oracle": None}
 
 
