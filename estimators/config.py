@@ -40,6 +40,7 @@ DETECTION_FIELDS = (
     "cusum_limit",
     "cusum_alarm",
     "peer_rough",
+    "rezero_window",
 )
 # Fields of the output filter that inverts the sensors' delay: they act after the networks, so they may
 # change on a trained estimator too (the delay model itself, delay_zeta and delay_omega_n, may not: the
@@ -144,6 +145,10 @@ class EstimatorConfig:
     """Peer test: also judge each reading's step change against its muscle's median step change, in
     gates of this width (:attr:`estimators.detection.PeerResult.roughness`; a noise burst jumps about
     within the level gate); 0 judges the level alone (the peer test before this field)."""
+    rezero_window: int = 0
+    """Peer test: give a removed reading of a trusted muscle back less its running offset against the
+    consensus, remembered over this many steps (:func:`estimators.detection.rezero`), where it then fits
+    the gate; 0: removed readings are filled as ``replace`` says."""
 
     # ------------------------------------------------------------------------------------- TDFNN
     window: int = 20
@@ -224,9 +229,11 @@ class EstimatorConfig:
         for name in positive:
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"config field {name} must be >= 1, got {getattr(self, name)}")
-        if not (float(self.backoff_hold) == int(self.backoff_hold) and self.backoff_hold >= 0):
-            raise ValueError(f"config field backoff_hold must be a whole number of steps >= 0, got {self.backoff_hold}")
-        object.__setattr__(self, "backoff_hold", int(self.backoff_hold))
+        for name in ("backoff_hold", "rezero_window"):
+            value = getattr(self, name)
+            if not (float(value) == int(value) and value >= 0):
+                raise ValueError(f"config field {name} must be a whole number of steps >= 0, got {value}")
+            object.__setattr__(self, name, int(value))
         for name in ("lstm_epochs", "tdfnn_epochs", "lstm_patience", "tdfnn_patience", "warmup"):
             if int(getattr(self, name)) < 0:
                 raise ValueError(f"config field {name} must be >= 0, got {getattr(self, name)}")

@@ -212,6 +212,8 @@ class PeerResult:
             jumps about on its own); NaN where either reading is implausible or unknown.
         last_z: (..., S) standardised readings of the last step (NaN where implausible): the next call's
             ``prev_z``.
+        gate: Each reading's gate half-width around its muscle's consensus, in normalised reading units
+            (a reading ``ratio * gate`` from ``imputed``).
     """
 
     ratio: np.ndarray
@@ -220,6 +222,7 @@ class PeerResult:
     backoff: np.ndarray
     roughness: np.ndarray
     last_z: np.ndarray
+    gate: np.ndarray
 
 
 def peer_test(
@@ -332,6 +335,7 @@ def peer_test(
         backoff=backoff.reshape(full[:-1]),
         roughness=roughness.reshape(full),
         last_z=last_z,
+        gate=(width * peer * cal.std).astype(np.float32).reshape(full),
     )
 
 
@@ -500,6 +504,9 @@ class DetectorState:
             step), which :func:`hold_through_backoff` keeps removed; None: none.
         anchor: (..., S) what removed readings became at that step minus the LSTM's mu (normalised), or
             None (no step yet).
+        bias: (..., S) each removed sensor's estimated offset against its muscle's consensus
+            (:func:`rezero`), or None.
+        bias_count: (..., S) steps that estimate averages (0: none), or None.
     """
 
     run: int | np.ndarray = 0
@@ -509,6 +516,8 @@ class DetectorState:
     backoff_run: int | np.ndarray = 0
     held: np.ndarray | None = field(default=None, compare=False)
     anchor: np.ndarray | None = field(default=None, compare=False)
+    bias: np.ndarray | None = field(default=None, compare=False)
+    bias_count: np.ndarray | None = field(default=None, compare=False)
 
 
 @dataclass(frozen=True)
@@ -595,6 +604,78 @@ def hold_through_backoff(
     return zeroed, fill, run, held, anchor
 
 
+def rezero(
+    y: np.ndarray,
+    imputed: np.ndarray,
+    gate: np.ndarray,
+    zeroed: np.ndarray,
+    used: np.ndarray,
+    backoff: np.ndarray,
+    fill: np.ndarray,
+    window: int,
+    min_count: int = 5,
+    bias: np.ndarray | None = None,
+    count: np.ndarray | None = None,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Give removed readings back, less each sensor's offset against its muscle's consensus.
+
+    An Offset (or any fault that shifts a sensor's reading by a constant) keeps the motion's shape: the
+    sensor still measures its muscle, only from another zero. Replacing it by what the consensus implies
+    throws that away and, when most of a muscle's sensors fail, rebuilds the muscle from two or three
+    healthy ones; where the peer test backs off, the fault goes into the estimate as it reads. Per
+    removed sensor this keeps a running mean of ``r = y - imputed`` (the mean of the steps so far, an
+    exponential average with weight ``1 / window`` after ``window`` of them), learnt on the steps it is
+    removed while its muscle has a trusted consensus and the peer test does not back off. The offset must
+    be steady: a step whose ``r`` lies more than half a gate from the mean starts it afresh (a Stretch,
+    Deviation or noise burst moves ``r`` with the posture or at random), and it is forgotten once the
+    sensor is used as it reads again (its fault is over). With ``min_count`` steps in the mean:
+
+    - a removed reading becomes ``y - bias`` where that lies inside its gate around the consensus;
+    - where the peer test backs off (no consensus to check against), a valid reading of such a sensor
+      comes back less its offset instead of as it reads.
+
+    Args:
+        y: (T, ..., S) normalised readings (NaN where invalid).
+        imputed: The reading the muscle's consensus implies, shaped like ``y`` (NaN where untrusted).
+        gate: The gate half-width around ``imputed``, shaped like ``y``.
+        zeroed: Removed (valid) readings, shaped like ``y``.
+        used: Readings used as they read (not removed, no back-off), shaped like ``y``.
+        backoff: (T, ...) True where the peer test backed off.
+        fill: What removed readings become, broadcastable to ``y``.
+        window: Steps the mean remembers (> 0).
+        min_count: Steps in the mean before a reading is given back.
+        bias: (..., S) the running offsets before the first step (zeros if None; streaming state).
+        count: (..., S) the steps in each mean so far (zeros if None; streaming state).
+
+    Returns:
+        ``(fill, back, bias, count)``: what removed readings become, where a reading not removed comes
+        back less its offset (in a back-off; its value in ``fill``), and the state after the last step.
+    """
+    if window < 1:
+        raise ValueError(f"rezero needs a window of at least 1 step, got {window}")
+    shape = y.shape[1:]
+    fill = _state_copy(fill, y.shape, np.float32)
+    bias = np.zeros(shape, np.float32) if bias is None else _state_copy(bias, shape, np.float32)
+    count = np.zeros(shape, np.int64) if count is None else _state_copy(count, shape, np.int64)
+    back = np.zeros(y.shape, bool)
+    with np.errstate(invalid="ignore"):
+        resid = (y - imputed).astype(np.float32)
+        learn = zeroed & np.isfinite(resid) & ~backoff[..., None]
+        half = np.float32(0.5) * gate
+        for t in range(len(y)):
+            r, lt = resid[t], learn[t]
+            restart = lt & ((count == 0) | (np.abs(r - bias) > half[t]))
+            count = np.where(lt, np.where(restart, 1, count + 1), np.where(used[t], 0, count))
+            k = np.clip(count, 1, window).astype(np.float32)
+            bias = np.where(restart, r, np.where(lt, bias + (r - bias) / k, np.where(count > 0, bias, np.float32(0))))
+            less = y[t] - bias
+            known = (count >= min_count) & np.isfinite(y[t])
+            ok = zeroed[t] & known & (np.abs(less - imputed[t]) <= gate[t])
+            back[t] = known & ~zeroed[t] & backoff[t][..., None]
+            fill[t] = np.where(ok | back[t], less, fill[t])
+    return fill, back, bias, count
+
+
 def _lstm_test(y, mu, sigma, n_sigma, groups, consensus_gate, common_mode_method, consensus_prior) -> np.ndarray:
     """The anomaly coefficient A of eq. 1, after removing each muscle's common mode if configured."""
     with np.errstate(over="ignore", invalid="ignore"):  # a reading near float32's limit is flagged, not warned
@@ -637,6 +718,7 @@ def process_readings(
     cusum_limit: float = 0.0,
     cusum_alarm: float = 0.0,
     peer_rough: float = 0.0,
+    rezero_window: int = 0,
     state: DetectorState | None = None,
 ) -> Processed:
     """Apply the tests and the zeroing rule to normalised readings.
@@ -677,6 +759,8 @@ def process_readings(
         peer_rough: If > 0, a reading of a trusted muscle is also judged by its step change against its
             muscle's (:attr:`PeerResult.roughness`), this many gates wide: its test ratio is the larger
             of the two. 0 judges the reading's level alone.
+        rezero_window: If > 0, removed readings of a trusted muscle come back less their running offset
+            against the consensus (:func:`rezero`, this many steps' memory) where that fits the gate.
         state: The detector's state after the previous step (None: a fresh start).
 
     Returns:
@@ -685,7 +769,7 @@ def process_readings(
     y = np.asarray(y, dtype=np.float32)
     state = state or DetectorState(run=run)
     invalid = invalid_readings(y)
-    imputed, prev_z, backoff = None, state.prev_z, np.zeros(y.shape[:-1], bool)
+    imputed, gate, prev_z, backoff = None, None, state.prev_z, np.zeros(y.shape[:-1], bool)
     args = (y, mu, sigma, n_sigma, groups, consensus_gate, common_mode_method, consensus_prior)
     if peer_width > 0 and calibration is not None and groups:
         peers = peer_test(
@@ -701,7 +785,7 @@ def process_readings(
         if not peers.trusted.all():  # the LSTM's test judges the muscles without a trusted consensus
             anomaly = np.where(peers.trusted, anomaly, _lstm_test(*args))
         anomaly = np.where(invalid, np.inf, anomaly).astype(np.float32)
-        imputed, prev_z, backoff = peers.imputed, peers.last_z, peers.backoff
+        imputed, gate, prev_z, backoff = peers.imputed, peers.gate, peers.last_z, peers.backoff
     else:
         anomaly = _lstm_test(*args)
     tested, cusum, last = integrate(anomaly, cusum_limit, cusum_alarm, state.cusum, state.flagged)
@@ -734,7 +818,16 @@ def process_readings(
         )
     else:
         backoff_run, held, anchor = state.backoff_run, state.held, state.anchor
-    rows = np.where(zeroed, fill, y).astype(np.float32, copy=False)
+    bias, bias_count = state.bias, state.bias_count
+    if fault_detection and rezero_window > 0 and imputed is not None:
+        used = ~zeroed & ~cancelled[..., None]
+        fill, back, bias, bias_count = rezero(
+            y, imputed, gate, zeroed & ~invalid, used, backoff, fill, rezero_window, bias=bias, count=bias_count
+        )
+        rows = np.where(zeroed | back, fill, y)
+    else:
+        rows = np.where(zeroed, fill, y)
+    rows = rows.astype(np.float32, copy=False)
     new_state = DetectorState(
         run=run,
         cusum=cusum,
@@ -743,6 +836,8 @@ def process_readings(
         backoff_run=backoff_run,
         held=held,
         anchor=anchor,
+        bias=bias,
+        bias_count=bias_count,
     )
     return Processed(
         rows=rows, zeroed=zeroed, anomaly=anomaly, flagged=flagged, cancelled=cancelled, run=run, state=new_state

@@ -304,6 +304,7 @@ class GracefulDegradationEstimator:
             cusum_limit=c.cusum_limit,
             cusum_alarm=c.cusum_alarm,
             peer_rough=c.peer_rough,
+            rezero_window=c.rezero_window,
             state=state,
         )
         return processed, sigma
@@ -483,6 +484,8 @@ class EstimatorBatch:
         self._backoff_run = np.zeros(self.n, dtype=np.int64)
         self._held = np.zeros((self.n, s), dtype=bool)
         self._anchor = np.full((self.n, s), np.nan, dtype=np.float32)
+        self._bias = np.zeros((self.n, s), dtype=np.float32)
+        self._bias_count = np.zeros((self.n, s), dtype=np.int64)
         self.reset()
 
     @property
@@ -540,6 +543,8 @@ class EstimatorBatch:
         self._backoff_run[sel] = 0
         self._held[sel] = False
         self._anchor[sel] = np.nan
+        self._bias[sel] = 0.0
+        self._bias_count[sel] = 0
 
     def _detector_state(self, rows: np.ndarray | slice) -> DetectorState:
         """The detector's state of some streams, as :func:`estimators.detection.process_readings` takes it."""
@@ -551,6 +556,8 @@ class EstimatorBatch:
             backoff_run=self._backoff_run[rows],
             held=self._held[rows],
             anchor=self._anchor[rows],
+            bias=self._bias[rows],
+            bias_count=self._bias_count[rows],
         )
 
     def _keep_detector_state(self, rows: np.ndarray | slice, state: DetectorState) -> None:
@@ -563,6 +570,8 @@ class EstimatorBatch:
             (self._prev_z, state.prev_z),
             (self._held, state.held),
             (self._anchor, state.anchor),
+            (self._bias, state.bias),
+            (self._bias_count, state.bias_count),
         )
         for mine, theirs in pairs:
             if theirs is not None:

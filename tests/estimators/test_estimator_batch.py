@@ -86,7 +86,9 @@ def test_a_batch_step_equals_separate_streams(trained, options):
         assert vc[65:90, 1].any() and not vc[65:90, 0].any()
 
 
-def test_a_batch_with_the_peer_test_and_cusum_equals_separate_streams(peer_estimator):
+@pytest.mark.parametrize("rezero_window", [0, 15])
+def test_a_batch_with_the_peer_test_and_cusum_equals_separate_streams(peer_estimator, rezero_window):
+    peer_estimator = peer_estimator.with_options(rezero_window=rezero_window)
     u, y = _streams()
     batch = peer_estimator.batch(N)
     steps = []
@@ -176,7 +178,8 @@ def test_detection_over_stream_axes_equals_each_stream_alone():
     assert together.cancelled[:, 1].any() and not together.cancelled[:, 0].any()
 
 
-def test_peer_detection_over_stream_axes_equals_each_stream_alone(peer_estimator):
+@pytest.mark.parametrize("rezero_window", [0, 3])
+def test_peer_detection_over_stream_axes_equals_each_stream_alone(peer_estimator, rezero_window):
     """The peer test and the CUSUM on (T, N, S) with per-stream state are N separate (T, S) calls."""
     rng = np.random.default_rng(1)
     t, n, s = 12, 3, LAYOUT.n_sensors
@@ -189,17 +192,19 @@ def test_peer_detection_over_stream_axes_equals_each_stream_alone(peer_estimator
     groups = list(LAYOUT.slices())
     cal = peer_estimator.calibration
     opts = dict(groups=groups, calibration=cal, peer_width=4.0, peer_prior=2.0, peer_cap=3.0, peer_min=3,
-                replace="peers", posture_prior=6.0 * cal.posture_scale, cusum_limit=20.0, cusum_alarm=1.0)  # fmt: skip
+                replace="peers", posture_prior=6.0 * cal.posture_scale, cusum_limit=20.0, cusum_alarm=1.0,
+                rezero_window=rezero_window)  # fmt: skip
     first = process_readings(y[:4], mu[:4], sigma[:4], run=np.array([0, 2, 4]), **opts)  # a state to carry
     assert first.state.cusum.shape == (n, s) and first.state.cusum[0, :8].min() > 0
     together = process_readings(y[4:], mu[4:], sigma[4:], state=first.state, **opts)
     for i in range(n):
+        kept = {f: getattr(first.state, f)[i] for f in ("bias", "bias_count") if rezero_window}
         own = DetectorState(run=int(first.state.run[i]), cusum=first.state.cusum[i],
-                            flagged=first.state.flagged[i], prev_z=first.state.prev_z[i])  # fmt: skip
+                            flagged=first.state.flagged[i], prev_z=first.state.prev_z[i], **kept)  # fmt: skip
         alone = process_readings(y[4:, i], mu[4:, i], sigma[4:, i], state=own, **opts)
         for f in ("rows", "zeroed", "anomaly", "flagged", "cancelled"):
             assert np.array_equal(getattr(together, f)[:, i], getattr(alone, f), equal_nan=True), (i, f)
-        for f in ("cusum", "flagged", "prev_z"):
+        for f in ("cusum", "flagged", "prev_z") + (("bias", "bias_count") if rezero_window else ()):
             assert np.array_equal(getattr(together.state, f)[i], getattr(alone.state, f), equal_nan=True), (i, f)
     assert together.zeroed[:, 0, :8].all() and not together.zeroed[:, 2].any()
 

@@ -6,7 +6,14 @@ from estimator_helpers import LAYOUT, constant_estimator, offset_fault, syntheti
 
 from estimators import load_artifact, save_artifact
 from estimators.calibration import PeerCalibration
-from estimators.detection import DetectorState, hold_through_backoff, integrate, peer_test, process_readings
+from estimators.detection import (
+    DetectorState,
+    hold_through_backoff,
+    integrate,
+    peer_test,
+    process_readings,
+    rezero,
+)
 
 S, G = LAYOUT.n_sensors, LAYOUT.n_muscles
 GROUPS = list(LAYOUT.slices())
@@ -166,6 +173,83 @@ def test_a_caught_fault_stays_removed_through_a_short_backoff():
         _estimator(**PEERS, backoff_hold=1.5)
 
 
+def test_rezero_gives_a_steady_offset_back_less_its_running_mean_and_forgets_it_after():
+    t_n = 12
+    imputed = np.repeat(np.linspace(0.0, 1.1, t_n, dtype=np.float32)[:, None], 4, axis=1)
+    wobble = np.float32(0.01) * np.array([1, -1] * (t_n // 2), np.float32)
+    y = imputed.copy()
+    y[:, 0] += 2.0 + wobble  # a steady offset, removed throughout
+    y[:, 1] += 2.0  # the same until step 6, then healed and used again
+    y[6:, 1] -= 2.0
+    y[:, 2] += np.where(np.arange(t_n) % 2 == 0, 2.0, 3.0)  # jumps by two gates every step: never steady
+    zeroed = np.ones((t_n, 4), bool)
+    zeroed[6:, 1] = False
+    zeroed[:, 3] = False  # healthy and used throughout
+    backoff = np.zeros(t_n, bool)
+    backoff[9] = True  # the peer test backs off: nothing removed, nothing learnt, nothing forgotten
+    zeroed[9] = False
+    used = ~zeroed & ~backoff[:, None]
+    gate = np.full((t_n, 4), 1.0, np.float32)
+    fill, back, bias, count = rezero(y, imputed, gate, zeroed, used, backoff, imputed, window=4, min_count=3)
+    # sensor 0: the mean of the offsets seen, then an exponential average of weight 1/4 (computed here)
+    expected, b = [], 0.0
+    for t in range(t_n):
+        if t != 9:
+            k = min(len([s for s in range(t + 1) if s != 9]), 4)
+            b = b + (float(y[t, 0] - imputed[t, 0]) - b) / k
+        expected.append(b)
+    np.testing.assert_allclose(fill[2:9, 0], y[2:9, 0] - np.array(expected[2:9]), atol=1e-6)
+    np.testing.assert_array_equal(fill[:2, 0], imputed[:2, 0])  # fewer than 3 steps in the mean: imputed
+    assert back[9].tolist() == [True, False, False, False]  # in the back-off only sensor 0 comes back, less its offset
+    np.testing.assert_allclose(fill[9, 0], y[9, 0] - expected[9], atol=1e-6)
+    np.testing.assert_allclose(fill[10:, 0], y[10:, 0] - np.array(expected[10:]), atol=1e-6)
+    np.testing.assert_array_equal(fill[:6, 1][:2], imputed[:2, 1])
+    np.testing.assert_allclose(fill[2:6, 1], imputed[2:6, 1], atol=1e-6)  # its offset is exactly 2
+    assert count[1] == 0 and bias[1] == 0.0  # used again: forgotten
+    np.testing.assert_array_equal(fill[:, 2], imputed[:, 2])  # a jumping residual is never given back
+    assert count[2] == 1 and count[0] == 11 and not back[:, 1:].any()
+    np.testing.assert_allclose(bias[0], expected[-1], atol=1e-6)
+    # a given-back reading must fit its gate around the consensus: a tighter gate keeps the imputation
+    np.testing.assert_array_equal(
+        rezero(y, imputed, gate * 0.004, zeroed, used, backoff, imputed, 4, 3)[0][:9, 0], imputed[:9, 0]
+    )
+    # carried across calls: the same as one pass
+    a = rezero(y[:5], imputed[:5], gate[:5], zeroed[:5], used[:5], backoff[:5], imputed[:5], 4, 3)
+    b2 = rezero(y[5:], imputed[5:], gate[5:], zeroed[5:], used[5:], backoff[5:], imputed[5:], 4, 3, a[2], a[3])
+    np.testing.assert_array_equal(np.concatenate([a[0], b2[0]]), fill)
+    np.testing.assert_array_equal(np.concatenate([a[1], b2[1]]), back)
+    with pytest.raises(ValueError, match="window of at least 1"):
+        rezero(y, imputed, gate, zeroed, used, backoff, imputed, window=0)
+
+
+def test_rezero_window_keeps_offset_sensors_of_a_muscle_mostly_failing_less_their_offsets():
+    """Six of ten sensors of muscle 0 offset alike; the LSTM sides with the four. Imputed from four
+    peers, the six lose their own readings; re-zeroed they keep them, less their offsets."""
+    t_n = 30
+    own = np.float32(0.004) * np.sin(np.arange(t_n)[:, None] * 0.3 + np.arange(S)[None, :]).astype(np.float32)
+    y = (np.full((t_n, S), MU, np.float32) + own).astype(np.float32)
+    y[:, 0:6] += 3.0
+    u = np.zeros((t_n, 4))
+    imputed = _estimator(**PEERS).estimate(u, y)
+    kept = _estimator(**PEERS, rezero_window=10).estimate(u, y)
+    assert np.array_equal(kept.zeroed, imputed.zeroed) and imputed.zeroed[:, 0:6].all()
+    lstm = dict(mu=np.full_like(y, MU), sigma=np.full_like(y, SIGMA), groups=GROUPS, calibration=_calibration())
+    rows = process_readings(y, **lstm, **PEERS, rezero_window=10).rows
+    plain = process_readings(y, **lstm, **PEERS).rows
+    # from the fifth step on, a re-zeroed sensor reads as it does less the running mean of its reading
+    # against the imputation (which the readings without re-zeroing are)
+    r = (y[:, 0:6] - plain[:, 0:6]).astype(np.float64)
+    mean = np.cumsum(r, axis=0) / np.arange(1, t_n + 1)[:, None]
+    for t in range(10, t_n):
+        mean[t] = mean[t - 1] + (r[t] - mean[t - 1]) / 10
+    np.testing.assert_allclose(rows[4:, 0:6], y[4:, 0:6] - mean[4:], atol=2e-5)
+    assert np.abs(plain[4:, 0:6] - (y[4:, 0:6] - 3.0)).max() > 4e-3  # the imputation loses their own shape
+    np.testing.assert_array_equal(rows[:4], plain[:4])  # not before min_count steps
+    np.testing.assert_array_equal(rows[:, 6:], plain[:, 6:])  # the readings it keeps are untouched
+    with pytest.raises(ValueError, match="rezero_window"):
+        _estimator(**PEERS, rezero_window=2.5)
+
+
 def test_without_a_calibration_the_peer_options_change_nothing():
     y = _world_shift()
     y[:, 3] += 4.0
@@ -240,7 +324,9 @@ def peer_estimator(trained):
     )
 
 
-def test_streaming_equals_batch_with_the_peer_test_and_its_state(peer_estimator, trained):
+@pytest.mark.parametrize("rezero_window", [0, 20])
+def test_streaming_equals_batch_with_the_peer_test_and_its_state(peer_estimator, trained, rezero_window):
+    peer_estimator = peer_estimator.with_options(rezero_window=rezero_window)
     test = trained.test
     y = offset_fault(test, np.arange(0, 40, 4))
     y[100:140, 10:20] *= 1.3  # a whole muscle off together
