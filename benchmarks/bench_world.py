@@ -252,7 +252,8 @@ def goals(model: str, value: dict, joints: list[str]) -> list[str]:
 
 
 # ------------------------------------------------------------------------------------------ figure
-def figure(model: str, set_name: str, value: dict, joints: list[str]) -> Path:
+def figure(model: str, set_name: str, value: dict, joints: list[str], write: bool = True) -> Path:
+    """The study's PNG for one model (its path; written only with ``write``)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -300,9 +301,10 @@ def figure(model: str, set_name: str, value: dict, joints: list[str]) -> Path:
     else:
         axes[2].axis("off")
     fig.tight_layout()
-    FIGURES.mkdir(exist_ok=True)
     path = FIGURES / f"world_{model}_{set_name}.png"
-    atomic_save(path, lambda fh: fig.savefig(fh, format="png", dpi=100))
+    if write:
+        FIGURES.mkdir(exist_ok=True)
+        atomic_save(path, lambda fh: fig.savefig(fh, format="png", dpi=100))
     plt.close(fig)
     return path
 
@@ -367,8 +369,9 @@ def compare_lines(
     return out
 
 
-def compare_figure(values: dict[str, dict], section: str, model: str) -> Path:
-    """Knee RMSE of every 30 % fault and the beyond-paper faults' recall and precision, per setting."""
+def compare_figure(values: dict[str, dict], section: str, model: str, write: bool = True) -> Path:
+    """Knee RMSE of every 30 % fault and the beyond-paper faults' recall and precision, per setting (the
+    PNG's path; written only with ``write``)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -401,9 +404,10 @@ def compare_figure(values: dict[str, dict], section: str, model: str) -> Path:
         ax.set_ylabel(field)
         ax.set_title(f"beyond-paper faults: {field} (goal {goal:g})")
     fig.tight_layout()
-    FIGURES.mkdir(exist_ok=True)
     path = FIGURES / f"{section}.png" if model == "original" else FIGURES / f"{section}_{model}.png"
-    atomic_save(path, lambda fh: fig.savefig(fh, format="png", dpi=100))
+    if write:
+        FIGURES.mkdir(exist_ok=True)
+        atomic_save(path, lambda fh: fig.savefig(fh, format="png", dpi=100))
     plt.close(fig)
     return path
 
@@ -438,7 +442,7 @@ def compare(args) -> None:
             n: run_model(model, args.set, data, not args.no_progress, parse_options(n), sweep=True) for n in names
         }
         latency = _latency({n: shipped[model].with_options(**parse_options(n)) for n in names}, data, ts)
-        figure_path = compare_figure(values, args.section, model)
+        figure_path = compare_figure(values, args.section, model, write=not args.no_write)
         body += [
             "",
             f"### {model}",
@@ -500,7 +504,7 @@ def main() -> None:
         body += [*subtle_table(value["rows"], PAPER[1:])[0], ""]
         body += ["Faults beyond the paper's, 30 %:", "", *subtle_table(value["rows"])[0], ""]
         body += ["Goals (issue 13):", "", *goals(model, value, joints), ""]
-        path = figure(model, args.set, value, joints)
+        path = figure(model, args.set, value, joints, write=not args.no_write)
         body += [f"![{path.stem}](figures/{path.name})"]
     text = "\n".join(body)
     print(text)
