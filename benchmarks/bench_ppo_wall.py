@@ -78,7 +78,8 @@ def main() -> None:
     parser.add_argument("--bare-algos", default="ppo,sac", help="the algorithms --bare runs (ppo, sac)")
     parser.add_argument("--no-write", action="store_true")
     args = parser.parse_args()
-    if unknown := sorted({a.strip() for a in args.bare_algos.split(",")} - {"ppo", "sac"}):
+    args.algos = [a.strip() for a in args.bare_algos.split(",")]  # parsed once, checked here, run by bare()
+    if unknown := sorted(set(args.algos) - {"ppo", "sac"}):
         parser.error(f"--bare-algos: unknown algorithm(s) {unknown}; choose from ppo, sac")
     torch.set_num_threads(1)
     pin_to_core(args.cpu)
@@ -138,8 +139,7 @@ def _updates(r: dict) -> str:
 def bare(args, zero: float) -> None:
     """SB3's algorithms unchanged on the vector env with each sub-env count of ``--bare`` (``ppo-bare``)."""
     counts = [int(n) for n in args.bare.split(",")]
-    algos = [a.strip() for a in args.bare_algos.split(",")]
-    runs = [train("vector", n, args.timesteps, bare=True, algo=a) for a in algos for n in counts]
+    runs = [train("vector", n, args.timesteps, bare=True, algo=a) for a in args.algos for n in counts]
     rows = [
         f"| {r['algo'].upper()} | {r['n']} | {_updates(r)} | {r['steps']:,} | {r['wall'] / 60:.1f} | "
         f"{r['cpu'] / 60:.1f} | {r['err']:.2f} | {'**yes**' if r['err'] < zero - 5.0 else 'no'} |"
