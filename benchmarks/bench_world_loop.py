@@ -24,7 +24,7 @@ from _results import machine, today, update_section
 from testbed.experiments import tracking as T
 from testbed.experiments.artifacts import load_estimator
 from testbed.experiments.world import BEFORE_ISSUE_13
-from testbed.splits import check_selection, episode_set
+from testbed.splits import check_validation_episodes
 
 FAULTS = ("none", "lost", "stretch", "offset", "deviation")
 
@@ -54,9 +54,10 @@ def main() -> None:
     args = parser.parse_args()
     torch.set_num_threads(1)
     seeds = tuple(range(args.first, args.first + args.seeds))
-    if not set(seeds) <= set(episode_set("validation").seeds):
-        parser.error(f"episodes {seeds[0]}-{seeds[-1]} are not all validation episodes (testbed/splits.py)")
-    check_selection(episodes=seeds, what="bench_world_loop")
+    try:
+        check_validation_episodes(seeds, what="bench_world_loop")
+    except ValueError as err:
+        parser.error(str(err))
     est = T.shipped_estimator("original")
     ctrl = T.load_controller("pid", "original", source="estimate")
     names = [n for n in args.variants.split(",") if n]

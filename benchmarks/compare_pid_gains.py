@@ -24,7 +24,7 @@ from tqdm import tqdm
 from _results import machine, today, update_section
 from policies.pid import GAINS_FILE, PIDController, load_gains
 from testbed.experiments import tracking as T
-from testbed.splits import VALIDATION_EPISODES, check_selection
+from testbed.splits import check_validation_episodes
 
 FAULTS = ("none", "lost", "stretch", "offset", "deviation")
 
@@ -68,9 +68,10 @@ def main() -> None:
     for _, path in pairs:  # a bad file fails here, before the episodes
         load_gains(args.model, "estimate", path)
     seeds = tuple(range(args.first, args.first + args.seeds))
-    if not set(seeds) <= set(VALIDATION_EPISODES.seeds):
-        parser.error(f"episodes {seeds[0]}-{seeds[-1]} are not all validation episodes (testbed.splits)")
-    check_selection(episodes=seeds, what="benchmarks/compare_pid_gains.py")
+    try:
+        check_validation_episodes(seeds, what="benchmarks/compare_pid_gains.py")
+    except ValueError as err:
+        parser.error(str(err))
     torch.set_num_threads(1)
     estimator = T.shipped_estimator(args.model)
     t0 = time.perf_counter()

@@ -181,3 +181,20 @@ def check_selection(
     bad = sorted(set(int(s) for s in babbling_seeds) & _test_babbling_seeds())
     if bad:
         raise TestSeedError(f"{what} may not read test babbling seeds {bad[:5]}")
+
+
+def check_validation_episodes(seeds: Iterable[int], what: str = "a selection") -> None:
+    """Refuse closed-loop episode seeds a choice may not read: any outside the validation set (and so any
+    test seed, :func:`check_selection`).
+
+    Raises:
+        ValueError: Naming the first and last seed and the set they must come from.
+        TestSeedError: For a test seed among them.
+    """
+    seeds = [int(s) for s in seeds]
+    check_selection(episodes=seeds, what=what)
+    outside = sorted(set(seeds) - set(VALIDATION_EPISODES.seeds))
+    if outside:
+        raise ValueError(
+            f"{what}: episodes {outside[:5]} are not validation episodes (testbed.splits.VALIDATION_EPISODES)"
+        )

@@ -59,6 +59,14 @@ def test_check_selection_accepts_validation_and_training_seeds():
     )
 
 
+def test_a_choice_reads_validation_episodes_only():
+    splits.check_validation_episodes(range(1000, 1004), what="tuning")
+    with pytest.raises(splits.TestSeedError, match="tuning may not read test episode seeds \\[5000\\]"):
+        splits.check_validation_episodes([1000, 5000], what="tuning")
+    with pytest.raises(ValueError, match=r"tuning: episodes \[20000, 20001\] are not validation episodes"):
+        splits.check_validation_episodes([1000, 20000, 20001], what="tuning")  # training episodes
+
+
 def test_unknown_set_names_are_errors():
     with pytest.raises(ValueError, match="unknown trial set 'tset'"):
         splits.trial_set("tset")
