@@ -536,10 +536,17 @@ class FaultState:
         self.events = events
         self.n_sensors = n_sensors
         self._stages = {e.fault.stage for e in events if e.sensors.size}
+        # Each event's active instants [start - eps, stop - eps), as :meth:`_ActiveEvent.rows` compares them
+        self._windows = [(e.start - _EPS, e.stop - _EPS) for e in events if e.sensors.size]
 
     def has_stage(self, stage: str) -> bool:
         """Whether any event acts at ``stage``."""
         return stage in self._stages
+
+    def may_act(self, t0: float, t1: float) -> bool:
+        """Whether an event may be active at an instant in [t0, t1]; False: :meth:`apply` and :meth:`mask`
+        do nothing at any such instant, so a stream (one sample at a time) can skip them there."""
+        return any(lo <= t1 and t0 < hi for lo, hi in self._windows)
 
     def apply(self, stage: str, values: Any, t: np.ndarray) -> None:
         """Apply every active event of ``stage`` in place.
@@ -575,9 +582,12 @@ class FaultState:
             raise FaultError(f"fault {_name(fault)!r} returned shape {out.shape}, expected {shape}")
         return out
 
-    def mask(self, t: np.ndarray) -> np.ndarray:
-        """(n, S) bool: True where a sensor is under a fault at the sample instants ``t``."""
-        out = np.zeros((t.shape[0], self.n_sensors), dtype=bool)
+    def mask(self, t: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+        """(n, S) bool: True where a sensor is under a fault at the sample instants ``t``.
+
+        ``out``: an (n, S) bool array of False to mark in place (and return) instead of a new one.
+        """
+        out = np.zeros((t.shape[0], self.n_sensors), dtype=bool) if out is None else out
         for event in self.events:
             lo, hi = event.rows(t)
             out[lo:hi, event.sensors] = True

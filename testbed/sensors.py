@@ -74,7 +74,9 @@ class FaultState(Protocol):
 
     def apply(self, stage: str, values: Any, t: np.ndarray) -> None: ...
 
-    def mask(self, t: np.ndarray) -> np.ndarray: ...
+    def may_act(self, t0: float, t1: float) -> bool: ...
+
+    def mask(self, t: np.ndarray, out: np.ndarray | None = None) -> np.ndarray: ...
 
     def to_dict(self) -> list[dict[str, Any]]: ...
 
@@ -512,7 +514,7 @@ def _advance(
     check_lengths(lengths[0] if nl == 1 else lengths, first.l_min, p, "lengths", first.muscles)
     legs = range(nl) if isinstance(rows, slice) else rows.tolist()
     t = (state.k[rows][:, None] + 1 + np.arange(n)) / p.sample_rate  # (L, n)
-    faulty = [(j, state.faults[i]) for j, i in enumerate(legs) if state.faults[i] is not None]
+    faulty = _faulty(state.faults, legs, t, p.dt)
 
     # Sensor length → strain at the fine instants; length faults act on the sensor length.
     ls = sensor_length(lengths.reshape(nl * n, k, -1), first.l_min, p)
@@ -528,35 +530,45 @@ def _advance(
     # Resistance; parameter faults act on b_quad and the baseline.
     b_quad, r_base = chains.b_quad[rows], chains.r_baseline[rows]
     own = [(j, f) for j, f in faulty if f.has_stage("params")]
-    if len(own) < nl:
+    if own:
+        # Every leg's coefficients at its rows, each faulty leg's changed in place in its own rows
+        # (np.repeat: the copies np.broadcast_to(...).copy() made, at a third of the cost).
+        coeffs = ResistanceParams(np.repeat(b_quad, n, 0), np.repeat(r_base, n, 0))
+        for j, f in own:
+            sl = slice(j * n, (j + 1) * n)
+            f.apply("params", ResistanceParams(coeffs.b_quad[sl], coeffs.r_baseline[sl]), t[j])
+        r = resistance(eps_d, coeffs.b_quad, coeffs.r_baseline)
+    else:
         rep = n > 1 and nl > 1  # per-leg coefficients against the (L * n) rows
         r = resistance(eps_d, np.repeat(b_quad, n, 0) if rep else b_quad, np.repeat(r_base, n, 0) if rep else r_base)
-    else:
-        r = np.empty(eps_d.shape)
-    for j, f in own:  # a leg with parameter faults gets its resistance from its faulty parameters only
-        shape = (n, eps_d.shape[1])
-        # np.repeat of the leg's row: the copies np.broadcast_to(...).copy() made, at a third of the cost
-        coeffs = ResistanceParams(np.repeat(b_quad[j : j + 1], shape[0], 0), np.repeat(r_base[j : j + 1], shape[0], 0))
-        f.apply("params", coeffs, t[j])
-        r[j * n : (j + 1) * n] = resistance(eps_d[j * n : (j + 1) * n], coeffs.b_quad, coeffs.r_baseline)
 
     # Noise: one draw per sensor and sample for every sensor, so faults never shift others' noise.
-    if nl == 1:
-        z = state.noise_rng[legs[0]].standard_normal(r.shape)
-    else:
-        z = np.concatenate([state.noise_rng[i].standard_normal((n, r.shape[1])) for i in legs])
+    z = np.empty(r.shape)
+    for j, i in enumerate(legs):
+        state.noise_rng[i].standard_normal(out=z[j * n : (j + 1) * n])
     raw = r + p.noise * r * z
     for j, f in faulty:
         if f.has_stage("reading"):
             f.apply("reading", raw[j * n : (j + 1) * n], t[j])
-    if nl == 1 and faulty:
-        mask = faulty[0][1].mask(t[0])
-    else:
-        mask = np.zeros(raw.shape, dtype=bool)
-        for j, f in faulty:
-            mask[j * n : (j + 1) * n] = f.mask(t[j])
+    mask = np.zeros(raw.shape, dtype=bool)
+    for j, f in faulty:
+        f.mask(t[j], mask[j * n : (j + 1) * n])
     state.k[rows] += n
     return raw.reshape(nl, n, -1), mask.reshape(nl, n, -1)
+
+
+def _faulty(faults: list[FaultState | None], legs: Sequence[int], t: np.ndarray, dt: float) -> list:
+    """``(j, fault state)`` of the legs ``legs[j]`` whose faults may act in this block of samples ``t[j]``.
+
+    A leg whose events are all before or after the block (from its first fine instant, within ``dt``
+    before its first sample, to its last sample) does nothing there, so it is left out: in a stream of
+    many legs this saves each one's calls at every sample before an onset.
+    """
+    out = [(j, f) for j, i in enumerate(legs) if (f := faults[i]) is not None]
+    if not out:
+        return out
+    lo, hi = (t[:, 0] - dt).tolist(), t[:, -1].tolist()
+    return [(j, f) for j, f in out if f.may_act(lo[j], hi[j])]
 
 
 def _delay(chains: _Chains, state: _ChainState, rows: slice | np.ndarray, eps: np.ndarray, nl: int) -> np.ndarray:

@@ -291,6 +291,20 @@ def test_takeover_windows_and_disjoint_concurrent_events():
     np.testing.assert_array_equal(state.events[2].sensors, [1, 2])
 
 
+def test_may_act_is_false_only_where_no_event_changes_or_marks_anything():
+    schedule = FaultSchedule([(1.0, "lost", 0.2, 1.05), (2.0, "drift", 0.2, 3.0), (5.0, "stuck", [1, 2])])
+    state = schedule.start(S, 3)
+    grid = np.round(np.arange(0, 7.0, 0.01), 10)
+    for lo in range(0, grid.size - 10, 7):
+        t = grid[lo : lo + 10]
+        acts = state.mask(t).any()
+        assert state.may_act(float(t[0]), float(t[-1])) or not acts, t[0]
+    assert not state.may_act(0.0, 0.99) and not state.may_act(1.05, 1.99) and state.may_act(1.01, 1.04)
+    assert state.may_act(3.0 - 2e-9, 3.0 - 2e-9) and not state.may_act(3.0, 4.9) and state.may_act(6.0, 6.0)
+    out = np.zeros((1, S), dtype=bool)
+    assert state.mask(np.array([5.5]), out) is out and out[0, [1, 2]].all() and out.sum() == 2
+
+
 @dataclass(frozen=True)
 class Saturate(Fault):
     """A user's own fault: the reading clips at a ceiling."""
