@@ -520,6 +520,9 @@ class _ActiveEvent:
 
     def rows(self, t: np.ndarray) -> tuple[int, int]:
         """The contiguous rows of sorted instants ``t`` where the event is active."""
+        if t.shape[0] == 1:  # a stream's one sample: searchsorted's comparisons on a float, at a third of the cost
+            x = t.item()
+            return int(x < self.start - _EPS), int(x < self.stop - _EPS)
         lo = int(t.searchsorted(self.start - _EPS, side="left"))  # the method: np.searchsorted's wrapper costs more
         hi = int(t.searchsorted(self.stop - _EPS, side="left"))
         return lo, hi
