@@ -432,6 +432,9 @@ class LegBatch:
         kernel: str = "compiled",
     ):
         self.spec = model if isinstance(model, ModelSpec) else load_model(model)
+        act = self.spec.muscles
+        # Leg.step's activation factors exp(-dt / tau) while rising and falling, computed once for every step
+        self._alphas = (math.exp(-PHYSICS_DT / act.tau_act), math.exp(-PHYSICS_DT / act.tau_deact))
         self._build = _kernel_builder(kernel)
         self._kernel_name = kernel
         if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 1:
@@ -621,20 +624,17 @@ class LegBatch:
                 self._step_world(world, rows)
 
     def _step_world(self, world: _World, rows: dict[int, np.ndarray]) -> None:
-        spec, m = self.spec.muscles, self.n_muscles
+        m = self.n_muscles
         frozen = [i for i in world.legs if i not in rows]
         saved = [self._save(i) for i in frozen]
-        u, alpha, a = [], [], []
+        u, a = [], []
         for i in world.legs:
             leg = self._legs[i]
-            ui = rows.get(i, leg._u).tolist()
-            # Exact first-order activation for a held excitation, as Leg.step.
-            alpha += [
-                math.exp(-PHYSICS_DT / (spec.tau_act if x > y else spec.tau_deact))
-                for x, y in zip(ui, leg._a, strict=True)
-            ]
-            u += ui
+            u += rows.get(i, leg._u).tolist()
             a += leg._a
+        # Exact first-order activation for a held excitation, as Leg.step: one of two factors per muscle.
+        rising, falling = self._alphas
+        alpha = [rising if x > y else falling for x, y in zip(u, a, strict=True)]
         fine = (
             self.lengths_fine[world.legs.start]
             if len(world.legs) == 1
