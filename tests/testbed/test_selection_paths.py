@@ -69,7 +69,13 @@ def test_pid_gains_comparison_refuses_test_episodes(monkeypatch, capsys):
     with pytest.raises(SystemExit) as exit_info:
         compare.main()
     assert exit_info.value.code == 2
-    assert f"episodes {TEST_EPISODE}-{TEST_EPISODE + 9} are not all validation episodes" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert f"compare_pid_gains.py may not read test episode seeds [{TEST_EPISODE}, {TEST_EPISODE + 1}," in err
+    monkeypatch.setattr(sys, "argv", ["compare_pid_gains.py", "--first", "195", "--no-write"])  # 195-204
+    with pytest.raises(SystemExit) as exit_info:
+        compare.main()
+    assert exit_info.value.code == 2
+    assert "episodes [200, 201, 202, 203, 204] are not validation episodes" in capsys.readouterr().err
 
 
 def test_policy_training_and_its_checkpoint_choice_refuse_test_episodes():
