@@ -164,7 +164,7 @@ def report(args, ns: list[int], table: dict, mem: tuple[float, float], pinned: b
             f"of {args.rounds} interleaved rounds, and the ratios within the run (medians of per-round ratios) are "
             "what to read.",
             f"- Command: `nice -n 10 python benchmarks/bench_vec_gym.py --legs {args.legs} --rounds {args.rounds} "
-            f"--episodes {args.episodes}`",
+            f"--episodes {args.episodes}" + (f" --cpu {args.cpu}" if args.cpu != 0 else "") + "`",
             f'- `gym.make_vec("{ID}", N)` (the vector entry point, `KneeTrackingVectorEnv`) against '
             '`gym.make_vec(..., vectorization_mode="sync")` (SyncVectorEnv of N `gym.make` envs), both '
             f"`SAME_STEP` autoreset, and one `gym.make` env; each runs {args.episodes} whole default episode(s) "

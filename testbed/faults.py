@@ -509,6 +509,13 @@ class FaultSchedule:
         return {"events": [e.to_dict() for e in self.events]}
 
 
+# Built-in parameter faults that multiply one coefficient by a constant: (b_quad factor, r_baseline factor).
+_CONSTANT_FACTORS: dict[type, Callable[[Fault], tuple[float | None, float | None]]] = {
+    Offset: lambda f: (None, f.factor),
+    GainLoss: lambda f: (f.gain, None),
+}
+
+
 @dataclass(eq=False)
 class _ActiveEvent:
     start: float
@@ -541,6 +548,15 @@ class FaultState:
         self._stages = {e.fault.stage for e in events if e.sensors.size}
         # Each event's active instants [start - eps, stop - eps), as :meth:`_ActiveEvent.rows` compares them
         self._windows = [(e.start - _EPS, e.stop - _EPS) for e in events if e.sensors.size]
+        # The parameter faults as constant factors of their sensors' coefficients, when every one of them is
+        # a built-in Offset or Gain loss (exact types: a subclass may apply anything): one sample then needs
+        # a multiplication per active event, not the general path's copies and checks.
+        params = [e for e in events if e.fault.stage == "params" and e.sensors.size]
+        self._factors = None
+        if params and all(type(e.fault) in _CONSTANT_FACTORS for e in params):
+            self._factors = [
+                (e.start - _EPS, e.stop - _EPS, e.sensors, *_CONSTANT_FACTORS[type(e.fault)](e.fault)) for e in params
+            ]
 
     def has_stage(self, stage: str) -> bool:
         """Whether any event acts at ``stage``."""
@@ -559,6 +575,15 @@ class FaultState:
             values: (n, S) array, or a :class:`ResistanceParams` of (n, S) arrays for ``"params"``.
             t: (n,) sorted instants of the rows, s.
         """
+        if stage == "params" and self._factors is not None and t.shape[0] == 1:
+            x = t.item()  # one sample: each active event multiplies its sensors' coefficient in place
+            for lo, hi, cols, b_factor, r_factor in self._factors:
+                if lo <= x < hi:
+                    if b_factor is not None:
+                        values.b_quad[0, cols] *= b_factor
+                    if r_factor is not None:
+                        values.r_baseline[0, cols] *= r_factor
+            return
         for event in self.events:
             if event.fault.stage != stage or not event.sensors.size:
                 continue

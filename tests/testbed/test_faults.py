@@ -15,6 +15,7 @@ from testbed.faults import (
     FaultError,
     FaultEvent,
     FaultSchedule,
+    Offset,
     apply_faults,
     make_fault,
 )
@@ -303,6 +304,36 @@ def test_may_act_is_false_only_where_no_event_changes_or_marks_anything():
     assert state.may_act(3.0 - 2e-9, 3.0 - 2e-9) and not state.may_act(3.0, 4.9) and state.may_act(6.0, 6.0)
     out = np.zeros((1, S), dtype=bool)
     assert state.mask(np.array([5.5]), out) is out and out[0, [1, 2]].all() and out.sum() == 2
+
+
+@dataclass(frozen=True)
+class LoudOffset(Offset):
+    """A user's subclass of a built-in fault: its own apply must run, not the built-in's factor."""
+
+    def apply(self, x, ctx):
+        return ResistanceParams(b_quad=x.b_quad, r_baseline=x.r_baseline + 1.0)
+
+
+def test_one_sample_of_constant_parameter_faults_equals_the_general_path_bit_for_bit():
+    rng = np.random.default_rng(3)
+    b, r = rng.uniform(1.0, 2.0, (1, S)), rng.uniform(20.0, 40.0, (1, S))
+    stacked = FaultSchedule([(1.0, "offset", 0.5, 4.0), (2.0, "gain_loss", 0.5), (2.5, "offset", [0, 1, 2])])
+    for schedule, fast in ((stacked, True), (FaultSchedule([(1.0, "offset", 0.3), (2.0, "drift", 0.3)]), False)):
+        one, many = schedule.start(S, 5), schedule.start(S, 5)
+        assert (one._factors is not None) is fast
+        t = np.round(np.arange(0.0, 6.0, 0.1), 10)
+        rows = ResistanceParams(np.repeat(b, t.size, 0), np.repeat(r, t.size, 0))
+        many.apply("params", rows, t)  # every instant at once: the general path
+        for k, x in enumerate(t):
+            row = ResistanceParams(b.copy(), r.copy())
+            one.apply("params", row, t[k : k + 1])
+            assert np.array_equal(row.b_quad[0], rows.b_quad[k]), x
+            assert np.array_equal(row.r_baseline[0], rows.r_baseline[k]), x
+    assert not np.array_equal(rows.r_baseline[-1], r[0])  # the faults acted
+    sub = FaultSchedule([(1.0, LoudOffset(), [4])]).start(S, 0)
+    row = ResistanceParams(b.copy(), r.copy())
+    sub.apply("params", row, np.array([2.0]))
+    assert sub._factors is None and row.r_baseline[0, 4] == r[0, 4] + 1.0
 
 
 @dataclass(frozen=True)
