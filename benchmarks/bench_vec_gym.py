@@ -5,12 +5,13 @@ For each N, ``gym.make_vec("softleg/KneeTracking-v0", N)`` (the batched
 (``vectorization_mode="sync"``), both in ``SAME_STEP`` autoreset as SB3 runs them, and one
 ``gym.make`` env run whole default episodes (30 s: 300 steps, then the reset with its 50 warm-up
 steps), with the shipped estimator and in oracle mode, Offset on 30 % of each episode's sensors from
-10 s, random actions. Every configuration runs ``--rounds`` times, interleaved, and the speed-ups are
-medians of the per-round ratios (the machine is shared: rates are per CPU second of the process).
+10 s, random actions. Every configuration runs ``--rounds`` times, each round cut into pieces of
+``--chunk`` steps that take turns between the configurations (a slow spell of the shared machine falls on
+all alike), and the speed-ups are medians of the per-round ratios (rates are per CPU second of the process).
 Memory per leg: RSS growth of a fresh process from a 1-env to an N-env batched vector env (with the
 estimator), over N - 1.
 
-    python benchmarks/bench_vec_gym.py [--legs 1,4,16] [--rounds 3] [--episodes 1] [--cpu 0] [--no-write]
+    python benchmarks/bench_vec_gym.py [--legs 1,4,16] [--rounds 3] [--episodes 1] [--chunk 25] [--cpu 0] [--no-write]
 """
 
 from __future__ import annotations
@@ -59,29 +60,42 @@ class Runner:
         self.rng = np.random.default_rng(0)
         self.env.reset(seed=0)
 
-    def rate(self) -> float:
-        actions = self.rng.uniform(0.0, 1.0, (self.steps * self.episodes, *self.shape)).astype(np.float32)
+    def run(self, steps: int) -> tuple[int, float]:
+        """``steps`` calls of ``step`` (a single env resets at its episode's end): env steps and CPU seconds."""
+        actions = self.rng.uniform(0.0, 1.0, (steps, *self.shape)).astype(np.float32)
         start = time.process_time()
         for a in actions:
             out = self.env.step(a)
             if self.kind == "single" and (out[2] or out[3]):
                 self.env.reset()
-        return len(actions) * (1 if self.kind == "single" else self.n) / (time.process_time() - start)
+        return steps * (1 if self.kind == "single" else self.n), time.process_time() - start
 
     def close(self) -> None:
         self.env.close()
 
 
-def measure(ns: list[int], rounds: int, episodes: int) -> dict:
-    """Per mode: median rates of the single env and of each (kind, N), and median per-round ratios."""
+def measure(ns: list[int], rounds: int, episodes: int, chunk: int) -> dict:
+    """Per mode: median rates of the single env and of each (kind, N), and median per-round ratios.
+
+    A round is ``episodes`` whole episodes of every configuration, cut into pieces of ``chunk`` steps
+    that take turns, so a slow spell of the shared machine falls on all of them alike.
+    """
     out: dict = {}
     for mode, est in MODES.items():
         keys = [("single", 1), *((kind, n) for n in ns for kind in ("sync", "batched"))]
         runners = {k: Runner(k[0], k[1], est, episodes) for k in keys}
         runs: dict = {k: [] for k in keys}
+        total = runners[keys[0]].steps * episodes
+        pieces = [min(chunk, total - i) for i in range(0, total, chunk)]
         for r in range(rounds):
-            for k, runner in runners.items():
-                runs[k].append(runner.rate())
+            done = {k: [0, 0.0] for k in keys}
+            for piece in pieces:
+                for k, runner in runners.items():
+                    steps, cpu = runner.run(piece)
+                    done[k][0] += steps
+                    done[k][1] += cpu
+            for k in keys:
+                runs[k].append(done[k][0] / done[k][1])
             line = ", ".join(f"{k[0]} {k[1]} {v[-1]:.0f}" for k, v in runs.items())
             print(f"  {mode} round {r + 1}: {line}", flush=True)
         for runner in runners.values():
@@ -161,10 +175,10 @@ def report(args, ns: list[int], table: dict, mem: tuple[float, float], pinned: b
             "",
             f"- Date: {today()}; machine: {machine()}; {'pinned to one core' if pinned else 'not pinned'}, 1 torch "
             "thread; the machine was shared with other jobs, so rates are per CPU second of the process, medians "
-            f"of {args.rounds} interleaved rounds, and the ratios within the run (medians of per-round ratios) are "
-            "what to read.",
+            f"of {args.rounds} rounds, each cut into pieces of {args.chunk} steps that take turns between the "
+            "configurations, and the ratios within the run (medians of per-round ratios) are what to read.",
             f"- Command: `nice -n 10 python benchmarks/bench_vec_gym.py --legs {args.legs} --rounds {args.rounds} "
-            f"--episodes {args.episodes}" + (f" --cpu {args.cpu}" if args.cpu != 0 else "") + "`",
+            f"--episodes {args.episodes} --chunk {args.chunk}" + (f" --cpu {args.cpu}" if args.cpu != 0 else "") + "`",
             f'- `gym.make_vec("{ID}", N)` (the vector entry point, `KneeTrackingVectorEnv`) against '
             '`gym.make_vec(..., vectorization_mode="sync")` (SyncVectorEnv of N `gym.make` envs), both '
             f"`SAME_STEP` autoreset, and one `gym.make` env; each runs {args.episodes} whole default episode(s) "
@@ -194,13 +208,16 @@ def main() -> None:
     parser.add_argument("--legs", default="1,4,16", help="comma-separated N")
     parser.add_argument("--rounds", type=int, default=3)
     parser.add_argument("--episodes", type=int, default=1, help="whole episodes per timed run")
+    parser.add_argument("--chunk", type=int, default=25, help="steps each configuration runs before the next's turn")
     parser.add_argument("--cpu", type=int, default=0, help="pin to this core (-1: do not pin)")
     parser.add_argument("--no-write", action="store_true")
     args = parser.parse_args()
+    if args.chunk < 1 or args.rounds < 1 or args.episodes < 1:
+        parser.error("--chunk, --rounds and --episodes must be at least 1")
     torch.set_num_threads(1)
     pinned = pin_to_core(args.cpu)
     ns = [int(x) for x in args.legs.split(",")]
-    table = measure(ns, args.rounds, args.episodes)
+    table = measure(ns, args.rounds, args.episodes, args.chunk)
     big = max(ns)
     one = vec_rss(1)
     mem = ((vec_rss(big) - one) / max(big - 1, 1), one)
