@@ -380,7 +380,8 @@ def compare_figure(values: dict[str, dict], section: str, model: str, write: boo
     names = list(values)
     first = values[names[0]]["rows"]
     faults = list(PAPER) + list(SUBTLE)
-    fig, axes = plt.subplots(1, 3, figsize=(17, 4.2))
+    levels = [p for p in range(0, 100, 10) if any(r["scenario"] == f"offset_{p}" for r in first)]
+    fig, axes = plt.subplots(1, 4 if levels else 3, figsize=(22 if levels else 17, 4.2))
     width = 0.8 / (len(names) + 1)
     x = np.arange(len(faults))
     for i, n in enumerate(names):
@@ -403,6 +404,16 @@ def compare_figure(values: dict[str, dict], section: str, model: str, write: boo
         ax.set_ylim(0.5 if field == "recall" else 0.9, 1.0)
         ax.set_ylabel(field)
         ax.set_title(f"beyond-paper faults: {field} (goal {goal:g})")
+    if levels:  # most sensors failing alike: the Offset sweep (knee)
+        ax = axes[3]
+        for n in names:
+            ax.plot(levels, [_cell(values[n]["rows"], "detection", f"offset_{p}") for p in levels], marker="o", label=n)
+        without = [_cell(first, "without", f"offset_{p}") for p in levels]
+        ax.plot(levels, without, marker="o", color="0.5", ls="--", label="without")
+        ax.set_xlabel("sensors with Offset [%]")
+        ax.set_ylabel("knee RMSE [deg]")
+        ax.set_title(f"{model}: Offset sweep")
+        ax.legend(fontsize=7)
     fig.tight_layout()
     path = FIGURES / f"{section}.png" if model == "original" else FIGURES / f"{section}_{model}.png"
     if write:
