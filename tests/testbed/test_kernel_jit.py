@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import sys
+
 import numpy as np
 import pytest
 
@@ -74,6 +76,18 @@ def test_kernel_names_are_checked_and_compiled_prefers_the_jit(monkeypatch):
     monkeypatch.setattr(kernel_jit, "available", lambda: False)  # an install without numba
     assert plant._kernel_builder("compiled") is build_kernel
     assert plant._kernel_builder("jit") is kernel_jit.build_jit_kernel  # asked for by name: its own error
+
+
+def test_without_numba_available_says_so_once_and_compiled_runs_the_generated_kernel(monkeypatch):
+    monkeypatch.setattr(kernel_jit, "_JIT", {})
+    monkeypatch.setattr(kernel_jit, "_TRIED", [])
+    monkeypatch.setitem(sys.modules, "numba", None)  # `import numba` raises ImportError
+    assert kernel_jit.available() is False and kernel_jit._JIT == {}
+    assert plant._kernel_builder("compiled") is build_kernel
+    with pytest.raises(ImportError):
+        kernel_jit._compiled()  # asked for by name: numba's own error
+    monkeypatch.delitem(sys.modules, "numba")
+    assert kernel_jit.available() is False  # tried once per process, not at every leg
 
 
 def test_jit_kernel_refuses_a_nan_angle_and_a_strided_output():
