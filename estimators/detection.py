@@ -212,8 +212,8 @@ class PeerResult:
             jumps about on its own); NaN where either reading is implausible or unknown.
         last_z: (..., S) standardised readings of the last step (NaN where implausible): the next call's
             ``prev_z``.
-        gate: Each reading's gate half-width around its muscle's consensus, in normalised reading units
-            (a reading ``ratio * gate`` from ``imputed``).
+        scale: Each reading's gate half-width around its muscle's consensus in standardised units (a
+            reading ``ratio * scale * std`` from ``imputed`` in normalised units).
     """
 
     ratio: np.ndarray
@@ -222,7 +222,7 @@ class PeerResult:
     backoff: np.ndarray
     roughness: np.ndarray
     last_z: np.ndarray
-    gate: np.ndarray
+    scale: np.ndarray
 
 
 def peer_test(
@@ -325,7 +325,8 @@ def peer_test(
             backoff = cal.posture_distance(center, trusted) > backoff_gate
         counts = [sl.stop - sl.start for sl in groups]  # a layout's groups are contiguous, in order
         center_s, trusted_s = center.repeat(counts, axis=1), trusted.repeat(counts, axis=1)
-        ratio = np.where(plausible, np.abs(zc - center_s) / (width * peer), np.inf)
+        scale = width * peer
+        ratio = np.where(plausible, np.abs(zc - center_s) / scale, np.inf)
         ratio = np.where(trusted_s, ratio, np.nan).astype(np.float32)
         imputed = np.where(trusted_s, cal.mean + cal.std * center_s, np.nan).astype(np.float32)
     return PeerResult(
@@ -335,7 +336,7 @@ def peer_test(
         backoff=backoff.reshape(full[:-1]),
         roughness=roughness.reshape(full),
         last_z=last_z,
-        gate=(width * peer * cal.std).astype(np.float32).reshape(full),
+        scale=scale.reshape(full),
     )
 
 
@@ -769,7 +770,7 @@ def process_readings(
     y = np.asarray(y, dtype=np.float32)
     state = state or DetectorState(run=run)
     invalid = invalid_readings(y)
-    imputed, gate, prev_z, backoff = None, None, state.prev_z, np.zeros(y.shape[:-1], bool)
+    imputed, scale, prev_z, backoff = None, None, state.prev_z, np.zeros(y.shape[:-1], bool)
     args = (y, mu, sigma, n_sigma, groups, consensus_gate, common_mode_method, consensus_prior)
     if peer_width > 0 and calibration is not None and groups:
         peers = peer_test(
@@ -785,7 +786,7 @@ def process_readings(
         if not peers.trusted.all():  # the LSTM's test judges the muscles without a trusted consensus
             anomaly = np.where(peers.trusted, anomaly, _lstm_test(*args))
         anomaly = np.where(invalid, np.inf, anomaly).astype(np.float32)
-        imputed, gate, prev_z, backoff = peers.imputed, peers.gate, peers.last_z, peers.backoff
+        imputed, scale, prev_z, backoff = peers.imputed, peers.scale, peers.last_z, peers.backoff
     else:
         anomaly = _lstm_test(*args)
     tested, cusum, last = integrate(anomaly, cusum_limit, cusum_alarm, state.cusum, state.flagged)
@@ -821,6 +822,7 @@ def process_readings(
     bias, bias_count = state.bias, state.bias_count
     if fault_detection and rezero_window > 0 and imputed is not None:
         used = ~zeroed & ~cancelled[..., None]
+        gate = (scale * calibration.std).astype(np.float32)  # in normalised units, as the readings
         fill, back, bias, bias_count = rezero(
             y, imputed, gate, zeroed & ~invalid, used, backoff, fill, rezero_window, bias=bias, count=bias_count
         )
