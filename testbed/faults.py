@@ -525,13 +525,17 @@ class _ActiveEvent:
     rng: np.random.Generator
     memory: dict[str, Any] = field(default_factory=dict)
 
+    def __post_init__(self) -> None:
+        # The active instants [lo, hi): every test of whether the event acts compares with these.
+        self.lo, self.hi = self.start - _EPS, self.stop - _EPS
+
     def rows(self, t: np.ndarray) -> tuple[int, int]:
         """The contiguous rows of sorted instants ``t`` where the event is active."""
         if t.shape[0] == 1:  # a stream's one sample: searchsorted's comparisons on a float, at a third of the cost
             x = t.item()
-            return int(x < self.start - _EPS), int(x < self.stop - _EPS)
-        lo = int(t.searchsorted(self.start - _EPS, side="left"))  # the method: np.searchsorted's wrapper costs more
-        hi = int(t.searchsorted(self.stop - _EPS, side="left"))
+            return int(x < self.lo), int(x < self.hi)
+        lo = int(t.searchsorted(self.lo, side="left"))  # the method: np.searchsorted's wrapper costs more
+        hi = int(t.searchsorted(self.hi, side="left"))
         return lo, hi
 
 
@@ -546,17 +550,14 @@ class FaultState:
         self.events = events
         self.n_sensors = n_sensors
         self._stages = {e.fault.stage for e in events if e.sensors.size}
-        # Each event's active instants [start - eps, stop - eps), as :meth:`_ActiveEvent.rows` compares them
-        self._windows = [(e.start - _EPS, e.stop - _EPS) for e in events if e.sensors.size]
+        self._windows = [(e.lo, e.hi) for e in events if e.sensors.size]  # each event's active instants
         # The parameter faults as constant factors of their sensors' coefficients, when every one of them is
         # a built-in Offset or Gain loss (exact types: a subclass may apply anything): one sample then needs
         # a multiplication per active event, not the general path's copies and checks.
         params = [e for e in events if e.fault.stage == "params" and e.sensors.size]
         self._factors = None
         if params and all(type(e.fault) in _CONSTANT_FACTORS for e in params):
-            self._factors = [
-                (e.start - _EPS, e.stop - _EPS, e.sensors, *_CONSTANT_FACTORS[type(e.fault)](e.fault)) for e in params
-            ]
+            self._factors = [(e.lo, e.hi, e.sensors, *_CONSTANT_FACTORS[type(e.fault)](e.fault)) for e in params]
 
     def has_stage(self, stage: str) -> bool:
         """Whether any event acts at ``stage``."""
