@@ -25,7 +25,7 @@ from testbed.kernel import Kernel, _grid
 from testbed.models import ModelSpec
 
 _JIT: dict[str, Any] = {}  # the compiled functions, made on first use (numba's import costs 0.2 s)
-_TRIED: list[bool] = []  # [True] once available() has tried to import numba in this process
+_TRIED = False  # True once available() has tried to import numba in this process
 
 # Rows of the per-joint parameter array
 _J_START, _J_INVH, _J_KMAX, _J_STIFF, _J_NEUTRAL, _J_DAMP, _J_PASSIVE = range(7)
@@ -172,8 +172,9 @@ def _final(states, fine, jp, mp, tab):
 
 def available() -> bool:
     """Whether numba imports here (it is optional: ``pip install 'softleg[fast]'``); tried once per process."""
+    global _TRIED
     if not _TRIED:
-        _TRIED.append(True)
+        _TRIED = True
         try:
             _compiled()
         except ImportError:

@@ -80,7 +80,7 @@ def test_kernel_names_are_checked_and_compiled_prefers_the_jit(monkeypatch):
 
 def test_without_numba_available_says_so_once_and_compiled_runs_the_generated_kernel(monkeypatch):
     monkeypatch.setattr(kernel_jit, "_JIT", {})
-    monkeypatch.setattr(kernel_jit, "_TRIED", [])
+    monkeypatch.setattr(kernel_jit, "_TRIED", False)
     monkeypatch.setitem(sys.modules, "numba", None)  # `import numba` raises ImportError
     assert kernel_jit.available() is False and kernel_jit._JIT == {}
     assert plant._kernel_builder("compiled") is build_kernel
