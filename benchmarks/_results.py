@@ -22,6 +22,11 @@ def pin_to_core(cpu: int) -> bool:
     return True
 
 
+def cpu_flag(cpu: int) -> str:
+    """The ``--cpu`` of a benchmark's command line as its report names it (nothing for the default core 0)."""
+    return f" --cpu {cpu}" if cpu != 0 else ""
+
+
 def plant_kernel() -> str:
     """The inner loop the plant's default ``kernel="compiled"`` runs on this install, as the reports name it."""
     from testbed import kernel_jit

@@ -25,7 +25,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from _results import machine, pin_to_core, plant_kernel, today, update_section
+from _results import cpu_flag, machine, pin_to_core, plant_kernel, today, update_section
 from testbed.envs import KneeTrackingEnv
 from testbed.experiments.tracking import shipped_estimator
 from testbed.faults import FaultSchedule
@@ -211,7 +211,7 @@ def report(args, ns, table, single, mem, pinned) -> str:
             f"per CPU second of the process, medians of {args.rounds} interleaved rounds; the ratios "
             "within the run are what to read.",
             f"- Command: `python benchmarks/bench_vec_env.py --model {model} --legs {args.legs} "
-            f"--seconds {args.seconds:g} --rounds {args.rounds}{f' --cpu {args.cpu}' if args.cpu != 0 else ''}`",
+            f"--seconds {args.seconds:g} --rounds {args.rounds}{cpu_flag(args.cpu)}`",
             f"- One `KneeTrackingEnv` (`{model}`, Offset on 30 % from 0 s, random actions, one long episode), "
             f"timed in every round next to the stacks: median **{env:.0f} steps/s** with the shipped estimator, "
             f"**{oracle:.0f} steps/s** in oracle mode. The speed-ups are medians of the per-round ratios.",

@@ -28,7 +28,7 @@ import torch
 from gymnasium.vector import AutoresetMode
 
 import testbed
-from _results import machine, pin_to_core, plant_kernel, today, update_section
+from _results import cpu_flag, machine, pin_to_core, plant_kernel, today, update_section
 from testbed.faults import FaultSchedule
 from testbed.io import atomic_save
 
@@ -43,8 +43,8 @@ class Runner:
     """Whole episodes of one env (``kind`` "single"), or of N sub-envs ("batched": ``gym.make_vec``'s
     vector entry point; "sync": SyncVectorEnv of N ``gym.make`` envs); ``rate()``: env steps per CPU second."""
 
-    def __init__(self, kind: str, n: int, estimator: str | None, episodes: int) -> None:
-        self.kind, self.n, self.episodes = kind, n, episodes
+    def __init__(self, kind: str, n: int, estimator: str | None) -> None:
+        self.kind, self.n = kind, n
         if kind == "single":
             self.env = gym.make(ID, estimator=estimator, faults=FAULTS)
             self.steps = self.env.unwrapped.episode_steps
@@ -83,7 +83,7 @@ def measure(ns: list[int], rounds: int, episodes: int, chunk: int) -> dict:
     out: dict = {}
     for mode, est in MODES.items():
         keys = [("single", 1), *((kind, n) for n in ns for kind in ("sync", "batched"))]
-        runners = {k: Runner(k[0], k[1], est, episodes) for k in keys}
+        runners = {k: Runner(k[0], k[1], est) for k in keys}
         runs: dict = {k: [] for k in keys}
         total = runners[keys[0]].steps * episodes
         pieces = [min(chunk, total - i) for i in range(0, total, chunk)]
@@ -178,7 +178,7 @@ def report(args, ns: list[int], table: dict, mem: tuple[float, float], pinned: b
             f"of {args.rounds} rounds, each cut into pieces of {args.chunk} steps that take turns between the "
             "configurations, and the ratios within the run (medians of per-round ratios) are what to read.",
             f"- Command: `nice -n 10 python benchmarks/bench_vec_gym.py --legs {args.legs} --rounds {args.rounds} "
-            f"--episodes {args.episodes} --chunk {args.chunk}" + (f" --cpu {args.cpu}" if args.cpu != 0 else "") + "`",
+            f"--episodes {args.episodes} --chunk {args.chunk}{cpu_flag(args.cpu)}`",
             f'- `gym.make_vec("{ID}", N)` (the vector entry point, `KneeTrackingVectorEnv`) against '
             '`gym.make_vec(..., vectorization_mode="sync")` (SyncVectorEnv of N `gym.make` envs), both '
             f"`SAME_STEP` autoreset, and one `gym.make` env; each runs {args.episodes} whole default episode(s) "
