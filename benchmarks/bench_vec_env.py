@@ -268,9 +268,8 @@ def main() -> None:
     mem = memory_per_leg(max(ns), model)
     body = report(args, ns, table, single, mem, pinned)
     print(body)
-    if model == MODEL:
-        plot(ns, table, single)
     if not args.no_write and model == MODEL:  # other models: printed only
+        plot(ns, table, single)
         update_section("vec-env", body)
 
 

@@ -223,8 +223,8 @@ def main() -> None:
     mem = ((vec_rss(big) - one) / max(big - 1, 1), one)
     body = report(args, ns, table, mem, pinned)
     print(body)
-    plot(ns, table)
     if not args.no_write:
+        plot(ns, table)
         update_section("vec-gym", body)
 
 
