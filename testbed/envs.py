@@ -37,11 +37,13 @@ expect actions in [-1, 1] (SAC's tanh squashing), wrap the env in
 ``gymnasium.wrappers.RescaleAction(env, np.float32(-1), np.float32(1))`` (float32 bounds keep the
 space float32); ``-1`` is then no excitation, ``1`` full excitation.
 
-Reward: ``-tracking - effort`` with ``tracking = mean_j |q_j - q*_j| / range_j`` (true angles) and
-``effort = ctrl_cost_weight * mean(u^2)``. ``info`` of a step holds both terms (negated, as added to
-the reward), ``tracking_error_deg`` and ``target``, the target that error was measured against (the
-observation already shows the next one), the true angle, the estimate, the sensor readings, the true
-fault mask, the detector's zeroing mask and the zeroed fraction. ``info`` of a reset has the same keys
+Reward: ``-tracking - effort - action_rate`` with ``tracking = mean_j |q_j - q*_j| / range_j`` (true
+angles), ``effort = ctrl_cost_weight * mean(u^2)`` and ``action_rate = action_rate_weight * mean((u -
+u_prev)^2)`` (0 by default; ``u_prev`` is the observation's previous action, the last warm-up action at
+an episode's first step). ``info`` of a step holds the three terms (negated, as added to the reward),
+``tracking_error_deg`` and ``target``, the target that error was measured against (the observation
+already shows the next one), the true angle, the estimate, the sensor readings, the true fault mask, the
+detector's zeroing mask and the zeroed fraction. ``info`` of a reset has the same keys
 (``target`` is the first step's, errors and terms are 0).
 
 Each episode starts with a warm-up of ``warmup_steps`` babbling steps (not part of the episode; 0 is
@@ -78,7 +80,7 @@ from testbed.faults import FaultSchedule
 from testbed.models import check_model_name, load_model
 from testbed.plant import SAMPLE_DT
 from testbed.sensed import SensedLeg
-from testbed.tasks import TARGET_KINDS, TrackingTask, make_targets
+from testbed.tasks import TARGET_KINDS, TrackingTask, check_weight, make_targets
 
 __all__ = ["FEEDBACK", "TARGET_KINDS", "Estimator", "EstimatorInLoop", "KneeTrackingEnv", "make_targets"]
 
@@ -291,6 +293,7 @@ class KneeTrackingEnv(gym.Env):
         episode_seconds: Episode length (``gym.make`` sets the time limit to match).
         leg_seed: The physical leg (fixes its sensors; use the estimator's training leg).
         ctrl_cost_weight: Weight of the effort cost.
+        action_rate_weight: Weight of the action-rate (smoothness) cost, 0 for none.
         warmup_steps: Babbling steps before each episode so the estimator's state settles (>= 0).
         render_mode: ``"human"`` (PyBullet GUI; needs a display) or ``"rgb_array"``.
         feedback: ``estimate`` (default) or ``truth``: the observation shows the true angle while the
@@ -309,6 +312,7 @@ class KneeTrackingEnv(gym.Env):
         episode_seconds: float = 30.0,
         leg_seed: int = 0,
         ctrl_cost_weight: float = 0.05,
+        action_rate_weight: float = 0.0,
         warmup_steps: int = 50,
         render_mode: str | None = None,
         feedback: str = "estimate",
@@ -317,9 +321,13 @@ class KneeTrackingEnv(gym.Env):
         self.model = model
         self.episode_steps = episode_steps(episode_seconds)
         self.task = TrackingTask(
-            self.spec_model, target, episode_steps=self.episode_steps, ctrl_cost_weight=ctrl_cost_weight
+            self.spec_model,
+            target,
+            episode_steps=self.episode_steps,
+            ctrl_cost_weight=ctrl_cost_weight,
+            action_rate_weight=action_rate_weight,
         )
-        self.target_kind, self.ctrl_cost_weight = target, self.task.ctrl_cost_weight
+        self.target_kind = target
         self.faults = check_faults(faults)
         self.warmup_steps = check_warmup(warmup_steps)
         check_feedback(feedback)
@@ -359,11 +367,12 @@ class KneeTrackingEnv(gym.Env):
         self._check_open("step")
         u = check_actions(action, self.sensed.n_muscles)
         target = self.task.target(self._k)
+        previous = self.loop.u[0].copy()
         self.loop.mark(None)
         reading = self.sensed.step(u)
         self.loop.update(None, u[None], reading.readings[None], self.sensed.joint_angles())
         self._k += 1
-        reward, terms = self.task.reward(self.sensed, target, u)
+        reward, terms = self.task.reward(self.sensed, target, u, previous)
         return self._observation(), reward, False, False, self._info(target, terms)
 
     def render(self):
@@ -376,6 +385,24 @@ class KneeTrackingEnv(gym.Env):
         """Disconnect the PyBullet world (idempotent); the env cannot be used afterwards."""
         self.sensed.close()
         self._closed = True
+
+    @property
+    def ctrl_cost_weight(self) -> float:
+        """Weight of the effort cost (setting it changes the reward from the next step on)."""
+        return self.task.ctrl_cost_weight
+
+    @ctrl_cost_weight.setter
+    def ctrl_cost_weight(self, value: float) -> None:
+        self.task.ctrl_cost_weight = check_weight(value, "ctrl_cost_weight")
+
+    @property
+    def action_rate_weight(self) -> float:
+        """Weight of the action-rate cost (setting it changes the reward from the next step on)."""
+        return self.task.action_rate_weight
+
+    @action_rate_weight.setter
+    def action_rate_weight(self, value: float) -> None:
+        self.task.action_rate_weight = check_weight(value, "action_rate_weight")
 
     @property
     def last_estimate(self) -> Any:

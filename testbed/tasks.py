@@ -19,6 +19,18 @@ from testbed.plant import SAMPLE_DT
 
 TARGET_KINDS = ("steps", "sine", "waypoints")
 OBS_CLIP = 5.0  # every observation entry is scaled to about [-1, 1]; this bound is never reached in range
+REWARD_TERMS = ("reward_tracking", "reward_effort", "reward_action_rate")  # the reward's terms in ``info``
+
+
+def check_weight(value: Any, name: str) -> float:
+    """A reward weight as a float >= 0 (else a ValueError naming it)."""
+    try:
+        weight = float(value)
+    except (TypeError, ValueError):
+        weight = float("nan")
+    if isinstance(value, bool) or not (np.isfinite(weight) and weight >= 0):
+        raise ValueError(f"{name} must be a number >= 0, got {value!r}")
+    return weight
 
 
 def make_targets(
@@ -95,6 +107,9 @@ class TrackingTask:
             an array (n, J) of target angles [rad] used as given (held at its last row past the end).
         episode_steps: Steps per episode (targets are drawn for one more, the last observation's).
         ctrl_cost_weight: Weight of the effort cost ``mean(u^2)``.
+        action_rate_weight: Weight of the action-rate cost ``mean((u - u_prev)^2)`` (0: none), a
+            smoothness penalty: a jittery policy drives the leg at frequencies the sensors' delay
+            makes the estimate over-read.
     """
 
     def __init__(
@@ -104,14 +119,14 @@ class TrackingTask:
         *,
         episode_steps: int,
         ctrl_cost_weight: float = 0.05,
+        action_rate_weight: float = 0.0,
     ) -> None:
         self.spec = spec
         self.n_joints, self.n_muscles = len(spec.joints), len(spec.muscle_names)
         self.target_spec = self._check_target(target)
         self.episode_steps = int(episode_steps)
-        if not (np.isfinite(ctrl_cost_weight) and ctrl_cost_weight >= 0):
-            raise ValueError(f"ctrl_cost_weight must be a number >= 0, got {ctrl_cost_weight!r}")
-        self.ctrl_cost_weight = float(ctrl_cost_weight)
+        self.ctrl_cost_weight = check_weight(ctrl_cost_weight, "ctrl_cost_weight")
+        self.action_rate_weight = check_weight(action_rate_weight, "action_rate_weight")
         limits = spec.limits
         self._mid = limits.mean(axis=1)
         self._half = (limits[:, 1] - limits[:, 0]) / 2
@@ -202,19 +217,31 @@ class TrackingTask:
         ]
         return np.clip(np.concatenate(parts, axis=-1), -OBS_CLIP, OBS_CLIP).astype(np.float32)
 
-    def reward(self, leg: LegState, target: np.ndarray, u: np.ndarray) -> tuple[float, dict[str, Any]]:
+    def reward(
+        self, leg: LegState, target: np.ndarray, u: np.ndarray, previous: np.ndarray | None = None
+    ) -> tuple[float, dict[str, Any]]:
         """The reward of a step from the *true* angle after it, and its terms.
 
+        Args:
+            leg: The leg after the step.
+            target: The step's target angles.
+            u: The step's excitations.
+            previous: The excitations of the step before (the observation's last action); needed
+                when ``action_rate_weight`` > 0.
+
         Returns:
-            ``(reward, terms)``: ``reward = -tracking - effort`` with ``tracking = mean_j |q_j - q*_j| /
-            range_j`` and ``effort = ctrl_cost_weight * mean(u^2)``; ``terms`` holds ``reward_tracking``
-            and ``reward_effort`` (negated, as added) and ``tracking_error_deg`` (J,).
+            ``(reward, terms)``: ``reward = -tracking - effort - action_rate`` with ``tracking = mean_j
+            |q_j - q*_j| / range_j``, ``effort = ctrl_cost_weight * mean(u^2)`` and ``action_rate =
+            action_rate_weight * mean((u - previous)^2)``; ``terms`` holds ``reward_tracking``,
+            ``reward_effort`` and ``reward_action_rate`` (negated, as added) and ``tracking_error_deg`` (J,).
         """
-        reward, terms = self.rewards(leg.joint_angles(), target, u)
-        scalars = {key: float(terms[key]) for key in ("reward_tracking", "reward_effort")}
+        reward, terms = self.rewards(leg.joint_angles(), target, u, previous)
+        scalars = {key: float(terms[key]) for key in REWARD_TERMS}
         return float(reward), {**terms, **scalars}
 
-    def rewards(self, true: np.ndarray, target: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, dict[str, Any]]:
+    def rewards(
+        self, true: np.ndarray, target: np.ndarray, u: np.ndarray, previous: np.ndarray | None = None
+    ) -> tuple[np.ndarray, dict[str, Any]]:
         """:meth:`reward` from arrays: true angles and targets (..., J), excitations (..., M).
 
         Returns:
@@ -223,23 +250,27 @@ class TrackingTask:
         error = true - target
         tracking = np.mean(np.abs(error) / (2 * self._half), axis=-1)
         effort = self.ctrl_cost_weight * np.mean(u**2, axis=-1)
+        reward = -tracking - effort
+        if self.action_rate_weight > 0:
+            if previous is None:
+                raise ValueError("action_rate_weight > 0 needs the previous action")
+            rate = -self.action_rate_weight * np.mean((u - previous) ** 2, axis=-1)
+            reward = reward + rate
+        else:
+            rate = np.zeros_like(effort)
         terms = {
             "tracking_error_deg": np.degrees(np.abs(error)),
             "reward_tracking": -tracking,
             "reward_effort": -effort,
+            "reward_action_rate": rate,
         }
-        return -tracking - effort, terms
+        return reward, terms
 
     def zero_terms(self, n: int | None = None) -> dict[str, Any]:
         """The reward terms of a reset (no step taken); with ``n``, for n envs at once."""
         if n is None:
-            return {"tracking_error_deg": np.zeros(self.n_joints), "reward_tracking": 0.0, "reward_effort": 0.0}
-        zeros = np.zeros(n)
-        return {
-            "tracking_error_deg": np.zeros((n, self.n_joints)),
-            "reward_tracking": zeros,
-            "reward_effort": zeros.copy(),
-        }
+            return {"tracking_error_deg": np.zeros(self.n_joints), **{key: 0.0 for key in REWARD_TERMS}}
+        return {"tracking_error_deg": np.zeros((n, self.n_joints)), **{key: np.zeros(n) for key in REWARD_TERMS}}
 
     def info(
         self,

@@ -63,7 +63,7 @@ from testbed.envs import (
 from testbed.models import check_model_name, load_model
 from testbed.plant import SAMPLE_DT
 from testbed.sensed import SensedLegBatch
-from testbed.tasks import TrackingTask
+from testbed.tasks import TrackingTask, check_weight
 
 __all__ = ["KneeTrackingVectorEnv"]
 
@@ -86,6 +86,7 @@ class KneeTrackingVectorEnv(VectorEnv):
         max_episode_steps: A shorter time limit in steps (as ``gym.make(..., max_episode_steps=...)``).
         leg_seed: The physical leg of every sub-env (its sensors).
         ctrl_cost_weight: Weight of the effort cost.
+        action_rate_weight: Weight of the action-rate (smoothness) cost, 0 for none.
         warmup_steps: Babbling steps before each episode (>= 0).
         feedback: ``estimate`` or ``truth`` (see :class:`testbed.envs.EstimatorInLoop`).
         autoreset_mode: A :class:`gymnasium.vector.AutoresetMode` (or its value string).
@@ -105,6 +106,7 @@ class KneeTrackingVectorEnv(VectorEnv):
         max_episode_steps: int | None = None,
         leg_seed: int = 0,
         ctrl_cost_weight: float = 0.05,
+        action_rate_weight: float = 0.0,
         warmup_steps: int = 50,
         feedback: str = "estimate",
         autoreset_mode: str | AutoresetMode = AutoresetMode.NEXT_STEP,
@@ -123,8 +125,14 @@ class KneeTrackingVectorEnv(VectorEnv):
         self.model = model
         self.episode_steps = episode_steps(episode_seconds)
         self.max_episode_steps = _time_limit(self.episode_steps, max_episode_steps)
-        self.task = TrackingTask(spec, target, episode_steps=self.episode_steps, ctrl_cost_weight=ctrl_cost_weight)
-        self.target_kind, self.ctrl_cost_weight = target, self.task.ctrl_cost_weight
+        self.task = TrackingTask(
+            spec,
+            target,
+            episode_steps=self.episode_steps,
+            ctrl_cost_weight=ctrl_cost_weight,
+            action_rate_weight=action_rate_weight,
+        )
+        self.target_kind = target
         self.faults = _per_env_faults(faults, n)
         self.warmup_steps = check_warmup(warmup_steps)
         self.feedback = check_feedback(feedback)
@@ -230,6 +238,24 @@ class KneeTrackingVectorEnv(VectorEnv):
         value = getattr(self, name)
         return tuple(value) if name in _PER_ENV_ATTRS else (value,) * self.num_envs
 
+    @property
+    def ctrl_cost_weight(self) -> float:
+        """Weight of the effort cost (setting it changes the reward from the next step on)."""
+        return self.task.ctrl_cost_weight
+
+    @ctrl_cost_weight.setter
+    def ctrl_cost_weight(self, value: float) -> None:
+        self.task.ctrl_cost_weight = check_weight(value, "ctrl_cost_weight")
+
+    @property
+    def action_rate_weight(self) -> float:
+        """Weight of the action-rate cost (setting it changes the reward from the next step on)."""
+        return self.task.action_rate_weight
+
+    @action_rate_weight.setter
+    def action_rate_weight(self, value: float) -> None:
+        self.task.action_rate_weight = check_weight(value, "action_rate_weight")
+
     def set_attr(self, name: str, values: Any) -> None:
         """Set a shared attribute: one value, or N equal values (sub-envs here cannot differ in one)."""
         if isinstance(values, (list, tuple)):
@@ -299,12 +325,13 @@ class KneeTrackingVectorEnv(VectorEnv):
         """One step of the sub-envs ``rows``: their targets, rewards and reward terms filled in."""
         sel = _selection(rows, self.num_envs)
         target = self._targets[rows, np.minimum(self._k[rows], self.episode_steps)]
+        previous = self.loop.u[rows]  # fancy indexing: a copy, taken before update writes u
         self.loop.mark(sel)
         reading = self.sensed.step(u, sel)
         true = self.sensed.joint_angles()[rows]
         self.loop.update(sel, u, reading.readings, true)
         self._k[rows] += 1
-        reward, step_terms = self.task.rewards(true, target, u)
+        reward, step_terms = self.task.rewards(true, target, u, previous)
         targets[rows], rewards[rows] = target, reward
         for key, value in step_terms.items():
             terms[key][rows] = value

@@ -157,6 +157,28 @@ def test_reward_terms_and_target_in_info_are_those_of_the_step():
         assert abs(info["true_angles"][0] - 1.0) > np.radians(1.0)  # the estimate is far from the truth
 
 
+def test_action_rate_cost_is_the_weighted_mean_squared_change_of_the_excitations():
+    # The previous action of step k is the observation's (the last warm-up action at the first step).
+    env = KneeTrackingEnv("original", Dummy(ORIGINAL), action_rate_weight=2.0, episode_seconds=2.0)
+    obs, info = env.reset(seed=4)
+    assert info["reward_action_rate"] == 0.0
+    previous = env.loop.u[0].copy()
+    np.testing.assert_allclose(obs[3:7], previous, atol=1e-6)
+    for u in ([0.1, 0.9, 0.5, 0.0], [0.1, 0.9, 0.5, 0.0], [0.6, 0.2, 0.5, 1.0]):
+        u = np.array(u)
+        obs, reward, _, _, info = env.step(u.astype(np.float32))
+        assert info["reward_action_rate"] == pytest.approx(-2.0 * np.mean((u - previous) ** 2), abs=1e-6)
+        assert reward == pytest.approx(info["reward_tracking"] + info["reward_effort"] + info["reward_action_rate"])
+        previous = u
+    assert info["reward_action_rate"] == pytest.approx(-2.0 * (0.25 + 0.49 + 0 + 1) / 4, abs=1e-6)
+    env.ctrl_cost_weight, env.action_rate_weight = 0.0, 0.0  # a setter changes the reward from the next step
+    _, reward, _, _, info = env.step(np.full(4, 0.5, np.float32))
+    assert info["reward_action_rate"] == 0.0 and info["reward_effort"] == 0.0
+    assert reward == info["reward_tracking"]
+    with pytest.raises(ValueError, match="action_rate_weight must be a number >= 0"):
+        env.action_rate_weight = -0.1
+
+
 def test_rgb_array_render():
     env = KneeTrackingEnv("original", render_mode="rgb_array", episode_seconds=1.0)
     env.reset(seed=0)
@@ -198,6 +220,8 @@ def test_zero_warmup_works_and_starts_from_rest():
         ({"warmup_steps": -1}, ValueError, "warmup_steps must be an int >= 0"),
         ({"warmup_steps": 2.5}, ValueError, "warmup_steps must be an int >= 0"),
         ({"ctrl_cost_weight": -1.0}, ValueError, "ctrl_cost_weight"),
+        ({"action_rate_weight": float("inf")}, ValueError, "action_rate_weight must be a number >= 0"),
+        ({"action_rate_weight": "much"}, ValueError, "action_rate_weight must be a number >= 0"),
         ({"target": "zigzag"}, ValueError, "valid targets: steps, sine, waypoints"),
         ({"target": np.zeros((5, 2))}, ValueError, r"shape \(n, 1\)"),
         ({"faults": "offset"}, TypeError, "faults must be a FaultSchedule"),

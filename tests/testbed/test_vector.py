@@ -112,6 +112,17 @@ def test_oracle_mode_gives_every_number_of_separate_envs_across_autoresets():
     assert masks[:, 2].any() and masks[:, 3].any()
 
 
+def test_action_rate_cost_matches_separate_envs_across_autoresets():
+    # Each episode's first step measures the change from its own warm-up's last action, in both.
+    ref, vec = _pair(action_rate_weight=0.7)
+    want, got = _run(ref, 6), _run(vec, 6)
+    _assert_same(got, want)
+    rates = np.array([step[-1]["reward_action_rate"] for step in got[1:]])
+    resets = np.zeros(len(rates), dtype=bool)
+    resets[[12, 25]] = True  # the autoreset steps after the truncations at steps 11 and 24 take no action
+    assert (rates[resets] == 0).all() and (rates[~resets] < 0).all() and rates.min() < -0.05
+
+
 def test_same_step_autoreset_moves_the_last_step_into_final_obs_and_final_info():
     ref, vec = _pair(AutoresetMode.SAME_STEP)
     want, got = _run(ref, 9, steps=14), _run(vec, 9, steps=14)
@@ -232,6 +243,8 @@ def test_misuse_is_a_clear_error(estimator):
     assert vec.get_attr("episode_steps") == (300, 300) and len(vec.get_attr("np_random")) == 2
     with pytest.raises(ValueError, match="cannot take different values"):
         vec.set_attr("ctrl_cost_weight", [0.1, 0.2])
+    with pytest.raises(ValueError, match="action_rate_weight must be a number >= 0"):
+        vec.set_attr("action_rate_weight", -1.0)
     vec.close()
     with pytest.raises(gym.error.ClosedEnvironmentError):
         vec.reset()
