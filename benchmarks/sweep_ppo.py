@@ -46,9 +46,15 @@ def run(name: str, timesteps: int, out: Path) -> list[dict[str, float]]:
     if rows and rows[-1]["timesteps"] >= timesteps:
         return rows
     cfg = PolicyTrainConfig(
-        "ppo", "original", timesteps=timesteps, eval_freq=50_000, eval_episodes=10, checkpoint_freq=50_000,
+        "ppo",
+        "original",
+        timesteps=timesteps,
+        eval_freq=50_000,
+        eval_episodes=10,
+        checkpoint_freq=50_000,
         hyperparams={**PREVIOUS, **VARIANTS[name][1]},
-    )  # fmt: skip
+        centered_actions=False,  # actions on the env's own box, as when the sweep ran
+    )
     resume = bool(training_run.checkpoints(folder / "checkpoints", "ppo"))  # an interrupted variant goes on
     train_policy(cfg, folder, resume=resume, progress=True)
     return curve(folder)

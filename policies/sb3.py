@@ -17,6 +17,12 @@ for SAC, the replay buffer: ``resume=True`` continues from the last one), ``eval
 ``learning_curve.png`` (validation return and tracking RMSE against steps), ``report.md``,
 ``summary.json`` (wall time, steps/s) and TensorBoard logs when tensorboard is installed.
 
+With ``centered_actions=True`` the policy acts in [-1, 1]^M, mapped to excitations ``(a + 1) / 2``
+(:func:`CenteredActionVecEnv`; :func:`load_policy` maps a saved policy's actions back). An untrained
+PPO's Gaussian has mean 0: on the env's own [0, 1] box that is no excitation, and the half of its
+samples below 0 are clipped to the same 0, so a muscle whose mean drifts below 0 gets no gradient
+back and stays off; centred, every muscle starts at 0.5.
+
 With ``residual=True`` the policy learns a bounded correction on top of the tuned PID instead of
 the excitations themselves (:mod:`policies.residual`); its files are named ``residual_<algo>``.
 
@@ -44,10 +50,12 @@ from testbed import splits
 from testbed.artifacts import artifact_path, normalization_path
 from testbed.faults import FaultSchedule
 from testbed.registration import ENV_IDS
+from testbed.tasks import check_weight
 
 ALGOS = ("ppo", "sac")
 TRAIN_FAULTS = ("lost", "stretch", "offset", "deviation")
 NORMALIZATION_TAG = "vecnormalize"  # what a trained model records of its observation normalisation
+CENTERED_TAG = "centered"  # what a trained model records of actions in [-1, 1] mapped to (a + 1) / 2
 
 #: Per-algorithm settings the runs start from (SB3 defaults otherwise). PPO: a rollout of 128 steps per
 #: sub-env (2,048 transitions with 16 envs, SB3's single-env default) in minibatches of 256, an initial
@@ -99,6 +107,12 @@ class PolicyTrainConfig:
         eval_episodes: Validation episodes per evaluation (the first seeds of ``VALIDATION_EPISODES``).
         checkpoint_freq: Checkpoint every this many env steps.
         normalize: Normalise observations and rewards with ``VecNormalize``.
+        centered_actions: The policy acts in [-1, 1] mapped to excitations ``(a + 1) / 2`` (see the
+            module docstring); not with ``residual`` (whose corrections are in [-1, 1] already). None
+            (default): True for a pure PPO (the shipped one's recipe), False otherwise (SAC squashes its
+            actions into the env's box itself).
+        action_rate_weight: The env's action-rate (smoothness) cost in the training and validation
+            episodes (see :mod:`testbed.envs`); 0 is the env's default reward.
         hyperparams: Overrides of :data:`HYPERPARAMS` (SB3 keyword arguments of the algorithm).
     """
 
@@ -115,6 +129,8 @@ class PolicyTrainConfig:
     eval_episodes: int = 8
     checkpoint_freq: int = 100_000
     normalize: bool = True
+    centered_actions: bool | None = None
+    action_rate_weight: float = 0.0
     hyperparams: dict[str, Any] = dataclasses.field(default_factory=dict)
 
     def __post_init__(self) -> None:
@@ -126,6 +142,11 @@ class PolicyTrainConfig:
                 raise ValueError(f"{name} must be at least 1, got {getattr(self, name)}")
         if self.n_envs is not None and self.n_envs < 1:
             raise ValueError(f"n_envs must be at least 1, got {self.n_envs}")
+        if self.centered_actions is None:
+            object.__setattr__(self, "centered_actions", self.algo == "ppo" and not self.residual)
+        if self.centered_actions and self.residual:
+            raise ValueError("centered_actions is for a pure policy; a residual one acts in [-1, 1] already")
+        object.__setattr__(self, "action_rate_weight", check_weight(self.action_rate_weight, "action_rate_weight"))
 
     @property
     def name(self) -> str:
@@ -151,13 +172,47 @@ def make_env(cfg: PolicyTrainConfig, n_envs: int):
 
     faults = functools.partial(random_faults, episode_seconds=cfg.episode_seconds) if cfg.faults else None
     venv = SB3VecEnv.make(
-        ENV_IDS[cfg.model], n_envs, estimator=cfg.estimator, faults=faults, episode_seconds=cfg.episode_seconds
+        ENV_IDS[cfg.model],
+        n_envs,
+        estimator=cfg.estimator,
+        faults=faults,
+        episode_seconds=cfg.episode_seconds,
+        action_rate_weight=cfg.action_rate_weight,
     )
     if cfg.residual:
         from policies.residual import ResidualPIDVecEnv
 
         venv = ResidualPIDVecEnv(venv, cfg.model)
+    if cfg.centered_actions:
+        venv = CenteredActionVecEnv(venv)
     return VecMonitor(venv)
+
+
+def centered_to_excitation(actions: np.ndarray) -> np.ndarray:
+    """Actions in [-1, 1] as excitations ``(a + 1) / 2``, clipped to [0, 1]."""
+    return np.clip((np.asarray(actions, dtype=np.float32) + 1.0) * 0.5, 0.0, 1.0)
+
+
+def CenteredActionVecEnv(venv):  # noqa: N802
+    """An SB3 VecEnv whose actions are in [-1, 1]^M, stepping ``venv`` with ``(a + 1) / 2``."""
+    from gymnasium import spaces
+    from stable_baselines3.common.vec_env import VecEnvWrapper
+
+    class _CenteredActionVecEnv(VecEnvWrapper):
+        def __init__(self) -> None:
+            m = venv.action_space.shape[0]
+            super().__init__(venv, action_space=spaces.Box(-1.0, 1.0, (m,), np.float32))
+
+        def reset(self):
+            return self.venv.reset()
+
+        def step_async(self, actions) -> None:
+            self.venv.step_async(centered_to_excitation(actions))
+
+        def step_wait(self):
+            return self.venv.step_wait()
+
+    return _CenteredActionVecEnv()
 
 
 def train_seeds(cfg: PolicyTrainConfig, segment: int = 0) -> list[int]:
@@ -253,6 +308,7 @@ def _agent(cfg: PolicyTrainConfig, venv, out: Path, checkpoint: tuple | None):
         env = VecNormalize(venv, norm_obs=cfg.normalize, norm_reward=cfg.normalize, gamma=gamma)
         agent = cls("MlpPolicy", env, seed=cfg.seed, verbose=0, tensorboard_log=tb, device="cpu", **cfg.algo_kwargs())
         agent.softleg_normalization = NORMALIZATION_TAG if cfg.normalize else None
+        agent.softleg_actions = CENTERED_TAG if cfg.centered_actions else None
         return agent, env
     _, zip_path, norm_path, buffer_path = checkpoint
     env = VecNormalize.load(str(norm_path), venv)
@@ -283,6 +339,21 @@ class NormalizedPolicy:
     def predict(self, obs, state=None, episode_start=None, deterministic: bool = True):
         obs = self.normalization.normalize_obs(np.asarray(obs, dtype=np.float32))
         return self.policy.predict(obs, state=state, episode_start=episode_start, deterministic=deterministic)
+
+
+class CenteredPolicy:
+    """A policy trained with ``centered_actions``: ``predict`` gives excitations ``(a + 1) / 2`` in [0, 1]."""
+
+    def __init__(self, policy) -> None:
+        from gymnasium import spaces
+
+        self.policy = policy
+        self.observation_space = policy.observation_space
+        self.action_space = spaces.Box(0.0, 1.0, policy.action_space.shape, np.float32)
+
+    def predict(self, obs, state=None, episode_start=None, deterministic: bool = True):
+        actions, state = self.policy.predict(obs, state=state, episode_start=episode_start, deterministic=deterministic)
+        return centered_to_excitation(actions), state
 
 
 def _load_normalization(path: Path, trained_with: Any):
@@ -343,9 +414,14 @@ def load_policy(algo: str, model: str, path: str | os.PathLike | None = None, *,
             f"{path}: policy takes observations {got_obs} and gives actions {got_act}, but the {model} "
             f"env has observations {want_obs} and actions {want_act} (a policy for another model?)"
         )
+    centered = getattr(policy, "softleg_actions", None) == CENTERED_TAG
+    if centered and residual:
+        raise ValueError(f"{path}: a policy with centred actions, not a residual one")
     norm = _load_normalization(path, getattr(policy, "softleg_normalization", None))
     if norm is not None:
         policy = NormalizedPolicy(policy, norm)
+    if centered:
+        return CenteredPolicy(policy)
     if not residual:
         return policy
     from policies.residual import ResidualPolicy

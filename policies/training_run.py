@@ -184,6 +184,12 @@ def command(cfg, out: Path) -> str:
         parts.append(f"--estimator-path {cfg.estimator}")
     if cfg.residual:
         parts.append("--residual")
+    if cfg.centered_actions:
+        parts.append("--centered-actions")
+    elif cfg.algo == "ppo" and not cfg.residual:  # off where the default is on
+        parts.append("--no-centered-actions")
+    if cfg.action_rate_weight:
+        parts.append(f"--action-rate-weight {cfg.action_rate_weight:g}")
     parts += [f"--eval-freq {cfg.eval_freq}", f"--eval-episodes {cfg.eval_episodes}"]
     parts += [f"--checkpoint-freq {cfg.checkpoint_freq}", f"--out {out}"]
     return " ".join(parts)
@@ -254,7 +260,8 @@ def _report(cfg, summary: dict[str, Any], rows: list[dict[str, float]]) -> str:
         f"- Machine: {summary['machine']}; {cfg.envs} sub-envs in one process (the batched vector env), "
         "1 torch thread.",
         f"- Estimator in the loop: {cfg.estimator or 'none (oracle: the true angle)'}; random faults: {cfg.faults}; "
-        f"VecNormalize (observations and rewards): {cfg.normalize}.",
+        f"VecNormalize (observations and rewards): {cfg.normalize}; action-rate weight: "
+        f"{cfg.action_rate_weight:g}; centred actions: {cfg.centered_actions}.",
         f"- Steps: {summary['timesteps']:,} of {cfg.timesteps:,} "
         f"({'finished' if summary['finished'] else 'not finished'}), "
         f"in {len(summary['segments'])} segment(s); wall time {summary['wall_seconds'] / 60:.1f} min, "

@@ -269,6 +269,8 @@ def _train_policy(args: argparse.Namespace) -> int:
         eval_freq=args.eval_freq,
         eval_episodes=args.eval_episodes,
         checkpoint_freq=args.checkpoint_freq,
+        action_rate_weight=args.action_rate_weight,
+        centered_actions=args.centered_actions,
     )
     out = Path(args.out or f"runs/policy/{args.model}_{cfg.name}_seed{args.seed}")
     path = train_policy(cfg, out, resume=args.resume)
@@ -650,6 +652,19 @@ def _train_policy_flags(tp: argparse.ArgumentParser) -> None:
     tp.add_argument("--eval-freq", type=_POS_INT, default=25_000, help="validate every this many env steps")
     tp.add_argument("--eval-episodes", type=_POS_INT, default=8, help="validation episodes per evaluation")
     tp.add_argument("--checkpoint-freq", type=_POS_INT, default=100_000, help="checkpoint every this many env steps")
+    tp.add_argument(
+        "--centered-actions",
+        action=argparse.BooleanOptionalAction,
+        default=None,
+        help="act in [-1, 1], mapped to excitations (a + 1) / 2, so an untrained policy drives each muscle at 0.5 "
+        "(default: on for a pure PPO, off for SAC and residual)",
+    )
+    tp.add_argument(
+        "--action-rate-weight",
+        type=_NONNEG_FLOAT,
+        default=0.0,
+        help="weight of the reward's action-rate (smoothness) cost mean((u - u_prev)^2) (default 0: none)",
+    )
     tp.add_argument("--resume", action="store_true", help="continue from the run folder's last checkpoint")
     tp.add_argument("--out", default=None, help="run folder (default: runs/policy/<model>_<name>_seed<N>)")
 

@@ -8,10 +8,13 @@ import pytest
 
 from policies.residual import ResidualPolicy
 from policies.sb3 import (
+    CenteredPolicy,
     NormalizedPolicy,
     PolicyTrainConfig,
     _algo,
+    centered_to_excitation,
     load_policy,
+    make_env,
     random_faults,
     train_policy,
     train_seeds,
@@ -86,15 +89,19 @@ def test_a_tiny_run_learns_writes_the_run_folder_and_loads_with_its_normalisatio
     )
 
     policy = load_policy(algo, "original", path)
-    assert isinstance(policy, NormalizedPolicy)
+    # PPO acts in [-1, 1] by default (centred actions), mapped back to excitations by load_policy.
+    assert isinstance(policy, CenteredPolicy) == (algo == "ppo")
+    inner = policy.policy if algo == "ppo" else policy
+    assert isinstance(inner, NormalizedPolicy)
+    as_excitation = centered_to_excitation if algo == "ppo" else (lambda a: a)
     obs = np.linspace(-1, 1, 8).astype(np.float32)
     a1, _ = policy.predict(obs)
-    want, _ = policy.policy.predict(policy.normalization.normalize_obs(obs), deterministic=True)
+    want, _ = inner.policy.predict(inner.normalization.normalize_obs(obs), deterministic=True)
     a2, _ = load_policy(algo, "original", path).predict(obs)
-    assert a1.shape == (4,) and np.array_equal(a1, want) and np.array_equal(a1, a2)
-    raw, _ = policy.policy.predict(obs, deterministic=True)
-    assert not np.array_equal(raw, a1)  # the statistics changed what the policy sees
-    assert _moved(_untrained(_cfg(algo)), policy.policy) > 1.0, "the saved policy is the untrained one"
+    assert a1.shape == (4,) and np.array_equal(a1, as_excitation(want)) and np.array_equal(a1, a2)
+    raw, _ = inner.policy.predict(obs, deterministic=True)
+    assert not np.array_equal(as_excitation(raw), a1)  # the statistics changed what the policy sees
+    assert _moved(_untrained(_cfg(algo)), inner.policy) > 1.0, "the saved policy is the untrained one"
 
 
 def test_a_tiny_ppo_run_fits_its_critic_to_the_returns(tmp_path):
@@ -202,6 +209,8 @@ def test_load_errors(tmp_path):
         PolicyTrainConfig(algo="a2c")
     with pytest.raises(ValueError, match="timesteps must be at least 1"):
         PolicyTrainConfig(timesteps=0)
+    with pytest.raises(ValueError, match="action_rate_weight must be a number >= 0"):
+        PolicyTrainConfig(action_rate_weight=float("nan"))
 
 
 def test_ppo_starts_from_the_swept_settings_and_residual_from_its_gentle_noise():
@@ -235,7 +244,7 @@ class _Constant:
         return np.full(4, self.value, np.float32), None
 
 
-def _tracking_rmse(policy, seed: int) -> float:
+def _tracking_rmse(policy, seed: int, actions: list | None = None) -> float:
     env = KneeTrackingEnv("original", None, target="waypoints", episode_seconds=15.0)
     obs, _ = env.reset(seed=seed)
     errors = []
@@ -243,13 +252,17 @@ def _tracking_rmse(policy, seed: int) -> float:
         action, _ = policy.predict(obs, deterministic=True)
         obs, _, _, _, info = env.step(action)
         errors.append(info["tracking_error_deg"][0])
+        if actions is not None:
+            actions.append(np.clip(action, 0.0, 1.0))
     env.close()
     return float(np.sqrt(np.mean(np.square(errors[50:]))))
 
 
 def controller_faults(policy) -> list[str]:
-    """Why ``policy`` is not a knee controller: actions out of [0, 1], blind to the target, or tracking no
-    better than holding one excitation (on validation episodes with the true angle)."""
+    """Why ``policy`` is not a knee controller: actions out of [0, 1], blind to the target, tracking no
+    better than holding one excitation, or leaving a muscle off (on validation episodes with the true
+    angle; a muscle never driven takes the estimator's LSTM, which predicts the readings from all four
+    excitations, off the motion it was trained on)."""
     faults = []
     obs = np.zeros(8, np.float32)
     actions = {}
@@ -263,11 +276,16 @@ def controller_faults(policy) -> list[str]:
         faults.append("does not flex more for a higher target")
     if faults:
         return faults
+    driven = []
     for seed in splits.VALIDATION_EPISODES.seeds[:2]:
         best_constant = min(_tracking_rmse(_Constant(v), seed) for v in (0.0, 0.5, 1.0))
-        mine = _tracking_rmse(policy, seed)
+        mine = _tracking_rmse(policy, seed, driven)
         if not mine < 0.7 * best_constant:
             faults.append(f"seed {seed}: tracks at {mine:.1f} deg, a constant excitation at {best_constant:.1f}")
+    mean = np.mean(driven, axis=0)
+    for name, level in zip(("RF", "LB", "VI", "SB"), mean, strict=True):
+        if level < 0.02:
+            faults.append(f"leaves muscle {name} off (mean excitation {level:.3f})")
     return faults
 
 
@@ -277,10 +295,27 @@ def test_shipped_policy_loads_and_tracks(algo):
     than any constant excitation (with the true angle, on validation episodes); a policy answering 7.5, or
     0.5, everywhere fails."""
     policy = load_policy(algo, "original")  # trained with VecNormalize: its statistics ship beside it
-    assert isinstance(policy, NormalizedPolicy)
+    assert isinstance(policy, CenteredPolicy) == (algo == "ppo")  # the shipped PPO acts in [-1, 1]
+    assert isinstance(policy.policy if algo == "ppo" else policy, NormalizedPolicy)
     assert controller_faults(policy) == []
     assert "outside [0, 1]" in controller_faults(_Constant(7.5))[0]
     assert controller_faults(_Constant(0.5)) == ["does not flex more for a higher target"]
+
+
+def test_a_controller_leaving_a_muscle_off_is_refused():
+    """The oracle PID with its SB excitation cut still tracks and flexes, but leaves a muscle off."""
+    from policies.pid import PIDController
+
+    pid = PIDController("original", source="oracle")
+
+    class _NoSB:
+        def predict(self, obs, deterministic=True):
+            u, _ = pid.predict(obs, deterministic=deterministic)
+            u = np.array(u, np.float32)
+            u[3] = 0.0
+            return u, None
+
+    assert controller_faults(_NoSB()) == ["leaves muscle SB off (mean excitation 0.000)"]
 
 
 def test_training_envs_and_the_validation_env_never_read_test_episodes():
@@ -307,3 +342,42 @@ def test_shipped_residual_policy_starts_from_the_pid():
         u, _ = policy.predict(obs)
         base = pid.act(obs)
         assert np.all(np.abs(u - base) <= RESIDUAL_SCALE + 1e-6)
+
+
+def test_the_action_rate_weight_reaches_the_training_env_and_its_command_line(tmp_path):
+    from policies.training_run import command
+
+    cfg = _cfg(action_rate_weight=0.25)
+    venv = make_env(cfg, 2)
+    assert venv.get_attr("action_rate_weight") == [0.25, 0.25]
+    venv.close()
+    assert "--action-rate-weight 0.25" in command(cfg, tmp_path)
+    assert "--action-rate-weight" not in command(_cfg(), tmp_path)
+    assert "--no-centered-actions" in command(_cfg(centered_actions=False), tmp_path)
+    assert "centered" not in command(_cfg("sac"), tmp_path)
+
+
+def test_a_tiny_centred_run_acts_in_minus_one_one_and_loads_giving_excitations(tmp_path):
+    """Trained on actions a in [-1, 1] stepping the env with (a + 1) / 2; loaded, it gives those excitations."""
+    cfg = _cfg()
+    assert cfg.centered_actions and not _cfg("sac").centered_actions and not _cfg(residual=True).centered_actions
+    venv = make_env(cfg, 2)
+    assert venv.action_space.low.tolist() == [-1.0] * 4 and venv.action_space.high.tolist() == [1.0] * 4
+    venv.reset()
+    obs, _, _, infos = venv.step(np.array([[-1.0, 0.0, 0.5, 1.0], [-3.0, -0.5, 0.0, 2.0]], np.float32))
+    np.testing.assert_allclose(obs[:, 3:7], [[0.0, 0.5, 0.75, 1.0], [0.0, 0.25, 0.5, 1.0]])  # the previous action
+    venv.close()
+    path = train_policy(cfg, tmp_path, progress=False)
+    assert "--centered-actions" in json.loads((tmp_path / "summary.json").read_text())["command"]
+    policy = load_policy("ppo", "original", path)
+    assert isinstance(policy, CenteredPolicy) and isinstance(policy.policy, NormalizedPolicy)
+    assert policy.action_space.low.tolist() == [0.0] * 4
+    obs = np.linspace(-1, 1, 8).astype(np.float32)
+    raw, _ = policy.policy.predict(obs)
+    u, _ = policy.predict(obs)
+    np.testing.assert_allclose(u, np.clip((raw + 1) / 2, 0, 1))
+    assert u.min() >= 0 and u.max() <= 1
+    with pytest.raises(ValueError, match="centered_actions is for a pure policy"):
+        PolicyTrainConfig(residual=True, centered_actions=True)
+    with pytest.raises(ValueError, match="a policy with centred actions, not a residual one"):
+        load_policy("ppo", "original", path, residual=True)

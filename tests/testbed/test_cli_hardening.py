@@ -45,6 +45,7 @@ BAD_FLAGS = [
     (["reproduce", "--trials", "x"], "argument --trials: invalid int value: 'x'"),
     (["train-policy", "--envs", "0"], "argument --envs: must be > 0, got 0"),
     (["train-policy", "--algo", "dqn"], "argument --algo: invalid choice: 'dqn'"),
+    (["train-policy", "--action-rate-weight", "-1"], "argument --action-rate-weight: must be >= 0, got -1"),
     (["fly"], "argument command: invalid choice: 'fly'"),
 ]
 
