@@ -242,7 +242,8 @@ def train_policy(
     """Train a PPO or SAC policy on the vector env; ``<out>/policy.zip`` (see the module docstring).
 
     Raises:
-        ValueError: A run folder with checkpoints and ``resume`` False, or ``resume`` with none.
+        ValueError: A run folder with checkpoints and ``resume`` False, ``resume`` with none, or a resume
+            whose ``centered_actions`` is not the run's.
     """
     import torch
     from stable_baselines3.common.callbacks import CheckpointCallback
@@ -264,7 +265,12 @@ def train_policy(
     eval_env = VecNormalize(make_env(cfg, cfg.eval_episodes), training=False, norm_obs=cfg.normalize, norm_reward=False)
     train_env = make_env(cfg, cfg.envs)
     train_env.seed(train_seeds(cfg, len(history.get("segments", [])))[0])
-    agent, train_env = _agent(cfg, train_env, out, done[-1] if resume else None)
+    try:
+        agent, train_env = _agent(cfg, train_env, out, done[-1] if resume else None)
+    except Exception:
+        train_env.close()
+        eval_env.close()
+        raise
     n = cfg.envs
     validation = training_run.ValidationCallback(eval_env, seeds, out, max(1, cfg.eval_freq // n), cfg.name)
     callbacks = [
@@ -313,9 +319,27 @@ def _agent(cfg: PolicyTrainConfig, venv, out: Path, checkpoint: tuple | None):
     _, zip_path, norm_path, buffer_path = checkpoint
     env = VecNormalize.load(str(norm_path), venv)
     agent = cls.load(zip_path, env=env, device="cpu", tensorboard_log=tb)
+    _check_resumed(agent, cfg, zip_path)
     if buffer_path is not None and cfg.algo == "sac":
         agent.load_replay_buffer(buffer_path)
     return agent, env
+
+
+def _check_resumed(agent, cfg: PolicyTrainConfig, path: Path) -> None:
+    """Refuse to resume ``agent`` (loaded from ``path``) with an action space other than the one it was trained in.
+
+    The saved ``VecNormalize`` carries the action space of the run that wrote it, so SB3's own space check
+    passes whatever ``cfg`` builds; without this a run resumed with the other ``--centered-actions``
+    setting would train on actions it maps one way and save a policy tagged the other.
+    """
+    saved = getattr(agent, "softleg_actions", None) == CENTERED_TAG  # a run from before the tag: not centred
+    if saved != bool(cfg.centered_actions):
+        state = {True: "on", False: "off"}
+        flag = "--centered-actions" if saved else "--no-centered-actions"
+        raise ValueError(
+            f"{path}: the run was trained with centred actions {state[saved]}, but this resume has them "
+            f"{state[bool(cfg.centered_actions)]}; resume it with {flag} (the command in its summary.json)"
+        )
 
 
 def save_policy(agent, path: str | os.PathLike) -> Path:

@@ -171,6 +171,19 @@ def test_resume_continues_from_the_last_checkpoint(tmp_path):
     assert summary["timesteps"] == 256 and len(summary["segments"]) == 2
     with pytest.raises(ValueError, match="nothing to resume"):
         train_policy(cfg, tmp_path / "fresh", resume=True, progress=False)
+    assert isinstance(load_policy("ppo", "original", tmp_path / "policy.zip"), CenteredPolicy)  # still tagged
+
+
+def test_resume_refuses_the_other_action_space(tmp_path):
+    """A centred run resumed without centring (or the other way) is refused before it trains: the saved
+    VecNormalize carries the first run's action space, so SB3's own check would let it through."""
+    train_policy(_cfg(timesteps=128), tmp_path / "centred", progress=False)
+    with pytest.raises(ValueError, match=r"centred actions on, but this resume has them off; resume it with --cent"):
+        train_policy(_cfg(timesteps=256, centered_actions=False), tmp_path / "centred", resume=True, progress=False)
+    train_policy(_cfg(timesteps=128, centered_actions=False), tmp_path / "box", progress=False)
+    with pytest.raises(ValueError, match=r"centred actions off, but this resume has them on; resume it with --no-cent"):
+        train_policy(_cfg(timesteps=256), tmp_path / "box", resume=True, progress=False)
+    assert [r["timesteps"] for r in read_curve(tmp_path / "box" / "eval" / "curve.csv")] == [64, 128]  # untouched
 
 
 def test_a_tiny_residual_run_loads_as_a_residual_policy(tmp_path):
