@@ -80,7 +80,7 @@ from testbed.faults import FaultSchedule
 from testbed.models import check_model_name, load_model
 from testbed.plant import SAMPLE_DT
 from testbed.sensed import SensedLeg
-from testbed.tasks import TARGET_KINDS, TrackingTask, check_weight, make_targets
+from testbed.tasks import TARGET_KINDS, TaskWeight, TrackingTask, make_targets
 
 __all__ = ["FEEDBACK", "TARGET_KINDS", "Estimator", "EstimatorInLoop", "KneeTrackingEnv", "make_targets"]
 
@@ -386,23 +386,8 @@ class KneeTrackingEnv(gym.Env):
         self.sensed.close()
         self._closed = True
 
-    @property
-    def ctrl_cost_weight(self) -> float:
-        """Weight of the effort cost (setting it changes the reward from the next step on)."""
-        return self.task.ctrl_cost_weight
-
-    @ctrl_cost_weight.setter
-    def ctrl_cost_weight(self, value: float) -> None:
-        self.task.ctrl_cost_weight = check_weight(value, "ctrl_cost_weight")
-
-    @property
-    def action_rate_weight(self) -> float:
-        """Weight of the action-rate cost (setting it changes the reward from the next step on)."""
-        return self.task.action_rate_weight
-
-    @action_rate_weight.setter
-    def action_rate_weight(self, value: float) -> None:
-        self.task.action_rate_weight = check_weight(value, "action_rate_weight")
+    ctrl_cost_weight = TaskWeight()  # the effort cost's weight
+    action_rate_weight = TaskWeight()  # the action-rate cost's weight
 
     @property
     def last_estimate(self) -> Any:

@@ -33,6 +33,22 @@ def check_weight(value: Any, name: str) -> float:
     return weight
 
 
+class TaskWeight:
+    """An env attribute that reads and writes its ``task``'s reward weight of the same name (checked by
+    :func:`check_weight`), so that setting it on the env (or by a vector env's ``set_attr``) changes the
+    reward from the next step on."""
+
+    def __set_name__(self, owner: type, name: str) -> None:
+        self.name = name
+        self.__doc__ = f"The task's ``{name}`` (setting it changes the reward from the next step on)."
+
+    def __get__(self, env: Any, owner: type | None = None) -> Any:
+        return self if env is None else getattr(env.task, self.name)
+
+    def __set__(self, env: Any, value: float) -> None:
+        setattr(env.task, self.name, check_weight(value, self.name))
+
+
 def make_targets(
     kind: str, n_steps: int, limits: np.ndarray, rng: np.random.Generator, margin_deg: float = 10.0
 ) -> np.ndarray:

@@ -63,7 +63,7 @@ from testbed.envs import (
 from testbed.models import check_model_name, load_model
 from testbed.plant import SAMPLE_DT
 from testbed.sensed import SensedLegBatch
-from testbed.tasks import TrackingTask, check_weight
+from testbed.tasks import TaskWeight, TrackingTask
 
 __all__ = ["KneeTrackingVectorEnv"]
 
@@ -238,23 +238,8 @@ class KneeTrackingVectorEnv(VectorEnv):
         value = getattr(self, name)
         return tuple(value) if name in _PER_ENV_ATTRS else (value,) * self.num_envs
 
-    @property
-    def ctrl_cost_weight(self) -> float:
-        """Weight of the effort cost (setting it changes the reward from the next step on)."""
-        return self.task.ctrl_cost_weight
-
-    @ctrl_cost_weight.setter
-    def ctrl_cost_weight(self, value: float) -> None:
-        self.task.ctrl_cost_weight = check_weight(value, "ctrl_cost_weight")
-
-    @property
-    def action_rate_weight(self) -> float:
-        """Weight of the action-rate cost (setting it changes the reward from the next step on)."""
-        return self.task.action_rate_weight
-
-    @action_rate_weight.setter
-    def action_rate_weight(self, value: float) -> None:
-        self.task.action_rate_weight = check_weight(value, "action_rate_weight")
+    ctrl_cost_weight = TaskWeight()  # the effort cost's weight
+    action_rate_weight = TaskWeight()  # the action-rate cost's weight
 
     def set_attr(self, name: str, values: Any) -> None:
         """Set a shared attribute: one value, or N equal values (sub-envs here cannot differ in one)."""
