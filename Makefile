@@ -45,15 +45,18 @@ bench: $(STAMP)
 	$(PY) benchmarks/bench_env.py
 
 # Regenerate every committed report and every generated section of benchmarks/RESULTS.md from the shipped
-# artifacts, on the test sets of testbed/splits.py (about 1 h on 2 shared cores, niced): the open-loop reports
+# artifacts, on the test sets of testbed/splits.py (about 1.5 h on 2 shared cores, niced): the open-loop reports
 # and Table 4 (`softleg reproduce --model all`, cached per task), the ablations (data-scaling points only if
-# trained in runs/ablations), the tracking grid on 10 test episodes (its saved episodes are cleared first: they
+# trained in runs/ablations), the tracking grid on 20 test episodes and the wide grid (PID and PPO) on 80, to
+# decide the goals 20 episodes leave undecided (about 35 min more; their saved episodes are cleared first: they
 # belong to the artifacts they were run with), then the RESULTS.md sections that read them.
 results: $(STAMP)
 	nice -n 10 $(VENV)/bin/softleg reproduce --model all
 	nice -n 10 $(VENV)/bin/softleg ablate --model original --set test --no-train
 	rm -rf results/tracking/cells
 	nice -n 10 $(VENV)/bin/softleg track --grid --model original --seeds 20 --controllers pid,ppo,residual_ppo,sac
+	rm -rf results/tracking_wide/cells
+	nice -n 10 $(VENV)/bin/softleg track --grid --model original --seeds 80 --controllers pid,ppo --out results/tracking_wide
 	nice -n 10 $(PY) benchmarks/bench_accuracy.py
 	nice -n 10 $(PY) benchmarks/bench_estimator.py
 	$(PY) benchmarks/bench_ablations.py

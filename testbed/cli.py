@@ -571,7 +571,7 @@ def _track_flags(track: argparse.ArgumentParser) -> None:
     track.add_argument("--estimator-path", default=None, help="estimator artifact (default: the shipped one)")
     track.add_argument("--grid", action="store_true", help="run controllers x estimators x faults x seeds")
     track.add_argument(
-        "--seeds", type=_POS_INT, help="seeds of the grid: the first N of splits.TEST_EPISODES (at most 20; 5)"
+        "--seeds", type=_POS_INT, help="seeds of the grid: the first N of splits.TEST_EPISODES (at most 100; 5)"
     )
     track.add_argument("--controllers", help="comma-separated controllers of the grid (pid,ppo)")
     track.add_argument("--policy-dir", default=None, help="folder of policy_<algo>_<model>.zip for the grid")

@@ -112,8 +112,10 @@ VALIDATION_EPISODES = EpisodeSet("validation", "validation", (*range(100, 200), 
 TEST_PAPER_TRIALS = TrialSet("test-paper", "test", data_seed=31, fault_seed=31, trials=5)
 #: The larger held-out set the verdicts are read on (95 % intervals over trials).
 TEST_TRIALS = TrialSet("test", "test", data_seed=32, fault_seed=32, trials=20)
-#: The closed-loop grid's episodes (its first ``n`` seeds).
-TEST_EPISODES = EpisodeSet("test", "test", tuple(range(5000, 5020)))
+#: The closed-loop grid's episodes (its first ``n`` seeds). The shipped grid reads the first 20; the wide
+#: grid (``results/tracking_wide``) the first 80, to decide goals a 20-episode interval straddles. Seeds
+#: 5020-5099 were added in session 12; no code had read them before.
+TEST_EPISODES = EpisodeSet("test", "test", tuple(range(5000, 5100)))
 
 TRIAL_SETS = {s.name: s for s in (VALIDATION_TRIALS, LEGACY_TRIALS, TEST_PAPER_TRIALS, TEST_TRIALS)}
 EPISODE_SETS = {s.name: s for s in (TRAIN_EPISODES, VALIDATION_EPISODES, TEST_EPISODES)}

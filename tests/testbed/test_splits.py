@@ -70,5 +70,5 @@ def test_a_choice_reads_validation_episodes_only():
 def test_unknown_set_names_are_errors():
     with pytest.raises(ValueError, match="unknown trial set 'tset'"):
         splits.trial_set("tset")
-    with pytest.raises(ValueError, match="has 20 episode seeds, asked for 21"):
-        splits.TEST_EPISODES.first(21)
+    with pytest.raises(ValueError, match="has 100 episode seeds, asked for 101"):
+        splits.TEST_EPISODES.first(101)
