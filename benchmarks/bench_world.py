@@ -8,7 +8,7 @@ readings replaced by mu), on
 - held trials (the foot fixed twice per trial for 8-15 s) and loaded trials (a knee torque of 30 % of
   the largest muscle's moment, twice per trial for 8-15 s, flexing then extending or the reverse);
 - Normal, Lost, Stretch, Offset, Deviation on 30 % (Separate) and the Consecutive run (Table 2/4);
-- the Offset sweep 0-90 % (Table 3; original only);
+- the Offset sweep 0-90 % (Table 3; the paper sweeps `original` only, the reports sweep every model);
 - Drift, Stuck, Intermittent, Gain loss, Noise burst on 30 %, with precision and recall counted on the
   readings the fault moved (``testbed.experiments.world.moved_mask``: beyond 3x the sensor noise).
 
@@ -65,7 +65,7 @@ def run_model(
 ) -> dict:
     """Every row of one model on one trial set (cached in ``data/world_<set>.json`` by artifact digest);
     ``options`` change the detection of the shipped estimator (cached apart, by the options); ``sweep``
-    adds the Offset sweep (default: for ``original`` only, as the reports show it)."""
+    adds the Offset sweep (default: on, as every model's ``softleg reproduce`` report has it)."""
     from testbed.experiments.executors import file_digest
 
     artifact = DATA_DIR / f"estimator_{model}.pt"
@@ -78,7 +78,7 @@ def run_model(
     ts = trial_set(set_name)
     if ts.split != "test":
         check_selection(data_seeds=[ts.data_seed], fault_seeds=[ts.fault_seed], what="bench_world")
-    sweep = model == "original" if sweep is None else sweep
+    sweep = True if sweep is None else sweep
     tag = "" if not options else "_" + "+".join(f"{k}={v}" for k, v in sorted(options.items()))
     tag += "_sweep" if sweep and model != "original" else ""
     cache = data / f"world_{set_name}{tag}.json"
@@ -145,14 +145,30 @@ def table2(rows, joints: list[str]) -> tuple[list[str], dict]:
     return lines, cells
 
 
-def sweep_table(rows) -> tuple[list[str], dict]:
-    lines = ["| Offset [%] | detection | without | before |", "|---|---|---|---|"]
+def sweep_table(rows, joints: list[str] | None = None) -> tuple[list[str], dict]:
+    """The Offset sweep: the markdown (one column per variant, or per joint and variant for a leg of
+    several ``joints``) and the knee's numbers per level (with ``joints``: per level and joint)."""
+    if joints is not None and len(joints) == 1:
+        lines, knee = sweep_table(rows)
+        return lines, {(p, joints[0]): v for p, v in knee.items()}
+    many = joints is not None
+    if many:
+        head = "| Offset [%] | " + " | ".join(f"{j}: detection / without / before" for j in joints) + " |"
+        lines = [head, "|---|" + "---|" * len(joints)]
+    else:
+        lines = ["| Offset [%] | detection | without | before |", "|---|---|---|---|"]
     out = {}
     for p in range(0, 100, 10):
         name = "normal" if p == 0 else f"offset_{p}"
-        vals = [_cell(rows, v, name) for v in VARIANTS]
-        out[p] = vals
-        lines.append(f"| {p} | " + " | ".join(f"{x:.2f}" for x in vals) + " |")
+        if not many:
+            out[p] = vals = [_cell(rows, v, name) for v in VARIANTS]
+            lines.append(f"| {p} | " + " | ".join(f"{x:.2f}" for x in vals) + " |")
+            continue
+        cells = []
+        for j, joint in enumerate(joints):
+            out[(p, joint)] = vals = [_cell(rows, v, name, j) for v in VARIANTS]
+            cells.append(" / ".join(f"{x:.2f}" for x in vals))
+        lines.append(f"| {p} | " + " | ".join(cells) + " |")
     return lines, out
 
 
@@ -245,9 +261,22 @@ def goals(model: str, value: dict, joints: list[str]) -> list[str]:
         diffs += [(v[0] - v[1], f"Offset {p} %", "knee", "sweep") for p, v in sw.items()]
     worst = max(diffs, key=lambda x: x[0])
     out.append(
-        f"- No cell of Tables 2-4 more than +0.3 deg worse with detection than without: worst {worst[1]} "
-        f"{worst[3]} {worst[2]} {worst[0]:+.2f}: {_verdict(worst[0] <= 0.3)}."
+        "- No cell of Tables 2-4 more than +0.3 deg worse with detection than without"
+        + ("" if model == "original" else " (the paper's Table 4: this model's scenarios)")
+        + f": worst {worst[1]} {worst[3]} {worst[2]} {worst[0]:+.2f}: {_verdict(worst[0] <= 0.3)}."
     )
+    if model != "original" and any(r["scenario"] == "offset_50" for r in rows):
+        # The paper sweeps `original` alone; this testbed's reports sweep every model (their Table 3).
+        _, sw = sweep_table(rows, joints)
+        cells = [(v[0] - v[1], p, j) for (p, j), v in sw.items()]
+        worst = max(cells)
+        worse = sorted({p for d, p, _ in cells if d > 0.3})
+        out.append(
+            "- The same reading on this testbed's Offset sweep of the model (Table 3 of its `softleg reproduce` "
+            f"report; the paper sweeps `original` only): worst Offset {worst[1]} % {worst[2]} {worst[0]:+.2f}: "
+            f"{_verdict(worst[0] <= 0.3)}"
+            + (f" (more than +0.3 deg worse at {', '.join(f'{p} %' for p in worse)})." if worse else ".")
+        )
     return out
 
 
@@ -290,13 +319,13 @@ def figure(model: str, set_name: str, value: dict, joints: list[str], write: boo
     axes[3].set_title("the world acting on the leg: false alarms")
     axes[3].axhline(2.0, color="k", lw=0.8, ls="--")
     axes[3].legend(fontsize=8)
-    if model == "original":
+    if any(r["scenario"] == "offset_50" for r in rows):  # the knee (the last joint) of every model
         _, sw = sweep_table(rows)
         for i, v in enumerate(VARIANTS):
             axes[2].plot(list(sw), [vals[i] for vals in sw.values()], marker="o", label=v)
         axes[2].set_xlabel("sensors with Offset [%]")
         axes[2].set_ylabel("knee RMSE [deg]")
-        axes[2].set_title("Offset sweep")
+        axes[2].set_title("Offset sweep (knee)")
         axes[2].legend(fontsize=8)
     else:
         axes[2].axis("off")
@@ -509,8 +538,9 @@ def main() -> None:
         body += ["Held and loaded trials:", "", *world_table(value["world"]), ""]
         lines, _ = table2(value["rows"], joints)
         body += ["Faults on 30 % (Tables 2 and 4):", "", *lines, ""]
-        if model == "original":
-            body += ["Offset sweep (Table 3):", "", *sweep_table(value["rows"])[0], ""]
+        if any(r["scenario"] == "offset_50" for r in value["rows"]):
+            title = "Offset sweep (Table 3" + ("" if model == "original" else "; not in the paper for this model") + ")"
+            body += [f"{title}:", "", *sweep_table(value["rows"], joints)[0], ""]
         body += ["The paper's faults on 30 % (Separate), what the detectors removed:", ""]
         body += [*subtle_table(value["rows"], PAPER[1:])[0], ""]
         body += ["Faults beyond the paper's, 30 %:", "", *subtle_table(value["rows"])[0], ""]
