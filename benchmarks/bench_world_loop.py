@@ -4,7 +4,8 @@ What a flagged reading becomes changes the closed loop more than the open-loop R
 mu (a free leg's prediction) damps the loop's 0.5 Hz ringing, the peers' reading does not. On the
 validation episodes (for choosing ``replace``; the test episodes are the grid of ``make results``):
 
-    python benchmarks/bench_world_loop.py [--variants auto,peers,before,w6] [--seeds 6] [--first 1000] [--no-write]
+    python benchmarks/bench_world_loop.py [--model original] [--variants auto,peers,before,w6] [--seeds 6]
+        [--first 1000] [--no-write]
 
 A variant ``w<N>`` is the shipped estimator with the peer test's gate ``peer_width`` = N (its ``replace``
 kept; ``w<N>-<replace>`` sets both); ``name=value`` sets detection options
@@ -45,6 +46,7 @@ def variant(est, name: str):
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--model", default="original", choices=("original", "rflb", "six_muscle"))
     parser.add_argument("--variants", default="auto,peers,before")
     parser.add_argument("--seeds", type=int, default=6)
     parser.add_argument("--first", type=int, default=1000, help="first episode seed (of the validation set)")
@@ -58,15 +60,16 @@ def main() -> None:
         check_validation_episodes(seeds, what="bench_world_loop")
     except ValueError as err:
         parser.error(str(err))
-    est = T.shipped_estimator("original")
-    ctrl = T.load_controller("pid", "original", source="estimate")
+    model = args.model
+    est = T.shipped_estimator(model)
+    ctrl = T.load_controller("pid", model, source="estimate")
     names = [n for n in args.variants.split(",") if n]
     artifacts = {}
     for spec in args.artifact:
         name, sep, path = spec.partition("=")
         if not sep or not name or not path:
             parser.error(f"--artifact takes NAME=PATH, got {spec!r}")
-        artifacts[name] = load_estimator(path, "original")
+        artifacts[name] = load_estimator(path, model)
         names.append(name)
     track, error, alarms = {}, {}, {}
     for fault in FAULTS:
@@ -74,7 +77,7 @@ def main() -> None:
             e = artifacts[name] if name in artifacts else variant(est, name)
             rows = []
             for s in seeds:
-                cfg = T.TrackConfig("original", "pid", "fd", fault, 0.3, seed=s)
+                cfg = T.TrackConfig(model, "pid", "fd", fault, 0.3, seed=s)
                 ep = T.run_episode(cfg, e, ctrl)
                 after = ep.time > cfg.onset
                 err = np.degrees(np.sqrt(np.mean((ep.estimate[after] - ep.true[after]) ** 2)))
@@ -92,11 +95,13 @@ def main() -> None:
         "## The PID loop per imputation of flagged readings (issue 13): validation episodes",
         "",
         f"- Date: {today()}; machine: {machine()}; shared with other jobs",
-        f"- Command: `python benchmarks/bench_world_loop.py --variants {args.variants} --seeds {args.seeds} "
+        "- Command: `python benchmarks/bench_world_loop.py"
+        + (f" --model {model}" if model != "original" else "")
+        + f" --variants {args.variants} --seeds {args.seeds} "
         f"--first {args.first}"
         + "".join(f" --artifact {a}" for a in args.artifact)
         + (f" --section {args.section}`" if args.section != "world-loop" else "`"),
-        f"- `original`, PID on the estimate (fd), 30 % of the sensors faulty from the onset, validation episodes "
+        f"- `{model}`, PID on the estimate (fd), 30 % of the sensors faulty from the onset, validation episodes "
         f"{seeds[0]}-{seeds[-1]}; the shipped estimator with `replace` as named (*before*: the detector before "
         "issue 13, replace mu). Tracking RMSE of the true angle after the onset [deg], mean over episodes, and "
         "the estimate's own error there.",
