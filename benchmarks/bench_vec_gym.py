@@ -17,6 +17,7 @@ estimator), over N - 1.
 from __future__ import annotations
 
 import argparse
+import os
 import subprocess
 import sys
 import time
@@ -106,6 +107,7 @@ def measure(ns: list[int], rounds: int, episodes: int, chunk: int) -> dict:
             b, y = np.array(runs[("batched", n)]), np.array(runs[("sync", n)])
             table[("batched", n)], table[("sync", n)] = float(np.median(b)), float(np.median(y))
             table[("x_sync", n)], table[("x_one", n)] = float(np.median(b / y)), float(np.median(b / one))
+            table[("x_one_range", n)] = (float(np.min(b / one)), float(np.max(b / one)))
         out[mode] = table
     return out
 
@@ -153,7 +155,7 @@ def plot(ns: list[int], table: dict) -> None:
     plt.close(fig)
 
 
-def report(args, ns: list[int], table: dict, mem: tuple[float, float], pinned: bool) -> str:
+def report(args, ns: list[int], table: dict, mem: tuple[float, float], pinned: bool, load: tuple) -> str:
     e, o = table["estimator"], table["oracle"]
     rows = [
         f"| {n} | {e[('sync', n)]:.0f} | {e[('batched', n)]:.0f} | **{e[('x_sync', n)]:.2f}x** | "
@@ -163,7 +165,8 @@ def report(args, ns: list[int], table: dict, mem: tuple[float, float], pinned: b
     ]
     big = max(ns)
     verdict = "; ".join(
-        f"{m}: {table[m][('x_one', 16)]:.2f}x one env, {table[m][('x_sync', 16)]:.2f}x SyncVectorEnv(16) "
+        f"{m}: {table[m][('x_one', 16)]:.2f}x one env (rounds {table[m][('x_one_range', 16)][0]:.2f}-"
+        f"{table[m][('x_one_range', 16)][1]:.2f}x), {table[m][('x_sync', 16)]:.2f}x SyncVectorEnv(16) "
         f"({'met' if table[m][('x_one', 16)] >= 3 else 'missed'}; moonshot 10x "
         f"{'met' if table[m][('x_one', 16)] >= 10 else 'missed'})"
         for m in MODES
@@ -174,7 +177,9 @@ def report(args, ns: list[int], table: dict, mem: tuple[float, float], pinned: b
             "## The gymnasium vector env (issue 14, part 2)",
             "",
             f"- Date: {today()}; machine: {machine()}; {'pinned to one core' if pinned else 'not pinned'}, 1 torch "
-            "thread; the machine was shared with other jobs, so rates are per CPU second of the process, medians "
+            f"thread; 1-minute load average {load[0]:.1f} before and {load[1]:.1f} after the timing on "
+            f"{os.cpu_count()} cores (other jobs may share the machine), so rates are per CPU second of the "
+            "process, medians "
             f"of {args.rounds} rounds, each cut into pieces of {args.chunk} steps that take turns between the "
             "configurations, and the ratios within the run (medians of per-round ratios) are what to read.",
             f"- Command: `nice -n 10 python benchmarks/bench_vec_gym.py --legs {args.legs} --rounds {args.rounds} "
@@ -217,11 +222,13 @@ def main() -> None:
     torch.set_num_threads(1)
     pinned = pin_to_core(args.cpu)
     ns = [int(x) for x in args.legs.split(",")]
+    load0 = os.getloadavg()[0]
     table = measure(ns, args.rounds, args.episodes, args.chunk)
+    load = (load0, os.getloadavg()[0])
     big = max(ns)
     one = vec_rss(1)
     mem = ((vec_rss(big) - one) / max(big - 1, 1), one)
-    body = report(args, ns, table, mem, pinned)
+    body = report(args, ns, table, mem, pinned, load)
     print(body)
     if not args.no_write:
         plot(ns, table)
