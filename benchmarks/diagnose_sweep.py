@@ -9,7 +9,11 @@ shipped detector removed and the share of healthy readings among them (after the
 If the oracle's removal is worse than no detection, no detector that removes readings can be "never worse
 than without" at that level: the estimator would have to use the faulty readings (an Offset keeps the
 motion's shape), not drop them; the re-zeroed column says what that could give. Where the oracle is far
-better than the shipped detector, the detector picks the wrong group of sensors.
+better than the shipped detector, the detector picks the wrong group of sensors. The *bets* columns say
+which, per muscle and step with both faulty and healthy sensors (after step 50): the detector removed
+most of the muscle's faulty readings and few of its healthy ones (*healthy*: it bet on the healthy group),
+the reverse (*faulty*), neither (*nothing*: it kept both groups, as in a back-off) or parts of both
+(*mixed*); "most" is over 70 %, "few" under 30 %.
 
     python benchmarks/diagnose_sweep.py [--models original,six_muscle] [--levels 30,50,70,80,90] [--no-write]
 """
@@ -32,6 +36,22 @@ from testbed.faults import apply_faults
 from testbed.splits import trial_set
 
 COLUMNS = ("detection", "without", "oracle", "oracle + detector", "oracle, re-zeroed")
+BETS = ("healthy", "faulty", "mixed", "nothing")
+
+
+def bets(zeroed: np.ndarray, faulty: np.ndarray, groups: list[slice]) -> np.ndarray:
+    """(4,) share of muscle-steps on which the detector bet on each of :data:`BETS` (see the module docstring)."""
+    counts = np.zeros(len(BETS))
+    for g in groups:
+        z, f = zeroed[:, g], faulty[:, g]
+        on_faulty = (z & f).sum(1) / np.maximum(f.sum(1), 1)
+        on_healthy = (z & ~f).sum(1) / np.maximum((~f).sum(1), 1)
+        most_f, most_h = on_faulty > 0.7, on_healthy > 0.7
+        few_f, few_h = on_faulty < 0.3, on_healthy < 0.3
+        label = np.select([most_f & few_h, most_h & few_f, few_f & few_h], [0, 1, 3], 2)
+        both = f.any(1) & ~f.all(1)  # a step of a muscle with faulty and healthy sensors: a bet to make
+        counts += np.bincount(label[both], minlength=len(BETS))
+    return counts / max(counts.sum(), 1)
 
 
 def diagnose(model: str, levels: list[int], data: Path) -> dict[int, dict[str, float]]:
@@ -48,7 +68,7 @@ def diagnose(model: str, levels: list[int], data: Path) -> dict[int, dict[str, f
     out = {}
     bar = tqdm(total=len(levels) * len(trials), desc=model, unit="trial")
     for level in levels:
-        acc: dict[str, list[float]] = {k: [] for k in (*COLUMNS, "removed", "healthy removed")}
+        acc: dict[str, list] = {k: [] for k in (*COLUMNS, "removed", "healthy removed", "bets")}
         for k, trial in enumerate(trials):
             healthy = est.healthy_prediction(trial.u)
             faulty = apply_faults(trial, scenarios[level].schedule, seed=trial_fault_seed(ts.fault_seed, k))
@@ -69,8 +89,9 @@ def diagnose(model: str, levels: list[int], data: Path) -> dict[int, dict[str, f
             z, f = r.zeroed[50:], fm[50:]
             acc["removed"].append(float(z.mean()))
             acc["healthy removed"].append(float((z & ~f).sum() / max(1, (~f).sum())))
+            acc["bets"].append(bets(z.astype(bool), f.astype(bool), est.layout.slices()))
             bar.update()
-        out[level] = {key: float(np.mean(v)) for key, v in acc.items()}
+        out[level] = {key: np.mean(v, axis=0) for key, v in acc.items()}
     bar.close()
     return out
 
@@ -89,7 +110,8 @@ def report(args, results: dict[str, dict[int, dict[str, float]]]) -> str:
         "estimated as the median of its reading against the LSTM's healthy estimate after step 50 (over the whole "
         "trial: non-causal, an upper bound of a running estimate), no detector. *removed* / *healthy removed*: "
         "the shipped detector's share of all readings it "
-        "removed, and of the healthy readings (after step 50).",
+        "removed, and of the healthy readings (after step 50). *bets*: the share of muscle-steps on which the "
+        "detector removed the faulty group, the healthy one, parts of both or neither (module docstring).",
     ]
     for model, rows in results.items():
         lines += [
@@ -97,12 +119,13 @@ def report(args, results: dict[str, dict[int, dict[str, float]]]) -> str:
             f"### {model}",
             "",
             "| Offset on | detection | without | oracle | oracle + detector | oracle, re-zeroed | removed "
-            "| healthy removed |",
-            "|---|---|---|---|---|---|---|---|",
+            "| healthy removed | bets: healthy / faulty / mixed / nothing |",
+            "|---|---|---|---|---|---|---|---|---|",
         ]
         lines += [
             f"| {lv} % | " + " | ".join(f"{r[c]:.2f}" for c in COLUMNS)
-            + f" | {100 * r['removed']:.0f} % | {100 * r['healthy removed']:.1f} % |"
+            + f" | {100 * r['removed']:.0f} % | {100 * r['healthy removed']:.1f} % | "
+            + " / ".join(f"{100 * b:.0f}" for b in r["bets"]) + " % |"
             for lv, r in rows.items()
         ]  # fmt: skip
     return "\n".join(lines)
