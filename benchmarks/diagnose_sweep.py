@@ -35,7 +35,7 @@ from testbed.experiments.training import load_estimator
 from testbed.faults import apply_faults
 from testbed.splits import trial_set
 
-COLUMNS = ("detection", "without", "oracle", "oracle + detector", "oracle, re-zeroed")
+COLUMNS = ("detection", "detection, no output filter", "without", "oracle", "oracle + detector", "oracle, re-zeroed")
 BETS = ("healthy", "faulty", "mixed", "nothing")
 
 
@@ -52,6 +52,19 @@ def bets(zeroed: np.ndarray, faulty: np.ndarray, groups: list[slice]) -> np.ndar
         both = f.any(1) & ~f.all(1)  # a step of a muscle with faulty and healthy sensors: a bet to make
         counts += np.bincount(label[both], minlength=len(BETS))
     return counts / max(counts.sum(), 1)
+
+
+def unfiltered(est, rec, healthy) -> np.ndarray:
+    """The shipped estimate with its output filter (the delay inverse) off: the TDFNN's delayed-angle output.
+
+    Scored against the true angle it carries the sensors' delay (about 0.3 s), so it is worse than the
+    filtered estimate on healthy motion; where it is better, the filter amplifies the TDFNN's jumps.
+    """
+    inverse, est._inverse = est._inverse, None
+    try:
+        return est.estimate(rec.u, rec.readings, healthy=healthy).angles
+    finally:
+        est._inverse = inverse
 
 
 def diagnose(model: str, levels: list[int], data: Path) -> dict[int, dict[str, float]]:
@@ -80,6 +93,8 @@ def diagnose(model: str, levels: list[int], data: Path) -> dict[int, dict[str, f
                     float(rmse_deg(e.estimate(faulty.u, readings, healthy=healthy).angles, trial.angles)[-1])
                 )
             acc["detection"].append(float(rmse_deg(r.angles, trial.angles)[-1]))
+            raw = unfiltered(est, faulty, healthy)
+            acc["detection, no output filter"].append(float(rmse_deg(raw, trial.angles)[-1]))
             # Keep the faulty readings, minus each one's offset: the median of its reading against the LSTM's
             # healthy estimate after step 50 (the whole trial's: non-causal, an upper bound of what a
             # running estimate would give).
@@ -106,9 +121,11 @@ def report(args, results: dict[str, dict[int, dict[str, float]]]) -> str:
         f"- Validation trials ({ts.trials} x {ts.seconds:g} s, data seed {ts.data_seed}, faults from seed "
         f"{ts.fault_seed}); the shipped estimators; knee RMSE [deg], mean over trials. *oracle*: exactly the "
         "faulty readings removed (made invalid), no detector besides; *oracle + detector*: that and the shipped "
-        "detector on the rest; *oracle, re-zeroed*: the faulty sensors known but kept, each minus its offset "
-        "estimated as the median of its reading against the LSTM's healthy estimate after step 50 (over the whole "
-        "trial: non-causal, an upper bound of a running estimate), no detector. *removed* / *healthy removed*: "
+        "detector on the rest; *detection, no output filter*: the same with the delay inverse off (the TDFNN's "
+        "delayed-angle output, scored against the true angle); *oracle, re-zeroed*: the faulty sensors known but "
+        "kept, each minus its offset estimated as the median of its reading against the LSTM's healthy estimate "
+        "after step 50 (over the whole trial: non-causal, an upper bound of a running estimate), no detector. "
+        "*removed* / *healthy removed*: "
         "the shipped detector's share of all readings it "
         "removed, and of the healthy readings (after step 50). *bets*: the share of muscle-steps on which the "
         "detector removed the faulty group, the healthy one, parts of both or neither (module docstring).",
@@ -118,9 +135,9 @@ def report(args, results: dict[str, dict[int, dict[str, float]]]) -> str:
             "",
             f"### {model}",
             "",
-            "| Offset on | detection | without | oracle | oracle + detector | oracle, re-zeroed | removed "
-            "| healthy removed | bets: healthy / faulty / mixed / nothing |",
-            "|---|---|---|---|---|---|---|---|---|",
+            "| Offset on | detection | detection, no output filter | without | oracle | oracle + detector "
+            "| oracle, re-zeroed | removed | healthy removed | bets: healthy / faulty / mixed / nothing |",
+            "|---|---|---|---|---|---|---|---|---|---|",
         ]
         lines += [
             f"| {lv} % | " + " | ".join(f"{r[c]:.2f}" for c in COLUMNS)
