@@ -45,7 +45,7 @@ DETECTION_FIELDS = (
 # Fields of the output filter that inverts the sensors' delay: they act after the networks, so they may
 # change on a trained estimator too (the delay model itself, delay_zeta and delay_omega_n, may not: the
 # TDFNN was trained to it).
-OUTPUT_FIELDS = ("inverse_tau", "inverse_lead")
+OUTPUT_FIELDS = ("inverse_tau", "inverse_lead", "inverse_cap")
 RUNTIME_FIELDS = DETECTION_FIELDS + OUTPUT_FIELDS
 
 
@@ -206,6 +206,13 @@ class EstimatorConfig:
     inverse_lead: float = 0.2
     """Lead [s] of that low-pass, in [0, 1]: 0 is a plain low-pass, 3 tau cancels its lag at low frequency,
     3 tau + sqrt(2) / (2 pi delay_cutoff_hz) also the readings' low-pass lag (see :mod:`estimators.delay`)."""
+    inverse_cap: float = 0.0
+    """Largest correction the inverse may make to the TDFNN's output, per joint and step, in the units of the
+    training angles (radians in the testbed; 0: no cap).
+    On healthy motion the inverse moves the estimate by at most some 20 deg (the sensors' lag); where the
+    detector switches most of a muscle's readings at once, the TDFNN's output jumps and the inverse's
+    high-frequency gain (about 10x at 5 Hz) turns a jump into a swing to the joint's stops
+    (`diagnose_sweep.py`). The cap keeps the estimate within this much of the TDFNN's own."""
     sample_dt: float = 0.1
     """Sample interval of the readings [s] (the inverse filter's discretisation)."""
 
@@ -293,6 +300,8 @@ class EstimatorConfig:
                 raise ValueError(f"config field {name} must be a positive number, got {getattr(self, name)}")
         if not 0.0 <= self.inverse_lead <= 1.0:
             raise ValueError(f"inverse_lead must lie in [0, 1] s, got {self.inverse_lead}")
+        if not (float(self.inverse_cap) >= 0 and np.isfinite(float(self.inverse_cap))):
+            raise ValueError(f"inverse_cap must be a finite number >= 0 (0: no cap), got {self.inverse_cap}")
         if not self.logvar_min < self.logvar_max:
             raise ValueError(f"logvar_min ({self.logvar_min}) must be below logvar_max ({self.logvar_max})")
 

@@ -309,6 +309,14 @@ class GracefulDegradationEstimator:
         )
         return processed, sigma
 
+    def _capped(self, raw: np.ndarray, filtered: np.ndarray) -> np.ndarray:
+        """The delay inverse's output, at most ``inverse_cap`` from the TDFNN's (float32, as both)."""
+        if self.config.inverse_cap <= 0:
+            return filtered
+        cap = np.float32(self.config.inverse_cap)
+        gap = filtered - raw
+        return np.where(np.abs(gap) <= cap, filtered, raw + np.clip(gap, -cap, cap))  # exact where it does not bind
+
     def _clip(self, angles: np.ndarray) -> np.ndarray:
         """Keep estimates inside the joints' range (when known): a stop is never passed."""
         if self.angle_limits is None:
@@ -368,7 +376,7 @@ class GracefulDegradationEstimator:
                 [fast.head(feats[idx[i : i + _CHUNK]].flatten(1)) for i in range(0, len(y), _CHUNK)]
             ).numpy()
         if self._inverse is not None:
-            angles = self._inverse.filter(angles).astype(angles.dtype)
+            angles = self._capped(angles, self._inverse.filter(angles).astype(angles.dtype))
         return self._estimate(self._clip(angles), p, mu, sigma)
 
     # ------------------------------------------------------------------------------------- streaming
@@ -658,7 +666,7 @@ class EstimatorBatch:
             windows = self._ring[rows[:, None], i[:, None] + self._offsets]
             angles = fast.head(torch.from_numpy(windows.reshape(len(rows), -1))).numpy()
         if self._inverse is not None:
-            angles = self._filter(angles, rows, fresh)
+            angles = est._capped(angles, self._filter(angles, rows, fresh))
         self._t[rows] = t + 1
         zeroed, flagged = p.zeroed[0], p.flagged[0]
         s = flagged.shape[-1]

@@ -136,3 +136,30 @@ def test_readings_lowpass_is_part_of_the_delay_model_and_not_inverted():
     np.testing.assert_allclose(d.delay().filter(q), IIRFilter(b, a).filter(plain.delay().filter(q)), atol=1e-9)
     with pytest.raises(ValueError, match="cutoff_hz must lie in"):
         DelayInverse(ZETA, WN, tau=0.1, lead=0.2, cutoff_hz=5.0)
+
+
+def test_inverse_cap_bounds_the_correction_and_streams_like_batch(trained):
+    base, test = trained.estimator, trained.test
+    cfg = base.config.replace_fields(delay_inverse=True, inverse_tau=0.08, inverse_lead=0.2)
+    est = GracefulDegradationEstimator(base.lstm, base.tdfnn, base.normalizer, base.layout, cfg)
+    # A jump in the readings (every sensor at once) makes the TDFNN's output jump; the inverse swings it.
+    y = test.y.copy()
+    y[len(y) // 2 :] *= 1.5
+    raw = GracefulDegradationEstimator(
+        base.lstm, base.tdfnn, base.normalizer, base.layout, cfg.replace_fields(delay_inverse=False)
+    ).estimate(test.u, y).angles
+    free = est.estimate(test.u, y).angles
+    gap = np.abs(free - raw).max()
+    cap = float(gap) / 3
+    capped = est.with_options(inverse_cap=cap)
+    out = capped.estimate(test.u, y).angles
+    assert np.abs(out - raw).max() <= np.float32(cap) * (1 + 1e-6)
+    assert np.abs(out - raw).max() == pytest.approx(cap, rel=1e-5)  # the cap binds where the inverse swung
+    inside = np.abs(free - raw) <= cap * 0.999  # where the inverse stays within the cap, nothing changes
+    np.testing.assert_array_equal(out[inside], free[inside])
+    capped.reset()
+    stream = np.stack([capped.step(test.u[t], y[t]).angles for t in range(len(y))])
+    np.testing.assert_allclose(stream, out, rtol=1e-5, atol=1e-5)
+    np.testing.assert_array_equal(est.with_options(inverse_cap=0.0).estimate(test.u, y).angles, free)
+    with pytest.raises(ValueError, match="inverse_cap must be a finite number >= 0"):
+        est.with_options(inverse_cap=-0.1)
