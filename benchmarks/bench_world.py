@@ -61,11 +61,11 @@ def parse_options(name: str) -> dict:
 
 
 def run_model(
-    model: str, set_name: str, data: Path, progress: bool, options: dict | None = None, sweep: bool | None = None
+    model: str, set_name: str, data: Path, progress: bool, options: dict | None = None, sweep: bool = True
 ) -> dict:
     """Every row of one model on one trial set (cached in ``data/world_<set>.json`` by artifact digest);
     ``options`` change the detection of the shipped estimator (cached apart, by the options); ``sweep``
-    adds the Offset sweep (default: on, as every model's ``softleg reproduce`` report has it)."""
+    adds the Offset sweep (on by default, as every model's ``softleg reproduce`` report has it)."""
     from testbed.experiments.executors import file_digest
 
     artifact = DATA_DIR / f"estimator_{model}.pt"
@@ -78,7 +78,6 @@ def run_model(
     ts = trial_set(set_name)
     if ts.split != "test":
         check_selection(data_seeds=[ts.data_seed], fault_seeds=[ts.fault_seed], what="bench_world")
-    sweep = True if sweep is None else sweep
     tag = "" if not options else "_" + "+".join(f"{k}={v}" for k, v in sorted(options.items()))
     tag += "_sweep" if sweep and model != "original" else ""
     cache = data / f"world_{set_name}{tag}.json"
@@ -143,6 +142,11 @@ def table2(rows, joints: list[str]) -> tuple[list[str], dict]:
             lines.append(f"| {s} | {joint} | " + " / ".join(f"{x:.2f}" for x in sep) + " | "
                          + " / ".join(f"{x:.2f}" for x in con) + " |")  # fmt: skip
     return lines, cells
+
+
+def _swept(rows) -> bool:
+    """Whether the rows hold the Offset sweep (its levels besides Normal and 30 %)."""
+    return any(r["scenario"] == "offset_50" for r in rows)
 
 
 def sweep_table(rows, joints: list[str] | None = None) -> tuple[list[str], dict]:
@@ -265,7 +269,7 @@ def goals(model: str, value: dict, joints: list[str]) -> list[str]:
         + ("" if model == "original" else " (the paper's Table 4: this model's scenarios)")
         + f": worst {worst[1]} {worst[3]} {worst[2]} {worst[0]:+.2f}: {_verdict(worst[0] <= 0.3)}."
     )
-    if model != "original" and any(r["scenario"] == "offset_50" for r in rows):
+    if model != "original" and _swept(rows):
         # The paper sweeps `original` alone; this testbed's reports sweep every model (their Table 3).
         _, sw = sweep_table(rows, joints)
         cells = [(v[0] - v[1], p, j) for (p, j), v in sw.items()]
@@ -319,7 +323,7 @@ def figure(model: str, set_name: str, value: dict, joints: list[str], write: boo
     axes[3].set_title("the world acting on the leg: false alarms")
     axes[3].axhline(2.0, color="k", lw=0.8, ls="--")
     axes[3].legend(fontsize=8)
-    if any(r["scenario"] == "offset_50" for r in rows):  # the knee (the last joint) of every model
+    if _swept(rows):  # the knee (the last joint) of every model
         _, sw = sweep_table(rows)
         for i, v in enumerate(VARIANTS):
             axes[2].plot(list(sw), [vals[i] for vals in sw.values()], marker="o", label=v)
@@ -375,7 +379,7 @@ def compare_lines(
         for j, name in others:
             line(f"Consecutive: {s} {name}", lambda v, s=s, j=j: cell(v, "consecutive", s, joint=j),
                  _cell(first, "without", "consecutive", joint=j, segment=s))  # fmt: skip
-    swept = any(r["scenario"] == "offset_50" for r in first)
+    swept = _swept(first)
     for p in range(40, 100, 10) if swept else ():
         line(f"Offset sweep {p} % knee", lambda v, p=p: cell(v, f"offset_{p}"), _cell(first, "without", f"offset_{p}"))
         for j, name in others:
@@ -538,7 +542,7 @@ def main() -> None:
         body += ["Held and loaded trials:", "", *world_table(value["world"]), ""]
         lines, _ = table2(value["rows"], joints)
         body += ["Faults on 30 % (Tables 2 and 4):", "", *lines, ""]
-        if any(r["scenario"] == "offset_50" for r in value["rows"]):
+        if _swept(value["rows"]):
             title = "Offset sweep (Table 3" + ("" if model == "original" else "; not in the paper for this model") + ")"
             body += [f"{title}:", "", *sweep_table(value["rows"], joints)[0], ""]
         body += ["The paper's faults on 30 % (Separate), what the detectors removed:", ""]

@@ -28,6 +28,7 @@ import torch
 from tqdm import tqdm
 
 from _results import machine, today, update_section
+from estimators import GracefulDegradationEstimator
 from testbed import DATA_DIR
 from testbed.datasets import DatasetConfig, build_datasets
 from testbed.experiments.evaluation import rmse_deg, sweep_scenarios, trial_fault_seed
@@ -54,17 +55,16 @@ def bets(zeroed: np.ndarray, faulty: np.ndarray, groups: list[slice]) -> np.ndar
     return counts / max(counts.sum(), 1)
 
 
-def unfiltered(est, rec, healthy) -> np.ndarray:
-    """The shipped estimate with its output filter (the delay inverse) off: the TDFNN's delayed-angle output.
+def unfiltered(est: GracefulDegradationEstimator) -> GracefulDegradationEstimator:
+    """The shipped estimator with its output filter (the delay inverse) off: the TDFNN's delayed-angle output.
 
     Scored against the true angle it carries the sensors' delay (about 0.3 s), so it is worse than the
     filtered estimate on healthy motion; where it is better, the filter amplifies the TDFNN's jumps.
     """
-    inverse, est._inverse = est._inverse, None
-    try:
-        return est.estimate(rec.u, rec.readings, healthy=healthy).angles
-    finally:
-        est._inverse = inverse
+    return GracefulDegradationEstimator(
+        est.lstm, est.tdfnn, est.normalizer, est.layout, est.config.replace_fields(delay_inverse=False),
+        joint_names=est.joint_names, angle_limits=est.angle_limits, calibration=est.calibration,
+    )  # fmt: skip
 
 
 def diagnose(model: str, levels: list[int], data: Path) -> dict[int, dict[str, float]]:
@@ -74,6 +74,7 @@ def diagnose(model: str, levels: list[int], data: Path) -> dict[int, dict[str, f
     trials = build_datasets(cfg, data, workers=1, progress=False, purposes=("evaluation",)).evaluation
     est = load_estimator(DATA_DIR / f"estimator_{model}.pt", model)
     off = est.with_options(fault_detection=False)
+    raw_est = unfiltered(est)
     scenarios = {int(s.name.split("_")[1]): s for s in sweep_scenarios() if s.name.startswith("offset_")}
     missing = sorted(set(levels) - set(scenarios))
     if missing:
@@ -93,7 +94,7 @@ def diagnose(model: str, levels: list[int], data: Path) -> dict[int, dict[str, f
                     float(rmse_deg(e.estimate(faulty.u, readings, healthy=healthy).angles, trial.angles)[-1])
                 )
             acc["detection"].append(float(rmse_deg(r.angles, trial.angles)[-1]))
-            raw = unfiltered(est, faulty, healthy)
+            raw = raw_est.estimate(faulty.u, y, healthy=healthy).angles
             acc["detection, no output filter"].append(float(rmse_deg(raw, trial.angles)[-1]))
             # Keep the faulty readings, minus each one's offset: the median of its reading against the LSTM's
             # healthy estimate after step 50 (the whole trial's: non-causal, an upper bound of what a
