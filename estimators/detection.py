@@ -280,6 +280,12 @@ def peer_test(
     Returns:
         The per-reading ratios, trust, imputations, back-off and the state for the next call.
     """
+    fast = _compiled_rows(y, mu, sigma, prev_z, groups)
+    if fast is not None:
+        return _peer_test_compiled(
+            fast, calibration, groups, width=width, prior=prior, cap=cap, min_count=min_count, n_sigma=n_sigma,
+            range_margin=range_margin, posture_prior=posture_prior, backoff_gate=backoff_gate,
+        )  # fmt: skip
     cal = calibration
     with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
         z = cal.standardize(y)
@@ -336,6 +342,53 @@ def peer_test(
         backoff=backoff.reshape(full[:-1]),
         roughness=roughness.reshape(full),
         last_z=last_z,
+        scale=scale.reshape(full),
+    )
+
+
+def _compiled_rows(y, mu, sigma, prev_z, groups: list[slice]) -> tuple[np.ndarray, ...] | None:
+    """(y, mu, sigma, before) as (R, S) float32 rows for the compiled path, or None where numpy runs.
+
+    The compiled test (:mod:`estimators.detection_jit`) takes one streaming step of float32 arrays (what
+    the estimator's ``step`` hands it); a recording, other dtypes or an install without numba run the
+    numpy path, which is as fast per row on long arrays.
+    """
+    if len(y) != 1 or not all(getattr(a, "dtype", None) == np.float32 for a in (y, mu, sigma)):
+        return None
+    if np.shape(mu) != y.shape or np.shape(sigma) != y.shape:
+        return None
+    if prev_z is not None and np.shape(prev_z) != y.shape[1:]:
+        return None
+    covered = groups[0].start == 0 and groups[-1].stop == y.shape[-1]
+    if not covered or any(a.stop != b.start for a, b in zip(groups, groups[1:], strict=False)):
+        return None  # the kernel writes each muscle's sensors: every sensor in one muscle, in order
+    from estimators import detection_jit
+
+    if not detection_jit.available():
+        return None
+    s = y.shape[-1]
+    before = np.full(y.shape[1:], np.nan, np.float32) if prev_z is None else np.asarray(prev_z, np.float32)
+    rows = [np.ascontiguousarray(a, np.float32).reshape(-1, s) for a in (y, mu, sigma, before)]
+    return (*rows, y.shape)
+
+
+def _peer_test_compiled(fast, calibration: PeerCalibration, groups: list[slice], **params) -> PeerResult:
+    """:func:`peer_test` of one streaming step through the compiled kernel (the same numbers)."""
+    from estimators import detection_jit
+
+    y, mu, sigma, before, full = fast
+    starts = np.array([sl.start for sl in groups], np.int64)
+    stops = np.array([sl.stop for sl in groups], np.int64)
+    ratio, trusted, imputed, roughness, last_z, scale, backoff = detection_jit.peer_rows(
+        y, mu, sigma, before, calibration, starts, stops, **params
+    )
+    return PeerResult(
+        ratio=ratio.reshape(full),
+        trusted=trusted.reshape(full),
+        imputed=imputed.reshape(full),
+        backoff=backoff.reshape(full[:-1]),
+        roughness=roughness.reshape(full),
+        last_z=last_z.reshape(full[1:]),
         scale=scale.reshape(full),
     )
 

@@ -1,0 +1,238 @@
+"""The peer test of one streaming step compiled by numba (optional: ``pip install 'softleg[fast]'``).
+
+:func:`estimators.detection.peer_test` is written for whole recordings: a few dozen numpy calls over
+(T, G, n, n) arrays. On one streaming step those arrays hold a few hundred numbers and the calls'
+overhead is the cost: about 40 % of a step of the shipped estimator (issue 13's step latency). Here
+the same test runs as one compiled loop over the rows of a step. Every operation is the numpy path's,
+in its order and in its dtypes (float32 where numpy computes in float32, float64 where it promotes;
+python-float parameters rounded to float32 where numpy's weak scalars are), so the results are the
+same numbers (``tests/estimators/test_detection_jit.py`` holds it on recorded and random readings).
+The compiled function is cached on disk; without numba, or where it does not import, the numpy path
+runs. ``estimators`` stays a library of numpy + torch: numba only makes it faster.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+
+_JIT: dict[str, Any] = {}  # the compiled function, made on first use
+_TRIED = False  # True once available() has tried to import numba in this process
+
+
+def _median(values: np.ndarray, k: int) -> np.float32:
+    """The numpy path's ``_masked_median`` of ``k`` values (sorted in place; 0 where k is 0)."""
+    if k == 0:
+        return np.float32(0.0)
+    v = np.sort(values[:k])
+    lo, hi = v[(k - 1) // 2], v[k // 2]
+    return np.float32((lo + hi) / np.float32(2.0))
+
+
+def _peer_rows(
+    y, mu, sigma, before, mean, std, low, high, scale, postures, starts, stops,
+    width, prior, cap, min_count, n_sigma, range_margin, posture_prior, backoff_gate,
+    ratio, trusted_out, imputed, roughness, last_z, gate_out, backoff,
+):  # fmt: skip
+    """The peer test of each row of (R, S) readings, written into the output arrays (see ``peer_test``)."""
+    n_rows, s_count = y.shape
+    n_groups = starts.shape[0]
+    n_post = postures.shape[0]
+    f_width, f_prior, f_sigma = np.float32(width), np.float32(prior), np.float32(n_sigma)
+    f_posture, f_backoff, f_margin = np.float32(posture_prior), np.float32(backoff_gate), np.float32(range_margin)
+    n_max = 0
+    for g in range(n_groups):
+        n_max = max(n_max, stops[g] - starts[g])
+    z = np.empty(s_count, np.float32)
+    dz = np.empty(s_count, np.float32)
+    ok = np.empty(s_count, np.bool_)
+    peer = np.empty(s_count, np.float32)
+    dist = np.empty(s_count, np.float32)
+    zc = np.empty(s_count, np.float32)
+    step = np.empty(n_groups, np.float32)
+    center = np.empty(n_groups, np.float32)
+    trust = np.empty(n_groups, np.bool_)
+    split = np.empty(n_groups, np.bool_)
+    pred = np.empty(n_groups, np.float32)
+    world = np.empty(n_groups, np.bool_)
+    buf = np.empty(n_max, np.float32)
+    support = np.empty((n_groups, n_max, n_max), np.bool_)
+    count = np.empty((n_groups, n_max), np.int64)
+    members = np.empty(n_max, np.bool_)
+    total = np.empty(n_post, np.float32)
+    terms = np.empty((n_groups, n_post), np.float32)
+    for r in range(n_rows):
+        for s in range(s_count):
+            zs = (y[r, s] - mean[s]) / std[s]
+            good = math.isfinite(zs)
+            if math.isfinite(range_margin):
+                span = f_margin * (high[s] - low[s])
+                good = good and y[r, s] >= low[s] - span and y[r, s] <= high[s] + span
+            ok[s] = good
+            z[s] = zs if good else np.float32(np.nan)
+            dz[s] = z[s] - before[r, s]
+            last_z[r, s] = z[s]
+        for g in range(n_groups):  # each muscle's median step change
+            k = 0
+            for s in range(starts[g], stops[g]):
+                if math.isfinite(dz[s]):
+                    buf[k] = dz[s]
+                    k += 1
+            step[g] = _median(buf, k)
+        for g in range(n_groups):
+            rate = abs(step[g])
+            for s in range(starts[g], stops[g]):
+                lvl = (y[r, s] if ok[s] else mean[s]) / std[s]
+                peer[s] = np.float32(math.sqrt(scale[s, 0] + scale[s, 1] * lvl * lvl + scale[s, 2] * rate * rate))
+                roughness[r, s] = abs(dz[s] - step[g]) / (f_width * peer[s])
+                zm = (mu[r, s] - mean[s]) / std[s]
+                lstm = abs(z[s] - zm) / (sigma[r, s] / std[s])
+                dist[s] = lstm if ok[s] and math.isfinite(lstm) else np.float32(np.inf)
+                zc[s] = z[s] if ok[s] else np.float32(0.0)
+        votes = 0
+        for g in range(n_groups):  # pairwise agreement and the muscle's "the world moves the leg" vote
+            a, n = starts[g], stops[g] - starts[g]
+            for i in range(n):
+                c = 0
+                for j in range(n):
+                    gate = f_width * np.float32(math.sqrt(peer[a + i] * peer[a + i] + peer[a + j] * peer[a + j]))
+                    agree = ok[a + i] and ok[a + j] and abs(zc[a + i] - zc[a + j]) <= gate
+                    support[g, i, j] = agree
+                    c += agree
+                count[g, i] = c
+            best, best_score = 0, -np.inf
+            for i in range(n):
+                if ok[a + i]:
+                    score = np.float64(count[g, i]) - np.float64(np.float32(1e-6) * min(dist[a + i], np.float32(1e5)))
+                    if score > best_score:
+                        best, best_score = i, score
+            size, far, explained = 0, 0, False
+            for j in range(n):
+                if support[g, best, j]:
+                    size += 1
+                    far += dist[a + j] > f_sigma
+                explained = explained or dist[a + j] <= f_sigma
+            world[g] = 2 * size > n and 2 * far > size and not explained
+            votes += world[g]
+        cap_row = cap if votes >= max(1.0, float(math.ceil(n_groups / 2))) else np.inf
+        any_split = False
+        for vote in range(2):  # the vote, then again charging distance from the posture the others imply
+            if vote == 1:
+                if not (posture_prior > 0 and any_split):
+                    break
+                for p in range(n_post):
+                    total[p] = np.float32(0.0)
+                for g in range(n_groups):
+                    c_g = center[g] if trust[g] else np.float32(0.0)
+                    for p in range(n_post):
+                        d = c_g - postures[p, g]
+                        terms[g, p] = d * d if trust[g] else np.float32(0.0)
+                        total[p] = total[p] + terms[g, p]
+                known = 0
+                for g in range(n_groups):
+                    known += trust[g]
+                for g in range(n_groups):
+                    best_p, best_d = 0, total[0] - terms[g, 0]
+                    for p in range(1, n_post):
+                        d = total[p] - terms[g, p]
+                        if d < best_d:
+                            best_p, best_d = p, d
+                    pred[g] = postures[best_p, g] if known - trust[g] > 0 else np.float32(np.nan)
+            for g in range(n_groups):
+                a, n = starts[g], stops[g] - starts[g]
+                best, best_score = 0, -np.inf
+                for i in range(n):
+                    if ok[a + i]:
+                        penalty = min(np.float64(dist[a + i] / f_prior), cap_row)
+                        if vote == 1 and math.isfinite(pred[g]):
+                            penalty = penalty + np.float64(abs(zc[a + i] - pred[g]) / f_posture)
+                        score = np.float64(count[g, i]) - penalty
+                        if score > best_score:
+                            best, best_score = i, score
+                size, near, k = 0, 0, 0
+                for j in range(n):
+                    members[j] = support[g, best, j]
+                    if members[j]:
+                        size += 1
+                        near += dist[a + j] <= f_sigma
+                        buf[k] = zc[a + j]
+                        k += 1
+                center[g] = _median(buf, k)
+                trust[g] = size >= min_count or (size >= 1 and 2 * near >= size)
+                split[g] = False
+                for j in range(n):
+                    split[g] = split[g] or (ok[a + j] and not members[j])
+                any_split = any_split or split[g]
+        backoff[r] = False
+        if math.isfinite(backoff_gate):
+            nearest = np.float32(np.inf)
+            for p in range(n_post):
+                t = np.float32(0.0)
+                for g in range(n_groups):
+                    d = (center[g] if trust[g] else np.float32(0.0)) - postures[p, g]
+                    t = t + (d * d if trust[g] else np.float32(0.0))
+                nearest = min(nearest, t)
+            backoff[r] = np.float32(math.sqrt(nearest)) > f_backoff
+        for g in range(n_groups):
+            for s in range(starts[g], stops[g]):
+                half = f_width * peer[s]
+                gate_out[r, s] = half
+                trusted_out[r, s] = trust[g]
+                if trust[g]:
+                    ratio[r, s] = abs(zc[s] - center[g]) / half if ok[s] else np.float32(np.inf)
+                    imputed[r, s] = mean[s] + std[s] * center[g]
+                else:
+                    ratio[r, s] = np.float32(np.nan)
+                    imputed[r, s] = np.float32(np.nan)
+    return 0
+
+
+def available() -> bool:
+    """Whether numba imports here (it is optional: ``pip install 'softleg[fast]'``); tried once per process."""
+    global _TRIED
+    if not _TRIED:
+        _TRIED = True
+        try:
+            _compiled()
+        except ImportError:
+            pass  # no numba: the numpy path runs instead
+    return "peer_rows" in _JIT
+
+
+def _compiled() -> dict[str, Callable]:
+    """numba's dispatcher of :func:`_peer_rows` (imports numba; ImportError when it cannot)."""
+    if "peer_rows" not in _JIT:
+        import numba
+
+        jit = numba.njit(cache=True, nogil=True, error_model="numpy")
+        globals()["_median"] = jit(_median)  # a module global the row function calls: rebound, the call is compiled
+        _JIT["peer_rows"] = jit(_peer_rows)
+    return _JIT
+
+
+def peer_rows(
+    y: np.ndarray,
+    mu: np.ndarray,
+    sigma: np.ndarray,
+    before: np.ndarray,
+    calibration: Any,
+    starts: np.ndarray,
+    stops: np.ndarray,
+    **params: float,
+) -> tuple[np.ndarray, ...]:
+    """The compiled peer test of (R, S) rows: ratio, trusted, imputed, roughness, last_z, scale, backoff (R,)."""
+    cal = calibration
+    rows, s = y.shape
+    out = [np.empty((rows, s), np.float32) for _ in range(6)]
+    out[1] = np.empty((rows, s), np.bool_)
+    backoff = np.empty(rows, np.bool_)
+    _JIT["peer_rows"](
+        y, mu, sigma, before, cal.mean, cal.std, cal.low, cal.high, cal.scale, cal.postures, starts, stops,
+        float(params["width"]), float(params["prior"]), float(params["cap"]), int(params["min_count"]),
+        float(params["n_sigma"]), float(params["range_margin"]), float(params["posture_prior"]),
+        float(params["backoff_gate"]), *out, backoff,
+    )  # fmt: skip
+    return (*out, backoff)
