@@ -1074,8 +1074,12 @@ def _figures(cfg, vote, impute, scaling, info, out: Path) -> list[Path]:
     if info.get("shipped"):
         ref = [_mean(_pick(scaling, "rmse", seconds="shipped", scenario=n)) for n in ["normal", *PAPER_FAULTS]]
         ax.axhline(_mean(ref), color="grey", ls="--", lw=1, label="shipped estimator (with loop data), mean")
-    ax.set_xscale("log", base=2)
-    ax.set_xticks(list(cfg.scaling_seconds), [f"{s:g}" for s in cfg.scaling_seconds])
+    if done:  # a log axis of no point is an error (a run with --no-train and no trained points)
+        ax.set_xscale("log", base=2)
+        ax.set_xticks(list(cfg.scaling_seconds), [f"{s:g}" for s in cfg.scaling_seconds])
+    else:
+        ax.text(0.5, 0.5, "no data-scaling point trained\n(softleg ablate without --no-train trains them)",
+                ha="center", va="center", transform=ax.transAxes)  # fmt: skip
     ax.set_xlabel("proprioception training data [s]")
     ax.set_ylabel("knee RMSE [deg]")
     ax.set_title(f"{cfg.model}: TDFNN data scaling (30 % faults, with detection)")

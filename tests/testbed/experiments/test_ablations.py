@@ -89,6 +89,12 @@ def test_quick_report_tables_are_complete(tmp_path):
     # A rerun reuses every cached study and the trained point: the same report.
     again = run_ablations(cfg, est, tmp_path / "out", tmp_path / "run", progress=False)
     assert again.read_text() == text
+    # --no-train where no point was trained (a fresh machine's `make results`): the report without the curve.
+    untrained = dataclasses.replace(cfg, scaling_seconds=(30.0,))
+    bare = run_ablations(untrained, est, tmp_path / "bare", tmp_path / "run", train=False, progress=False).read_text()
+    (row,) = [r for r in bare.splitlines() if r.startswith("| 30 | ")]
+    assert "not trained in this run folder" in row and "±" not in row, row
+    assert (tmp_path / "bare" / "ablation_scaling.png").read_bytes()[:4] == b"\x89PNG"
 
 
 def test_held_trials_hold_the_knee_and_the_shipped_lstm_is_surprised(tmp_path):
