@@ -111,11 +111,18 @@ class IIRFilter:
         """Filter a whole (T, J) signal from rest (the streaming state is untouched)."""
         x = np.asarray(x, float)
         out = np.empty_like(x)
-        saved = (self._x, self._y)
-        self.reset()
+        if not len(x):
+            return out
+        # step()'s arithmetic on histories shifted in place (its concatenates cost more than the sums)
+        b0, b, a = self.b[0], self.b[1:], self.a[1:]
+        px = np.repeat(x[:1], self.order, axis=0)
+        py = np.repeat(self.dc_gain * x[:1], self.order, axis=0)
         for t in range(len(x)):
-            out[t] = self.step(x[t])
-        self._x, self._y = saved
+            y = b0 * x[t] + b @ px - a @ py
+            if self.order:
+                px[1:], px[0] = px[:-1], x[t]
+                py[1:], py[0] = py[:-1], y
+            out[t] = y
         return out
 
 

@@ -645,7 +645,15 @@ def hold_through_backoff(
     run = _state_copy(run, shape[:-1], np.int64)
     held = np.zeros(shape, bool) if held is None else _state_copy(held, shape, bool)
     anchor = np.full(shape, np.nan, np.float32) if anchor is None else _state_copy(anchor, shape, np.float32)
-    for t in range(len(zeroed)):
+    backoff = np.asarray(backoff, bool)
+    # A step where no stream backs off changes no reading, and the state after it is that step's own
+    # removals and offsets whatever came before: only the back-off steps (and the plain step before
+    # each) need the loop, a few percent of a recording.
+    steps = np.flatnonzero(backoff.reshape(len(zeroed), -1).any(axis=1))
+    done = -1  # the last step whose state is in (run, held, anchor)
+    for t in steps:
+        if t - 1 > done:
+            run, held, anchor = _plain_state(zeroed, fill, mu, t - 1, run)
         b = backoff[t]
         run = np.where(b, run + 1, 0)
         keep = (b & (run <= hold))[..., None]
@@ -655,7 +663,15 @@ def hold_through_backoff(
         fill[t] = np.where(keep, mu[t] + anchor, fill[t])
         held = np.where(b[..., None], held, zeroed[t])
         anchor = np.where(b[..., None], anchor, offset)
+        done = t
+    if len(zeroed) - 1 > done:
+        run, held, anchor = _plain_state(zeroed, fill, mu, len(zeroed) - 1, run)
     return zeroed, fill, run, held, anchor
+
+
+def _plain_state(zeroed, fill, mu, t: int, run: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`hold_through_backoff`'s state after step ``t``, where no stream backed off."""
+    return np.zeros_like(run), zeroed[t].copy(), fill[t] - mu[t]
 
 
 def rezero(

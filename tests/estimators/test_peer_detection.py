@@ -126,6 +126,52 @@ def test_the_detector_backs_off_where_the_consensus_is_no_posture():
     assert backed.zeroed[:, 33].all() and backed.zeroed.sum() == 4  # only the invalid reading is removed
 
 
+def _hold_reference(zeroed, fill, mu, backoff, hold, run, held, anchor):
+    """:func:`hold_through_backoff` as its docstring says it, every step in turn (the batch skips some)."""
+    zeroed, fill = zeroed.copy(), fill.copy()
+    for t in range(len(zeroed)):
+        b = backoff[t]
+        run = np.where(b, run + 1, 0)
+        keep = (b & (run <= hold))[..., None]
+        zeroed[t] |= keep & held
+        offset = fill[t] - mu[t]
+        anchor = np.where(np.isnan(anchor), offset, anchor)
+        fill[t] = np.where(keep, mu[t] + anchor, fill[t])
+        held = np.where(b[..., None], held, zeroed[t])
+        anchor = np.where(b[..., None], anchor, offset)
+    return zeroed, fill, run, held, anchor
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_a_recording_held_through_backoffs_equals_every_step_in_turn(seed):
+    rng = np.random.default_rng(seed)
+    t, n, s = 300, 3, 5
+    zeroed = rng.random((t, n, s)) < 0.2
+    backoff = np.zeros((t, n), bool)
+    for start in rng.integers(0, t - 8, 12):  # short back-offs of some streams, some at the edges
+        backoff[start : start + rng.integers(1, 8), rng.integers(0, n)] = True
+    backoff[:2, 0] = backoff[-3:, 1] = True
+    backoff[150:154, 2] = backoff[155:158, 2] = True  # one plain step between two back-offs...
+    backoff[154] = False  # ...of no stream
+    fill = rng.normal(size=(t, n, s)).astype(np.float32)
+    mu = rng.normal(size=(t, n, s)).astype(np.float32)
+    mu[5:9, 1, 2] = np.nan  # a NaN prediction: the anchor restarts after it
+    state = (np.full(n, 2), zeroed[0], np.full((n, s), np.nan, np.float32))
+    whole = hold_through_backoff(zeroed, fill, mu, backoff, 3, *state)
+    want = _hold_reference(zeroed, fill, mu, backoff, 3, *state)
+    for got, expected in zip(whole, want, strict=True):
+        np.testing.assert_array_equal(got, expected)
+    assert (whole[0] & ~zeroed).any()  # some removals were held
+    # streamed step by step, the same again
+    steps = []
+    for k in range(t):
+        out = hold_through_backoff(zeroed[k : k + 1], fill[k : k + 1], mu[k : k + 1], backoff[k : k + 1], 3, *state)
+        steps.append(out[:2])
+        state = out[2:]
+    np.testing.assert_array_equal(whole[0], np.concatenate([a for a, _ in steps]))
+    np.testing.assert_array_equal(whole[1], np.concatenate([b for _, b in steps]))
+
+
 def test_removals_hold_through_the_first_steps_of_a_backoff_only():
     zeroed = np.zeros((9, 3), bool)
     zeroed[:3, 0] = True  # sensor 0 caught before the back-off
