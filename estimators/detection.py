@@ -347,13 +347,12 @@ def peer_test(
 
 
 def _compiled_rows(y, mu, sigma, prev_z, groups: list[slice]) -> tuple[np.ndarray, ...] | None:
-    """(y, mu, sigma, before) as (R, S) float32 rows for the compiled path, or None where numpy runs.
+    """(y, mu, sigma) as (R, S) float32 rows and ``before`` (streams, S) for the compiled path, or None.
 
-    The compiled test (:mod:`estimators.detection_jit`) takes one streaming step of float32 arrays (what
-    the estimator's ``step`` hands it); a recording, other dtypes or an install without numba run the
-    numpy path, which is as fast per row on long arrays.
+    The compiled test (:mod:`estimators.detection_jit`) takes float32 arrays (what the estimator hands
+    it); other dtypes or an install without numba run the numpy path.
     """
-    if len(y) != 1 or not all(getattr(a, "dtype", None) == np.float32 for a in (y, mu, sigma)):
+    if not len(y) or not all(getattr(a, "dtype", None) == np.float32 for a in (y, mu, sigma)):
         return None
     if np.shape(mu) != y.shape or np.shape(sigma) != y.shape:
         return None
@@ -369,11 +368,11 @@ def _compiled_rows(y, mu, sigma, prev_z, groups: list[slice]) -> tuple[np.ndarra
     s = y.shape[-1]
     before = np.full(y.shape[1:], np.nan, np.float32) if prev_z is None else np.asarray(prev_z, np.float32)
     rows = [np.ascontiguousarray(a, np.float32).reshape(-1, s) for a in (y, mu, sigma, before)]
-    return (*rows, y.shape)
+    return (*rows, y.shape)  # time-major: row r's step before is row r - len(before)
 
 
 def _peer_test_compiled(fast, calibration: PeerCalibration, groups: list[slice], **params) -> PeerResult:
-    """:func:`peer_test` of one streaming step through the compiled kernel (the same numbers)."""
+    """:func:`peer_test` through the compiled kernel (the same numbers)."""
     from estimators import detection_jit
 
     y, mu, sigma, before, full = fast
@@ -388,7 +387,7 @@ def _peer_test_compiled(fast, calibration: PeerCalibration, groups: list[slice],
         imputed=imputed.reshape(full),
         backoff=backoff.reshape(full[:-1]),
         roughness=roughness.reshape(full),
-        last_z=last_z.reshape(full[1:]),
+        last_z=last_z.reshape(full)[-1].copy(),
         scale=scale.reshape(full),
     )
 

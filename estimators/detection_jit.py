@@ -1,14 +1,15 @@
-"""The peer test of one streaming step compiled by numba (optional: ``pip install 'softleg[fast]'``).
+"""The peer test compiled by numba (optional: ``pip install 'softleg[fast]'``).
 
 :func:`estimators.detection.peer_test` is written for whole recordings: a few dozen numpy calls over
 (T, G, n, n) arrays. On one streaming step those arrays hold a few hundred numbers and the calls'
 overhead is the cost: about 40 % of a step of the shipped estimator (issue 13's step latency). Here
-the same test runs as one compiled loop over the rows of a step. Every operation is the numpy path's,
-in its order and in its dtypes (float32 where numpy computes in float32, float64 where it promotes;
-python-float parameters rounded to float32 where numpy's weak scalars are), so the results are the
-same numbers (``tests/estimators/test_detection_jit.py`` holds it on recorded and random readings).
-The compiled function is cached on disk; without numba, or where it does not import, the numpy path
-runs. ``estimators`` stays a library of numpy + torch: numba only makes it faster.
+the same test runs as one compiled loop over the rows (steps of streams), for a step or a recording.
+Every operation is the numpy path's, in its order and in its dtypes (float32 where numpy computes in
+float32, float64 where it promotes; python-float parameters rounded to float32 where numpy's weak
+scalars are), so the results are the same numbers (``tests/estimators/test_detection_jit.py`` holds
+it on random faulty readings, streamed and whole). The compiled function is cached on disk; without
+numba, or where it does not import, the numpy path runs. ``estimators`` stays a library of numpy +
+torch: numba only makes it faster.
 """
 
 from __future__ import annotations
@@ -33,11 +34,15 @@ def _median(values: np.ndarray, k: int) -> np.float32:
 
 
 def _peer_rows(
-    y, mu, sigma, before, mean, std, low, high, scale, postures, starts, stops,
+    y, mu, sigma, before, n_streams, mean, std, low, high, scale, postures, starts, stops,
     width, prior, cap, min_count, n_sigma, range_margin, posture_prior, backoff_gate,
     ratio, trusted_out, imputed, roughness, last_z, gate_out, backoff,
 ):  # fmt: skip
-    """The peer test of each row of (R, S) readings, written into the output arrays (see ``peer_test``)."""
+    """The peer test of each row of (R, S) readings, written into the output arrays (see ``peer_test``).
+
+    Rows are time-major steps of ``n_streams`` streams: row r's step before is row r - n_streams, or
+    ``before`` (n_streams, S) for the first step.
+    """
     n_rows, s_count = y.shape
     n_groups = starts.shape[0]
     n_post = postures.shape[0]
@@ -73,7 +78,7 @@ def _peer_rows(
                 good = good and y[r, s] >= low[s] - span and y[r, s] <= high[s] + span
             ok[s] = good
             z[s] = zs if good else np.float32(np.nan)
-            dz[s] = z[s] - before[r, s]
+            dz[s] = z[s] - (before[r, s] if r < n_streams else last_z[r - n_streams, s])
             last_z[r, s] = z[s]
         for g in range(n_groups):  # each muscle's median step change
             k = 0
@@ -223,14 +228,19 @@ def peer_rows(
     stops: np.ndarray,
     **params: float,
 ) -> tuple[np.ndarray, ...]:
-    """The compiled peer test of (R, S) rows: ratio, trusted, imputed, roughness, last_z, scale, backoff (R,)."""
+    """The compiled peer test of (R, S) rows, time-major steps of ``len(before)`` streams.
+
+    Returns:
+        ratio, trusted, imputed, roughness, the standardised readings (the last ``len(before)`` rows are
+        the next call's ``prev_z``), scale, each (R, S), and backoff (R,).
+    """
     cal = calibration
     rows, s = y.shape
     out = [np.empty((rows, s), np.float32) for _ in range(6)]
     out[1] = np.empty((rows, s), np.bool_)
     backoff = np.empty(rows, np.bool_)
     _JIT["peer_rows"](
-        y, mu, sigma, before, cal.mean, cal.std, cal.low, cal.high, cal.scale, cal.postures, starts, stops,
+        y, mu, sigma, before, len(before), cal.mean, cal.std, cal.low, cal.high, cal.scale, cal.postures, starts, stops,
         float(params["width"]), float(params["prior"]), float(params["cap"]), int(params["min_count"]),
         float(params["n_sigma"]), float(params["range_margin"]), float(params["posture_prior"]),
         float(params["backoff_gate"]), *out, backoff,

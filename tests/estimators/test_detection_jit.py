@@ -1,4 +1,4 @@
-"""The compiled peer test of a streaming step gives the numpy path's numbers exactly (issue 13's step latency)."""
+"""The compiled peer test gives the numpy path's numbers exactly, streamed or on a recording (issue 13's latency)."""
 
 import numpy as np
 import pytest
@@ -47,6 +47,16 @@ OPTIONS = [
 ]
 
 
+FIELDS = ("ratio", "trusted", "imputed", "backoff", "roughness", "last_z", "scale")
+
+
+def _same(a, b):
+    for name in FIELDS:
+        x, w = getattr(a, name), getattr(b, name)
+        assert x.dtype == w.dtype and x.shape == w.shape, name
+        np.testing.assert_array_equal(x, w, err_msg=name)  # NaN where NaN; every number the same
+
+
 @pytest.mark.parametrize("groups", [GROUPS, UNEVEN], ids=["equal", "uneven"])
 @pytest.mark.parametrize("options", OPTIONS, ids=["plain", "shipped-like", "range"])
 def test_compiled_streaming_steps_equal_the_numpy_path(monkeypatch, groups, options):
@@ -63,12 +73,16 @@ def test_compiled_streaming_steps_equal_the_numpy_path(monkeypatch, groups, opti
             prev = r.last_z
             steps.append(r)
         results.append(steps)
-    fields = ("ratio", "trusted", "imputed", "backoff", "roughness", "last_z", "scale")
     for a, b in zip(*results, strict=True):
-        for name in fields:
-            x, w = getattr(a, name), getattr(b, name)
-            assert x.dtype == w.dtype and x.shape == w.shape, name
-            np.testing.assert_array_equal(x, w, err_msg=name)  # NaN where NaN; every number the same
+        _same(a, b)
+    # the whole recording at once, compiled, and numpy's batch path (from a known step before)
+    monkeypatch.undo()
+    whole = peer_test(y[1:], mu[1:], sigma[1:], cal, groups, prev_z=results[1][0].last_z, **options)
+    _numpy(monkeypatch)
+    numpy_whole = peer_test(y[1:], mu[1:], sigma[1:], cal, groups, prev_z=results[1][0].last_z, **options)
+    _same(whole, numpy_whole)
+    stacked = [np.concatenate([r.ratio for r in results[1][1:]]), whole.ratio]
+    np.testing.assert_array_equal(*stacked)  # and the recording is its steps
     backoffs = np.array([r.backoff for r in results[0]])
     trusted = np.array([r.trusted for r in results[0]])
     if "backoff_gate" in options:
@@ -84,12 +98,15 @@ def test_an_estimator_streams_the_same_numbers_compiled_and_not(monkeypatch):
     y = y[:, 1] * 30.0  # a lost and an infinite sensor
     y[60:, 20:26] += 3.0  # offsets
     u = np.zeros((len(y), 4), np.float32)
-    runs = []
+    runs, batches = [], []
     for compiled in (True, False):
         if not compiled:
             _numpy(monkeypatch)
         est.reset()
         runs.append([est.step(u[t], y[t]) for t in range(len(y))])
+        batches.append(est.estimate(u, y))
+    for name in ("angles", "zeroed", "anomaly", "mu"):
+        np.testing.assert_array_equal(getattr(batches[0], name), getattr(batches[1], name), err_msg=name)
     for a, b in zip(*runs, strict=True):
         np.testing.assert_array_equal(a.angles, b.angles)
         np.testing.assert_array_equal(a.zeroed, b.zeroed)
@@ -97,18 +114,21 @@ def test_an_estimator_streams_the_same_numbers_compiled_and_not(monkeypatch):
     assert 0 < np.mean([r.zeroed.mean() for r in runs[0]]) < 1
 
 
-def test_recordings_and_other_dtypes_take_the_numpy_path(monkeypatch):
+def test_other_dtypes_and_layouts_take_the_numpy_path(monkeypatch):
     cal = _cal(GROUPS)
     y, mu, sigma = _streams(seed=2)
     called = []
     real = detection_jit.peer_rows
     monkeypatch.setattr(detection_jit, "peer_rows", lambda *a, **k: called.append(1) or real(*a, **k))
     kw = dict(width=4.0, prior=2.0, cap=3.0, min_count=3, n_sigma=3.0)
-    peer_test(y[:5], mu[:5], sigma[:5], cal, GROUPS, **kw)  # five steps: numpy
-    peer_test(y[:1].astype(np.float64), mu[:1], sigma[:1], cal, GROUPS, **kw)  # float64 readings: numpy
+    peer_test(y[:1].astype(np.float64), mu[:1], sigma[:1], cal, GROUPS, **kw)  # float64 readings
+    peer_test(y[:5], mu[:5], sigma[:5], cal, GROUPS, prev_z=np.zeros(S, np.float32), **kw)  # broadcast state
+    shuffled = [slice(10, 20), slice(0, 10), slice(20, 30), slice(30, 40)]  # muscles out of sensor order
+    peer_test(y[:1], mu[:1], sigma[:1], _cal(shuffled), shuffled, **kw)
     assert called == []
     peer_test(y[:1], mu[:1], sigma[:1], cal, GROUPS, **kw)
-    assert called == [1]
+    peer_test(y[:5, 0], mu[:5, 0], sigma[:5, 0], cal, GROUPS, **kw)  # (T, S): one stream's recording
+    assert called == [1, 1]
 
 
 def test_without_numba_the_numpy_path_runs(monkeypatch):
