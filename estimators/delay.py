@@ -99,31 +99,30 @@ class IIRFilter:
         """Filter one sample (J,) and return the output (J,)."""
         x = np.asarray(x, float)
         if self._x is None:
-            self._x = np.repeat(x[None], self.order, axis=0)
-            self._y = np.repeat(self.dc_gain * x[None], self.order, axis=0)
-        y = self.b[0] * x + self.b[1:] @ self._x - self.a[1:] @ self._y
-        if self.order:
-            self._x = np.concatenate([x[None], self._x[:-1]])
-            self._y = np.concatenate([y[None], self._y[:-1]])
-        return y
+            self._x, self._y = self._rest(x)
+        return self._advance(x, self._x, self._y)
 
     def filter(self, x: np.ndarray) -> np.ndarray:
         """Filter a whole (T, J) signal from rest (the streaming state is untouched)."""
         x = np.asarray(x, float)
         out = np.empty_like(x)
-        if not len(x):
-            return out
-        # step()'s arithmetic on histories shifted in place (its concatenates cost more than the sums)
-        b0, b, a = self.b[0], self.b[1:], self.a[1:]
-        px = np.repeat(x[:1], self.order, axis=0)
-        py = np.repeat(self.dc_gain * x[:1], self.order, axis=0)
-        for t in range(len(x)):
-            y = b0 * x[t] + b @ px - a @ py
-            if self.order:
-                px[1:], px[0] = px[:-1], x[t]
-                py[1:], py[0] = py[:-1], y
-            out[t] = y
+        if len(x):
+            px, py = self._rest(x[0])
+            for t in range(len(x)):
+                out[t] = self._advance(x[t], px, py)
         return out
+
+    def _rest(self, x0: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(order, J) input and output histories at rest at ``x0``."""
+        return np.repeat(x0[None], self.order, axis=0), np.repeat(self.dc_gain * x0[None], self.order, axis=0)
+
+    def _advance(self, x: np.ndarray, px: np.ndarray, py: np.ndarray) -> np.ndarray:
+        """One sample's output; the histories (newest first) are shifted in place."""
+        y = self.b[0] * x + self.b[1:] @ px - self.a[1:] @ py
+        if self.order:
+            px[1:], px[0] = px[:-1], x
+            py[1:], py[0] = py[:-1], y
+        return y
 
 
 @dataclass(frozen=True)

@@ -67,10 +67,8 @@ def _per_muscle(z: np.ndarray, groups: list[slice], reduce) -> np.ndarray:
     Equal, contiguous groups (the usual layout) go through one vectorized pass over all muscles; any
     other layout one muscle at a time.
     """
-    sizes = {sl.stop - sl.start for sl in groups}
-    contiguous = all(a.stop == b.start for a, b in zip(groups, groups[1:], strict=False))
-    if len(sizes) == 1 and contiguous and groups[0].start == 0 and groups[-1].stop == z.shape[-1]:
-        n = sizes.pop()
+    if _is_uniform(groups, z.shape[-1]):
+        n = groups[0].stop - groups[0].start
         return reduce(z.reshape(*z.shape[:-1], len(groups), n)).repeat(n, axis=-1)
     out = np.zeros_like(z)
     for sl in groups:
@@ -358,8 +356,7 @@ def _compiled_rows(y, mu, sigma, prev_z, groups: list[slice]) -> tuple[np.ndarra
         return None
     if prev_z is not None and np.shape(prev_z) != y.shape[1:]:
         return None
-    covered = groups[0].start == 0 and groups[-1].stop == y.shape[-1]
-    if not covered or any(a.stop != b.start for a, b in zip(groups, groups[1:], strict=False)):
+    if not _covers_in_order(groups, y.shape[-1]):
         return None  # the kernel writes each muscle's sensors: every sensor in one muscle, in order
     from estimators import detection_jit
 
@@ -392,10 +389,14 @@ def _peer_test_compiled(fast, calibration: PeerCalibration, groups: list[slice],
     )
 
 
-def _is_uniform(groups: list[slice], n_sensors: int) -> bool:
-    sizes = {sl.stop - sl.start for sl in groups}
+def _covers_in_order(groups: list[slice], n_sensors: int) -> bool:
+    """Whether the groups tile sensors 0..n_sensors-1 in order, each sensor in one group."""
     contiguous = all(a.stop == b.start for a, b in zip(groups, groups[1:], strict=False))
-    return len(sizes) == 1 and contiguous and groups[0].start == 0 and groups[-1].stop == n_sensors
+    return contiguous and groups[0].start == 0 and groups[-1].stop == n_sensors
+
+
+def _is_uniform(groups: list[slice], n_sensors: int) -> bool:
+    return len({sl.stop - sl.start for sl in groups}) == 1 and _covers_in_order(groups, n_sensors)
 
 
 def _muscle_blocks(groups: list[slice], n_sensors: int) -> list[tuple[slice, int, int]]:
