@@ -41,6 +41,12 @@ DETECTION_FIELDS = (
     "cusum_alarm",
     "peer_rough",
     "rezero_window",
+    "offset_window",
+    "offset_width",
+    "offset_tau",
+    "offset_kappa",
+    "offset_prior",
+    "offset_min_ref",
 )
 # Fields of the output filter that inverts the sensors' delay: they act after the networks, so they may
 # change on a trained estimator too (the delay model itself, delay_zeta and delay_omega_n, may not: the
@@ -149,6 +155,20 @@ class EstimatorConfig:
     """Peer test: give a removed reading of a trusted muscle back less its running offset against the
     consensus, remembered over this many steps (:func:`estimators.detection.rezero`), where it then fits
     the gate; 0: removed readings are filled as ``replace`` says."""
+    offset_window: int = 0
+    """Take each sensor's steady offset from its muscle's reference group (the sensors the LSTM agrees
+    with in the long run) off its reading before the tests, remembered over this many steps
+    (:func:`estimators.detection.keep_offsets`); 0: off (readings are judged as they read)."""
+    offset_width: float = 0.3
+    """:func:`estimators.detection.keep_offsets`' ``width`` (standardised units)."""
+    offset_tau: float = 0.3
+    """Smallest offset taken off (standardised units)."""
+    offset_kappa: float = 3.0
+    """Largest spread of a corrected sensor about its offset, in its reference group's spreads."""
+    offset_prior: float = 0.02
+    """Standardised units of a candidate reference group's long-run residual that cost it one vote."""
+    offset_min_ref: int = 1
+    """Fewest sensors of a reference group."""
 
     # ------------------------------------------------------------------------------------- TDFNN
     window: int = 20
@@ -232,11 +252,12 @@ class EstimatorConfig:
         positive = (
             "lstm_hidden", "lstm_layers", "seq_len", "lstm_stride", "lstm_batch", "window", "conv_channels",
             "kernel_size", "pool_size", "tdfnn_batch", "tdfnn_repeats", "vote_window", "peer_min",
+            "offset_min_ref",
         )  # fmt: skip
         for name in positive:
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"config field {name} must be >= 1, got {getattr(self, name)}")
-        for name in ("backoff_hold", "rezero_window"):
+        for name in ("backoff_hold", "rezero_window", "offset_window"):
             value = getattr(self, name)
             if not (float(value) == int(value) and value >= 0):
                 raise ValueError(f"config field {name} must be a whole number of steps >= 0, got {value}")
@@ -255,6 +276,9 @@ class EstimatorConfig:
             raise ValueError(f"config field common_mode must be one of {COMMON_MODES}, got {self.common_mode!r}")
         if not self.consensus_prior > 0:
             raise ValueError(f"consensus_prior must be positive, got {self.consensus_prior}")
+        for name in ("offset_width", "offset_tau", "offset_kappa", "offset_prior"):
+            if not (np.isfinite(getattr(self, name)) and getattr(self, name) > 0):
+                raise ValueError(f"config field {name} must be a positive number, got {getattr(self, name)}")
         if not self.consensus_gate >= 0:
             raise ValueError(f"consensus_gate must be >= 0 (inf allowed), got {self.consensus_gate}")
         if self.replace not in REPLACE_MODES:

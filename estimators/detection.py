@@ -561,6 +561,7 @@ class DetectorState:
         bias: (..., S) each removed sensor's estimated offset against its muscle's consensus
             (:func:`rezero`), or None.
         bias_count: (..., S) steps that estimate averages (0: none), or None.
+        offsets: (..., S, 4) :func:`keep_offsets`' running level, offset, spread and step count, or None.
     """
 
     run: int | np.ndarray = 0
@@ -572,6 +573,7 @@ class DetectorState:
     anchor: np.ndarray | None = field(default=None, compare=False)
     bias: np.ndarray | None = field(default=None, compare=False)
     bias_count: np.ndarray | None = field(default=None, compare=False)
+    offsets: np.ndarray | None = field(default=None, compare=False)
 
 
 @dataclass(frozen=True)
@@ -746,6 +748,96 @@ def rezero(
     return fill, back, bias, count
 
 
+OFFSET_STATE = 4  # keep_offsets' state per sensor: level, offset, spread, steps
+_SPREAD_FLOOR = np.float32(0.05)  # standardised units a steady sensor's spread may exceed its reference's by
+
+
+def keep_offsets(
+    z: np.ndarray,
+    z_mu: np.ndarray,
+    groups: list[slice],
+    *,
+    window: int,
+    width: float,
+    tau: float,
+    kappa: float,
+    prior: float,
+    min_ref: int = 1,
+    state: np.ndarray | None = None,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Each sensor's steady offset from its muscle's reference group, to take off instead of removing it.
+
+    An Offset keeps the motion's shape: the sensor still measures its muscle from another zero, and
+    removing it throws that away (most of a muscle's sensors offset, removal leaves the net one or two).
+    Per sensor this keeps ``level``, a running mean (the mean of the steps so far, an exponential one of
+    ``window`` steps after that) of its standardised residual against the LSTM's prediction. A vote over
+    the levels of a muscle's sensors picks its reference group: each level a candidate, supported by the
+    levels within ``width`` of it, charged one vote per ``prior`` of its own size, so a small ``prior``
+    makes the group the LSTM agrees with in the long run the reference even when it is one sensor of
+    twenty (a free-leg model errs from step to step, but much less in the long run). Every other sensor
+    keeps ``offset``, a running mean of its reading less the reference group's median reading, and
+    ``spread`` (of that difference about it); it is corrected by ``offset`` once ``window / 2`` steps
+    are in the mean, where ``|offset| > tau`` and its spread is at most ``kappa`` times the reference's
+    (plus a small floor): a Lost or Stuck sensor does not keep the motion's shape. The world holding or
+    loading the leg moves all of a muscle's sensors alike and corrects none.
+
+    Args:
+        z: (T, ..., S) standardised readings (NaN where invalid).
+        z_mu: The LSTM's prediction, standardised alike.
+        groups: Sensor slices per muscle (contiguous, in order).
+        window: Steps the means remember (> 0).
+        width: Levels within this distance support a candidate (standardised units).
+        tau: Smallest offset corrected (standardised units).
+        kappa: Largest spread of a corrected sensor, in its reference's spreads.
+        prior: Standardised units of a candidate's level that cost one vote (> 0).
+        min_ref: Fewest sensors of a reference group.
+        state: (..., S, 4) the state before the first step (None: a fresh start).
+
+    Returns:
+        ``(shift, corrected, state)``: (T, ..., S) what to take off each reading (standardised units, 0
+        where not corrected), where a reading is corrected, and the state after the last step.
+    """
+    if window < 1:
+        raise ValueError(f"keep_offsets needs a window of at least 1 step, got {window}")
+    if not prior > 0:
+        raise ValueError(f"keep_offsets needs a positive prior, got {prior}")
+    z = np.asarray(z, np.float32)
+    shape = z.shape[1:]
+    full = (*shape, OFFSET_STATE)
+    st = np.zeros(full, np.float32) if state is None else _state_copy(state, full, np.float32)
+    level, offset, spread, count = (st[..., i].copy() for i in range(OFFSET_STATE))
+    shift = np.zeros(z.shape, np.float32)
+    corrected = np.zeros(z.shape, bool)
+    blocks = _muscle_blocks(groups, shape[-1])
+    with np.errstate(invalid="ignore"):
+        e_all = z - np.asarray(z_mu, np.float32)
+        for t in range(len(z)):
+            e = e_all[t]
+            ok = np.isfinite(e)
+            count = np.where(ok, np.minimum(count + 1, window), count)
+            k = np.maximum(count, 1)
+            level = np.where(ok, level + (np.where(ok, e, 0) - level) / k, level)
+            for cols, g, n in blocks:
+                bshape = (*shape[:-1], g, n)
+                lv, okb, zb, kb, ob, sb = (a[..., cols].reshape(bshape) for a in (level, ok, z[t], k, offset, spread))
+                both = okb[..., :, None] & okb[..., None, :]
+                support = (np.abs(lv[..., :, None] - lv[..., None, :]) < width) & both
+                score = np.where(okb, support.sum(axis=-1) - np.abs(lv) / np.float32(prior), -np.inf)
+                win = score.argmax(axis=-1)
+                ref = np.take_along_axis(support, win[..., None, None], axis=-2)[..., 0, :]
+                update = okb & (ref.sum(axis=-1) >= min_ref)[..., None]
+                r = zb - _masked_median(np.where(ref, zb, 0), ref, 1)[..., None]
+                ob = np.where(update, ob + (r - ob) / kb, ob)
+                sb = np.where(update, sb + ((r - ob) ** 2 - sb) / kb, sb)
+                sd = np.sqrt(sb)
+                steady = sd <= np.float32(kappa) * _masked_median(sd, ref, 1)[..., None] + _SPREAD_FLOOR
+                fix = update & ~ref & (count[..., cols].reshape(bshape) >= window // 2) & (np.abs(ob) > tau) & steady
+                offset[..., cols], spread[..., cols] = ob.reshape(*shape[:-1], -1), sb.reshape(*shape[:-1], -1)
+                corrected[t][..., cols] = fix.reshape(*shape[:-1], -1)
+                shift[t][..., cols] = np.where(fix, ob, 0).reshape(*shape[:-1], -1)
+    return shift, corrected, np.stack([level, offset, spread, count], axis=-1)
+
+
 def _lstm_test(y, mu, sigma, n_sigma, groups, consensus_gate, common_mode_method, consensus_prior) -> np.ndarray:
     """The anomaly coefficient A of eq. 1, after removing each muscle's common mode if configured."""
     with np.errstate(over="ignore", invalid="ignore"):  # a reading near float32's limit is flagged, not warned
@@ -789,6 +881,12 @@ def process_readings(
     cusum_alarm: float = 0.0,
     peer_rough: float = 0.0,
     rezero_window: int = 0,
+    offset_window: int = 0,
+    offset_width: float = 0.3,
+    offset_tau: float = 0.3,
+    offset_kappa: float = 3.0,
+    offset_prior: float = 0.02,
+    offset_min_ref: int = 1,
     state: DetectorState | None = None,
 ) -> Processed:
     """Apply the tests and the zeroing rule to normalised readings.
@@ -831,6 +929,14 @@ def process_readings(
             of the two. 0 judges the reading's level alone.
         rezero_window: If > 0, removed readings of a trusted muscle come back less their running offset
             against the consensus (:func:`rezero`, this many steps' memory) where that fits the gate.
+        offset_window: If > 0 (and with a calibration and groups), readings are first corrected by their
+            steady offsets from their muscles' reference groups (:func:`keep_offsets`, this many steps'
+            memory); a corrected reading counts as removed (replaced by itself less its offset).
+        offset_width: :func:`keep_offsets`' ``width``.
+        offset_tau: :func:`keep_offsets`' ``tau``.
+        offset_kappa: :func:`keep_offsets`' ``kappa``.
+        offset_prior: :func:`keep_offsets`' ``prior``.
+        offset_min_ref: :func:`keep_offsets`' ``min_ref``.
         state: The detector's state after the previous step (None: a fresh start).
 
     Returns:
@@ -839,6 +945,15 @@ def process_readings(
     y = np.asarray(y, dtype=np.float32)
     state = state or DetectorState(run=run)
     invalid = invalid_readings(y)
+    offsets, kept = state.offsets, None
+    if fault_detection and offset_window > 0 and calibration is not None and groups:
+        with np.errstate(invalid="ignore"):
+            z = calibration.standardize(np.where(invalid, np.nan, y))
+        shift, kept, offsets = keep_offsets(
+            z, calibration.standardize(mu), groups, window=offset_window, width=offset_width, tau=offset_tau,
+            kappa=offset_kappa, prior=offset_prior, min_ref=offset_min_ref, state=state.offsets,
+        )  # fmt: skip
+        y = (y - shift * calibration.std).astype(np.float32)
     imputed, scale, prev_z, backoff = None, None, state.prev_z, np.zeros(y.shape[:-1], bool)
     args = (y, mu, sigma, n_sigma, groups, consensus_gate, common_mode_method, consensus_prior)
     if peer_width > 0 and calibration is not None and groups:
@@ -899,6 +1014,8 @@ def process_readings(
     else:
         rows = np.where(zeroed, fill, y)
     rows = rows.astype(np.float32, copy=False)
+    if kept is not None:  # a reading taken less its offset was replaced, if by itself less its offset
+        zeroed = zeroed | kept
     new_state = DetectorState(
         run=run,
         cusum=cusum,
@@ -909,6 +1026,7 @@ def process_readings(
         anchor=anchor,
         bias=bias,
         bias_count=bias_count,
+        offsets=offsets,
     )
     return Processed(
         rows=rows, zeroed=zeroed, anomaly=anomaly, flagged=flagged, cancelled=cancelled, run=run, state=new_state

@@ -23,7 +23,7 @@ import torch
 from estimators.calibration import PeerCalibration
 from estimators.config import RUNTIME_FIELDS, EstimatorConfig
 from estimators.delay import delay_model
-from estimators.detection import DetectorState, Processed, process_readings
+from estimators.detection import OFFSET_STATE, DetectorState, Processed, process_readings
 from estimators.layout import SensorLayout
 from estimators.lstm import FrozenLSTM, StochasticLSTM
 from estimators.normalization import Normalizer, as_list
@@ -305,6 +305,12 @@ class GracefulDegradationEstimator:
             cusum_alarm=c.cusum_alarm,
             peer_rough=c.peer_rough,
             rezero_window=c.rezero_window,
+            offset_window=c.offset_window,
+            offset_width=c.offset_width,
+            offset_tau=c.offset_tau,
+            offset_kappa=c.offset_kappa,
+            offset_prior=c.offset_prior,
+            offset_min_ref=c.offset_min_ref,
             state=state,
         )
         return processed, sigma
@@ -494,6 +500,7 @@ class EstimatorBatch:
         self._anchor = np.full((self.n, s), np.nan, dtype=np.float32)
         self._bias = np.zeros((self.n, s), dtype=np.float32)
         self._bias_count = np.zeros((self.n, s), dtype=np.int64)
+        self._keep_state = np.zeros((self.n, s, OFFSET_STATE), dtype=np.float32)
         self.reset()
 
     @property
@@ -553,6 +560,7 @@ class EstimatorBatch:
         self._anchor[sel] = np.nan
         self._bias[sel] = 0.0
         self._bias_count[sel] = 0
+        self._keep_state[sel] = 0.0
 
     def _detector_state(self, rows: np.ndarray | slice) -> DetectorState:
         """The detector's state of some streams, as :func:`estimators.detection.process_readings` takes it."""
@@ -566,6 +574,7 @@ class EstimatorBatch:
             anchor=self._anchor[rows],
             bias=self._bias[rows],
             bias_count=self._bias_count[rows],
+            offsets=self._keep_state[rows],
         )
 
     def _keep_detector_state(self, rows: np.ndarray | slice, state: DetectorState) -> None:
@@ -580,6 +589,7 @@ class EstimatorBatch:
             (self._anchor, state.anchor),
             (self._bias, state.bias),
             (self._bias_count, state.bias_count),
+            (self._keep_state, state.offsets),
         )
         for mine, theirs in pairs:
             if theirs is not None:

@@ -370,9 +370,9 @@ def peer_estimator(trained):
     )
 
 
-@pytest.mark.parametrize("rezero_window", [0, 20])
-def test_streaming_equals_batch_with_the_peer_test_and_its_state(peer_estimator, trained, rezero_window):
-    peer_estimator = peer_estimator.with_options(rezero_window=rezero_window)
+@pytest.mark.parametrize("options", [{}, {"rezero_window": 20}, {"offset_window": 30}])
+def test_streaming_equals_batch_with_the_peer_test_and_its_state(peer_estimator, trained, options):
+    peer_estimator = peer_estimator.with_options(**options)
     test = trained.test
     y = offset_fault(test, np.arange(0, 40, 4))
     y[100:140, 10:20] *= 1.3  # a whole muscle off together
