@@ -14,12 +14,13 @@ within ``width`` of it, charged one vote per ``prior`` of ``|B|``: a small ``pri
 long-run level, a large one the majority). Every other sensor keeps ``D``, a running mean of its reading
 less the reference group's median reading, and is corrected by
 ``D`` where ``|D| > tau`` after ``window / 2`` steps and the spread of its difference from the reference
-is at most ``kappa`` times the reference's (a Lost or Stuck sensor does not keep the motion's shape).
+is at most ``kappa`` times the reference's (a Lost or Stuck sensor does not keep the motion's shape);
+with a finite ``jump`` a difference that far from ``D`` starts it afresh (a fault's onset, change or end).
 
 The ``stats`` table says why no variant can be both right and safe: the LSTM's healthy residual averaged
 over ``window`` steps against the size of the offset, in units of each sensor's healthy reading spread.
 
-    python benchmarks/weigh_keep_offsets.py [--model original] [--variants majority,lstm,strong]
+    python benchmarks/weigh_keep_offsets.py [--model original] [--variants majority,lstm,strong,jump]
         [--no-write]
 """
 
@@ -56,12 +57,14 @@ class Variant:
     kappa: float = 3.0
     prior: float = 1.0
     min_ref: int = 2
+    jump: float = float("inf")
 
 
 VARIANTS = {
     "majority": Variant(prior=1.0),
     "lstm": Variant(prior=0.1),
     "strong": Variant(prior=0.02, min_ref=1),
+    "jump": Variant(prior=0.02, min_ref=1, jump=0.5),
 }
 
 
@@ -87,7 +90,7 @@ def keep(est, y: np.ndarray, mu: np.ndarray, v: Variant) -> tuple[np.ndarray, np
         z = cal.standardize(nz.normalize_y(np.where(y >= 0, y, np.nan)))
     shift, corrected, _ = keep_offsets(
         z, cal.standardize(nz.normalize_y(mu)), est.layout.slices(), window=v.window, width=v.width, tau=v.tau,
-        kappa=v.kappa, prior=v.prior, min_ref=v.min_ref,
+        kappa=v.kappa, prior=v.prior, min_ref=v.min_ref, jump=v.jump,
     )  # fmt: skip
     return np.where(corrected, y - nz.denormalize_y(shift * cal.std), y), corrected
 

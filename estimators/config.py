@@ -47,6 +47,7 @@ DETECTION_FIELDS = (
     "offset_kappa",
     "offset_prior",
     "offset_min_ref",
+    "offset_jump",
 )
 # Fields of the output filter that inverts the sensors' delay: they act after the networks, so they may
 # change on a trained estimator too (the delay model itself, delay_zeta and delay_omega_n, may not: the
@@ -169,6 +170,9 @@ class EstimatorConfig:
     """Standardised units of a candidate reference group's long-run residual that cost it one vote."""
     offset_min_ref: int = 1
     """Fewest sensors of a reference group."""
+    offset_jump: float = float("inf")
+    """A sensor's difference from its reference this far (standardised units) from its running offset
+    starts the offset afresh (a fault's onset, change or end); inf: never."""
 
     # ------------------------------------------------------------------------------------- TDFNN
     window: int = 20
@@ -276,6 +280,8 @@ class EstimatorConfig:
             raise ValueError(f"config field common_mode must be one of {COMMON_MODES}, got {self.common_mode!r}")
         if not self.consensus_prior > 0:
             raise ValueError(f"consensus_prior must be positive, got {self.consensus_prior}")
+        if not self.offset_jump > 0:  # inf allowed
+            raise ValueError(f"config field offset_jump must be > 0 (inf allowed), got {self.offset_jump}")
         for name in ("offset_width", "offset_tau", "offset_kappa", "offset_prior"):
             if not (np.isfinite(getattr(self, name)) and getattr(self, name) > 0):
                 raise ValueError(f"config field {name} must be a positive number, got {getattr(self, name)}")

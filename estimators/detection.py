@@ -561,7 +561,7 @@ class DetectorState:
         bias: (..., S) each removed sensor's estimated offset against its muscle's consensus
             (:func:`rezero`), or None.
         bias_count: (..., S) steps that estimate averages (0: none), or None.
-        offsets: (..., S, 4) :func:`keep_offsets`' running level, offset, spread and step count, or None.
+        offsets: (..., S, 5) :func:`keep_offsets`' running level, offset and spread with their step counts, or None.
     """
 
     run: int | np.ndarray = 0
@@ -748,7 +748,7 @@ def rezero(
     return fill, back, bias, count
 
 
-OFFSET_STATE = 4  # keep_offsets' state per sensor: level, offset, spread, steps
+OFFSET_STATE = 5  # keep_offsets' state per sensor: level, its steps, offset, spread, their steps
 _SPREAD_FLOOR = np.float32(0.05)  # standardised units a steady sensor's spread may exceed its reference's by
 
 
@@ -763,6 +763,7 @@ def keep_offsets(
     kappa: float,
     prior: float,
     min_ref: int = 1,
+    jump: float = np.inf,
     state: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Each sensor's steady offset from its muscle's reference group, to take off instead of removing it.
@@ -776,10 +777,12 @@ def keep_offsets(
     makes the group the LSTM agrees with in the long run the reference even when it is one sensor of
     twenty (a free-leg model errs from step to step, but much less in the long run). Every other sensor
     keeps ``offset``, a running mean of its reading less the reference group's median reading, and
-    ``spread`` (of that difference about it); it is corrected by ``offset`` once ``window / 2`` steps
-    are in the mean, where ``|offset| > tau`` and its spread is at most ``kappa`` times the reference's
-    (plus a small floor): a Lost or Stuck sensor does not keep the motion's shape. The world holding or
-    loading the leg moves all of a muscle's sensors alike and corrects none.
+    ``spread`` (of that difference about it); a difference more than ``jump`` from the mean starts both
+    afresh (a fault's onset, change or end: an offset learnt before it no longer holds). A sensor is
+    corrected by ``offset`` once ``window / 2`` steps are in that mean, where ``|offset| > tau`` and its
+    spread is at most ``kappa`` times the reference's (plus a small floor): a Lost or Stuck sensor does
+    not keep the motion's shape. The world holding or loading the leg moves all of a muscle's sensors
+    alike and corrects none.
 
     Args:
         z: (T, ..., S) standardised readings (NaN where invalid).
@@ -791,7 +794,9 @@ def keep_offsets(
         kappa: Largest spread of a corrected sensor, in its reference's spreads.
         prior: Standardised units of a candidate's level that cost one vote (> 0).
         min_ref: Fewest sensors of a reference group.
-        state: (..., S, 4) the state before the first step (None: a fresh start).
+        jump: A difference this far from its running offset starts it afresh (standardised units; inf:
+            never).
+        state: (..., S, 5) the state before the first step (None: a fresh start).
 
     Returns:
         ``(shift, corrected, state)``: (T, ..., S) what to take off each reading (standardised units, 0
@@ -805,7 +810,7 @@ def keep_offsets(
     shape = z.shape[1:]
     full = (*shape, OFFSET_STATE)
     st = np.zeros(full, np.float32) if state is None else _state_copy(state, full, np.float32)
-    level, offset, spread, count = (st[..., i].copy() for i in range(OFFSET_STATE))
+    level, count, offset, spread, steps = (st[..., i].copy() for i in range(OFFSET_STATE))
     shift = np.zeros(z.shape, np.float32)
     corrected = np.zeros(z.shape, bool)
     blocks = _muscle_blocks(groups, shape[-1])
@@ -819,7 +824,9 @@ def keep_offsets(
             level = np.where(ok, level + (np.where(ok, e, 0) - level) / k, level)
             for cols, g, n in blocks:
                 bshape = (*shape[:-1], g, n)
-                lv, okb, zb, kb, ob, sb = (a[..., cols].reshape(bshape) for a in (level, ok, z[t], k, offset, spread))
+                lv, okb, zb, kb, ob, sb = (
+                    a[..., cols].reshape(bshape) for a in (level, ok, z[t], steps, offset, spread)
+                )
                 both = okb[..., :, None] & okb[..., None, :]
                 support = (np.abs(lv[..., :, None] - lv[..., None, :]) < width) & both
                 score = np.where(okb, support.sum(axis=-1) - np.abs(lv) / np.float32(prior), -np.inf)
@@ -827,15 +834,18 @@ def keep_offsets(
                 ref = np.take_along_axis(support, win[..., None, None], axis=-2)[..., 0, :]
                 update = okb & (ref.sum(axis=-1) >= min_ref)[..., None]
                 r = zb - _masked_median(np.where(ref, zb, 0), ref, 1)[..., None]
-                ob = np.where(update, ob + (r - ob) / kb, ob)
-                sb = np.where(update, sb + ((r - ob) ** 2 - sb) / kb, sb)
+                restart = update & ((kb == 0) | (np.abs(r - ob) > jump))
+                kb = np.where(update, np.where(restart, 1, np.minimum(kb + 1, window)), kb)
+                ob = np.where(restart, r, np.where(update, ob + (r - ob) / np.maximum(kb, 1), ob))
+                sb = np.where(restart, 0, np.where(update, sb + ((r - ob) ** 2 - sb) / np.maximum(kb, 1), sb))
                 sd = np.sqrt(sb)
                 steady = sd <= np.float32(kappa) * _masked_median(sd, ref, 1)[..., None] + _SPREAD_FLOOR
-                fix = update & ~ref & (count[..., cols].reshape(bshape) >= window // 2) & (np.abs(ob) > tau) & steady
-                offset[..., cols], spread[..., cols] = ob.reshape(*shape[:-1], -1), sb.reshape(*shape[:-1], -1)
+                fix = update & ~ref & (kb >= window // 2) & (np.abs(ob) > tau) & steady
+                for a, b in ((offset, ob), (spread, sb), (steps, kb)):
+                    a[..., cols] = b.reshape(*shape[:-1], -1)
                 corrected[t][..., cols] = fix.reshape(*shape[:-1], -1)
                 shift[t][..., cols] = np.where(fix, ob, 0).reshape(*shape[:-1], -1)
-    return shift, corrected, np.stack([level, offset, spread, count], axis=-1)
+    return shift, corrected, np.stack([level, count, offset, spread, steps], axis=-1)
 
 
 def _lstm_test(y, mu, sigma, n_sigma, groups, consensus_gate, common_mode_method, consensus_prior) -> np.ndarray:
@@ -887,6 +897,7 @@ def process_readings(
     offset_kappa: float = 3.0,
     offset_prior: float = 0.02,
     offset_min_ref: int = 1,
+    offset_jump: float = np.inf,
     state: DetectorState | None = None,
 ) -> Processed:
     """Apply the tests and the zeroing rule to normalised readings.
@@ -937,6 +948,7 @@ def process_readings(
         offset_kappa: :func:`keep_offsets`' ``kappa``.
         offset_prior: :func:`keep_offsets`' ``prior``.
         offset_min_ref: :func:`keep_offsets`' ``min_ref``.
+        offset_jump: :func:`keep_offsets`' ``jump``.
         state: The detector's state after the previous step (None: a fresh start).
 
     Returns:
@@ -951,7 +963,7 @@ def process_readings(
             z = calibration.standardize(np.where(invalid, np.nan, y))
         shift, kept, offsets = keep_offsets(
             z, calibration.standardize(mu), groups, window=offset_window, width=offset_width, tau=offset_tau,
-            kappa=offset_kappa, prior=offset_prior, min_ref=offset_min_ref, state=state.offsets,
+            kappa=offset_kappa, prior=offset_prior, min_ref=offset_min_ref, jump=offset_jump, state=state.offsets,
         )  # fmt: skip
         y = (y - shift * calibration.std).astype(np.float32)
     imputed, scale, prev_z, backoff = None, None, state.prev_z, np.zeros(y.shape[:-1], bool)

@@ -311,6 +311,7 @@ class GracefulDegradationEstimator:
             offset_kappa=c.offset_kappa,
             offset_prior=c.offset_prior,
             offset_min_ref=c.offset_min_ref,
+            offset_jump=c.offset_jump,
             state=state,
         )
         return processed, sigma

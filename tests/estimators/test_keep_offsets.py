@@ -121,3 +121,15 @@ def test_the_detector_reads_corrected_sensors_less_their_offset_and_counts_them_
     steps = [est.step(u_t, y_t) for u_t, y_t in zip(u, y, strict=True)]
     assert np.array_equal(whole.zeroed, np.stack([s.zeroed for s in steps]))
     np.testing.assert_allclose(whole.angles, np.stack([s.angles for s in steps]), atol=1e-5)
+
+
+def test_a_jump_starts_the_offset_afresh_so_an_ended_fault_is_no_longer_corrected():
+    z, z_mu = _motion()
+    z[:40, 0:8] += 1.0  # the offset ends at step 40
+    _, _, held = keep_offsets(z, z_mu, GROUPS, **KEEP)
+    _, fresh, state = keep_offsets(z, z_mu, GROUPS, **KEEP, jump=0.5)
+    assert fresh[KEEP["window"] // 2 - 1 : 40, 0:8].all()  # corrected while the offset lasts
+    assert not fresh[40:].any()  # and not after its end
+    assert (state[0:8, 4] == T - 40).all()  # the offsets' mean started afresh at the end: its steps since
+    assert np.abs(state[0:8, 2]).max() < 0.05  # and it holds no offset any more
+    assert np.abs(held[0:8, 2]).min() > 0.3  # without restarts the old offset is still in the mean
