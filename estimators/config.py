@@ -170,9 +170,9 @@ class EstimatorConfig:
     """Standardised units of a candidate reference group's long-run residual that cost it one vote."""
     offset_min_ref: int = 1
     """Fewest sensors of a reference group."""
-    offset_jump: float = float("inf")
+    offset_jump: float = 0.0
     """A sensor's difference from its reference this far (standardised units) from its running offset
-    starts the offset afresh (a fault's onset, change or end); inf: never."""
+    starts the offset afresh (a fault's onset, change or end); 0: never (artifacts store no inf)."""
 
     # ------------------------------------------------------------------------------------- TDFNN
     window: int = 20
@@ -280,8 +280,8 @@ class EstimatorConfig:
             raise ValueError(f"config field common_mode must be one of {COMMON_MODES}, got {self.common_mode!r}")
         if not self.consensus_prior > 0:
             raise ValueError(f"consensus_prior must be positive, got {self.consensus_prior}")
-        if not self.offset_jump > 0:  # inf allowed
-            raise ValueError(f"config field offset_jump must be > 0 (inf allowed), got {self.offset_jump}")
+        if not (np.isfinite(self.offset_jump) and self.offset_jump >= 0):
+            raise ValueError(f"config field offset_jump must be a number >= 0 (0: never), got {self.offset_jump}")
         for name in ("offset_width", "offset_tau", "offset_kappa", "offset_prior"):
             if not (np.isfinite(getattr(self, name)) and getattr(self, name) > 0):
                 raise ValueError(f"config field {name} must be a positive number, got {getattr(self, name)}")

@@ -942,7 +942,8 @@ def process_readings(
             against the consensus (:func:`rezero`, this many steps' memory) where that fits the gate.
         offset_window: If > 0 (and with a calibration and groups), readings are first corrected by their
             steady offsets from their muscles' reference groups (:func:`keep_offsets`, this many steps'
-            memory); a corrected reading counts as removed (replaced by itself less its offset).
+            memory); a corrected reading counts as removed (replaced by itself less its offset), and
+            ``flagged`` holds the tests' verdict on the corrected reading.
         offset_width: :func:`keep_offsets`' ``width``.
         offset_tau: :func:`keep_offsets`' ``tau``.
         offset_kappa: :func:`keep_offsets`' ``kappa``.

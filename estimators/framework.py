@@ -38,7 +38,8 @@ class Estimate:
 
     Attributes:
         angles: (T, J) or (J,) estimated joint angles, in the units of the training angles.
-        zeroed: (T, S) or (S,) bool, True where a reading was removed before the TDFNN.
+        zeroed: (T, S) or (S,) bool, True where a reading was removed before the TDFNN (or taken less
+            its offset: ``offset_window``).
         anomaly: (T, S) or (S,) anomaly coefficient A = |y - mu| / (n_sigma * sigma); inf for
             non-finite readings.
         mu: (T, S) or (S,) the LSTM's healthy reading estimate, in reading units (kOhm).
@@ -311,7 +312,7 @@ class GracefulDegradationEstimator:
             offset_kappa=c.offset_kappa,
             offset_prior=c.offset_prior,
             offset_min_ref=c.offset_min_ref,
-            offset_jump=c.offset_jump,
+            offset_jump=c.offset_jump if c.offset_jump > 0 else np.inf,
             state=state,
         )
         return processed, sigma

@@ -229,6 +229,7 @@ BEFORE_ISSUE_13 = {
     "common_mode": "consensus",
     "consensus_prior": 4.0,
     "replace": "mu",
+    "offset_window": 0,  # nor keeps offset sensors (keep_offsets came later in issue 13)
 }
 
 

@@ -89,6 +89,8 @@ def test_bad_settings_are_refused_with_their_names():
         EstimatorConfig(offset_prior=-1.0)
     with pytest.raises(ValueError, match="offset_min_ref"):
         EstimatorConfig(offset_min_ref=0)
+    with pytest.raises(ValueError, match="offset_jump"):
+        EstimatorConfig(offset_jump=float("inf"))
 
 
 def _calibration() -> PeerCalibration:

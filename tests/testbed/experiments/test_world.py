@@ -87,3 +87,12 @@ def test_world_events_shrink_to_fit_short_trials_and_refuse_trials_inside_the_wa
     assert fitting_events(14.0) == (1.1, 2.0)  # 2 shares of 2 s: 4.5 s would not fit, scaled to the share
     with pytest.raises(ValueError, match="10 s trial is too short for world events"):
         fitting_events(10.0)
+
+
+def test_the_detector_before_issue_13_has_none_of_its_options_whatever_the_artifact_ships():
+    from estimators.config import EstimatorConfig
+
+    shipped = EstimatorConfig(peer_width=4.0, posture_prior=2.0, cusum_limit=20.0, offset_window=300, offset_jump=0.5)
+    before = shipped.replace_fields(**W.BEFORE_ISSUE_13)
+    assert before.peer_width == 0 and before.offset_window == 0 and before.cusum_limit == 0
+    assert before.replace == "mu" and before.common_mode == "consensus"
