@@ -16,8 +16,10 @@ atomically, so a killed build never leaves a truncated one.
 from __future__ import annotations
 
 import concurrent.futures as cf
+import contextlib
 import os
 import signal
+import threading
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -161,6 +163,21 @@ def _ignore_sigint() -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
+@contextlib.contextmanager
+def _deferred_sigint():
+    """Within the block Ctrl-C sets the yielded event instead of raising (main thread only; elsewhere
+    the event is never set and Ctrl-C is left to whoever handles it)."""
+    event = threading.Event()
+    if threading.current_thread() is not threading.main_thread():
+        yield event
+        return
+    previous = signal.signal(signal.SIGINT, lambda signum, frame: event.set())
+    try:
+        yield event
+    finally:
+        signal.signal(signal.SIGINT, previous)
+
+
 def _simulate_to(config: DatasetConfig, run: Run, path: Path) -> Path:
     simulate_run(config, run).save(path)
     return path
@@ -215,15 +232,22 @@ def build_datasets(
             # Workers ignore Ctrl-C: this process decides. On an interrupt it cancels the runs not yet
             # started and waits only for the ones being simulated (each is saved whole, atomically), so
             # Ctrl-C stops the build within one run's time and a rerun resumes from every finished run.
+            # Ctrl-C only sets a flag here, read between waits: a KeyboardInterrupt raised at any bytecode
+            # could leave one of the pool's locks held, and the shutdown below would wait for it forever.
             pool = cf.ProcessPoolExecutor(max_workers=workers, initializer=_ignore_sigint)
-            try:
-                futures = {pool.submit(_simulate_to, config, run, paths[run]): run for run in todo}
-                for future in cf.as_completed(futures):
-                    run = futures[future]
-                    done[run] = Recording.load(future.result())
-                    bar.update()
-            finally:
-                pool.shutdown(wait=True, cancel_futures=True)
+            with _deferred_sigint() as interrupted:
+                try:
+                    futures = {pool.submit(_simulate_to, config, run, paths[run]): run for run in todo}
+                    pending = set(futures)
+                    while pending and not interrupted.is_set():
+                        finished, pending = cf.wait(pending, timeout=0.1, return_when=cf.FIRST_COMPLETED)
+                        for future in finished:
+                            done[futures[future]] = Recording.load(future.result())
+                            bar.update()
+                finally:
+                    pool.shutdown(wait=True, cancel_futures=True)
+            if interrupted.is_set():
+                raise KeyboardInterrupt
     finally:
         bar.close()
     out = Datasets(config)

@@ -104,3 +104,14 @@ def test_fast_babbling_runs_for_the_closed_loop_estimator(tmp_path):
     assert len(train) == 2
     with pytest.raises(ValueError, match="unknown purpose"):
         build_datasets(cfg, tmp_path, purposes=("holiday",))
+
+
+def test_ctrl_c_during_a_parallel_build_sets_a_flag_read_between_waits_and_the_handler_comes_back():
+    import os
+    import signal
+
+    before = signal.getsignal(signal.SIGINT)
+    with datasets._deferred_sigint() as interrupted:
+        os.kill(os.getpid(), signal.SIGINT)  # no KeyboardInterrupt inside the block: the pool's locks stay free
+        assert interrupted.wait(1.0)
+    assert signal.getsignal(signal.SIGINT) is before
