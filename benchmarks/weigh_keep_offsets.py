@@ -101,22 +101,37 @@ def rolling_mean(x: np.ndarray, w: int) -> np.ndarray:
 
 
 def stats(est, trials, ts, windows=(100, 300)) -> list[str]:
-    """The LSTM's long-run healthy residual against the offsets' size (Offset 90 %), in sensor spreads."""
+    """The LSTM's long-run healthy residual against the offsets' size (Offset 90 %), in sensor spreads: each
+    sensor's, its muscle's median (the part all of a muscle's sensors share) and the sensor's less that median."""
     scenario = {s.name: s for s in sweep_scenarios()}["offset_90"]
-    lines = ["| window | healthy: p50 / p99 / max | offset sensors: p1 / p50 |", "|---|---|---|"]
+    groups = est.layout.slices()
+    lines = [
+        "| window | healthy: p50 / p99 / max | healthy, the muscle's median: p99 / max | healthy less the muscle's "
+        "median: p99 / max | offset sensors: p1 / p50 |",
+        "|---|---|---|---|---|",
+    ]
     for w in windows:
-        healthy, offset = [], []
+        healthy, common, own, offset = [], [], [], []
         for k, trial in enumerate(trials):
             f = apply_faults(trial, scenario.schedule, seed=trial_fault_seed(ts.fault_seed, k))
             mu = est.estimate(f.u, f.readings, healthy=est.healthy_prediction(f.u)).mu
             spread = trial.readings.std(axis=0)
             fm = np.asarray(f.fault_mask, bool)[-1]
-            healthy.append(np.abs(rolling_mean((trial.readings - mu) / spread, w)).ravel())
+            level = rolling_mean((trial.readings - mu) / spread, w)
+            median = np.concatenate([np.repeat(np.median(level[:, g], axis=1, keepdims=True), g.stop - g.start, 1)
+                                     for g in groups], axis=1)  # fmt: skip
+            healthy.append(np.abs(level).ravel())
+            common.append(np.abs(median[:, [g.start for g in groups]]).ravel())
+            own.append(np.abs(level - median).ravel())
             offset.append(np.abs(rolling_mean((f.readings - mu) / spread, w)[:, fm]).ravel())
-        h, o = np.concatenate(healthy), np.concatenate(offset)
+        h, c, d, o = (np.concatenate(v) for v in (healthy, common, own, offset))
+
+        def pct(x, q):
+            return " / ".join(f"{v:.2f}" for v in np.percentile(x, q))
+
         lines.append(
-            f"| {w} steps ({w / 10:g} s) | {' / '.join(f'{x:.2f}' for x in np.percentile(h, [50, 99, 100]))} "
-            f"| {' / '.join(f'{x:.2f}' for x in np.percentile(o, [1, 50]))} |"
+            f"| {w} steps ({w / 10:g} s) | {pct(h, [50, 99, 100])} | {pct(c, [99, 100])} | {pct(d, [99, 100])} "
+            f"| {pct(o, [1, 50])} |"
         )
     return lines
 
@@ -224,12 +239,22 @@ def main() -> None:
     parser.add_argument("--data", default="runs/data", help="dataset cache root (one folder per model)")
     parser.add_argument("--section", default="keep-offsets")
     parser.add_argument("--rows", default="", help="only these rows (scenario or world names, comma-separated)")
+    parser.add_argument("--stats-only", action="store_true", help="print the stats table only (nothing written)")
     parser.add_argument("--no-write", action="store_true")
     args = parser.parse_args()
     names = args.variants.split(",")
     for name in names:
         variant(name)  # refuse an unknown variant before the run
     torch.set_num_threads(1)
+    if args.stats_only:
+        ts = trial_set("validation")
+        check_selection(data_seeds=[ts.data_seed], fault_seeds=[ts.fault_seed], what="weigh_keep_offsets")
+        cfg = DatasetConfig(args.model, seed=ts.data_seed, eval_trials=ts.trials, eval_seconds=ts.seconds)
+        data = Path(args.data) / args.model
+        trials = build_datasets(cfg, data, workers=1, progress=False, purposes=("evaluation",)).evaluation
+        est = load_estimator(DATA_DIR / f"estimator_{args.model}.pt", args.model)
+        print("\n".join(stats(est, trials, ts)))
+        return
     only = set(args.rows.split(",")) if args.rows else None
     cells, stat_lines = run(args.model, names, Path(args.data) / args.model, only)
     body = report(args, args.model, names, cells, stat_lines)
