@@ -4,7 +4,7 @@
 against the LSTM's healthy estimate over the whole trial: known sensors, non-causal), score 1.8-2.4 deg
 at every Offset level, where removal cannot be better than no detection at 80-90 %. This weighs causal
 versions of it in front of the shipped detector (the readings corrected, then the shipped estimator on
-them), on the validation trials only.
+them, its own ``offset_window`` off: the *shipped* column), on the validation trials only.
 
 Per muscle and step, the readings are standardised (``PeerCalibration``: the units the peer test
 compares sensors in), and each sensor keeps ``B``, a running mean (the mean of the steps so far, an
@@ -141,7 +141,9 @@ def run(model: str, names: list[str], data: Path, only: set[str] | None = None) 
     check_selection(data_seeds=[ts.data_seed], fault_seeds=[ts.fault_seed], what="weigh_keep_offsets")
     cfg = DatasetConfig(model, seed=ts.data_seed, eval_trials=ts.trials, eval_seconds=ts.seconds)
     trials = build_datasets(cfg, data, workers=1, progress=False, purposes=("evaluation",)).evaluation
-    est = load_estimator(DATA_DIR / f"estimator_{model}.pt", model)
+    # The variants correct the readings in front of the detector, so the detector itself must not keep offsets
+    # already (rflb's artifact ships with offset_window): its column is the shipped detector without it.
+    est = load_estimator(DATA_DIR / f"estimator_{model}.pt", model).with_options(offset_window=0)
     off = est.with_options(fault_detection=False)
     scenarios = [s for s in paper_scenarios() + extra_scenarios() + sweep_scenarios() if s.name in _rows(s)]
     scenarios = [s for s in scenarios if only is None or s.name in only]
