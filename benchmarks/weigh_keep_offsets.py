@@ -35,7 +35,7 @@ import torch
 from tqdm import tqdm
 
 from _results import machine, today, update_section
-from estimators.detection import keep_offsets
+from estimators.detection import invalid_readings, keep_offsets
 from testbed import DATA_DIR
 from testbed.datasets import DatasetConfig, build_datasets
 from testbed.experiments import world as W
@@ -86,8 +86,9 @@ def keep(est, y: np.ndarray, mu: np.ndarray, v: Variant) -> tuple[np.ndarray, np
     """``(readings, corrected)``: ``y`` (T, S) [kOhm] less the offsets :func:`estimators.detection.keep_offsets`
     takes off with ``v``'s settings: what the estimator's ``offset_window`` option does in front of its tests."""
     cal, nz = est.calibration, est.normalizer
-    with np.errstate(invalid="ignore"):
-        z = cal.standardize(nz.normalize_y(np.where(y >= 0, y, np.nan)))
+    yn = nz.normalize_y(y)
+    with np.errstate(invalid="ignore"):  # the invalid readings as process_readings marks them
+        z = cal.standardize(np.where(invalid_readings(yn), np.nan, yn))
     shift, corrected, _ = keep_offsets(
         z, cal.standardize(nz.normalize_y(mu)), est.layout.slices(), window=v.window, width=v.width, tau=v.tau,
         kappa=v.kappa, prior=v.prior, min_ref=v.min_ref, jump=v.jump,
@@ -110,13 +111,14 @@ def stats(est, trials, ts, windows=(100, 300)) -> list[str]:
         "median: p99 / max | offset sensors: p1 / p50 |",
         "|---|---|---|---|---|",
     ]
+    runs = []  # per trial, once for every window: the faulty readings, the LSTM's mu, the spreads
+    for k, trial in enumerate(trials):
+        f = apply_faults(trial, scenario.schedule, seed=trial_fault_seed(ts.fault_seed, k))
+        mu = est.estimate(f.u, f.readings, healthy=est.healthy_prediction(f.u)).mu
+        runs.append((trial, f, mu, trial.readings.std(axis=0), np.asarray(f.fault_mask, bool)[-1]))
     for w in windows:
         healthy, common, own, offset = [], [], [], []
-        for k, trial in enumerate(trials):
-            f = apply_faults(trial, scenario.schedule, seed=trial_fault_seed(ts.fault_seed, k))
-            mu = est.estimate(f.u, f.readings, healthy=est.healthy_prediction(f.u)).mu
-            spread = trial.readings.std(axis=0)
-            fm = np.asarray(f.fault_mask, bool)[-1]
+        for trial, f, mu, spread, fm in runs:
             level = rolling_mean((trial.readings - mu) / spread, w)
             median = np.concatenate([np.repeat(np.median(level[:, g], axis=1, keepdims=True), g.stop - g.start, 1)
                                      for g in groups], axis=1)  # fmt: skip

@@ -836,8 +836,9 @@ def keep_offsets(
                 r = zb - _masked_median(np.where(ref, zb, 0), ref, 1)[..., None]
                 restart = update & ((kb == 0) | (np.abs(r - ob) > jump))
                 kb = np.where(update, np.where(restart, 1, np.minimum(kb + 1, window)), kb)
-                ob = np.where(restart, r, np.where(update, ob + (r - ob) / np.maximum(kb, 1), ob))
-                sb = np.where(restart, 0, np.where(update, sb + ((r - ob) ** 2 - sb) / np.maximum(kb, 1), sb))
+                kd = np.maximum(kb, 1)  # where it is 0 no update reads it; the floor keeps 1/0 out
+                ob = np.where(restart, r, np.where(update, ob + (r - ob) / kd, ob))
+                sb = np.where(restart, 0, np.where(update, sb + ((r - ob) ** 2 - sb) / kd, sb))
                 sd = np.sqrt(sb)
                 steady = sd <= np.float32(kappa) * _masked_median(sd, ref, 1)[..., None] + _SPREAD_FLOOR
                 fix = update & ~ref & (kb >= window // 2) & (np.abs(ob) > tau) & steady
