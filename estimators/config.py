@@ -52,7 +52,7 @@ DETECTION_FIELDS = (
 # Fields of the output filter that inverts the sensors' delay: they act after the networks, so they may
 # change on a trained estimator too (the delay model itself, delay_zeta and delay_omega_n, may not: the
 # TDFNN was trained to it).
-OUTPUT_FIELDS = ("inverse_tau", "inverse_lead", "inverse_cap")
+OUTPUT_FIELDS = ("inverse_tau", "inverse_lead", "inverse_cap", "inverse_jump")
 RUNTIME_FIELDS = DETECTION_FIELDS + OUTPUT_FIELDS
 
 
@@ -235,8 +235,17 @@ class EstimatorConfig:
     training angles (radians in the testbed; 0: no cap).
     On healthy motion the inverse moves the estimate by at most some 20 deg (the sensors' lag); where the
     detector switches most of a muscle's readings at once, the TDFNN's output jumps and the inverse's
-    high-frequency gain (about 10x at 5 Hz) turns a jump into a swing to the joint's stops
-    (`diagnose_sweep.py`). The cap keeps the estimate within this much of the TDFNN's own."""
+    high-frequency gain (30x at the 5 Hz Nyquist frequency with tau 0.08 s, lead 0.2 s) turns a jump into
+    a swing to the joint's stops (`diagnose_sweep.py`). The cap keeps the estimate within this much of the
+    TDFNN's own."""
+    inverse_jump: float = 0.0
+    """On a step where the detector's removal set changed, the largest step of the TDFNN's output off the
+    straight line through its two previous outputs that the inverse amplifies, per joint, in the units of
+    the training angles (0: no limit). Where the detector switches a muscle's readings the TDFNN's output
+    steps, and the inverse's high-frequency gain turns the step into a swing that alternates sign from step
+    to step. The excess beyond this passes with unit gain instead: the filter's memory is shifted by it, as
+    if the signal had always been that much higher (:func:`estimators.delay.shift_excess`). Steps without a
+    switch, the leg's own motion and the world pushing it, are filtered as usual."""
     sample_dt: float = 0.1
     """Sample interval of the readings [s] (the inverse filter's discretisation)."""
 
@@ -332,6 +341,8 @@ class EstimatorConfig:
             raise ValueError(f"inverse_lead must lie in [0, 1] s, got {self.inverse_lead}")
         if not (float(self.inverse_cap) >= 0 and np.isfinite(float(self.inverse_cap))):
             raise ValueError(f"inverse_cap must be a finite number >= 0 (0: no cap), got {self.inverse_cap}")
+        if not (float(self.inverse_jump) >= 0 and np.isfinite(float(self.inverse_jump))):
+            raise ValueError(f"inverse_jump must be a finite number >= 0 (0: no limit), got {self.inverse_jump}")
         if not self.logvar_min < self.logvar_max:
             raise ValueError(f"logvar_min ({self.logvar_min}) must be below logvar_max ({self.logvar_max})")
 

@@ -95,20 +95,33 @@ class IIRFilter:
         self._x: np.ndarray | None = None  # (order, J) past inputs, newest first
         self._y: np.ndarray | None = None  # (order, J) past outputs, newest first
 
-    def step(self, x: np.ndarray) -> np.ndarray:
-        """Filter one sample (J,) and return the output (J,)."""
+    def step(self, x: np.ndarray, jump: float = 0.0) -> np.ndarray:
+        """Filter one sample (J,) and return the output (J,); ``jump`` as in :meth:`filter`."""
         x = np.asarray(x, float)
         if self._x is None:
             self._x, self._y = self._rest(x)
+        if jump > 0:
+            shift_excess(x, self._x, self._y, jump, self.dc_gain)
         return self._advance(x, self._x, self._y)
 
-    def filter(self, x: np.ndarray) -> np.ndarray:
-        """Filter a whole (T, J) signal from rest (the streaming state is untouched)."""
+    def filter(self, x: np.ndarray, jump: float = 0.0, where: np.ndarray | None = None) -> np.ndarray:
+        """Filter a whole (T, J) signal from rest (the streaming state is untouched).
+
+        With ``jump`` > 0, the part of a sample's step off the straight line through the two previous
+        inputs beyond ``jump`` passes with the filter's DC gain, not its high-frequency gain
+        (:func:`shift_excess`), at every sample or, with ``where`` ((T,) bool), at those marked; the rest
+        is filtered as usual.
+        """
         x = np.asarray(x, float)
         out = np.empty_like(x)
+        marked = np.ones(len(x), bool) if where is None else np.asarray(where, bool)
+        if marked.shape != (len(x),):
+            raise ValueError(f"where must have shape ({len(x)},) (one flag per sample), got {marked.shape}")
         if len(x):
             px, py = self._rest(x[0])
             for t in range(len(x)):
+                if jump > 0 and marked[t]:
+                    shift_excess(x[t], px, py, jump, self.dc_gain)
                 out[t] = self._advance(x[t], px, py)
         return out
 
@@ -123,6 +136,25 @@ class IIRFilter:
             px[1:], px[0] = px[:-1], x
             py[1:], py[0] = py[:-1], y
         return y
+
+
+def shift_excess(x: np.ndarray, px: np.ndarray, py: np.ndarray, jump: float, dc_gain: float) -> np.ndarray:
+    """Shift a filter's memory so that the new sample ``x`` steps at most ``jump`` off the straight line
+    through the two previous inputs; returns the shift (the excess), in place on ``px`` and ``py``.
+
+    ``px`` and ``py`` are (..., order, J) histories, newest first, of inputs and outputs (order >= 2).
+    Adding a constant ``e`` to a linear filter's whole input history adds ``dc_gain * e`` to its whole
+    output history and leaves its recursion consistent; after the shift the filter sees a signal whose
+    second difference is ``x``'s clipped to ``[-jump, jump]``, and the excess reaches the output with the
+    DC gain at once instead of the high-frequency gain.
+    """
+    if px.shape[-2] < 2:
+        raise ValueError(f"shift_excess needs a filter of order >= 2, got order {px.shape[-2]}")
+    d2 = x - (2.0 * px[..., 0, :] - px[..., 1, :])
+    excess = d2 - np.clip(d2, -jump, jump)
+    px += excess[..., None, :]
+    py += dc_gain * excess[..., None, :]
+    return excess
 
 
 @dataclass(frozen=True)

@@ -22,7 +22,7 @@ import torch
 
 from estimators.calibration import PeerCalibration
 from estimators.config import RUNTIME_FIELDS, EstimatorConfig
-from estimators.delay import delay_model
+from estimators.delay import delay_model, shift_excess
 from estimators.detection import OFFSET_STATE, DetectorState, Processed, process_readings
 from estimators.layout import SensorLayout
 from estimators.lstm import FrozenLSTM, StochasticLSTM
@@ -384,7 +384,11 @@ class GracefulDegradationEstimator:
                 [fast.head(feats[idx[i : i + _CHUNK]].flatten(1)) for i in range(0, len(y), _CHUNK)]
             ).numpy()
         if self._inverse is not None:
-            angles = self._capped(angles, self._inverse.filter(angles).astype(angles.dtype))
+            z = np.asarray(p.zeroed)
+            switched = np.zeros(len(z), bool)  # where the detector's removal set changed
+            switched[1:] = (z[1:] != z[:-1]).any(axis=-1)
+            filtered = self._inverse.filter(angles, jump=float(self.config.inverse_jump), where=switched)
+            angles = self._capped(angles, filtered.astype(angles.dtype))
         return self._estimate(self._clip(angles), p, mu, sigma)
 
     # ------------------------------------------------------------------------------------- streaming
@@ -503,6 +507,7 @@ class EstimatorBatch:
         self._bias = np.zeros((self.n, s), dtype=np.float32)
         self._bias_count = np.zeros((self.n, s), dtype=np.int64)
         self._keep_state = np.zeros((self.n, s, OFFSET_STATE), dtype=np.float32)
+        self._removed = np.zeros((self.n, s), dtype=bool)  # the last step's removal set (for inverse_jump)
         self.reset()
 
     @property
@@ -563,6 +568,7 @@ class EstimatorBatch:
         self._bias[sel] = 0.0
         self._bias_count[sel] = 0
         self._keep_state[sel] = 0.0
+        self._removed[sel] = False
 
     def _detector_state(self, rows: np.ndarray | slice) -> DetectorState:
         """The detector's state of some streams, as :func:`estimators.detection.process_readings` takes it."""
@@ -627,15 +633,21 @@ class EstimatorBatch:
             raise ValueError(f"u contains non-finite control inputs for stream(s) {np.flatnonzero(bad).tolist()}")
         return self._step(u, y, idx)
 
-    def _filter(self, x: np.ndarray, rows: np.ndarray, fresh: np.ndarray) -> np.ndarray:
+    def _filter(self, x: np.ndarray, rows: np.ndarray, fresh: np.ndarray, switched: np.ndarray) -> np.ndarray:
         """The delay inverse on one step of the streams ``rows`` (k, J); a fresh stream starts from rest at
-        its first sample. The same arithmetic as :meth:`estimators.delay.IIRFilter.step`."""
+        its first sample, and ``inverse_jump`` limits the step of the streams whose removal set ``switched``.
+        The same arithmetic as :meth:`estimators.delay.IIRFilter.step`."""
         f = self._inverse
         x64 = x.astype(float)
         if fresh.any():
             self._fx[rows[fresh]] = x64[fresh][:, None, :]
             self._fy[rows[fresh]] = f.dc_gain * x64[fresh][:, None, :]
         px, py = self._fx[rows], self._fy[rows]
+        jump = float(self.estimator.config.inverse_jump)
+        if jump > 0 and switched.any():
+            sx, sy = px[switched], py[switched]
+            shift_excess(x64[switched], sx, sy, jump, f.dc_gain)
+            px[switched], py[switched] = sx, sy
         out = f.b[0] * x64 + np.matmul(f.b[1:], px) - np.matmul(f.a[1:], py)
         if f.order:  # newest first: shift the history by one and put this step in front
             self._fx[rows, 1:], self._fx[rows, 0] = px[:, :-1], x64
@@ -677,10 +689,12 @@ class EstimatorBatch:
             self._ring[r, j + w] = f
             windows = self._ring[rows[:, None], i[:, None] + self._offsets]
             angles = fast.head(torch.from_numpy(windows.reshape(len(rows), -1))).numpy()
-        if self._inverse is not None:
-            angles = est._capped(angles, self._filter(angles, rows, fresh))
-        self._t[rows] = t + 1
         zeroed, flagged = p.zeroed[0], p.flagged[0]
+        if self._inverse is not None:
+            switched = ~fresh & (zeroed != self._removed[rows]).any(axis=-1)
+            angles = est._capped(angles, self._filter(angles, rows, fresh, switched))
+        self._removed[rows] = zeroed
+        self._t[rows] = t + 1
         s = flagged.shape[-1]
         return Estimate(
             angles=est._clip(angles),

@@ -145,9 +145,13 @@ def test_inverse_cap_bounds_the_correction_and_streams_like_batch(trained):
     # A jump in the readings (every sensor at once) makes the TDFNN's output jump; the inverse swings it.
     y = test.y.copy()
     y[len(y) // 2 :] *= 1.5
-    raw = GracefulDegradationEstimator(
-        base.lstm, base.tdfnn, base.normalizer, base.layout, cfg.replace_fields(delay_inverse=False)
-    ).estimate(test.u, y).angles
+    raw = (
+        GracefulDegradationEstimator(
+            base.lstm, base.tdfnn, base.normalizer, base.layout, cfg.replace_fields(delay_inverse=False)
+        )
+        .estimate(test.u, y)
+        .angles
+    )
     free = est.estimate(test.u, y).angles
     gap = np.abs(free - raw).max()
     cap = float(gap) / 3
@@ -163,3 +167,66 @@ def test_inverse_cap_bounds_the_correction_and_streams_like_batch(trained):
     np.testing.assert_array_equal(est.with_options(inverse_cap=0.0).estimate(test.u, y).angles, free)
     with pytest.raises(ValueError, match="inverse_cap must be a finite number >= 0"):
         est.with_options(inverse_cap=-0.1)
+
+
+def test_jump_limit_passes_a_step_beyond_it_with_unit_gain():
+    inv = DelayInverse(ZETA, WN, tau=0.08, lead=0.2).inverse()
+    s, j, t0 = 0.5, 0.05, 40
+    x = np.zeros((120, 1))
+    x[t0:] = s
+    unit = np.zeros((120, 1))
+    unit[t0:] = 1.0
+    # The filter sees a step of j on a history shifted by the excess s - j: that much arrives with the DC
+    # gain (1) at once, the rest as the filter's own response to a step of j.
+    expected = j * inv.filter(unit) + (s - j) * unit
+    np.testing.assert_allclose(inv.filter(x, jump=j), expected, atol=1e-12)
+    free = inv.filter(x)
+    assert np.abs(free - x).max() > 5 * s  # unlimited, the inverse swings a step by more than 5x its size
+    # Limited, the swing is that of a step of j: smaller by j / s.
+    assert np.abs(inv.filter(x, jump=j) - x).max() == pytest.approx(j / s * np.abs(free - x).max(), rel=1e-9)
+    inv.reset()
+    np.testing.assert_array_equal(np.stack([inv.step(v, jump=j) for v in x]), inv.filter(x, jump=j))
+
+
+def test_jump_limit_leaves_a_smooth_signal_alone():
+    inv = DelayInverse(ZETA, WN, tau=0.08, lead=0.2).inverse()
+    t = np.arange(300)[:, None] * DT
+    # From rest with zero slope (the filter starts at rest): second difference at most (pi dt)^2 = 0.099.
+    q = (1 - np.cos(2 * np.pi * 0.5 * t)) * np.array([[0.3, 1.0]])
+    assert np.abs(np.diff(q, 2, axis=0)).max() < 0.1
+    np.testing.assert_array_equal(inv.filter(q, jump=0.1), inv.filter(q))
+    with pytest.raises(ValueError, match="order >= 2"):
+        from estimators.delay import shift_excess
+
+        shift_excess(np.zeros(1), np.zeros((1, 1)), np.zeros((1, 1)), 0.1, 1.0)
+
+
+def test_inverse_jump_option_acts_where_the_removal_set_switches_and_streams_like_batch(trained):
+    base, test = trained.estimator, trained.test
+    cfg = base.config.replace_fields(delay_inverse=True, inverse_tau=0.08, inverse_lead=0.2)
+    est = GracefulDegradationEstimator(base.lstm, base.tdfnn, base.normalizer, base.layout, cfg)
+    raw_est = GracefulDegradationEstimator(
+        base.lstm, base.tdfnn, base.normalizer, base.layout, cfg.replace_fields(delay_inverse=False)
+    )
+    y = test.y.copy()
+    h = len(y) // 2
+    y[h:, base.layout.slices()[0]] = np.nan  # a muscle's sensors all lost at once: always removed from h on
+    free = est.estimate(test.u, y)
+    limited = est.with_options(inverse_jump=0.01)
+    out = limited.estimate(test.u, y)
+    raw = raw_est.estimate(test.u, y).angles
+    z = np.asarray(out.zeroed)
+    switched = np.flatnonzero((z[1:] != z[:-1]).any(axis=-1)) + 1
+    assert h in switched
+    first = switched[0]
+    np.testing.assert_array_equal(out.angles[:first], free.angles[:first])  # nothing changes before a switch
+    swing = slice(h, h + 10)
+    assert np.abs(out.angles - raw)[swing].max() < np.abs(free.angles - raw)[swing].max()
+    limited.reset()
+    stream = np.stack([limited.step(test.u[t], y[t]).angles for t in range(len(y))])
+    np.testing.assert_allclose(stream, out.angles, rtol=1e-5, atol=1e-5)
+    np.testing.assert_array_equal(est.with_options(inverse_jump=0.0).estimate(test.u, y).angles, free.angles)
+    with pytest.raises(ValueError, match="inverse_jump must be a finite number >= 0"):
+        est.with_options(inverse_jump=-0.1)
+    with pytest.raises(ValueError, match="where must have shape"):
+        est._inverse.filter(raw, jump=0.01, where=np.ones(3, bool))
