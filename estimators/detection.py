@@ -752,6 +752,13 @@ OFFSET_STATE = 5  # keep_offsets' state per sensor: level, its steps, offset, sp
 _SPREAD_FLOOR = np.float32(0.05)  # standardised units a steady sensor's spread may exceed its reference's by
 
 
+def _keep_compiled() -> bool:
+    """Whether :func:`keep_offsets` runs compiled (numba imports here)."""
+    from estimators import detection_jit
+
+    return detection_jit.available()
+
+
 def keep_offsets(
     z: np.ndarray,
     z_mu: np.ndarray,
@@ -810,6 +817,17 @@ def keep_offsets(
     shape = z.shape[1:]
     full = (*shape, OFFSET_STATE)
     st = np.zeros(full, np.float32) if state is None else _state_copy(state, full, np.float32)
+    if len(z) and _keep_compiled():  # the same numbers, compiled (estimators.detection_jit)
+        from estimators import detection_jit
+
+        with np.errstate(invalid="ignore"):
+            e_all = (z - np.asarray(z_mu, np.float32)).reshape(len(z), -1, shape[-1])
+        shift, corrected, out = detection_jit.keep_rows(
+            np.ascontiguousarray(e_all), np.ascontiguousarray(z.reshape(e_all.shape)), st.reshape(-1, *full[-2:]),
+            np.array([g.start for g in groups], np.int64), np.array([g.stop for g in groups], np.int64),
+            _SPREAD_FLOOR, window=window, width=width, tau=tau, kappa=kappa, prior=prior, min_ref=min_ref, jump=jump,
+        )  # fmt: skip
+        return shift.reshape(z.shape), corrected.reshape(z.shape), out.reshape(full)
     level, count, offset, spread, steps = (st[..., i].copy() for i in range(OFFSET_STATE))
     shift = np.zeros(z.shape, np.float32)
     corrected = np.zeros(z.shape, bool)

@@ -1,4 +1,4 @@
-"""The peer test compiled by numba (optional: ``pip install 'softleg[fast]'``).
+"""The peer test and keeping offset sensors, compiled by numba (optional: ``pip install 'softleg[fast]'``).
 
 :func:`estimators.detection.peer_test` is written for whole recordings: a few dozen numpy calls over
 (T, G, n, n) arrays. On one streaming step those arrays hold a few hundred numbers and the calls'
@@ -7,7 +7,9 @@ the same test runs as one compiled loop over the rows (steps of streams), for a 
 Every operation is the numpy path's, in its order and in its dtypes (float32 where numpy computes in
 float32, float64 where it promotes; python-float parameters rounded to float32 where numpy's weak
 scalars are), so the results are the same numbers (``tests/estimators/test_detection_jit.py`` holds
-it on random faulty readings, streamed and whole). The compiled function is cached on disk; without
+it on random faulty readings, streamed and whole). :func:`keep_rows` does the same for
+:func:`estimators.detection.keep_offsets` (the ``offset_window`` option), a loop over steps that cost a
+third of a streaming step in numpy. The compiled functions are cached on disk; without
 numba, or where it does not import, the numpy path runs. ``estimators`` stays a library of numpy +
 torch: numba only makes it faster.
 """
@@ -195,6 +197,91 @@ def _peer_rows(
     return 0
 
 
+def _keep_rows(
+    e, z, level, count, offset, spread, steps, starts, stops,
+    window, width, tau, kappa, prior, min_ref, jump, floor, shift, corrected,
+):  # fmt: skip
+    """``keep_offsets`` of (T, N, S) residuals ``e`` and readings ``z`` of N streams, in its order and dtypes.
+
+    The state arrays (N, S) are updated in place; ``shift`` and ``corrected`` (T, N, S) are written.
+    """
+    n_steps, n_streams, s_count = e.shape
+    n_groups = starts.shape[0]
+    f_window, f_width, f_tau = np.float32(window), np.float32(width), np.float32(tau)
+    f_kappa, f_prior, f_jump = np.float32(kappa), np.float32(prior), np.float32(jump)
+    half = np.float32(window // 2)
+    n_max = 0
+    for g in range(n_groups):
+        n_max = max(n_max, stops[g] - starts[g])
+    ok = np.empty(s_count, np.bool_)
+    ref = np.empty(n_max, np.bool_)
+    buf = np.empty(n_max, np.float32)
+    r = np.empty(n_max, np.float32)
+    sd = np.empty(n_max, np.float32)
+    for t in range(n_steps):
+        for m in range(n_streams):
+            for s in range(s_count):
+                ok[s] = math.isfinite(e[t, m, s])
+                shift[t, m, s] = np.float32(0.0)
+                corrected[t, m, s] = False
+                if ok[s]:
+                    count[m, s] = min(count[m, s] + np.float32(1.0), f_window)
+                    k = max(count[m, s], np.float32(1.0))
+                    level[m, s] = level[m, s] + (e[t, m, s] - level[m, s]) / k
+            for g in range(n_groups):
+                a, n = starts[g], stops[g] - starts[g]
+                best, best_score = 0, -np.inf
+                for i in range(n):  # the vote: support minus one vote per prior of the level's size
+                    if ok[a + i]:
+                        support = 0
+                        for j in range(n):
+                            if ok[a + j] and abs(level[m, a + i] - level[m, a + j]) < f_width:
+                                support += 1
+                        score = np.float64(support) - np.float64(abs(level[m, a + i]) / f_prior)
+                        if score > best_score:
+                            best, best_score = i, score
+                size = 0
+                for j in range(n):
+                    ref[j] = ok[a + best] and ok[a + j] and abs(level[m, a + best] - level[m, a + j]) < f_width
+                    if ref[j]:
+                        buf[size] = z[t, m, a + j]
+                        size += 1
+                center = _median(buf, size)
+                for j in range(n):
+                    s = a + j
+                    update = ok[s] and size >= min_ref
+                    r[j] = z[t, m, s] - center
+                    if update:
+                        restart = steps[m, s] == 0 or abs(r[j] - offset[m, s]) > f_jump
+                        if restart:
+                            steps[m, s] = np.float32(1.0)
+                            offset[m, s] = r[j]
+                            spread[m, s] = np.float32(0.0)
+                        else:
+                            steps[m, s] = min(steps[m, s] + np.float32(1.0), f_window)
+                            kd = max(steps[m, s], np.float32(1.0))
+                            offset[m, s] = offset[m, s] + (r[j] - offset[m, s]) / kd
+                            d = r[j] - offset[m, s]
+                            spread[m, s] = spread[m, s] + (d * d - spread[m, s]) / kd
+                    sd[j] = np.float32(math.sqrt(spread[m, s]))
+                k = 0
+                for j in range(n):
+                    if ref[j]:
+                        buf[k] = sd[j]
+                        k += 1
+                bound = f_kappa * _median(buf, k) + floor
+                for j in range(n):
+                    s = a + j
+                    fix = (
+                        ok[s] and size >= min_ref and not ref[j] and steps[m, s] >= half
+                        and abs(offset[m, s]) > f_tau and sd[j] <= bound
+                    )  # fmt: skip
+                    corrected[t, m, s] = fix
+                    if fix:
+                        shift[t, m, s] = offset[m, s]
+    return 0
+
+
 def available() -> bool:
     """Whether numba imports here (it is optional: ``pip install 'softleg[fast]'``); tried once per process."""
     global _TRIED
@@ -215,6 +302,7 @@ def _compiled() -> dict[str, Callable]:
         jit = numba.njit(cache=True, nogil=True, error_model="numpy")
         globals()["_median"] = jit(_median)  # a module global the row function calls: rebound, the call is compiled
         _JIT["peer_rows"] = jit(_peer_rows)
+        _JIT["keep_rows"] = jit(_keep_rows)
     return _JIT
 
 
@@ -246,3 +334,22 @@ def peer_rows(
         float(params["backoff_gate"]), *out, backoff,
     )  # fmt: skip
     return (*out, backoff)
+
+
+def keep_rows(
+    e: np.ndarray, z: np.ndarray, state: np.ndarray, starts: np.ndarray, stops: np.ndarray, floor: np.float32, **params
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The compiled ``keep_offsets`` of (T, N, S) float32 residuals and readings from ``state`` (N, S, 5).
+
+    Returns:
+        shift (T, N, S) float32, corrected (T, N, S) bool, and the state after the last step.
+    """
+    level, count, offset, spread, steps = (np.ascontiguousarray(state[..., i], np.float32) for i in range(5))
+    shift = np.empty(e.shape, np.float32)
+    corrected = np.empty(e.shape, np.bool_)
+    _JIT["keep_rows"](
+        e, z, level, count, offset, spread, steps, starts, stops,
+        int(params["window"]), float(params["width"]), float(params["tau"]), float(params["kappa"]),
+        float(params["prior"]), int(params["min_ref"]), float(params["jump"]), np.float32(floor), shift, corrected,
+    )  # fmt: skip
+    return shift, corrected, np.stack([level, count, offset, spread, steps], axis=-1)

@@ -140,3 +140,41 @@ def test_without_numba_the_numpy_path_runs(monkeypatch):
     monkeypatch.setattr(detection, "_compiled_rows", lambda *a, **k: None)
     w = peer_test(y[:1], mu[:1], sigma[:1], cal, GROUPS, **kw)
     np.testing.assert_array_equal(r.ratio, w.ratio)
+
+
+KEEP_OPTIONS = [
+    dict(window=30, width=0.3, tau=0.3, kappa=3.0, prior=0.02, min_ref=1, jump=np.inf),
+    dict(window=7, width=0.5, tau=0.1, kappa=1.5, prior=1.0, min_ref=2, jump=0.4),
+]
+
+
+@pytest.mark.parametrize("groups", [GROUPS, UNEVEN], ids=["equal", "uneven"])
+@pytest.mark.parametrize("options", KEEP_OPTIONS, ids=["shipped-like", "short"])
+def test_compiled_keep_offsets_equals_the_numpy_path_streamed_and_whole(monkeypatch, groups, options):
+    assert detection_jit.available()
+    y, mu, _ = _streams(seed=len(groups) + options["window"], n_steps=150)
+    y[60:, 2, 0:7] += 0.4  # another muscle mostly offset, later, on another stream
+    y[100:, 1, 20:24] -= 0.3
+    cal = _cal(groups)
+    z, z_mu = cal.standardize(y), cal.standardize(mu)
+    out = {}
+    for compiled in (True, False):
+        if not compiled:
+            monkeypatch.setattr(detection, "_keep_compiled", lambda: False)
+        whole = detection.keep_offsets(z, z_mu, groups, **options)
+        state, steps = None, []
+        for t in range(len(z)):
+            row, mu_row = z[t : t + 1], z_mu[t : t + 1]
+            shift, corrected, state = detection.keep_offsets(row, mu_row, groups, state=state, **options)
+            steps.append((shift[0], corrected[0]))
+        out[compiled] = (whole, steps, state)
+    (w1, s1, st1), (w0, s0, st0) = out[True], out[False]
+    assert w0[1].sum() > 100  # the numpy path corrects readings here: the comparison is not of zeros
+    for a, b in zip(w1, w0, strict=True):
+        assert a.dtype == b.dtype and a.shape == b.shape
+        np.testing.assert_array_equal(a, b)
+    for (a_shift, a_fix), (b_shift, b_fix) in zip(s1, s0, strict=True):
+        np.testing.assert_array_equal(a_shift, b_shift)
+        np.testing.assert_array_equal(a_fix, b_fix)
+    np.testing.assert_array_equal(st1, st0)
+    np.testing.assert_array_equal(w1[2], st1)  # the whole recording ends where its steps end
