@@ -48,6 +48,7 @@ DETECTION_FIELDS = (
     "offset_prior",
     "offset_min_ref",
     "offset_jump",
+    "peer_hysteresis",
 )
 # Fields of the output filter that inverts the sensors' delay: they act after the networks, so they may
 # change on a trained estimator too (the delay model itself, delay_zeta and delay_omega_n, may not: the
@@ -173,6 +174,12 @@ class EstimatorConfig:
     offset_jump: float = 0.0
     """A sensor's difference from its reference this far (standardised units) from its running offset
     starts the offset afresh (a fault's onset, change or end); 0: never (artifacts store no inf)."""
+    peer_hysteresis: float = 0.0
+    """Votes the peer test spares a candidate that was a member of its muscle's winning group at the step
+    before (0: each step votes afresh). In a muscle whose sensors split into two groups (most of them
+    offset alike) a fresh vote can switch groups from step to step, and the delay inverse turns each
+    switch into a swing of the estimate; a sticky winner does not switch without a margin. At a fault's
+    onset every member of the old group is spared alike, so the first choice is the same."""
 
     # ------------------------------------------------------------------------------------- TDFNN
     window: int = 20
@@ -289,6 +296,8 @@ class EstimatorConfig:
             raise ValueError(f"config field common_mode must be one of {COMMON_MODES}, got {self.common_mode!r}")
         if not self.consensus_prior > 0:
             raise ValueError(f"consensus_prior must be positive, got {self.consensus_prior}")
+        if not (np.isfinite(self.peer_hysteresis) and self.peer_hysteresis >= 0):
+            raise ValueError(f"config field peer_hysteresis must be a number >= 0 (0: off), got {self.peer_hysteresis}")
         if not (np.isfinite(self.offset_jump) and self.offset_jump >= 0):
             raise ValueError(f"config field offset_jump must be a number >= 0 (0: never), got {self.offset_jump}")
         for name in ("offset_width", "offset_tau", "offset_kappa", "offset_prior"):

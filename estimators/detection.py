@@ -212,6 +212,8 @@ class PeerResult:
             ``prev_z``.
         scale: Each reading's gate half-width around its muscle's consensus in standardised units (a
             reading ``ratio * scale * std`` from ``imputed`` in normalised units).
+        members: (..., S) the sensors of each muscle's winning group at the last step: the next call's
+            ``prev_members`` (``hysteresis``).
     """
 
     ratio: np.ndarray
@@ -221,6 +223,7 @@ class PeerResult:
     roughness: np.ndarray
     last_z: np.ndarray
     scale: np.ndarray
+    members: np.ndarray | None = None
 
 
 def peer_test(
@@ -239,6 +242,8 @@ def peer_test(
     posture_prior: float = 0.0,
     backoff_gate: float = np.inf,
     prev_z: np.ndarray | None = None,
+    hysteresis: float = 0.0,
+    prev_members: np.ndarray | None = None,
 ) -> PeerResult:
     """Judge each reading by the other sensors of its muscle, and each muscle by the others (issue 13).
 
@@ -274,16 +279,29 @@ def peer_test(
             cost one vote (0: no second vote).
         backoff_gate: Largest distance of the consensus from a training posture (``inf``: never back off).
         prev_z: (..., S) standardised readings of the step before the first (NaN: unknown).
+        hysteresis: Votes a candidate is spared when it was a member of its muscle's winning group at the
+            step before, in both votes: the winner is sticky, so a muscle whose sensors split into two
+            groups does not switch between them from step to step (0: each step votes afresh).
+        prev_members: (..., S) the winning groups' members at the step before the first (none if None).
 
     Returns:
         The per-reading ratios, trust, imputations, back-off and the state for the next call.
     """
+    opts = dict(width=width, prior=prior, cap=cap, min_count=min_count, n_sigma=n_sigma, range_margin=range_margin,
+                posture_prior=posture_prior, backoff_gate=backoff_gate)  # fmt: skip
     fast = _compiled_rows(y, mu, sigma, prev_z, groups)
     if fast is not None:
-        return _peer_test_compiled(
-            fast, calibration, groups, width=width, prior=prior, cap=cap, min_count=min_count, n_sigma=n_sigma,
-            range_margin=range_margin, posture_prior=posture_prior, backoff_gate=backoff_gate,
-        )  # fmt: skip
+        return _peer_test_compiled(fast, calibration, groups, hysteresis=hysteresis, prev_members=prev_members, **opts)
+    if hysteresis > 0 and len(y) > 1:  # each step's vote depends on the last: one step at a time
+        steps, z_prev, m_prev = [], prev_z, prev_members
+        for t in range(len(y)):
+            r = peer_test(y[t : t + 1], mu[t : t + 1], sigma[t : t + 1], calibration, groups, prev_z=z_prev,
+                          hysteresis=hysteresis, prev_members=m_prev, **opts)  # fmt: skip
+            z_prev, m_prev = r.last_z, r.members
+            steps.append(r)
+        join = {f: np.concatenate([getattr(r, f) for r in steps]) for f in ("ratio", "trusted", "imputed", "backoff",
+                                                                           "roughness", "scale")}  # fmt: skip
+        return PeerResult(**join, last_z=z_prev, members=m_prev)
     cal = calibration
     with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
         z = cal.standardize(y)
@@ -308,22 +326,35 @@ def peer_test(
         lstm = np.abs(z - cal.standardize(mu)) / (sigma / cal.std)
         dist = np.where(plausible & np.isfinite(lstm), lstm, np.inf).astype(np.float32)
         zc = np.where(plausible, z, 0.0).astype(np.float32)
-        blocks, votes = [], np.zeros(len(z))
+        blocks, votes, slices, spare = [], np.zeros(len(z)), [], None
+        if hysteresis > 0:  # one step here (the loop above): the streams' last winners, each row a stream
+            was = np.zeros(full[1:], bool) if prev_members is None else np.broadcast_to(prev_members, full[1:])
+            was, spare = was.reshape(-1, s_count), []
         for sl, g, n in _muscle_blocks(groups, z.shape[1]):
             shape = (len(z), g, n)
             zb, db, ok = zc[:, sl].reshape(shape), dist[:, sl].reshape(shape), plausible[:, sl].reshape(shape)
             support, count, world = _peer_support(zb, ok, peer[:, sl].reshape(shape), db, width, n_sigma)
             votes += world.sum(axis=1)
             blocks.append((zb, ok, db, support, count))
+            slices.append(sl)
+            if spare is not None:
+                spare.append(np.where(was[:, sl].reshape(shape), hysteresis, 0.0))
         world_event = votes >= max(1.0, np.ceil(len(groups) / 2))
         choose = dict(prior=prior, cap=np.where(world_event, cap, np.inf)[:, None, None], min_count=min_count)
-        center, trusted, split = _vote(blocks, None, 1.0, n_sigma, choose)
+        center, trusted, split, won = _vote(blocks, None, 1.0, n_sigma, choose, spare)
         rows = np.flatnonzero(split.any(axis=1))
         if posture_prior > 0 and rows.size:  # again where some muscle's sensors are split into groups
             predicted = cal.posture_predictions(center[rows], trusted[rows])
             sub = [tuple(a[rows] for a in block) for block in blocks]
             again = dict(choose, cap=choose["cap"][rows])
-            center[rows], trusted[rows], _ = _vote(sub, predicted, posture_prior, n_sigma, again)
+            center[rows], trusted[rows], _, won_again = _vote(
+                sub, predicted, posture_prior, n_sigma, again, None if spare is None else [b[rows] for b in spare]
+            )
+            for m, m_again in zip(won, won_again, strict=True):
+                m[rows] = m_again
+        members = np.zeros((len(z), s_count), bool)
+        for sl, m in zip(slices, won, strict=True):
+            members[:, sl] = m.reshape(len(z), -1)
         backoff = np.zeros(len(z), bool)
         if np.isfinite(backoff_gate):
             backoff = cal.posture_distance(center, trusted) > backoff_gate
@@ -341,6 +372,7 @@ def peer_test(
         roughness=roughness.reshape(full),
         last_z=last_z,
         scale=scale.reshape(full),
+        members=members.reshape(full)[-1].copy(),
     )
 
 
@@ -375,7 +407,7 @@ def _peer_test_compiled(fast, calibration: PeerCalibration, groups: list[slice],
     y, mu, sigma, before, full = fast
     starts = np.array([sl.start for sl in groups], np.int64)
     stops = np.array([sl.stop for sl in groups], np.int64)
-    ratio, trusted, imputed, roughness, last_z, scale, backoff = detection_jit.peer_rows(
+    ratio, trusted, imputed, roughness, last_z, scale, backoff, members = detection_jit.peer_rows(
         y, mu, sigma, before, calibration, starts, stops, **params
     )
     return PeerResult(
@@ -386,6 +418,7 @@ def _peer_test_compiled(fast, calibration: PeerCalibration, groups: list[slice],
         roughness=roughness.reshape(full),
         last_z=last_z.reshape(full)[-1].copy(),
         scale=scale.reshape(full),
+        members=members.reshape(full)[-1].copy(),
     )
 
 
@@ -433,23 +466,29 @@ def _peer_support(
     return support, count, majority & disagree & ~explained
 
 
-def _vote(blocks, predicted: np.ndarray | None, posture_prior: float, n_sigma: float, choose: dict):
-    """Every muscle's consensus, trust and split (T, G), optionally charging distance from ``predicted``."""
-    centers, trusts, splits, col = [], [], [], 0
-    for zb, ok, dist, support, count in blocks:
+def _vote(
+    blocks, predicted: np.ndarray | None, posture_prior: float, n_sigma: float, choose: dict,
+    spare: list[np.ndarray] | None = None,
+):  # fmt: skip
+    """Every muscle's consensus, trust and split (T, G), optionally charging distance from ``predicted``
+    and sparing each block's ``spare`` (T, g, n) votes; and each block's winners' members (T, g, n)."""
+    centers, trusts, splits, members, col = [], [], [], [], 0
+    for b, (zb, ok, dist, support, count) in enumerate(blocks):
         g = zb.shape[1]
         extra = None
         if predicted is not None:
             p = predicted[:, col : col + g, None]
             extra = np.where(np.isfinite(p), np.abs(zb - np.where(np.isfinite(p), p, 0.0)) / posture_prior, 0.0)
-        c, t, sp = _peer_choose(zb, ok, dist, support, count, n_sigma=n_sigma, extra=extra, **choose)
+        kept = None if spare is None else spare[b]
+        c, t, sp, m = _peer_choose(zb, ok, dist, support, count, n_sigma=n_sigma, extra=extra, spare=kept, **choose)
         centers.append(c)
         trusts.append(t)
         splits.append(sp)
+        members.append(m)
         col += g
     if len(blocks) == 1:  # equal, contiguous groups (the usual layout): nothing to join
-        return centers[0], trusts[0], splits[0]
-    return tuple(np.concatenate(a, axis=1) for a in (centers, trusts, splits))
+        return centers[0], trusts[0], splits[0], members
+    return (*(np.concatenate(a, axis=1) for a in (centers, trusts, splits)), members)
 
 
 def _peer_choose(
@@ -464,24 +503,28 @@ def _peer_choose(
     min_count: int,
     n_sigma: float,
     extra: np.ndarray | None = None,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The winning group of each (T, G) muscle: its median (the consensus), whether it is trusted, and
-    whether some plausible sensor is left outside it (the muscle's sensors are split).
+    spare: np.ndarray | None = None,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The winning group of each (T, G) muscle: its median (the consensus), whether it is trusted,
+    whether some plausible sensor is left outside it (the muscle's sensors are split), and its members
+    (T, G, n).
 
     ``cap`` (T, 1, 1) is the most votes the LSTM may take from a candidate; ``extra`` (T, G, n) more
-    votes charged to each candidate. A group is trusted with ``min_count`` members, or fewer of which
-    at least half agree with the LSTM.
+    votes charged to each candidate, ``spare`` (T, G, n) votes spared. A group is trusted with
+    ``min_count`` members, or fewer of which at least half agree with the LSTM.
     """
     penalty = np.minimum(dist / prior, cap)
     if extra is not None:
         penalty = penalty + extra
+    if spare is not None:
+        penalty = penalty - spare
     members = _members(support, np.where(ok, count - penalty, -np.inf).argmax(axis=-1))
     size = members.sum(axis=-1)
     # The median: members at the gate's edge (a slowly drifting or gain-lost sensor) do not pull it.
     center = _masked_median(z, members, 1)
     agree = 2 * (members & (dist <= n_sigma)).sum(axis=-1) >= size
     split = (ok & ~members).any(axis=-1)
-    return center.astype(np.float32), (size >= min_count) | ((size >= 1) & agree), split
+    return center.astype(np.float32), (size >= min_count) | ((size >= 1) & agree), split, members
 
 
 # ------------------------------------------------------------------------------- temporal filter
@@ -562,6 +605,7 @@ class DetectorState:
             (:func:`rezero`), or None.
         bias_count: (..., S) steps that estimate averages (0: none), or None.
         offsets: (..., S, 5) :func:`keep_offsets`' running level, offset and spread with their step counts, or None.
+        members: (..., S) the peer test's winning groups at the last step (its ``hysteresis``), or None.
     """
 
     run: int | np.ndarray = 0
@@ -574,6 +618,7 @@ class DetectorState:
     bias: np.ndarray | None = field(default=None, compare=False)
     bias_count: np.ndarray | None = field(default=None, compare=False)
     offsets: np.ndarray | None = field(default=None, compare=False)
+    members: np.ndarray | None = field(default=None, compare=False)
 
 
 @dataclass(frozen=True)
@@ -917,6 +962,7 @@ def process_readings(
     offset_prior: float = 0.02,
     offset_min_ref: int = 1,
     offset_jump: float = np.inf,
+    peer_hysteresis: float = 0.0,
     state: DetectorState | None = None,
 ) -> Processed:
     """Apply the tests and the zeroing rule to normalised readings.
@@ -969,6 +1015,7 @@ def process_readings(
         offset_prior: :func:`keep_offsets`' ``prior``.
         offset_min_ref: :func:`keep_offsets`' ``min_ref``.
         offset_jump: :func:`keep_offsets`' ``jump``.
+        peer_hysteresis: :func:`peer_test`'s ``hysteresis`` (0: each step votes afresh).
         state: The detector's state after the previous step (None: a fresh start).
 
     Returns:
@@ -987,13 +1034,14 @@ def process_readings(
         )  # fmt: skip
         y = (y - shift * calibration.std).astype(np.float32)
     imputed, scale, prev_z, backoff = None, None, state.prev_z, np.zeros(y.shape[:-1], bool)
+    members = state.members
     args = (y, mu, sigma, n_sigma, groups, consensus_gate, common_mode_method, consensus_prior)
     if peer_width > 0 and calibration is not None and groups:
         peers = peer_test(
             np.where(invalid, np.nan, y), mu, sigma, calibration, groups,
             width=peer_width, prior=peer_prior, cap=peer_cap, min_count=peer_min, n_sigma=n_sigma,
             range_margin=range_margin, posture_prior=posture_prior, backoff_gate=backoff_gate,
-            prev_z=state.prev_z,
+            prev_z=state.prev_z, hysteresis=peer_hysteresis, prev_members=state.members,
         )  # fmt: skip
         anomaly = peers.ratio
         if peer_rough > 0:  # a noise burst: readings within the gate that jump about on their own
@@ -1003,6 +1051,7 @@ def process_readings(
             anomaly = np.where(peers.trusted, anomaly, _lstm_test(*args))
         anomaly = np.where(invalid, np.inf, anomaly).astype(np.float32)
         imputed, scale, prev_z, backoff = peers.imputed, peers.scale, peers.last_z, peers.backoff
+        members = peers.members
     else:
         anomaly = _lstm_test(*args)
     tested, cusum, last = integrate(anomaly, cusum_limit, cusum_alarm, state.cusum, state.flagged)
@@ -1059,6 +1108,7 @@ def process_readings(
         bias=bias,
         bias_count=bias_count,
         offsets=offsets,
+        members=members,
     )
     return Processed(
         rows=rows, zeroed=zeroed, anomaly=anomaly, flagged=flagged, cancelled=cancelled, run=run, state=new_state

@@ -37,8 +37,8 @@ def _median(values: np.ndarray, k: int) -> np.float32:
 
 def _peer_rows(
     y, mu, sigma, before, n_streams, mean, std, low, high, scale, postures, starts, stops,
-    width, prior, cap, min_count, n_sigma, range_margin, posture_prior, backoff_gate,
-    ratio, trusted_out, imputed, roughness, last_z, gate_out, backoff,
+    width, prior, cap, min_count, n_sigma, range_margin, posture_prior, backoff_gate, hysteresis, was,
+    ratio, trusted_out, imputed, roughness, last_z, gate_out, backoff, members_out,
 ):  # fmt: skip
     """The peer test of each row of (R, S) readings, written into the output arrays (see ``peer_test``).
 
@@ -156,12 +156,16 @@ def _peer_rows(
                         penalty = min(np.float64(dist[a + i] / f_prior), cap_row)
                         if vote == 1 and math.isfinite(pred[g]):
                             penalty = penalty + np.float64(abs(zc[a + i] - pred[g]) / f_posture)
+                        if hysteresis > 0:  # the last step's winners are spared votes
+                            last = was[r, a + i] if r < n_streams else members_out[r - n_streams, a + i]
+                            penalty = penalty - (hysteresis if last else 0.0)
                         score = np.float64(count[g, i]) - penalty
                         if score > best_score:
                             best, best_score = i, score
                 size, near, k = 0, 0, 0
                 for j in range(n):
                     members[j] = support[g, best, j]
+                    members_out[r, a + j] = members[j]
                     if members[j]:
                         size += 1
                         near += dist[a + j] <= f_sigma
@@ -314,26 +318,31 @@ def peer_rows(
     calibration: Any,
     starts: np.ndarray,
     stops: np.ndarray,
-    **params: float,
+    **params: Any,
 ) -> tuple[np.ndarray, ...]:
     """The compiled peer test of (R, S) rows, time-major steps of ``len(before)`` streams.
 
     Returns:
         ratio, trusted, imputed, roughness, the standardised readings (the last ``len(before)`` rows are
-        the next call's ``prev_z``), scale, each (R, S), and backoff (R,).
+        the next call's ``prev_z``), scale, each (R, S), backoff (R,), and the winners' members (R, S)
+        (the last ``len(before)`` rows: the next call's ``prev_members``).
     """
     cal = calibration
     rows, s = y.shape
     out = [np.empty((rows, s), np.float32) for _ in range(6)]
     out[1] = np.empty((rows, s), np.bool_)
     backoff = np.empty(rows, np.bool_)
+    members = np.zeros((rows, s), np.bool_)
+    was = params.get("prev_members")
+    was = np.zeros(before.shape, np.bool_) if was is None else np.ascontiguousarray(np.broadcast_to(was, before.shape))
     _JIT["peer_rows"](
         y, mu, sigma, before, len(before), cal.mean, cal.std, cal.low, cal.high, cal.scale, cal.postures, starts, stops,
         float(params["width"]), float(params["prior"]), float(params["cap"]), int(params["min_count"]),
         float(params["n_sigma"]), float(params["range_margin"]), float(params["posture_prior"]),
-        float(params["backoff_gate"]), *out, backoff,
+        float(params["backoff_gate"]), float(params.get("hysteresis", 0.0)), was.astype(np.bool_), *out, backoff,
+        members,
     )  # fmt: skip
-    return (*out, backoff)
+    return (*out, backoff, members)
 
 
 def keep_rows(

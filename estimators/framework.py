@@ -313,6 +313,7 @@ class GracefulDegradationEstimator:
             offset_prior=c.offset_prior,
             offset_min_ref=c.offset_min_ref,
             offset_jump=c.offset_jump if c.offset_jump > 0 else np.inf,
+            peer_hysteresis=c.peer_hysteresis,
             state=state,
         )
         return processed, sigma
@@ -508,6 +509,7 @@ class EstimatorBatch:
         self._bias_count = np.zeros((self.n, s), dtype=np.int64)
         self._keep_state = np.zeros((self.n, s, OFFSET_STATE), dtype=np.float32)
         self._removed = np.zeros((self.n, s), dtype=bool)  # the last step's removal set (for inverse_jump)
+        self._members = np.zeros((self.n, s), dtype=bool)  # the peer test's last winners (peer_hysteresis)
         self.reset()
 
     @property
@@ -569,6 +571,7 @@ class EstimatorBatch:
         self._bias_count[sel] = 0
         self._keep_state[sel] = 0.0
         self._removed[sel] = False
+        self._members[sel] = False
 
     def _detector_state(self, rows: np.ndarray | slice) -> DetectorState:
         """The detector's state of some streams, as :func:`estimators.detection.process_readings` takes it."""
@@ -583,6 +586,7 @@ class EstimatorBatch:
             bias=self._bias[rows],
             bias_count=self._bias_count[rows],
             offsets=self._keep_state[rows],
+            members=self._members[rows],
         )
 
     def _keep_detector_state(self, rows: np.ndarray | slice, state: DetectorState) -> None:
@@ -598,6 +602,7 @@ class EstimatorBatch:
             (self._bias, state.bias),
             (self._bias_count, state.bias_count),
             (self._keep_state, state.offsets),
+            (self._members, state.members),
         )
         for mine, theirs in pairs:
             if theirs is not None:

@@ -44,6 +44,7 @@ OPTIONS = [
     dict(width=4.0, prior=2.0, cap=3.0, min_count=3, n_sigma=3.0),
     dict(width=6.0, prior=0.75, cap=3.0, min_count=3, n_sigma=3.0, posture_prior=0.3, backoff_gate=0.2),
     dict(width=2.0, prior=4.0, cap=1.0, min_count=2, n_sigma=2.0, range_margin=0.05, posture_prior=1.0),
+    dict(width=4.0, prior=2.0, cap=3.0, min_count=3, n_sigma=3.0, posture_prior=1.0, hysteresis=2.0),
 ]
 
 
@@ -58,7 +59,7 @@ def _same(a, b):
 
 
 @pytest.mark.parametrize("groups", [GROUPS, UNEVEN], ids=["equal", "uneven"])
-@pytest.mark.parametrize("options", OPTIONS, ids=["plain", "shipped-like", "range"])
+@pytest.mark.parametrize("options", OPTIONS, ids=["plain", "shipped-like", "range", "hysteresis"])
 def test_compiled_streaming_steps_equal_the_numpy_path(monkeypatch, groups, options):
     assert detection_jit.available()
     cal = _cal(groups)
@@ -67,20 +68,26 @@ def test_compiled_streaming_steps_equal_the_numpy_path(monkeypatch, groups, opti
     for compiled in (True, False):
         if not compiled:
             _numpy(monkeypatch)
-        prev, steps = None, []
+        prev, won, steps = None, None, []
         for t in range(len(y)):
-            r = peer_test(y[t : t + 1], mu[t : t + 1], sigma[t : t + 1], cal, groups, prev_z=prev, **options)
-            prev = r.last_z
+            r = peer_test(
+                y[t : t + 1], mu[t : t + 1], sigma[t : t + 1], cal, groups, prev_z=prev, prev_members=won, **options
+            )
+            prev, won = r.last_z, r.members
             steps.append(r)
         results.append(steps)
     for a, b in zip(*results, strict=True):
         _same(a, b)
+        np.testing.assert_array_equal(a.members, b.members)
     # the whole recording at once, compiled, and numpy's batch path (from a known step before)
     monkeypatch.undo()
-    whole = peer_test(y[1:], mu[1:], sigma[1:], cal, groups, prev_z=results[1][0].last_z, **options)
+    first = results[1][0]
+    kw = dict(prev_z=first.last_z, prev_members=first.members, **options)
+    whole = peer_test(y[1:], mu[1:], sigma[1:], cal, groups, **kw)
     _numpy(monkeypatch)
-    numpy_whole = peer_test(y[1:], mu[1:], sigma[1:], cal, groups, prev_z=results[1][0].last_z, **options)
+    numpy_whole = peer_test(y[1:], mu[1:], sigma[1:], cal, groups, **kw)
     _same(whole, numpy_whole)
+    np.testing.assert_array_equal(whole.members, results[1][-1].members)
     stacked = [np.concatenate([r.ratio for r in results[1][1:]]), whole.ratio]
     np.testing.assert_array_equal(*stacked)  # and the recording is its steps
     backoffs = np.array([r.backoff for r in results[0]])

@@ -6,6 +6,7 @@ from estimator_helpers import LAYOUT, constant_estimator, offset_fault, syntheti
 
 from estimators import load_artifact, save_artifact
 from estimators.calibration import PeerCalibration
+from estimators.config import EstimatorConfig
 from estimators.detection import (
     DetectorState,
     hold_through_backoff,
@@ -370,7 +371,7 @@ def peer_estimator(trained):
     )
 
 
-@pytest.mark.parametrize("options", [{}, {"rezero_window": 20}, {"offset_window": 30}])
+@pytest.mark.parametrize("options", [{}, {"rezero_window": 20}, {"offset_window": 30}, {"peer_hysteresis": 2.0}])
 def test_streaming_equals_batch_with_the_peer_test_and_its_state(peer_estimator, trained, options):
     peer_estimator = peer_estimator.with_options(**options)
     test = trained.test
@@ -480,3 +481,46 @@ def test_streaming_equals_batch_with_the_step_change_test(peer_estimator, traine
     # a 2 % burst: the level test finds 70 % of its readings, the step change 89 % (measured)
     assert batch.zeroed[150:, noisy].mean() > level.zeroed[150:, noisy].mean() + 0.15
     assert np.delete(batch.zeroed[150:], noisy, axis=1).mean() < 0.01  # the other sensors kept
+
+
+def test_hysteresis_keeps_a_split_muscles_winner_and_spares_nothing_at_onset():
+    """Two groups of a muscle, near a tie: a fresh vote follows the LSTM's noise and switches; a sticky one does not."""
+    groups = [slice(0, 10)]
+    rng = np.random.default_rng(3)
+    n = 200
+    base = np.sin(0.05 * np.arange(n))[:, None]
+    z = np.repeat(base, 10, axis=1) + rng.normal(0, 0.002, (n, 10))
+    z[:, :5] += 1.0  # five of ten offset alike: two groups of five
+    mu = np.repeat(base + 0.5, 10, axis=1)  # the LSTM halfway between them...
+    mu += rng.normal(0, 0.05, (n, 1))  # ...leaning to one group, then the other
+    y = z.astype(np.float32)
+    cal = PeerCalibration(
+        mean=np.zeros(10, np.float32), std=np.ones(10, np.float32), low=np.full(10, -5, np.float32),
+        high=np.full(10, 5, np.float32), scale=np.tile(np.float32([1e-4, 0.0, 0.0]), (10, 1)),
+        postures=np.zeros((1, 1), np.float32), posture_radius=0.3, posture_scale=1.0,
+    )  # fmt: skip
+    sigma = np.full_like(y, 0.1)
+    kw = dict(width=4.0, prior=2.0, cap=3.0, min_count=3, n_sigma=3.0)
+    fresh, sticky, won = [], [], None
+    for t in range(n):
+        fresh.append(peer_test(y[t : t + 1], mu[t : t + 1].astype(np.float32), sigma[t : t + 1], cal, groups, **kw))
+        r = peer_test(y[t : t + 1], mu[t : t + 1].astype(np.float32), sigma[t : t + 1], cal, groups,
+                      hysteresis=2.0, prev_members=won, **kw)  # fmt: skip
+        won = r.members
+        sticky.append(r)
+
+    def switches(results):
+        first = np.array([r.members[0] for r in results])  # is sensor 0 (the offset group) in the winner?
+        return int((first[1:] != first[:-1]).sum())
+
+    assert switches(fresh) > 10  # the fresh vote flickers between the groups
+    assert switches(sticky) == 0  # the sticky one keeps its first winner
+    assert sticky[0].members.tolist() == fresh[0].members.tolist()  # the first step is voted afresh
+    whole = peer_test(y, mu.astype(np.float32), sigma, cal, groups, hysteresis=2.0, **kw)
+    np.testing.assert_array_equal(whole.members, sticky[-1].members)
+    np.testing.assert_array_equal(whole.ratio, np.concatenate([r.ratio for r in sticky]))
+
+
+def test_peer_hysteresis_is_checked():
+    with pytest.raises(ValueError, match="peer_hysteresis must be a number >= 0"):
+        EstimatorConfig(peer_hysteresis=-1.0)
