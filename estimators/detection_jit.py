@@ -35,6 +35,14 @@ def _median(values: np.ndarray, k: int) -> np.float32:
     return np.float32((lo + hi) / np.float32(2.0))
 
 
+def _largest_group(starts: np.ndarray, stops: np.ndarray) -> int:
+    """The most sensors of one muscle (the size of the per-muscle work arrays)."""
+    n_max = 0
+    for g in range(starts.shape[0]):
+        n_max = max(n_max, stops[g] - starts[g])
+    return n_max
+
+
 def _peer_rows(
     y, mu, sigma, before, n_streams, mean, std, low, high, scale, postures, starts, stops,
     width, prior, cap, min_count, n_sigma, range_margin, posture_prior, backoff_gate, hysteresis, was,
@@ -50,9 +58,7 @@ def _peer_rows(
     n_post = postures.shape[0]
     f_width, f_prior, f_sigma = np.float32(width), np.float32(prior), np.float32(n_sigma)
     f_posture, f_backoff, f_margin = np.float32(posture_prior), np.float32(backoff_gate), np.float32(range_margin)
-    n_max = 0
-    for g in range(n_groups):
-        n_max = max(n_max, stops[g] - starts[g])
+    n_max = _largest_group(starts, stops)
     z = np.empty(s_count, np.float32)
     dz = np.empty(s_count, np.float32)
     ok = np.empty(s_count, np.bool_)
@@ -214,9 +220,7 @@ def _keep_rows(
     f_window, f_width, f_tau = np.float32(window), np.float32(width), np.float32(tau)
     f_kappa, f_prior, f_jump = np.float32(kappa), np.float32(prior), np.float32(jump)
     half = np.float32(window // 2)
-    n_max = 0
-    for g in range(n_groups):
-        n_max = max(n_max, stops[g] - starts[g])
+    n_max = _largest_group(starts, stops)
     ok = np.empty(s_count, np.bool_)
     ref = np.empty(n_max, np.bool_)
     buf = np.empty(n_max, np.float32)
@@ -304,7 +308,8 @@ def _compiled() -> dict[str, Callable]:
         import numba
 
         jit = numba.njit(cache=True, nogil=True, error_model="numpy")
-        globals()["_median"] = jit(_median)  # a module global the row function calls: rebound, the call is compiled
+        globals()["_median"] = jit(_median)  # module globals the row functions call: rebound, the calls are compiled
+        globals()["_largest_group"] = jit(_largest_group)
         _JIT["peer_rows"] = jit(_peer_rows)
         _JIT["keep_rows"] = jit(_keep_rows)
     return _JIT
@@ -334,12 +339,14 @@ def peer_rows(
     backoff = np.empty(rows, np.bool_)
     members = np.zeros((rows, s), np.bool_)
     was = params.get("prev_members")
-    was = np.zeros(before.shape, np.bool_) if was is None else np.ascontiguousarray(np.broadcast_to(was, before.shape))
+    if was is None:
+        was = np.zeros(before.shape, np.bool_)
+    was = np.ascontiguousarray(np.broadcast_to(was, before.shape), np.bool_)
     _JIT["peer_rows"](
         y, mu, sigma, before, len(before), cal.mean, cal.std, cal.low, cal.high, cal.scale, cal.postures, starts, stops,
         float(params["width"]), float(params["prior"]), float(params["cap"]), int(params["min_count"]),
         float(params["n_sigma"]), float(params["range_margin"]), float(params["posture_prior"]),
-        float(params["backoff_gate"]), float(params.get("hysteresis", 0.0)), was.astype(np.bool_), *out, backoff,
+        float(params["backoff_gate"]), float(params.get("hysteresis", 0.0)), was, *out, backoff,
         members,
     )  # fmt: skip
     return (*out, backoff, members)

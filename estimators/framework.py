@@ -385,10 +385,12 @@ class GracefulDegradationEstimator:
                 [fast.head(feats[idx[i : i + _CHUNK]].flatten(1)) for i in range(0, len(y), _CHUNK)]
             ).numpy()
         if self._inverse is not None:
-            z = np.asarray(p.zeroed)
-            switched = np.zeros(len(z), bool)  # where the detector's removal set changed
-            switched[1:] = (z[1:] != z[:-1]).any(axis=-1)
-            filtered = self._inverse.filter(angles, jump=float(self.config.inverse_jump), where=switched)
+            jump, switched = float(self.config.inverse_jump), None
+            if jump > 0:
+                z = np.asarray(p.zeroed)
+                switched = np.zeros(len(z), bool)  # where the detector's removal set changed
+                switched[1:] = (z[1:] != z[:-1]).any(axis=-1)
+            filtered = self._inverse.filter(angles, jump=jump, where=switched)
             angles = self._capped(angles, filtered.astype(angles.dtype))
         return self._estimate(self._clip(angles), p, mu, sigma)
 
@@ -638,10 +640,12 @@ class EstimatorBatch:
             raise ValueError(f"u contains non-finite control inputs for stream(s) {np.flatnonzero(bad).tolist()}")
         return self._step(u, y, idx)
 
-    def _filter(self, x: np.ndarray, rows: np.ndarray, fresh: np.ndarray, switched: np.ndarray) -> np.ndarray:
+    def _filter(
+        self, x: np.ndarray, rows: np.ndarray, fresh: np.ndarray, switched: np.ndarray | None = None
+    ) -> np.ndarray:
         """The delay inverse on one step of the streams ``rows`` (k, J); a fresh stream starts from rest at
-        its first sample, and ``inverse_jump`` limits the step of the streams whose removal set ``switched``.
-        The same arithmetic as :meth:`estimators.delay.IIRFilter.step`."""
+        its first sample, and ``inverse_jump`` limits the step of the streams whose removal set ``switched``
+        (None: none). The same arithmetic as :meth:`estimators.delay.IIRFilter.step`."""
         f = self._inverse
         x64 = x.astype(float)
         if fresh.any():
@@ -649,7 +653,7 @@ class EstimatorBatch:
             self._fy[rows[fresh]] = f.dc_gain * x64[fresh][:, None, :]
         px, py = self._fx[rows], self._fy[rows]
         jump = float(self.estimator.config.inverse_jump)
-        if jump > 0 and switched.any():
+        if jump > 0 and switched is not None and switched.any():
             sx, sy = px[switched], py[switched]
             shift_excess(x64[switched], sx, sy, jump, f.dc_gain)
             px[switched], py[switched] = sx, sy
@@ -696,9 +700,11 @@ class EstimatorBatch:
             angles = fast.head(torch.from_numpy(windows.reshape(len(rows), -1))).numpy()
         zeroed, flagged = p.zeroed[0], p.flagged[0]
         if self._inverse is not None:
-            switched = ~fresh & (zeroed != self._removed[rows]).any(axis=-1)
+            switched = None
+            if est.config.inverse_jump > 0:  # only the jump limit reads the last step's removal set
+                switched = ~fresh & (zeroed != self._removed[rows]).any(axis=-1)
+                self._removed[rows] = zeroed
             angles = est._capped(angles, self._filter(angles, rows, fresh, switched))
-        self._removed[rows] = zeroed
         self._t[rows] = t + 1
         s = flagged.shape[-1]
         return Estimate(
