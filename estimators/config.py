@@ -53,7 +53,15 @@ DETECTION_FIELDS = (
 # Fields of the output filter that inverts the sensors' delay: they act after the networks, so they may
 # change on a trained estimator too (the delay model itself, delay_zeta and delay_omega_n, may not: the
 # TDFNN was trained to it).
-OUTPUT_FIELDS = ("inverse_tau", "inverse_lead", "inverse_cap", "inverse_jump")
+OUTPUT_FIELDS = (
+    "inverse_tau",
+    "inverse_lead",
+    "inverse_cap",
+    "inverse_jump",
+    "inverse_cut_hz",
+    "inverse_cut_db",
+    "inverse_cut_q",
+)
 RUNTIME_FIELDS = DETECTION_FIELDS + OUTPUT_FIELDS
 
 
@@ -253,6 +261,14 @@ class EstimatorConfig:
     to step. The excess beyond this passes with unit gain instead: the filter's memory is shifted by it, as
     if the signal had always been that much higher (:func:`estimators.delay.shift_excess`). Steps without a
     switch, the leg's own motion and the world pushing it, are filtered as usual."""
+    inverse_cut_hz: float = 0.0
+    """Centre [Hz] of a peaking cut after the inverse (:func:`estimators.delay.peaking_cut`): a trained
+    net over-reads its delayed-angle target near the sensors' resonance (1.2x at 0.7-0.85 Hz on
+    `original`'s, measured with sinusoids), and the inverse passes that on; 0: no cut."""
+    inverse_cut_db: float = 0.0
+    """Depth of that cut [dB], <= 0."""
+    inverse_cut_q: float = 1.0
+    """Quality factor of that cut (centre over bandwidth), > 0."""
     sample_dt: float = 0.1
     """Sample interval of the readings [s] (the inverse filter's discretisation)."""
 
@@ -352,6 +368,14 @@ class EstimatorConfig:
             raise ValueError(f"inverse_cap must be a finite number >= 0 (0: no cap), got {self.inverse_cap}")
         if not (float(self.inverse_jump) >= 0 and np.isfinite(float(self.inverse_jump))):
             raise ValueError(f"inverse_jump must be a finite number >= 0 (0: no limit), got {self.inverse_jump}")
+        if not 0.0 <= self.inverse_cut_hz < 0.5 / self.sample_dt:
+            raise ValueError(
+                f"inverse_cut_hz must lie in [0, {0.5 / self.sample_dt:g}) Hz (0: no cut), got {self.inverse_cut_hz}"
+            )
+        if not (np.isfinite(float(self.inverse_cut_db)) and self.inverse_cut_db <= 0):
+            raise ValueError(f"inverse_cut_db must be a number <= 0 (a cut, in dB), got {self.inverse_cut_db}")
+        if not (np.isfinite(float(self.inverse_cut_q)) and self.inverse_cut_q > 0):
+            raise ValueError(f"inverse_cut_q must be a positive number, got {self.inverse_cut_q}")
         if not self.logvar_min < self.logvar_max:
             raise ValueError(f"logvar_min ({self.logvar_min}) must be below logvar_max ({self.logvar_max})")
 

@@ -170,6 +170,10 @@ class DelayInverse:
         cutoff_hz: Cutoff of the readings' causal low-pass (second-order Butterworth), part of what the
             net learns (``H`` = delay then low-pass) but not inverted (its inverse would amplify the
             noise up to the Nyquist frequency); 0 leaves it out of ``H``.
+        cut_hz: Centre [Hz] of a peaking cut ``E`` after the inverse (``F = E H^-1 L``), for a net that
+            over-reads its target near there; 0: none (:func:`peaking_cut`).
+        cut_db: Depth of that cut [dB], <= 0.
+        cut_q: Its quality factor (centre over bandwidth), > 0.
     """
 
     zeta: float
@@ -178,6 +182,9 @@ class DelayInverse:
     lead: float
     dt: float = 0.1
     cutoff_hz: float = 0.0
+    cut_hz: float = 0.0
+    cut_db: float = 0.0
+    cut_q: float = 1.0
 
     def __post_init__(self) -> None:
         for name in ("zeta", "omega_n", "tau", "dt"):
@@ -187,6 +194,12 @@ class DelayInverse:
             raise ValueError(f"delay inverse lead must lie in [0, 1] s, got {self.lead}")
         if not 0 <= self.cutoff_hz < 0.5 / self.dt:
             raise ValueError(f"delay inverse cutoff_hz must lie in [0, {0.5 / self.dt:g}) Hz, got {self.cutoff_hz}")
+        if not 0 <= self.cut_hz < 0.5 / self.dt:
+            raise ValueError(f"delay inverse cut_hz must lie in [0, {0.5 / self.dt:g}) Hz, got {self.cut_hz}")
+        if not (np.isfinite(self.cut_db) and self.cut_db <= 0):
+            raise ValueError(f"delay inverse cut_db must be a number <= 0 (a cut), got {self.cut_db}")
+        if not (np.isfinite(self.cut_q) and self.cut_q > 0):
+            raise ValueError(f"delay inverse cut_q must be positive, got {self.cut_q}")
 
     def delay(self) -> IIRFilter:
         """The nominal sensor H (delay, then the readings' low-pass): what the net is trained to output."""
@@ -203,7 +216,13 @@ class DelayInverse:
         h_inv = np.array([1.0 / w**2, 2 * self.zeta / w, 1.0])
         num = np.convolve(h_inv, [self.lead, 1.0])
         den = np.convolve(np.convolve([t, 1.0], [t, 1.0]), [t, 1.0])
-        return IIRFilter(*bilinear(num, den, self.dt, prewarp=w))
+        return self._with_cut(*bilinear(num, den, self.dt, prewarp=w))
+
+    def _with_cut(self, b: np.ndarray, a: np.ndarray) -> IIRFilter:
+        if self.cut_hz > 0 and self.cut_db < 0:
+            cb, ca = peaking_cut(self.cut_hz, self.cut_db, self.cut_q, self.dt)
+            b, a = np.convolve(b, cb), np.convolve(a, ca)
+        return IIRFilter(b, a)
 
     def lowpass(self) -> IIRFilter:
         """What a perfect net's estimate is, ``F(H(q))``: L, then the readings' low-pass if in H."""
@@ -213,7 +232,23 @@ class DelayInverse:
         if self.cutoff_hz > 0:
             bb, ba = butterworth2(self.cutoff_hz, self.dt)
             b, a = np.convolve(b, bb), np.convolve(a, ba)
-        return IIRFilter(b, a)
+        return self._with_cut(b, a)
+
+
+def peaking_cut(centre_hz: float, depth_db: float, q: float, dt: float) -> tuple[np.ndarray, np.ndarray]:
+    """A second-order peaking filter of unit gain at 0 Hz and at high frequency, ``depth_db`` at
+    ``centre_hz`` (a cut for ``depth_db`` < 0), Tustin-discretised and prewarped at the centre:
+
+        E(s) = (s^2 + s w0 / (Q A) ... ) with A = 10^(depth_db / 40):
+        E(s) = (s^2 + (A / Q) w0 s + w0^2) / (s^2 + w0 s / (A Q) + w0^2)
+
+    (the analogue prototype of the audio equaliser's peaking biquad). Below the centre a cut lags, above
+    it leads, by at most ``atan`` of its depth; it leaves the phase at the centre and the gain away from
+    the band alone.
+    """
+    w0 = 2 * np.pi * centre_hz
+    amp = 10.0 ** (depth_db / 40.0)
+    return bilinear([1.0, amp * w0 / q, w0 * w0], [1.0, w0 / (amp * q), w0 * w0], dt, prewarp=w0)
 
 
 def delay_model(config) -> DelayInverse:
@@ -226,4 +261,7 @@ def delay_model(config) -> DelayInverse:
         float(config.inverse_lead),
         float(config.sample_dt),
         float(config.delay_cutoff_hz),
+        float(config.inverse_cut_hz),
+        float(config.inverse_cut_db),
+        float(config.inverse_cut_q),
     )

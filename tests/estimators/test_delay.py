@@ -5,7 +5,7 @@ import pytest
 import torch
 
 from estimators import GracefulDegradationEstimator, get_config, train_tdfnn
-from estimators.delay import DelayInverse, IIRFilter, bilinear, delay_model
+from estimators.delay import DelayInverse, IIRFilter, bilinear, delay_model, peaking_cut
 
 ZETA, WN, DT = 0.3087, 3.587, 0.1
 
@@ -55,6 +55,34 @@ def test_inverse_undoes_the_sensor_resonance():
     assert abs(_response(d.delay(), 0.57)) > 1.5  # what it undoes
 
 
+@pytest.mark.parametrize(("centre", "depth", "q"), [(0.8, -2.5, 2.0), (0.5, -6.0, 0.7)])
+def test_peaking_cut_has_its_depth_at_the_centre_and_unit_gain_away(centre, depth, q):
+    cut = IIRFilter(*peaking_cut(centre, depth, q, DT))
+    h = _response(cut, centre)
+    assert abs(h) == pytest.approx(10 ** (depth / 20), rel=1e-9)  # prewarped: exact at the centre
+    assert abs(np.angle(h)) < 1e-9  # and no phase there
+    assert cut.dc_gain == pytest.approx(1.0, abs=1e-12)
+    assert abs(_response(cut, 0.5 / DT - 1e-9)) == pytest.approx(1.0, abs=1e-6)  # nor at Nyquist
+    # Half the depth in dB at the band edges f0 (sqrt(1 + 1/(4 Q^2)) +- 1/(2 Q)) of the analogue prototype.
+    # (Tustin warps them a little: checked loosely.)
+    edge = centre * (np.sqrt(1 + 1 / (4 * q * q)) + 1 / (2 * q))
+    assert 20 * np.log10(abs(_response(cut, edge))) == pytest.approx(depth / 2, abs=0.35)
+
+
+def test_the_cut_follows_the_inverse_and_keeps_its_identity():
+    plain = DelayInverse(ZETA, WN, tau=0.08, lead=0.2)
+    cut = DelayInverse(ZETA, WN, tau=0.08, lead=0.2, cut_hz=0.8, cut_db=-2.5, cut_q=2.0)
+    q = np.cumsum(np.random.default_rng(3).normal(size=(300, 2)), axis=0)
+    eq = IIRFilter(*peaking_cut(0.8, -2.5, 2.0, DT))
+    np.testing.assert_allclose(cut.inverse().filter(q), eq.filter(plain.inverse().filter(q)), atol=1e-8)
+    np.testing.assert_allclose(cut.inverse().filter(cut.delay().filter(q)), cut.lowpass().filter(q), atol=1e-8)
+    inv = cut.inverse()
+    np.testing.assert_array_equal(np.stack([inv.step(x) for x in q]), inv.filter(q))
+    # depth 0 is no cut at all
+    none = DelayInverse(ZETA, WN, tau=0.08, lead=0.2, cut_hz=0.8, cut_db=0.0)
+    np.testing.assert_array_equal(none.inverse().b, plain.inverse().b)
+
+
 def test_bad_parameters_are_named():
     with pytest.raises(ValueError, match="lead must lie in"):
         DelayInverse(ZETA, WN, tau=0.1, lead=1.5)
@@ -64,6 +92,14 @@ def test_bad_parameters_are_named():
         get_config("tiny").replace_fields(inverse_tau=0.1, inverse_lead=1.5)
     with pytest.raises(ValueError, match="delay_omega_n must be a positive number"):
         get_config("tiny").replace_fields(delay_omega_n=-1.0)
+    with pytest.raises(ValueError, match="cut_db must be a number <= 0"):
+        DelayInverse(ZETA, WN, tau=0.1, lead=0.2, cut_hz=0.8, cut_db=3.0)
+    with pytest.raises(ValueError, match="inverse_cut_hz must lie in"):
+        get_config("tiny").replace_fields(inverse_cut_hz=6.0)
+    with pytest.raises(ValueError, match="inverse_cut_db must be a number <= 0"):
+        get_config("tiny").replace_fields(inverse_cut_db=2.0)
+    with pytest.raises(ValueError, match="inverse_cut_q must be a positive number"):
+        get_config("tiny").replace_fields(inverse_cut_q=0.0)
 
 
 def test_estimator_with_delay_inverse_filters_the_nets_output(trained):
@@ -79,14 +115,18 @@ def test_estimator_with_delay_inverse_filters_the_nets_output(trained):
     np.testing.assert_allclose(streamed, out, rtol=1e-5, atol=1e-5)
     # The low-pass is an output option: it may change on the trained estimator, the delay model may not.
     assert est.with_options(inverse_tau=0.2).config.inverse_tau == 0.2
+    cut = est.with_options(inverse_cut_hz=0.8, inverse_cut_db=-2.5, inverse_cut_q=2.0)
+    eq = IIRFilter(*peaking_cut(0.8, -2.5, 2.0, cfg.sample_dt))
+    np.testing.assert_allclose(cut.estimate(test.u, test.y).angles, eq.filter(out), rtol=1e-4, atol=1e-4)
     with pytest.raises(ValueError, match="only detection options"):
         est.with_options(delay_zeta=0.4)
 
 
-def test_each_stream_of_a_batch_has_its_own_delay_inverse_state(trained):
+@pytest.mark.parametrize("cut", [{}, {"inverse_cut_hz": 0.9, "inverse_cut_db": -3.0, "inverse_cut_q": 1.5}])
+def test_each_stream_of_a_batch_has_its_own_delay_inverse_state(trained, cut):
     base = trained.estimator
     test = trained.test
-    cfg = base.config.replace_fields(delay_inverse=True, inverse_tau=0.08, inverse_lead=0.2)
+    cfg = base.config.replace_fields(delay_inverse=True, inverse_tau=0.08, inverse_lead=0.2, **cut)
     est = GracefulDegradationEstimator(base.lstm, base.tdfnn, base.normalizer, base.layout, cfg)
     out = est.estimate(test.u, test.y).angles
     n, half = len(test.u), len(test.u) // 2
