@@ -263,8 +263,9 @@ class EstimatorConfig:
     switch, the leg's own motion and the world pushing it, are filtered as usual."""
     inverse_cut_hz: float = 0.0
     """Centre [Hz] of a peaking cut after the inverse (:func:`estimators.delay.peaking_cut`): a trained
-    net over-reads its delayed-angle target near the sensors' resonance (1.2x at 0.7-0.85 Hz on
-    `original`'s, measured with sinusoids), and the inverse passes that on; 0: no cut."""
+    net over-reads its delayed-angle target above the sensors' resonance (1.2x at 0.7-0.85 Hz on
+    `original`'s, measured with sinusoids; `sensor-dynamics` in benchmarks/RESULTS.md traces it to the
+    TDFNN's 2 s window), and the inverse passes that on; 0: no cut."""
     inverse_cut_db: float = 0.0
     """Depth of that cut [dB], <= 0."""
     inverse_cut_q: float = 1.0

@@ -225,7 +225,8 @@ class DelayInverse:
         return IIRFilter(b, a)
 
     def lowpass(self) -> IIRFilter:
-        """What a perfect net's estimate is, ``F(H(q))``: L, then the readings' low-pass if in H."""
+        """What a perfect net's estimate is, ``F(H(q))``: L, then the readings' low-pass if in H, then the
+        peaking cut if there is one."""
         t = self.tau
         den = np.convolve(np.convolve([t, 1.0], [t, 1.0]), [t, 1.0])
         b, a = bilinear([self.lead, 1.0], den, self.dt, prewarp=self.omega_n)
@@ -239,12 +240,10 @@ def peaking_cut(centre_hz: float, depth_db: float, q: float, dt: float) -> tuple
     """A second-order peaking filter of unit gain at 0 Hz and at high frequency, ``depth_db`` at
     ``centre_hz`` (a cut for ``depth_db`` < 0), Tustin-discretised and prewarped at the centre:
 
-        E(s) = (s^2 + s w0 / (Q A) ... ) with A = 10^(depth_db / 40):
-        E(s) = (s^2 + (A / Q) w0 s + w0^2) / (s^2 + w0 s / (A Q) + w0^2)
+        E(s) = (s^2 + (A / Q) w0 s + w0^2) / (s^2 + w0 s / (A Q) + w0^2),  A = 10^(depth_db / 40)
 
-    (the analogue prototype of the audio equaliser's peaking biquad). Below the centre a cut lags, above
-    it leads, by at most ``atan`` of its depth; it leaves the phase at the centre and the gain away from
-    the band alone.
+    (the analogue prototype of the audio equaliser's peaking biquad). Below the centre a cut lags and
+    above it leads; at the centre its phase is 0, and away from the band its gain returns to 1.
     """
     w0 = 2 * np.pi * centre_hz
     amp = 10.0 ** (depth_db / 40.0)
