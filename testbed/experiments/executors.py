@@ -22,6 +22,7 @@ import hashlib
 import json
 import multiprocessing as mp
 import os
+import signal
 from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 from typing import Any
@@ -82,8 +83,21 @@ def _exit_with_parent(parent: int) -> None:
     threading.Thread(target=watch, daemon=True, name="exit-with-parent").start()
 
 
+def _pool_worker(parent: int) -> None:
+    """Pool-worker initializer: Ctrl-C is the parent's to handle (it stops the grid; :func:`run_cached` has
+    kept every finished result), so a worker neither dies mid-task with a traceback of its own nor
+    outlives a killed parent."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    _exit_with_parent(parent)
+
+
 class ProcessExecutor(Executor):
-    """A pool of ``workers`` spawned processes, started on first use and kept until :meth:`close`."""
+    """A pool of ``workers`` spawned processes, started on first use and kept until :meth:`close`.
+
+    The workers ignore Ctrl-C. When the caller stops reading :meth:`imap` before the last result (Ctrl-C
+    in this process, a task's error, or a ``break``), the tasks not started are cancelled and the running
+    ones are stopped with their workers, instead of being waited for: their results would be thrown away.
+    """
 
     name = "local"
 
@@ -100,16 +114,33 @@ class ProcessExecutor(Executor):
             self._pool = cf.ProcessPoolExecutor(
                 self.workers,
                 mp_context=mp.get_context("spawn"),
-                initializer=_exit_with_parent,
+                initializer=_pool_worker,
                 initargs=(os.getpid(),),
             )
         futures = {self._pool.submit(fn, task): i for i, task in enumerate(tasks)}
+        finished = False
         try:
             for future in cf.as_completed(futures):
                 yield futures[future], future.result()
+            finished = True
         finally:
             for future in futures:
                 future.cancel()
+            if not finished:
+                self._abandon()
+
+    def _abandon(self) -> None:
+        """Drop the pool without waiting for its running tasks: stop its workers (a later :meth:`imap`
+        starts a new pool)."""
+        pool, self._pool = self._pool, None
+        if pool is None:
+            return
+        workers = list((getattr(pool, "_processes", None) or {}).values())  # CPython's pool keeps them here
+        pool.shutdown(wait=False, cancel_futures=True)
+        for proc in workers:
+            proc.terminate()
+        for proc in workers:
+            proc.join(timeout=10)
 
     def close(self) -> None:
         if self._pool is not None:

@@ -2,6 +2,8 @@
 
 import dataclasses
 import json
+import signal
+import time
 
 import pytest
 import torch
@@ -120,6 +122,29 @@ def test_interrupted_grid_resumes_from_its_cache(grid, tmp_path, monkeypatch):
     monkeypatch.setattr(evaluation, "code_digest", lambda: "changed-source")
     _, ran = run_grid(tasks[:3], SerialExecutor(), cache, progress=False)
     assert ran == 3
+
+
+def test_pool_workers_leave_ctrl_c_to_the_parent():
+    with ProcessExecutor(1) as ex:
+        [(index, handler)] = list(ex.imap(signal.getsignal, [signal.SIGINT]))
+    assert index == 0 and handler == signal.SIG_IGN
+
+
+def test_a_grid_stopped_early_stops_its_running_task_instead_of_waiting_for_it():
+    ex = ProcessExecutor(2)
+    start = time.monotonic()
+    workers = []
+    with pytest.raises(KeyboardInterrupt):
+        for index, _ in ex.imap(time.sleep, [0.0, 300.0]):
+            assert index == 0
+            workers = list(ex._pool._processes.values())
+            raise KeyboardInterrupt  # what Ctrl-C does in the parent while the 300 s task runs
+    ex.close()
+    assert time.monotonic() - start < 120  # stopped, not waited for
+    assert len(workers) == 2 and not any(p.is_alive() for p in workers)
+    assert ex._pool is None
+    with ex:  # a later grid gets a fresh pool
+        assert list(ex.imap(abs, [-3])) == [(0, 3)]
 
 
 def test_run_cached_refuses_shared_cache_files(tmp_path):
