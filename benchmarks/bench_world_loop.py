@@ -11,7 +11,9 @@ A variant ``w<N>`` is the shipped estimator with the peer test's gate ``peer_wid
 kept; ``w<N>-<replace>`` sets both); ``name=value`` sets detection options
 (``peer_prior=0.5+peer_min=2``). ``--artifact NAME=PATH`` (repeatable) adds another trained estimator
 as a variant NAME, as saved (for weighing retrained nets in the loop: issue 11). Besides tracking and
-estimate error it counts the healthy readings the detector removed.
+estimate error it counts the healthy readings the detector removed, and gives each variant's tracking minus
+the first variant's, paired by episode, with its 95 % t-interval (per fault and over all five): two nets of one
+recipe differ by some 0.4 deg here (RESULTS.md `short-window`), so a mean over a few episodes alone decides little.
 """
 
 from __future__ import annotations
@@ -24,6 +26,7 @@ import torch
 from _results import machine, today, update_section
 from testbed.experiments import tracking as T
 from testbed.experiments.artifacts import load_estimator
+from testbed.experiments.stats import Samples
 from testbed.experiments.world import BEFORE_ISSUE_13
 from testbed.splits import check_validation_episodes
 
@@ -42,6 +45,30 @@ def variant(est, name: str):
         width, _, replace = name[1:].partition("-")
         return est.with_options(peer_width=float(width), **({"replace": replace} if replace else {}))
     return est.with_options(replace=name)
+
+
+def paired_table(per_episode: dict[tuple[str, str], Samples], names: list[str]) -> list[str]:
+    """Each variant's tracking minus the first variant's, paired by episode: mean [95 % t-interval] per fault,
+    and over all five faults (each episode's mean over the faults)."""
+    base = names[0]
+
+    def overall(name: str) -> Samples:
+        total = per_episode[(FAULTS[0], name)]
+        for fault in FAULTS[1:]:
+            total = total + per_episode[(fault, name)]
+        return total * (1.0 / len(FAULTS))
+
+    lines = [
+        f"Tracking minus `{base}`'s, paired by episode [deg], mean [95 % t-interval] (negative: better):",
+        "",
+        "| variant | " + " | ".join(FAULTS) + " | all five |",
+        "|---|" + "---|" * (len(FAULTS) + 1),
+    ]
+    for name in names[1:]:
+        cells = [(per_episode[(f, name)] - per_episode[(f, base)]).interval().fmt() for f in FAULTS]
+        cells.append((overall(name) - overall(base)).interval().fmt())
+        lines.append(f"| {name} | " + " | ".join(cells) + " |")
+    return lines
 
 
 def main() -> None:
@@ -71,7 +98,7 @@ def main() -> None:
             parser.error(f"--artifact takes NAME=PATH, got {spec!r}")
         artifacts[name] = load_estimator(path, model)
         names.append(name)
-    track, error, alarms = {}, {}, {}
+    track, error, alarms, per_episode = {}, {}, {}, {}
     for fault in FAULTS:
         for name in names:
             e = artifacts[name] if name in artifacts else variant(est, name)
@@ -84,6 +111,7 @@ def main() -> None:
                 healthy = ~ep.fault_mask.astype(bool)
                 rows.append((ep.rmse_deg(cfg.onset)[-1], err, 100 * np.mean(ep.zeroed.astype(bool)[healthy])))
             track[(fault, name)], error[(fault, name)], alarms[(fault, name)] = np.mean(rows, axis=0)
+            per_episode[(fault, name)] = Samples({s: r[0] for s, r in zip(seeds, rows, strict=True)}, name)
             print(
                 fault,
                 name,
@@ -124,6 +152,8 @@ def main() -> None:
         "|---|" + "---|" * len(FAULTS),
         *(f"| {n} | " + " | ".join(f"{alarms[(f, n)]:.2f}" for f in FAULTS) + " |" for n in names),
     ]
+    if len(names) > 1:
+        lines += ["", *paired_table(per_episode, names)]
     text = "\n".join(lines)
     print(text)
     if not args.no_write:
