@@ -191,7 +191,11 @@ class EstimatorConfig:
 
     # ------------------------------------------------------------------------------------- TDFNN
     window: int = 20
-    """Processed steps the TDFNN sees (paper: 20 = 2 s)."""
+    """Processed steps the TDFNN sees (paper: 20 = 2 s). Measured on the closed-loop recipe (RESULTS.md
+    `short-window`): windows of 1-3 steps remove most of the long window's over-read at 0.7-1 Hz (`original` 1.31
+    -> 1.10-1.15), but they pass more sensor noise and read offset readings badly. Without detection the 2 s
+    window reads `original`'s Offset sweep at 80 / 90 % at 3.9 / 3.3 deg, 3 steps at 11 deg. The detector keeps
+    every reading there, so with detection 4.2 / 3.9 become 7.3 / 8.4."""
     hidden: tuple[int, ...] = (500, 500, 500)
     """Widths of the fully connected ReLU layers (paper: 3 x 500)."""
     conv_channels: int = 3
