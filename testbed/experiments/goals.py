@@ -282,6 +282,20 @@ def sb3_goals(name: str) -> tuple[Goal, ...]:
     )
 
 
-def tracking_goals(controllers: tuple[str, ...]) -> tuple[Goal, ...]:
-    """The goals the tracking grid checks: the PID's, and issue 14's for each SB3 controller run."""
-    return PID_GOALS + tuple(g for c in controllers if c != "pid" for g in sb3_goals(c))
+#: Issue 11's goal for `rflb` and `six_muscle`: their PID with detection, healthy, within 2x their own oracle.
+OTHER_LEG_GOALS: tuple[Goal, ...] = (
+    Goal(
+        "PID with fault detection, healthy, minus 2 x the oracle PID's (rflb, six_muscle)",
+        lambda c: _pid(c, "none") - 2.0 * _pid(c, "none", mode="oracle"),
+        "<=",
+        0.0,
+        issue=11,
+    ),
+)
+
+
+def tracking_goals(controllers: tuple[str, ...], model: str = "original") -> tuple[Goal, ...]:
+    """The goals the tracking grid checks: the PID's (and, on a leg other than ``original``, issue 11's 2x-oracle
+    goal), and issue 14's for each SB3 controller run."""
+    legs = () if model == "original" else OTHER_LEG_GOALS
+    return PID_GOALS + legs + tuple(g for c in controllers if c != "pid" for g in sb3_goals(c))

@@ -167,7 +167,7 @@ def write_report(
         "",
         *_table(t, spec, "false_alarms", 100.0, " %"),
     ]
-    goals = check(tracking_goals(tuple(spec["controllers"])), t)
+    goals = check(tracking_goals(tuple(spec["controllers"]), spec["model"]), t)
     lines += goal_section(
         goals,
         "Goals",

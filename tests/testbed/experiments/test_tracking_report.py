@@ -80,6 +80,29 @@ def test_grid_goals_are_computed_on_paired_intervals(tmp_path):
     assert "not measured (no cell pid/fd/none" not in text and "Verdicts: " in text
 
 
+def test_other_legs_get_the_two_times_oracle_goal_paired_by_seed(tmp_path):
+    rng = np.random.default_rng(2)
+    oracle = 5.7 + rng.normal(0.0, 1.5, 10)  # a wide spread over seeds, as six_muscle's oracle has
+    values = {("pid", "fd", "none"): 1.75 * oracle + rng.normal(0, 0.1, 10), ("pid", "oracle", "none"): oracle}
+    spec = {
+        "model": "six_muscle",
+        "controllers": ("pid",),
+        "estimators": ("fd", "oracle"),
+        "faults": ("none",),
+        "seeds": SEEDS,
+        "fraction": 0.3,
+        "target": "waypoints",
+        "seconds": 30.0,
+        "onset": 10.0,
+    }
+    name = "- [issue 11] PID with fault detection, healthy, minus 2 x the oracle PID's (rflb, six_muscle)"
+    text = write_report(tmp_path, _rows(values), spec).read_text()
+    [goal] = [line for line in text.splitlines() if line.startswith(name)]
+    assert goal.endswith(": met.")  # fd - 2 oracle = -0.25 x oracle < 0 on every seed
+    spec["model"] = "original"  # not one of original's goals
+    assert name not in write_report(tmp_path, _rows(values), spec).read_text()
+
+
 def test_seed_set_names_the_split():
     assert seed_set(SEEDS) == "the first 10 of `splits.TEST_EPISODES` (test set)"
     assert "validation set" in seed_set((1000, 1001))
