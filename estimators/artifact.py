@@ -121,6 +121,7 @@ def save_artifact(
         "angle_limits": None if estimator.angle_limits is None else estimator.angle_limits.tolist(),
         "lstm_kwargs": estimator.lstm.init_kwargs(),
         "tdfnn_kwargs": estimator.tdfnn.init_kwargs(),
+        "short_tdfnn_kwargs": None if estimator.short_tdfnn is None else estimator.short_tdfnn.init_kwargs(),
         "metadata": meta,
         "versions": library_versions(),
     }
@@ -138,6 +139,8 @@ def save_artifact(
     }
     if estimator.calibration is not None:
         payload["calibration"] = estimator.calibration.to_state()
+    if estimator.short_tdfnn is not None:
+        payload["short_tdfnn"] = {k: v.detach().clone() for k, v in estimator.short_tdfnn.state_dict().items()}
     return atomic_write(path, lambda fh: torch.save(payload, fh))
 
 
@@ -177,6 +180,13 @@ def load_artifact(path: str | os.PathLike, expected_layout: object | None = None
         lstm_state, tdfnn_state = obj["lstm"], obj["tdfnn"]
         # Optional (issue 13): artifacts written before the peer test have none and keep the LSTM test.
         calibration = PeerCalibration.from_state(obj["calibration"]) if "calibration" in obj else None
+        # Optional (issue 11's hand-over): artifacts with one TDFNN have neither.
+        short_kwargs = header.get("short_tdfnn_kwargs")
+        if (short_kwargs is None) != ("short_tdfnn" not in obj):
+            raise ValueError("the short TDFNN's sizes and weights must come together")
+        if short_kwargs is not None:
+            short_kwargs = dict(short_kwargs)
+            short_kwargs["layout"] = SensorLayout.coerce(short_kwargs["layout"])
     except (KeyError, TypeError, ValueError, json.JSONDecodeError, AttributeError) as exc:
         raise ArtifactError(f"{path}: inconsistent estimator artifact ({_one_line(exc)})") from None
     if expected_layout is not None:
@@ -191,6 +201,10 @@ def load_artifact(path: str | os.PathLike, expected_layout: object | None = None
         tdfnn = TDFNN(**tdfnn_kwargs)
         lstm.load_state_dict(lstm_state)
         tdfnn.load_state_dict(tdfnn_state)
+        short = None
+        if short_kwargs is not None:
+            short = TDFNN(**short_kwargs)
+            short.load_state_dict(obj["short_tdfnn"])
         estimator = GracefulDegradationEstimator(
             lstm,
             tdfnn,
@@ -201,6 +215,7 @@ def load_artifact(path: str | os.PathLike, expected_layout: object | None = None
             metadata=header.get("metadata", {}),
             angle_limits=header.get("angle_limits"),
             calibration=calibration,
+            short_tdfnn=short,
         )
     except (RuntimeError, TypeError, ValueError, KeyError) as exc:
         raise ArtifactError(f"{path}: estimator artifact contents do not fit together ({_one_line(exc)})") from None

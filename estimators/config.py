@@ -61,6 +61,9 @@ OUTPUT_FIELDS = (
     "inverse_cut_hz",
     "inverse_cut_db",
     "inverse_cut_q",
+    "handover_tau",
+    "handover_hold",
+    "handover_rise",
 )
 RUNTIME_FIELDS = DETECTION_FIELDS + OUTPUT_FIELDS
 
@@ -277,6 +280,21 @@ class EstimatorConfig:
     sample_dt: float = 0.1
     """Sample interval of the readings [s] (the inverse filter's discretisation)."""
 
+    # ------------------------------------------------------------------- two-speed TDFNN hand-over
+    handover_tau: float = 0.5
+    """An estimator with a second, short-window TDFNN (``short_tdfnn``, RESULTS.md `handover`) reads the
+    angle as ``short + w (main - short)``: the short net's, handed over to the main (2 s) net's by the weight
+    ``w`` where the short window reads badly. ``w`` moves toward 1 while the detector backs off (keeps the
+    readings it flags, ``Estimate.vote_cancelled``: most of a muscle offset alike, which only the long
+    window rejects) and for ``handover_hold`` steps after the removal set changed (the short net steps
+    where the long one blends the change in over its window), and back toward 0 with this time constant
+    [s]. Without a short TDFNN these three fields do nothing."""
+    handover_hold: int = 5
+    """Steps the hand-over stays with the main net after the detector's removal set changed (0: only the
+    back-off hands over)."""
+    handover_rise: float = 0.1
+    """Time constant [s] of ``w``'s rise toward 1 (0: at once)."""
+
     # -------------------------------------------------------------------------------------- shared
     val_fraction: float = 0.25
     """Tail of each recording held out for validation when no validation arrays are given (3:1)."""
@@ -298,7 +316,7 @@ class EstimatorConfig:
         for name in positive:
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"config field {name} must be >= 1, got {getattr(self, name)}")
-        for name in ("backoff_hold", "rezero_window", "offset_window"):
+        for name in ("backoff_hold", "rezero_window", "offset_window", "handover_hold"):
             value = getattr(self, name)
             if not (float(value) == int(value) and value >= 0):
                 raise ValueError(f"config field {name} must be a whole number of steps >= 0, got {value}")
@@ -381,6 +399,10 @@ class EstimatorConfig:
             raise ValueError(f"inverse_cut_db must be a number <= 0 (a cut, in dB), got {self.inverse_cut_db}")
         if not (np.isfinite(float(self.inverse_cut_q)) and self.inverse_cut_q > 0):
             raise ValueError(f"inverse_cut_q must be a positive number, got {self.inverse_cut_q}")
+        if not (np.isfinite(float(self.handover_tau)) and self.handover_tau > 0):
+            raise ValueError(f"handover_tau must be a positive number of seconds, got {self.handover_tau}")
+        if not (np.isfinite(float(self.handover_rise)) and self.handover_rise >= 0):
+            raise ValueError(f"handover_rise must be a number of seconds >= 0 (0: at once), got {self.handover_rise}")
         if not self.logvar_min < self.logvar_max:
             raise ValueError(f"logvar_min ({self.logvar_min}) must be below logvar_max ({self.logvar_max})")
 

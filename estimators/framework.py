@@ -49,6 +49,9 @@ class Estimate:
         flagged_fraction: (T,) or float, the fraction of sensors flagged (what meta-voting counts).
         zeroed_fraction: (T,) or float, the fraction of sensors removed.
         vote_cancelled: (T,) or bool, True where meta-voting cancelled the zeroing.
+        long_weight: (T,) or float, the main (long-window) TDFNN's weight ``w`` in the estimate: 1 for an
+            estimator without a short TDFNN; with one, the estimate is ``short + w (main - short)``
+            (:func:`handover_step`).
     """
 
     angles: np.ndarray
@@ -60,6 +63,40 @@ class Estimate:
     flagged_fraction: np.ndarray | float
     zeroed_fraction: np.ndarray | float
     vote_cancelled: np.ndarray | bool
+    long_weight: np.ndarray | float
+
+
+def handover_step(
+    w: np.ndarray, left: np.ndarray, cancelled: np.ndarray, switched: np.ndarray, config: EstimatorConfig
+) -> tuple[np.ndarray, np.ndarray]:
+    """One step of the hand-over weight of a two-speed estimator (``EstimatorConfig.handover_tau``).
+
+    Args:
+        w: The main net's weight after the last step, float64, any shape (one per stream).
+        left: Steps of hand-over left after the last removal-set change, int64, same shape.
+        cancelled: True where the detector backs off this step (``Estimate.vote_cancelled``).
+        switched: True where the removal set changed this step.
+        config: The ``handover_*`` fields.
+
+    Returns:
+        This step's ``(w, left)``: ``w`` moves toward 1 (time constant ``handover_rise``) while the
+        detector backs off or for ``handover_hold`` steps from a switch on, else toward 0
+        (``handover_tau``).
+    """
+    dt = config.sample_dt
+    left = np.where(switched, config.handover_hold, left)
+    target = (cancelled | (left > 0)).astype(float)
+    rise = float(np.exp(-dt / config.handover_rise)) if config.handover_rise > 0 else 0.0
+    a = np.where(target > w, rise, float(np.exp(-dt / config.handover_tau)))
+    return a * w + (1.0 - a) * target, np.maximum(left - 1, 0)
+
+
+def _switches(zeroed: np.ndarray) -> np.ndarray:
+    """(T,) True where the removal set of a (T, S) recording changed from the step before."""
+    z = np.asarray(zeroed)
+    switched = np.zeros(len(z), bool)
+    switched[1:] = (z[1:] != z[:-1]).any(axis=-1)
+    return switched
 
 
 def _check_trained_normalization(lstm: StochasticLSTM, tdfnn: TDFNN, normalizer: Normalizer) -> None:
@@ -108,6 +145,10 @@ class GracefulDegradationEstimator:
         calibration: The sensors' healthy statistics (:class:`PeerCalibration`, fitted on the training
             readings) the peer test needs; without it the peer test is off whatever the configuration
             says (an artifact from before issue 13 behaves as it did).
+        short_tdfnn: Optional second TDFNN with a short window, trained on the same data and normaliser
+            (``softleg train --short-window``): the estimate is then its output, handed over to the main
+            TDFNN's where the short window reads badly (``EstimatorConfig.handover_tau``). None: the main
+            TDFNN alone.
 
     Raises:
         ValueError: If the networks, normalizer and layout disagree on sizes.
@@ -125,6 +166,7 @@ class GracefulDegradationEstimator:
         metadata: dict[str, Any] | None = None,
         angle_limits: Any = None,
         calibration: PeerCalibration | None = None,
+        short_tdfnn: TDFNN | None = None,
     ) -> None:
         self._layout = SensorLayout.coerce(layout)
         self._groups = self._layout.slices()
@@ -137,6 +179,14 @@ class GracefulDegradationEstimator:
         if normalizer.n_inputs not in (0, lstm.n_inputs):
             raise ValueError(f"normalizer has {normalizer.n_inputs} inputs, the LSTM {lstm.n_inputs}")
         _check_trained_normalization(lstm, tdfnn, normalizer)
+        if short_tdfnn is not None:
+            if short_tdfnn.layout != self._layout or short_tdfnn.n_outputs != tdfnn.n_outputs:
+                raise ValueError(
+                    f"the short TDFNN has layout ({short_tdfnn.layout}) and {short_tdfnn.n_outputs} outputs, "
+                    f"the main one ({tdfnn.layout}) and {tdfnn.n_outputs}"
+                )
+            _check_trained_normalization(lstm, short_tdfnn, normalizer)
+        self.short_tdfnn = None if short_tdfnn is None else short_tdfnn.eval()
         if calibration is not None and calibration.n_sensors != s:
             raise ValueError(f"peer calibration has {calibration.n_sensors} sensors, the layout {s}")
         self.calibration = calibration
@@ -199,6 +249,24 @@ class GracefulDegradationEstimator:
             metadata=self.metadata,
             angle_limits=self.angle_limits,
             calibration=self.calibration,
+            short_tdfnn=self.short_tdfnn,
+        )
+        other.versions = dict(self.versions)
+        return other
+
+    def with_short_tdfnn(self, short_tdfnn: TDFNN | None) -> GracefulDegradationEstimator:
+        """A new estimator sharing the networks and options, with another (or no) short TDFNN."""
+        other = GracefulDegradationEstimator(
+            self.lstm,
+            self.tdfnn,
+            self.normalizer,
+            self._layout,
+            self.config,
+            joint_names=self._joint_names,
+            metadata=self.metadata,
+            angle_limits=self.angle_limits,
+            calibration=self.calibration,
+            short_tdfnn=short_tdfnn,
         )
         other.versions = dict(self.versions)
         return other
@@ -235,6 +303,7 @@ class GracefulDegradationEstimator:
             metadata=self.metadata,
             angle_limits=self.angle_limits,
             calibration=calibration,
+            short_tdfnn=self.short_tdfnn,
         )
         other.versions = dict(self.versions)
         return other
@@ -332,7 +401,9 @@ class GracefulDegradationEstimator:
             return angles
         return angles.clip(self.angle_limits[:, 0], self.angle_limits[:, 1])
 
-    def _estimate(self, angles: np.ndarray, p: Processed, mu: np.ndarray, sigma: np.ndarray) -> Estimate:
+    def _estimate(
+        self, angles: np.ndarray, p: Processed, mu: np.ndarray, sigma: np.ndarray, long_weight: np.ndarray
+    ) -> Estimate:
         return Estimate(
             angles=angles,
             zeroed=p.zeroed,
@@ -343,6 +414,7 @@ class GracefulDegradationEstimator:
             flagged_fraction=p.flagged.mean(axis=-1),
             zeroed_fraction=p.zeroed.mean(axis=-1),
             vote_cancelled=p.cancelled,
+            long_weight=long_weight,
         )
 
     # ----------------------------------------------------------------------------------------- batch
@@ -378,21 +450,29 @@ class GracefulDegradationEstimator:
             raise ValueError(f"healthy prediction of shape {np.shape(mu)}, readings {y.shape}")
         with torch.inference_mode():
             p, sigma = self._process(y, mu, logvar, None)
-            fast = self._tdfnn_fast
-            feats = fast.step_features(torch.from_numpy(p.rows))
-            idx = torch.from_numpy(window_index(len(y), fast.window))
-            angles = torch.cat(
-                [fast.head(feats[idx[i : i + _CHUNK]].flatten(1)) for i in range(0, len(y), _CHUNK)]
-            ).numpy()
+            rows = torch.from_numpy(p.rows)
+            nets = [self._tdfnn_fast] + ([] if self._short_frozen is None else [self._short_frozen])
+            outs = []
+            for net in nets:
+                feats = net.step_features(rows)
+                idx = torch.from_numpy(window_index(len(y), net.window))
+                chunks = [net.head(feats[idx[i : i + _CHUNK]].flatten(1)) for i in range(0, len(y), _CHUNK)]
+                outs.append(torch.cat(chunks).numpy())
+        switched = _switches(p.zeroed)  # where the detector's removal set changed
         if self._inverse is not None:
-            jump, switched = float(self.config.inverse_jump), None
-            if jump > 0:
-                z = np.asarray(p.zeroed)
-                switched = np.zeros(len(z), bool)  # where the detector's removal set changed
-                switched[1:] = (z[1:] != z[:-1]).any(axis=-1)
-            filtered = self._inverse.filter(angles, jump=jump, where=switched)
-            angles = self._capped(angles, filtered.astype(angles.dtype))
-        return self._estimate(self._clip(angles), p, mu, sigma)
+            jump = float(self.config.inverse_jump)
+            where = switched if jump > 0 else None
+            outs = [self._capped(a, self._inverse.filter(a, jump=jump, where=where).astype(a.dtype)) for a in outs]
+        angles, w = outs[0], np.ones(len(y))
+        if len(outs) > 1:
+            left = np.zeros((), np.int64)
+            w_t = np.zeros(())
+            cancelled = np.asarray(p.cancelled, bool)
+            for t in range(len(y)):
+                w_t, left = handover_step(w_t, left, cancelled[t], switched[t], self.config)
+                w[t] = w_t
+            angles = (outs[1] + w[:, None] * (outs[0] - outs[1])).astype(np.float32)
+        return self._estimate(self._clip(angles), p, mu, sigma, w)
 
     # ------------------------------------------------------------------------------------- streaming
     def refresh(self) -> None:
@@ -401,6 +481,10 @@ class GracefulDegradationEstimator:
         self.tdfnn.eval()
         self._lstm_step = FrozenLSTM(self.lstm)
         self._tdfnn_fast = FrozenTDFNN(self.tdfnn)
+        self._short_frozen = None
+        if self.short_tdfnn is not None:
+            self.short_tdfnn.eval()
+            self._short_frozen = FrozenTDFNN(self.short_tdfnn)
         self._stream = EstimatorBatch(self, 1)
 
     def batch(self, n: int) -> EstimatorBatch:
@@ -450,6 +534,7 @@ class GracefulDegradationEstimator:
             flagged_fraction=float(out.flagged_fraction[0]),
             zeroed_fraction=float(out.zeroed_fraction[0]),
             vote_cancelled=bool(out.vote_cancelled[0]),
+            long_weight=float(out.long_weight[0]),
         )
 
 
@@ -482,12 +567,11 @@ class EstimatorBatch:
         self.estimator = estimator
         self.n = int(n)
         self._lstm = estimator._lstm_step
-        self._tdfnn = estimator._tdfnn_fast
-        w, f = self._tdfnn.window, self._tdfnn.features_per_step
-        # Per stream, 2W feature rows written twice, so rows [i + 1, i + 1 + W) are the current window
-        # in time order.
-        self._ring = np.zeros((self.n, 2 * w, f), dtype=np.float32)
-        self._offsets = np.arange(1, w + 1)
+        # The main TDFNN, then the short one if the estimator has one; per net and stream, 2W feature rows
+        # written twice, so rows [i + 1, i + 1 + W) are the current window in time order.
+        self._nets = [estimator._tdfnn_fast] + ([] if estimator._short_frozen is None else [estimator._short_frozen])
+        self._rings = [np.zeros((self.n, 2 * t.window, t.features_per_step), dtype=np.float32) for t in self._nets]
+        self._offsets = [np.arange(1, t.window + 1) for t in self._nets]
         self._all = np.arange(self.n)
         self._state = [(torch.zeros(self.n, self._lstm.hidden_size), torch.zeros(self.n, self._lstm.hidden_size))
                        for _ in self._lstm.layers]  # fmt: skip
@@ -495,7 +579,10 @@ class EstimatorBatch:
         self._inverse = estimator._inverse
         if self._inverse is not None:
             shape = (self.n, self._inverse.order, estimator.tdfnn.n_outputs)
-            self._fx, self._fy = np.zeros(shape), np.zeros(shape)
+            self._fx = [np.zeros(shape) for _ in self._nets]
+            self._fy = [np.zeros(shape) for _ in self._nets]
+        self._w = np.zeros(self.n)  # the hand-over's weight on the main net (two nets only)
+        self._left = np.zeros(self.n, dtype=np.int64)  # hand-over steps left after a removal-set switch
         self._t = np.zeros(self.n, dtype=np.int64)  # steps since each stream's reset
         # The detector's state per stream (estimators.detection.DetectorState with the stream axis):
         # meta-voting runs, the CUSUM's integrated excess and flags, the peer test's last readings.
@@ -510,7 +597,7 @@ class EstimatorBatch:
         self._bias = np.zeros((self.n, s), dtype=np.float32)
         self._bias_count = np.zeros((self.n, s), dtype=np.int64)
         self._keep_state = np.zeros((self.n, s, OFFSET_STATE), dtype=np.float32)
-        self._removed = np.zeros((self.n, s), dtype=bool)  # the last step's removal set (for inverse_jump)
+        self._removed = np.zeros((self.n, s), dtype=bool)  # the last step's removal set (inverse_jump, hand-over)
         self._members = np.zeros((self.n, s), dtype=bool)  # the peer test's last winners (peer_hysteresis)
         self.reset()
 
@@ -574,6 +661,8 @@ class EstimatorBatch:
         self._keep_state[sel] = 0.0
         self._removed[sel] = False
         self._members[sel] = False
+        self._w[sel] = 0.0
+        self._left[sel] = 0
 
     def _detector_state(self, rows: np.ndarray | slice) -> DetectorState:
         """The detector's state of some streams, as :func:`estimators.detection.process_readings` takes it."""
@@ -641,17 +730,18 @@ class EstimatorBatch:
         return self._step(u, y, idx)
 
     def _filter(
-        self, x: np.ndarray, rows: np.ndarray, fresh: np.ndarray, switched: np.ndarray | None = None
+        self, x: np.ndarray, rows: np.ndarray, fresh: np.ndarray, switched: np.ndarray | None = None, net: int = 0
     ) -> np.ndarray:
-        """The delay inverse on one step of the streams ``rows`` (k, J); a fresh stream starts from rest at
-        its first sample, and ``inverse_jump`` limits the step of the streams whose removal set ``switched``
-        (None: none). The same arithmetic as :meth:`estimators.delay.IIRFilter.step`."""
+        """The delay inverse on one step of net ``net``'s output for the streams ``rows`` (k, J); a fresh
+        stream starts from rest at its first sample, and ``inverse_jump`` limits the step of the streams whose
+        removal set ``switched`` (None: none). The same arithmetic as :meth:`estimators.delay.IIRFilter.step`."""
         f = self._inverse
+        fx, fy = self._fx[net], self._fy[net]
         x64 = x.astype(float)
         if fresh.any():
-            self._fx[rows[fresh]] = x64[fresh][:, None, :]
-            self._fy[rows[fresh]] = f.dc_gain * x64[fresh][:, None, :]
-        px, py = self._fx[rows], self._fy[rows]
+            fx[rows[fresh]] = x64[fresh][:, None, :]
+            fy[rows[fresh]] = f.dc_gain * x64[fresh][:, None, :]
+        px, py = fx[rows], fy[rows]
         jump = float(self.estimator.config.inverse_jump)
         if jump > 0 and switched is not None and switched.any():
             sx, sy = px[switched], py[switched]
@@ -659,14 +749,13 @@ class EstimatorBatch:
             px[switched], py[switched] = sx, sy
         out = f.b[0] * x64 + np.matmul(f.b[1:], px) - np.matmul(f.a[1:], py)
         if f.order:  # newest first: shift the history by one and put this step in front
-            self._fx[rows, 1:], self._fx[rows, 0] = px[:, :-1], x64
-            self._fy[rows, 1:], self._fy[rows, 0] = py[:, :-1], out
+            fx[rows, 1:], fx[rows, 0] = px[:, :-1], x64
+            fy[rows, 1:], fy[rows, 0] = py[:, :-1], out
         return out.astype(x.dtype)
 
     def _step(self, u: np.ndarray, y: np.ndarray, idx: np.ndarray | None) -> Estimate:
         """:meth:`step` on checked float32 arrays; ``idx`` None (all streams) or int indices."""
-        est, fast = self.estimator, self._tdfnn
-        w = fast.window
+        est = self.estimator
         with torch.inference_mode():
             x = torch.from_numpy(est.normalizer.normalize_u(u))
             if idx is None:
@@ -684,27 +773,40 @@ class EstimatorBatch:
             streams = slice(None) if idx is None else rows
             p, sigma = est._process(y[None], mu[None], logvar[None], self._detector_state(streams))
             self._keep_detector_state(streams, p.state)
-            feats = fast.step_features(torch.from_numpy(p.rows[0])).numpy()
+            processed = torch.from_numpy(p.rows[0])
             t = self._t[rows]
-            i = t % w
             fresh = t == 0
-            if fresh.any():  # pad a stream's first window with its first row (see window_index)
-                self._ring[rows[fresh]] = feats[fresh][:, None, :]
-                old = ~fresh
-                r, f, j = rows[old], feats[old], i[old]
-            else:  # the usual step: every stream goes on
-                r, f, j = rows, feats, i
-            self._ring[r, j] = f
-            self._ring[r, j + w] = f
-            windows = self._ring[rows[:, None], i[:, None] + self._offsets]
-            angles = fast.head(torch.from_numpy(windows.reshape(len(rows), -1))).numpy()
+            outs = []
+            for net, ring, offsets in zip(self._nets, self._rings, self._offsets, strict=True):
+                w = net.window
+                feats = net.step_features(processed).numpy()
+                i = t % w
+                if fresh.any():  # pad a stream's first window with its first row (see window_index)
+                    ring[rows[fresh]] = feats[fresh][:, None, :]
+                    old = ~fresh
+                    r, f, j = rows[old], feats[old], i[old]
+                else:  # the usual step: every stream goes on
+                    r, f, j = rows, feats, i
+                ring[r, j] = f
+                ring[r, j + w] = f
+                windows = ring[rows[:, None], i[:, None] + offsets]
+                outs.append(net.head(torch.from_numpy(windows.reshape(len(rows), -1))).numpy())
         zeroed, flagged = p.zeroed[0], p.flagged[0]
+        two = len(outs) > 1
+        switched = None
+        if two or (self._inverse is not None and est.config.inverse_jump > 0):  # they read the last removal set
+            switched = ~fresh & (zeroed != self._removed[rows]).any(axis=-1)
+            self._removed[rows] = zeroed
         if self._inverse is not None:
-            switched = None
-            if est.config.inverse_jump > 0:  # only the jump limit reads the last step's removal set
-                switched = ~fresh & (zeroed != self._removed[rows]).any(axis=-1)
-                self._removed[rows] = zeroed
-            angles = est._capped(angles, self._filter(angles, rows, fresh, switched))
+            limit = switched if est.config.inverse_jump > 0 else None
+            outs = [est._capped(a, self._filter(a, rows, fresh, limit, net=k)) for k, a in enumerate(outs)]
+        angles, weight = outs[0], np.ones(len(rows))
+        if two:
+            weight, self._left[rows] = handover_step(
+                self._w[rows], self._left[rows], np.asarray(p.cancelled[0], bool), switched, est.config
+            )
+            self._w[rows] = weight
+            angles = (outs[1] + weight[:, None] * (outs[0] - outs[1])).astype(np.float32)
         self._t[rows] = t + 1
         s = flagged.shape[-1]
         return Estimate(
@@ -718,4 +820,5 @@ class EstimatorBatch:
             flagged_fraction=np.count_nonzero(flagged, axis=-1) / s,
             zeroed_fraction=np.count_nonzero(zeroed, axis=-1) / s,
             vote_cancelled=p.cancelled[0],
+            long_weight=weight,
         )

@@ -515,6 +515,7 @@ TRAIN_FLAGS = {
     "dagger_seconds": {"type": _NONNEG_FLOAT},
     "dagger_epochs": {"type": _POS_INT},
     "dagger_faults": {"type": _NONNEG_FLOAT},
+    "short_window": {"type": _NONNEG_INT},
 }
 
 

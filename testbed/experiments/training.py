@@ -76,6 +76,11 @@ class TrainConfig:
         dagger_faults: Share (0-1) of each DAgger round's episodes run with one of the paper's faults on
             30 % of the sensors from mid-episode (:func:`testbed.experiments.loop_data.dagger_fault`),
             recorded with the sensors' healthy readings: the motion the loop makes when a fault hits.
+        short_window: Also train, with this same recipe and the TDFNN's window set to this many steps, a
+            short-window TDFNN and ship it beside the main one (``GracefulDegradationEstimator.short_tdfnn``:
+            the estimate is the short net's, handed over to the main net's where the detector backs off or
+            switches; benchmarks/RESULTS.md `handover`). It trains in ``<run_dir>/short`` and costs a second
+            training. 0: the main TDFNN alone.
     """
 
     model: str = "original"
@@ -97,6 +102,7 @@ class TrainConfig:
     dagger_seconds: float = 0.0
     dagger_epochs: int = 10
     dagger_faults: float = 0.0
+    short_window: int = 0
 
     def __post_init__(self) -> None:
         for name in ("excited_seconds", "kinematic_seconds", "dagger_seconds", "closed_loop_seconds"):
@@ -106,6 +112,8 @@ class TrainConfig:
             raise ValueError(
                 f"dagger_rounds must be >= 0 and dagger_epochs >= 1, got {self.dagger_rounds}, {self.dagger_epochs}"
             )
+        if isinstance(self.short_window, bool) or not isinstance(self.short_window, int) or self.short_window < 0:
+            raise ValueError(f"short_window must be a whole number of steps >= 0 (0: none), got {self.short_window!r}")
         if not 0.0 <= self.dagger_faults <= 1.0:
             raise ValueError(f"dagger_faults is a share of episodes, in [0, 1], got {self.dagger_faults}")
 
@@ -375,6 +383,15 @@ def train_estimator(
     )
     t_dagger = time.perf_counter() - t3
     summary = _summary(t_data, t_lstm, t_tdfnn, t_dagger, lstm, tdfnn)
+    if cfg.short_window:
+        # The whole recipe again with the short window (its own DAgger round puts the short net in the loop):
+        # the nets RESULTS.md `handover` measured were trained so. Its LSTM is discarded.
+        short_cfg = dataclasses.replace(cfg, short_window=0, overrides={**cfg.overrides, "window": cfg.short_window})
+        short_path, short_summary = train_estimator(
+            short_cfg, run_dir / "short", data_dir=data_dir, resume=resume, progress=progress
+        )
+        estimator = estimator.with_short_tdfnn(estimators.load_artifact(short_path).tdfnn)
+        summary["short"] = short_summary
     # The peer test's calibration (issue 13): healthy statistics of the babbling both nets trained on
     # (the same readings `softleg calibrate` fits an older artifact on), the posture scale on their
     # validation split.

@@ -91,3 +91,18 @@ def test_loop_data_sources_reach_the_right_nets_and_dagger_fine_tunes(tmp_path, 
     assert len(cached) == 2  # the loop episodes are cached beside the babbling runs
     with pytest.raises(ValueError, match="dagger_epochs"):
         TrainConfig(dagger_epochs=0)
+
+
+def test_short_window_trains_the_recipe_again_and_ships_both_nets(tmp_path):
+    """``short_window`` runs the whole recipe a second time with that TDFNN window (in ``<run>/short``) and
+    ships its TDFNN beside the main one; the main nets are those of the plain recipe."""
+    cfg = TrainConfig(**{**TINY.__dict__, "short_window": 2})
+    path, summary = train_estimator(cfg, tmp_path / "run", progress=False)
+    est = load_estimator(path, "original")
+    assert est.tdfnn.window == est.config.window != 2 and est.short_tdfnn.window == 2
+    assert (tmp_path / "run" / "short" / "estimator.pt").is_file() and summary["short"]["tdfnn_epochs"] >= 1
+    plain = load_estimator(train_estimator(TINY, tmp_path / "plain", progress=False)[0], "original")
+    for mine, theirs in zip(est.tdfnn.state_dict().values(), plain.tdfnn.state_dict().values(), strict=True):
+        assert np.array_equal(mine.numpy(), theirs.numpy())
+    with pytest.raises(ValueError, match="short_window"):
+        TrainConfig(short_window=-1)
