@@ -31,11 +31,12 @@ test-full: $(STAMP)
 	$(PY) -m pytest -q
 
 # Retrain the shipped estimator (testbed/data/estimator_original.pt) from scratch (issue 11's closed-loop
-# recipe: babbling, fast babbling, excited PID loops, kinematic episodes, one DAgger round).
+# recipe: babbling, fast babbling, excited PID loops, kinematic episodes, one DAgger round), and the same recipe
+# again with a 3-step TDFNN window, shipped beside the 2 s net (the hand-over, benchmarks/RESULTS.md `handover`).
 reproduce: $(STAMP)
 	$(VENV)/bin/softleg train --model original --config default --fast-seconds 400 --extra-masks 300 \
 		--excited-seconds 1200 --kinematic-seconds 1200 --dagger-rounds 1 --dagger-seconds 600 \
-		--out runs/train/shipped_original
+		--short-window 3 --out runs/train/shipped_original
 	@echo "compare with the shipped one: python benchmarks/bench_estimator.py --artifact runs/train/shipped_original/estimator.pt --no-write"
 
 bench: $(STAMP)

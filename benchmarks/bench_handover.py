@@ -4,17 +4,18 @@
         [--parts open,freq,world,loop,step] [--no-write]
 
 Builds the two-net estimator (``GracefulDegradationEstimator.short_tdfnn``) from the shipped `original`
-estimator and the TDFNN of the artifact PATH: one trained with the shipped recipe and a short window (the
+estimator's 2 s TDFNN (its own short net set aside: the row ``2 s net``, the estimator shipped before the hand-over)
+and the TDFNN of the artifact PATH: one trained with the shipped recipe and a short window (the
 ``short/estimator.pt`` of ``softleg train ... --short-window 3``, or that recipe's whole run with the window
 overridden), on the same data, so both nets share one normaliser. It writes the result to
-``runs/handover/original_handover.pt`` and weighs it against the shipped estimator on validation data only:
+``runs/handover/original_handover.pt`` and weighs it against the 2 s net alone on validation data only:
 
 - ``open``: knee RMSE with detection on the held-out validation trials (Table 2's cells, Consecutive and its
   segments, the Offset sweep at 50 / 80 / 90 %), for each ``handover_hold`` of ``--holds``;
 - ``freq``: the frequency response of the healthy estimate (``loop_accuracy.frequency_table``, seed 199);
 - ``world``: the validation held and loaded trials (``testbed.experiments.world``), RMSE during and outside;
 - ``loop``: the PID loop on the estimate, healthy and each 30 % paper fault from 10 s, tracking after the
-  onset paired by episode against the shipped estimator, on the tuning seeds 1000-1003 and on validation
+  onset paired by episode against the 2 s net alone, on the tuning seeds 1000-1003 and on validation
   episodes 100-109 (``compare_pid_gains.py``'s set); the shipped gains, and each ``--gains`` file with the
   hand-over;
 - ``step``: CPU time of the streaming ``step`` (median / p99 over the first validation trial, one thread).
@@ -51,8 +52,8 @@ OUT = Path("runs/handover/original_handover.pt")
 
 
 def build(short_path: str) -> tuple:
-    """(shipped, hand-over) estimators; the hand-over is also written to ``OUT``."""
-    main = load_artifact(DATA_DIR / "estimator_original.pt", expected_layout=None)
+    """(the shipped 2 s net alone, hand-over) estimators; the hand-over is also written to ``OUT``."""
+    main = load_artifact(DATA_DIR / "estimator_original.pt").with_short_tdfnn(None)
     short = load_artifact(short_path, expected_layout=main.layout)
     both = main.with_short_tdfnn(short.tdfnn)  # refuses a net trained with another normaliser
     save_artifact(OUT, both, {"short_source": str(short_path), "short_window": short.tdfnn.window})
@@ -84,7 +85,7 @@ def open_loop(variants: dict) -> list[str]:
     return [
         f"Open loop, knee RMSE with detection on the validation trials ({len(trials)} x {ts.seconds:g} s, fault seed "
         f"{ts.fault_seed}) [deg]; *C:* the Consecutive trial's segments; last column: the largest cell minus the "
-        "shipped one's:",
+        "2 s net's:",
         "",
         "| estimator | " + " | ".join(n.replace("_", " ") for n in names) + " | worst cell |",
         "|---|" + "---|" * (len(names) + 1),
@@ -207,18 +208,18 @@ def main() -> None:
     torch.set_num_threads(1)
     shipped, both = build(args.short)
     hold = both.config.handover_hold
-    pair = {"shipped": shipped, f"hand-over (hold {hold})": both}
+    pair = {"2 s net": shipped, f"hand-over (hold {hold})": both}
     blocks = []
     if "open" in parts:
         holds = [int(h) for h in args.holds.split(",") if h]
-        blocks.append(open_loop({"shipped": shipped, **{f"hand-over, hold {h}": both.with_options(handover_hold=h)
+        blocks.append(open_loop({"2 s net": shipped, **{f"hand-over, hold {h}": both.with_options(handover_hold=h)
                                                         for h in holds}}))  # fmt: skip
     if "freq" in parts:
         blocks.append(frequency(pair))
     if "world" in parts:
         blocks.append(world(pair))
     if "loop" in parts:
-        pairs = {"shipped, shipped gains": (shipped, GAINS_FILE), "hand-over, shipped gains": (both, GAINS_FILE)}
+        pairs = {"2 s net, shipped gains": (shipped, GAINS_FILE), "hand-over, shipped gains": (both, GAINS_FILE)}
         for spec in args.gains:
             name, sep, path = spec.partition("=")
             if not sep or not name or not path:
@@ -236,9 +237,10 @@ def main() -> None:
             "",
             f"- Date: {today()}; machine: {machine()}",
             f"- Command: `{command}`",
-            f"- The shipped `original` estimator with the TDFNN of `{args.short}` (window {both.short_tdfnn.window}) "
-            f"as its short net; `handover_tau` {both.config.handover_tau:g} s, `handover_rise` "
-            f"{both.config.handover_rise:g} s, `handover_hold` {hold} steps unless named. Validation data only.",
+            f"- The shipped `original` estimator's 2 s TDFNN with the TDFNN of `{args.short}` "
+            f"(window {both.short_tdfnn.window}) as its short net; `handover_tau` {both.config.handover_tau:g} s, "
+            f"`handover_rise` {both.config.handover_rise:g} s, `handover_hold` {hold} steps unless named. "
+            "Validation data only.",
             "",
             *sum(([*b, ""] for b in blocks), [])[:-1],
         ]

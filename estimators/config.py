@@ -198,7 +198,8 @@ class EstimatorConfig:
     `short-window`): windows of 1-3 steps remove most of the long window's over-read at 0.7-1 Hz (`original` 1.31
     -> 1.10-1.15), but they pass more sensor noise and read offset readings badly. Without detection the 2 s
     window reads `original`'s Offset sweep at 80 / 90 % at 3.9 / 3.3 deg, 3 steps at 11 deg. The detector keeps
-    every reading there, so with detection 4.2 / 3.9 become 7.3 / 8.4."""
+    every reading there, so with detection 4.2 / 3.9 become 7.3 / 8.4. The shipped `original` estimator keeps
+    this window and hands over from a 3-step second net where it reads badly (``handover_tau``)."""
     hidden: tuple[int, ...] = (500, 500, 500)
     """Widths of the fully connected ReLU layers (paper: 3 x 500)."""
     conv_channels: int = 3

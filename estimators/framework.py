@@ -83,12 +83,37 @@ def handover_step(
         detector backs off or for ``handover_hold`` steps from a switch on, else toward 0
         (``handover_tau``).
     """
-    dt = config.sample_dt
+    rise, fall = _handover_factors(config)
     left = np.where(switched, config.handover_hold, left)
     target = (cancelled | (left > 0)).astype(float)
-    rise = float(np.exp(-dt / config.handover_rise)) if config.handover_rise > 0 else 0.0
-    a = np.where(target > w, rise, float(np.exp(-dt / config.handover_tau)))
+    a = np.where(target > w, rise, fall)
     return a * w + (1.0 - a) * target, np.maximum(left - 1, 0)
+
+
+def _handover_factors(config: EstimatorConfig) -> tuple[float, float]:
+    """Per-step factors of the hand-over weight's rise and fall (float64, shared by batch and stream)."""
+    dt = config.sample_dt
+    rise = float(np.exp(-dt / config.handover_rise)) if config.handover_rise > 0 else 0.0
+    return rise, float(np.exp(-dt / config.handover_tau))
+
+
+def handover_weights(cancelled: np.ndarray, switched: np.ndarray, config: EstimatorConfig) -> np.ndarray:
+    """:func:`handover_step` over a whole (T,) recording from rest, in plain floats (the same float64
+    arithmetic, without numpy's per-call cost on every step)."""
+    rise, fall = _handover_factors(config)
+    hold = config.handover_hold
+    out = np.empty(len(cancelled))
+    w, left = 0.0, 0
+    flags = zip(np.asarray(cancelled, bool).tolist(), np.asarray(switched, bool).tolist(), strict=True)
+    for t, (c, s) in enumerate(flags):
+        if s:
+            left = hold
+        target = 1.0 if (c or left > 0) else 0.0
+        a = rise if target > w else fall
+        w = a * w + (1.0 - a) * target
+        left = max(left - 1, 0)
+        out[t] = w
+    return out
 
 
 def _switches(zeroed: np.ndarray) -> np.ndarray:
@@ -465,12 +490,7 @@ class GracefulDegradationEstimator:
             outs = [self._capped(a, self._inverse.filter(a, jump=jump, where=where).astype(a.dtype)) for a in outs]
         angles, w = outs[0], np.ones(len(y))
         if len(outs) > 1:
-            left = np.zeros((), np.int64)
-            w_t = np.zeros(())
-            cancelled = np.asarray(p.cancelled, bool)
-            for t in range(len(y)):
-                w_t, left = handover_step(w_t, left, cancelled[t], switched[t], self.config)
-                w[t] = w_t
+            w = handover_weights(p.cancelled, switched, self.config)
             angles = (outs[1] + w[:, None] * (outs[0] - outs[1])).astype(np.float32)
         return self._estimate(self._clip(angles), p, mu, sigma, w)
 
