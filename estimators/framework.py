@@ -116,6 +116,11 @@ def handover_weights(cancelled: np.ndarray, switched: np.ndarray, config: Estima
     return out
 
 
+def _handed_over(main: np.ndarray, short: np.ndarray, w: np.ndarray) -> np.ndarray:
+    """(N, J) float32 estimate ``short + w (main - short)`` for (N,) weights (batch and stream alike)."""
+    return (short + w[:, None] * (main - short)).astype(np.float32)
+
+
 def _switches(zeroed: np.ndarray) -> np.ndarray:
     """(T,) True where the removal set of a (T, S) recording changed from the step before."""
     z = np.asarray(zeroed)
@@ -264,34 +269,27 @@ class GracefulDegradationEstimator:
         bad = sorted(set(changes) - set(RUNTIME_FIELDS))
         if bad:
             raise ValueError(f"only detection options and the output filter's {RUNTIME_FIELDS} can change, not {bad}")
-        other = GracefulDegradationEstimator(
-            self.lstm,
-            self.tdfnn,
-            self.normalizer,
-            self._layout,
-            dataclasses.replace(self.config, **changes),
-            joint_names=self._joint_names,
-            metadata=self.metadata,
-            angle_limits=self.angle_limits,
-            calibration=self.calibration,
-            short_tdfnn=self.short_tdfnn,
-        )
-        other.versions = dict(self.versions)
-        return other
+        return self._rebuilt(config=dataclasses.replace(self.config, **changes))
 
     def with_short_tdfnn(self, short_tdfnn: TDFNN | None) -> GracefulDegradationEstimator:
         """A new estimator sharing the networks and options, with another (or no) short TDFNN."""
+        return self._rebuilt(short_tdfnn=short_tdfnn)
+
+    def _rebuilt(self, **changes: Any) -> GracefulDegradationEstimator:
+        """A new estimator sharing this one's networks and notes, with ``config``, ``calibration`` or
+        ``short_tdfnn`` replaced (the others kept)."""
+        parts = {"config": self.config, "calibration": self.calibration, "short_tdfnn": self.short_tdfnn, **changes}
         other = GracefulDegradationEstimator(
             self.lstm,
             self.tdfnn,
             self.normalizer,
             self._layout,
-            self.config,
+            parts["config"],
             joint_names=self._joint_names,
             metadata=self.metadata,
             angle_limits=self.angle_limits,
-            calibration=self.calibration,
-            short_tdfnn=short_tdfnn,
+            calibration=parts["calibration"],
+            short_tdfnn=parts["short_tdfnn"],
         )
         other.versions = dict(self.versions)
         return other
@@ -318,20 +316,7 @@ class GracefulDegradationEstimator:
 
     def with_calibration(self, calibration: PeerCalibration | None) -> GracefulDegradationEstimator:
         """A new estimator sharing the trained networks and options, with another peer calibration."""
-        other = GracefulDegradationEstimator(
-            self.lstm,
-            self.tdfnn,
-            self.normalizer,
-            self._layout,
-            self.config,
-            joint_names=self._joint_names,
-            metadata=self.metadata,
-            angle_limits=self.angle_limits,
-            calibration=calibration,
-            short_tdfnn=self.short_tdfnn,
-        )
-        other.versions = dict(self.versions)
-        return other
+        return self._rebuilt(calibration=calibration)
 
     # -------------------------------------------------------------------------------------- checks
     def _check(self, u: Any, y: Any, single: bool) -> tuple[np.ndarray, np.ndarray]:
@@ -483,15 +468,16 @@ class GracefulDegradationEstimator:
                 idx = torch.from_numpy(window_index(len(y), net.window))
                 chunks = [net.head(feats[idx[i : i + _CHUNK]].flatten(1)) for i in range(0, len(y), _CHUNK)]
                 outs.append(torch.cat(chunks).numpy())
-        switched = _switches(p.zeroed)  # where the detector's removal set changed
+        jump = float(self.config.inverse_jump) if self._inverse is not None else 0.0
+        # Where the detector's removal set changed: read by the jump limit and the hand-over only.
+        switched = _switches(p.zeroed) if jump > 0 or len(outs) > 1 else None
         if self._inverse is not None:
-            jump = float(self.config.inverse_jump)
             where = switched if jump > 0 else None
             outs = [self._capped(a, self._inverse.filter(a, jump=jump, where=where).astype(a.dtype)) for a in outs]
         angles, w = outs[0], np.ones(len(y))
         if len(outs) > 1:
             w = handover_weights(p.cancelled, switched, self.config)
-            angles = (outs[1] + w[:, None] * (outs[0] - outs[1])).astype(np.float32)
+            angles = _handed_over(outs[0], outs[1], w)
         return self._estimate(self._clip(angles), p, mu, sigma, w)
 
     # ------------------------------------------------------------------------------------- streaming
@@ -826,7 +812,7 @@ class EstimatorBatch:
                 self._w[rows], self._left[rows], np.asarray(p.cancelled[0], bool), switched, est.config
             )
             self._w[rows] = weight
-            angles = (outs[1] + weight[:, None] * (outs[0] - outs[1])).astype(np.float32)
+            angles = _handed_over(outs[0], outs[1], weight)
         self._t[rows] = t + 1
         s = flagged.shape[-1]
         return Estimate(
