@@ -100,9 +100,7 @@ class IIRFilter:
         x = np.asarray(x, float)
         if self._x is None:
             self._x, self._y = self._rest(x)
-        if jump > 0:
-            shift_excess(x, self._x, self._y, jump, self.dc_gain)
-        return self._advance(x, self._x, self._y)
+        return self._run(x[None], self._x, self._y, jump, None)[0]
 
     def filter(self, x: np.ndarray, jump: float = 0.0, where: np.ndarray | None = None) -> np.ndarray:
         """Filter a whole (T, J) signal from rest (the streaming state is untouched).
@@ -119,23 +117,52 @@ class IIRFilter:
             raise ValueError(f"where must have shape ({len(x)},) (one flag per sample), got {marked.shape}")
         if len(x):
             px, py = self._rest(x[0])
-            for t in range(len(x)):
-                if jump > 0 and marked[t]:
-                    shift_excess(x[t], px, py, jump, self.dc_gain)
-                out[t] = self._advance(x[t], px, py)
+            out = self._run(x, px, py, jump, None if where is None else marked)
         return out
 
     def _rest(self, x0: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(order, J) input and output histories at rest at ``x0``."""
         return np.repeat(x0[None], self.order, axis=0), np.repeat(self.dc_gain * x0[None], self.order, axis=0)
 
-    def _advance(self, x: np.ndarray, px: np.ndarray, py: np.ndarray) -> np.ndarray:
-        """One sample's output; the histories (newest first) are shifted in place."""
-        y = self.b[0] * x + self.b[1:] @ px - self.a[1:] @ py
-        if self.order:
-            px[1:], px[0] = px[:-1], x
-            py[1:], py[0] = py[:-1], y
-        return y
+    def _run(self, x: np.ndarray, px: np.ndarray, py: np.ndarray, jump: float, marked: np.ndarray | None) -> np.ndarray:
+        """Outputs of (L, J) samples from the histories ``px``, ``py`` ((order, J), newest first), which
+        are moved on in place; ``jump`` > 0 applies :func:`shift_excess` before each sample (or each
+        ``marked`` one).
+
+        The recursion runs in plain Python floats, one column at a time: numpy's cost per call, not the
+        arithmetic, is what a sample costs (about 9 us per sample as numpy calls, 1 us so). It is the
+        float64 arithmetic of :func:`shift_excess` and of ``b[0] x + b[1:] @ px - a[1:] @ py`` in numpy's
+        order, so :class:`estimators.framework.EstimatorBatch`'s vectorised step gives the same numbers
+        (``tests/estimators/test_delay.py``).
+        """
+        if jump > 0 and self.order < 2:
+            raise ValueError(f"shift_excess needs a filter of order >= 2, got order {self.order}")
+        out = np.empty(x.shape)
+        b0, bs, as_ = float(self.b[0]), self.b[1:].tolist(), self.a[1:].tolist()
+        terms = list(zip(bs, as_, strict=True))
+        dc, lim = self.dc_gain, float(jump)
+        marks = [True] * len(x) if marked is None else np.asarray(marked, bool).tolist()
+        for j in range(x.shape[1]):
+            hx, hy, col = px[:, j].tolist(), py[:, j].tolist(), x[:, j].tolist()
+            res = [0.0] * len(col)
+            for t, v in enumerate(col):
+                if lim > 0 and marks[t]:
+                    d2 = v - (2.0 * hx[0] - hx[1])
+                    excess = d2 - min(max(d2, -lim), lim)
+                    hx = [h + excess for h in hx]
+                    hy = [h + dc * excess for h in hy]
+                bx = ay = 0.0
+                for (bi, ai), hxi, hyi in zip(terms, hx, hy):  # noqa: B905 (equal lengths: the filter's order)
+                    bx += bi * hxi
+                    ay += ai * hyi
+                y = b0 * v + bx - ay
+                res[t] = y
+                if hx:
+                    hx = [v, *hx[:-1]]
+                    hy = [y, *hy[:-1]]
+            out[:, j] = res
+            px[:, j], py[:, j] = hx, hy
+        return out
 
 
 def shift_excess(x: np.ndarray, px: np.ndarray, py: np.ndarray, jump: float, dc_gain: float) -> np.ndarray:

@@ -581,12 +581,12 @@ class EstimatorBatch:
         self._all = np.arange(self.n)
         self._state = [(torch.zeros(self.n, self._lstm.hidden_size), torch.zeros(self.n, self._lstm.hidden_size))
                        for _ in self._lstm.layers]  # fmt: skip
-        # The delay inverse's IIR state per stream (past inputs and outputs, newest first): (n, order, J).
+        # The delay inverse's IIR state per stream (past inputs and outputs, newest first): (n, order, nets x J),
+        # the main net's J columns first; the nets' outputs are filtered side by side, in one call.
         self._inverse = estimator._inverse
         if self._inverse is not None:
-            shape = (self.n, self._inverse.order, estimator.tdfnn.n_outputs)
-            self._fx = [np.zeros(shape) for _ in self._nets]
-            self._fy = [np.zeros(shape) for _ in self._nets]
+            shape = (self.n, self._inverse.order, len(self._nets) * estimator.tdfnn.n_outputs)
+            self._fx, self._fy = np.zeros(shape), np.zeros(shape)
         self._w = np.zeros(self.n)  # the hand-over's weight on the main net (two nets only)
         self._left = np.zeros(self.n, dtype=np.int64)  # hand-over steps left after a removal-set switch
         self._t = np.zeros(self.n, dtype=np.int64)  # steps since each stream's reset
@@ -736,13 +736,14 @@ class EstimatorBatch:
         return self._step(u, y, idx)
 
     def _filter(
-        self, x: np.ndarray, rows: np.ndarray, fresh: np.ndarray, switched: np.ndarray | None = None, net: int = 0
+        self, x: np.ndarray, rows: np.ndarray, fresh: np.ndarray, switched: np.ndarray | None = None
     ) -> np.ndarray:
-        """The delay inverse on one step of net ``net``'s output for the streams ``rows`` (k, J); a fresh
-        stream starts from rest at its first sample, and ``inverse_jump`` limits the step of the streams whose
-        removal set ``switched`` (None: none). The same arithmetic as :meth:`estimators.delay.IIRFilter.step`."""
+        """The delay inverse on one step of the nets' outputs side by side for the streams ``rows`` (k, nets x J);
+        a fresh stream starts from rest at its first sample, and ``inverse_jump`` limits the step of the streams
+        whose removal set ``switched`` (None: none). The same arithmetic as :meth:`estimators.delay.IIRFilter.step`
+        (each column is its own filter)."""
         f = self._inverse
-        fx, fy = self._fx[net], self._fy[net]
+        fx, fy = self._fx, self._fy
         x64 = x.astype(float)
         if fresh.any():
             fx[rows[fresh]] = x64[fresh][:, None, :]
@@ -805,7 +806,8 @@ class EstimatorBatch:
             self._removed[rows] = zeroed
         if self._inverse is not None:
             limit = switched if est.config.inverse_jump > 0 else None
-            outs = [est._capped(a, self._filter(a, rows, fresh, limit, net=k)) for k, a in enumerate(outs)]
+            raw = np.concatenate(outs, axis=1) if two else outs[0]
+            outs = np.split(est._capped(raw, self._filter(raw, rows, fresh, limit)), len(outs), axis=1)
         angles, weight = outs[0], np.ones(len(rows))
         if two:
             weight, self._left[rows] = handover_step(

@@ -5,7 +5,7 @@ import pytest
 import torch
 
 from estimators import GracefulDegradationEstimator, get_config, train_tdfnn
-from estimators.delay import DelayInverse, IIRFilter, bilinear, delay_model, peaking_cut
+from estimators.delay import DelayInverse, IIRFilter, bilinear, delay_model, peaking_cut, shift_excess
 
 ZETA, WN, DT = 0.3087, 3.587, 0.1
 
@@ -270,3 +270,28 @@ def test_inverse_jump_option_acts_where_the_removal_set_switches_and_streams_lik
         est.with_options(inverse_jump=-0.1)
     with pytest.raises(ValueError, match="where must have shape"):
         est._inverse.filter(raw, jump=0.01, where=np.ones(3, bool))
+
+
+def _numpy_direct_form(f: IIRFilter, x: np.ndarray, jump: float, marked: np.ndarray) -> np.ndarray:
+    """The recursion as numpy array calls (the arithmetic of EstimatorBatch's vectorised step)."""
+    px, py = np.repeat(x[0][None], f.order, 0), np.repeat(f.dc_gain * x[0][None], f.order, 0)
+    out = np.empty_like(x)
+    for t in range(len(x)):
+        if jump > 0 and marked[t]:
+            shift_excess(x[t], px, py, jump, f.dc_gain)
+        out[t] = f.b[0] * x[t] + np.matmul(f.b[1:], px) - np.matmul(f.a[1:], py)
+        px[1:], px[0] = px[:-1].copy(), x[t]
+        py[1:], py[0] = py[:-1].copy(), out[t]
+    return out
+
+
+@pytest.mark.parametrize("jump", [0.0, 0.05])
+def test_plain_float_recursion_is_numpys_bit_for_bit(jump):
+    f = DelayInverse(ZETA, WN, tau=0.08, lead=0.2, cutoff_hz=3.0).inverse()
+    rng = np.random.default_rng(11)
+    x = np.cumsum(rng.normal(size=(700, 2)), axis=0)
+    marked = rng.random(700) < 0.05
+    want = _numpy_direct_form(f, x, jump, marked)
+    np.testing.assert_array_equal(f.filter(x, jump=jump, where=marked), want)
+    if jump > 0:  # and it is not trivially so: the marks moved the output
+        assert not np.allclose(want, _numpy_direct_form(f, x, 0.0, marked), atol=1e-3)
