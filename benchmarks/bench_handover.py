@@ -1,14 +1,14 @@
 """A short-window TDFNN handed over to the shipped one (issue 11): open loop, loop, frequency, the world.
 
-    python benchmarks/bench_handover.py --short PATH [--holds 0,5,10,20] [--gains NAME=FILE ...]
+    python benchmarks/bench_handover.py [--short PATH] [--holds 0,5,10,20] [--gains NAME=FILE ...]
         [--parts open,freq,world,loop,step] [--no-write]
 
-Builds the two-net estimator (``GracefulDegradationEstimator.short_tdfnn``) from the shipped `original`
-estimator's 2 s TDFNN (its own short net set aside: the row ``2 s net``, the estimator shipped before the hand-over)
-and the TDFNN of the artifact PATH: one trained with the shipped recipe and a short window (the
-``short/estimator.pt`` of ``softleg train ... --short-window 3``, or that recipe's whole run with the window
-overridden), on the same data, so both nets share one normaliser. It writes the result to
-``runs/handover/original_handover.pt`` and weighs it against the 2 s net alone on validation data only:
+Weighs the two-net estimator (``GracefulDegradationEstimator.short_tdfnn``) against the shipped `original`
+estimator's 2 s TDFNN alone (its short net set aside: the row ``2 s net``, the estimator shipped before the
+hand-over). The short net is the shipped artifact's own, or with ``--short`` the TDFNN of the artifact PATH: one
+trained with the shipped recipe and a short window (the ``short/estimator.pt`` of ``softleg train ...
+--short-window 3``, or that recipe's whole run with the window overridden), on the same data, so both nets share
+one normaliser; that candidate is written to ``runs/handover/original_handover.pt``. Validation data only:
 
 - ``open``: knee RMSE with detection on the held-out validation trials (Table 2's cells, Consecutive and its
   segments, the Offset sweep at 50 / 80 / 90 %), for each ``handover_hold`` of ``--holds``;
@@ -51,9 +51,15 @@ FREQS = (0.1, 0.3, 0.5, 0.6, 0.7, 0.85, 1.0, 1.5)
 OUT = Path("runs/handover/original_handover.pt")
 
 
-def build(short_path: str) -> tuple:
-    """(the shipped 2 s net alone, hand-over) estimators; the hand-over is also written to ``OUT``."""
-    main = load_artifact(DATA_DIR / "estimator_original.pt").with_short_tdfnn(None)
+def build(short_path: str | None) -> tuple:
+    """(the shipped 2 s net alone, hand-over) estimators; a hand-over with another short net is also written to
+    ``OUT``."""
+    shipped = load_artifact(DATA_DIR / "estimator_original.pt")
+    main = shipped.with_short_tdfnn(None)
+    if short_path is None:
+        if shipped.short_tdfnn is None:
+            raise SystemExit("the shipped original estimator has no short net: pass --short PATH")
+        return main, shipped
     short = load_artifact(short_path, expected_layout=main.layout)
     both = main.with_short_tdfnn(short.tdfnn)  # refuses a net trained with another normaliser
     save_artifact(OUT, both, {"short_source": str(short_path), "short_window": short.tdfnn.window})
@@ -195,7 +201,7 @@ def step_cost(variants: dict) -> list[str]:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--short", required=True, help="artifact whose TDFNN is the short net")
+    parser.add_argument("--short", default=None, help="artifact whose TDFNN is the short net (default: shipped)")
     parser.add_argument("--holds", default="0,5,10,20", help="handover_hold values weighed open loop")
     parser.add_argument("--gains", action="append", default=[], help="NAME=FILE: more PID gains for the hand-over")
     parser.add_argument("--parts", default=",".join(PARTS))
@@ -228,7 +234,8 @@ def main() -> None:
         blocks.append(loop(pairs))
     if "step" in parts:
         blocks.append(step_cost(pair))
-    command = "python benchmarks/bench_handover.py --short " + args.short + "".join(f" --gains {g}" for g in args.gains)
+    command = "python benchmarks/bench_handover.py" + ("" if args.short is None else f" --short {args.short}")
+    command += "".join(f" --gains {g}" for g in args.gains)
     if args.holds != "0,5,10,20":
         command += f" --holds {args.holds}"
     text = "\n".join(
@@ -237,8 +244,9 @@ def main() -> None:
             "",
             f"- Date: {today()}; machine: {machine()}",
             f"- Command: `{command}`",
-            f"- The shipped `original` estimator's 2 s TDFNN with the TDFNN of `{args.short}` "
-            f"(window {both.short_tdfnn.window}) as its short net; `handover_tau` {both.config.handover_tau:g} s, "
+            "- The shipped `original` estimator's 2 s TDFNN with "
+            + ("its own short net" if args.short is None else f"the TDFNN of `{args.short}` as its short net")
+            + f" (window {both.short_tdfnn.window}); `handover_tau` {both.config.handover_tau:g} s, "
             f"`handover_rise` {both.config.handover_rise:g} s, `handover_hold` {hold} steps unless named. "
             "Validation data only.",
             "",
