@@ -277,7 +277,8 @@ def run_grid(
     Every finished episode is saved at once under ``<out>/cells`` (atomically), and a rerun into the
     same folder runs only the episodes not saved yet: an interrupted grid resumes. The folder's
     ``cells/grid.json`` records what the cells were run with (model, fraction, target, episode length,
-    estimator and policy files); cells of another grid are refused, never mixed in.
+    estimator, PID gains and policy files); cells of another grid are refused, never mixed in. Another
+    controller list is the same grid: adding a controller to a finished grid runs only its episodes.
 
     The episodes run on one torch thread whatever the machine: the nets are small (a second thread
     only contends, 10x slower on 2 shared cores), and a grid resumed on another machine or thread count
@@ -352,22 +353,38 @@ def _grid_controllers(
 
 
 def _claim_cells(cells: Path, stamp: dict[str, Any]) -> None:
-    """Record what the cells of ``cells`` are run with, or refuse a folder holding another grid's."""
+    """Record what the cells of ``cells`` are run with, or refuse a folder holding another grid's.
+
+    A grid of more controllers may reuse the folder: the stamp's ``policies_sha1`` is the union of every
+    grid's policies run into it, and only a policy file that changed, or any shared setting (model, episode,
+    estimator, PID gains), refuses it. So adding a controller to a finished grid runs that controller's
+    episodes alone, and the cells of a controller left out stay valid for a later grid that names it again.
+    """
     import json
 
     stamp_path = cells / "grid.json"
-    if stamp_path.is_file():
-        try:
-            old = json.loads(stamp_path.read_text())
-        except (json.JSONDecodeError, UnicodeDecodeError):
-            old = None
-        if old != stamp:
-            raise ValueError(
-                f"{cells} holds episodes of another grid ({stamp_path} differs); "
-                "choose another --out or delete that folder to start over"
-            )
-    else:
+    if not stamp_path.is_file():
         atomic_write_text(stamp_path, json.dumps(stamp, indent=1))
+        return
+    try:
+        old = json.loads(stamp_path.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError):
+        old = None
+    if not isinstance(old, dict) or not isinstance(old.get("policies_sha1", {}), dict):
+        raise ValueError(f"{cells} holds episodes of another grid ({stamp_path} is unreadable); "
+                         "choose another --out or delete that folder to start over")  # fmt: skip
+    shared = sorted(k for k in {*old, *stamp} - {"policies_sha1"} if old.get(k) != stamp.get(k))
+    was, now = old.get("policies_sha1", {}), stamp["policies_sha1"]
+    changed = sorted(n for n in was.keys() & now.keys() if was[n] != now[n])
+    if shared or changed:
+        what = ", ".join([*shared, *(f"the {n} policy" for n in changed)])
+        raise ValueError(
+            f"{cells} holds episodes of another grid ({stamp_path} differs in {what}); "
+            "choose another --out or delete that folder to start over"
+        )
+    merged = {**old, "policies_sha1": {**was, **now}}
+    if merged != old:
+        atomic_write_text(stamp_path, json.dumps(merged, indent=1))
 
 
 def _plot_examples(

@@ -242,6 +242,35 @@ def test_grid_refuses_cells_of_another_grid(tmp_path, grid_reference):
         tracking.run_grid("original", tmp_path, **{**GRID, "seeds": (0,), "faults": ("none",), "seconds": 5.0})
 
 
+def test_adding_a_controller_to_a_grid_runs_only_its_episodes(tmp_path, monkeypatch, one_thread):
+    small = {**GRID, "seeds": (0,), "faults": ("none",)}
+    tracking.run_grid("original", tmp_path, **small)
+    first = json.loads((tmp_path / "results.json").read_text())
+    episodes = counting(monkeypatch, tracking, "run_episode")
+    tracking.run_grid("original", tmp_path, **{**small, "controllers": ("pid", "ppo")})
+    assert [cfg.controller for cfg, *_ in episodes] == ["ppo", "ppo"]  # fd and oracle; pid's two are reused
+    rows = json.loads((tmp_path / "results.json").read_text())
+    assert [r for r in rows if r["controller"] == "pid"] == first
+    assert set(json.loads((tmp_path / "cells" / "grid.json").read_text())["policies_sha1"]) == {"ppo"}
+    episodes.clear()
+    tracking.run_grid("original", tmp_path, **small)  # the controller left out keeps its cells
+    assert episodes == [] and json.loads((tmp_path / "results.json").read_text()) == first
+
+
+def test_grid_refuses_cells_of_a_changed_policy_and_names_it(tmp_path):
+    small = {**GRID, "seeds": (0,), "faults": ("none",), "estimators": ("fd",), "controllers": ("ppo",)}
+    tracking.run_grid("original", tmp_path, **small)
+    stamp_path = tmp_path / "cells" / "grid.json"
+    stamp = json.loads(stamp_path.read_text())
+    stamp["policies_sha1"]["ppo"] = "0" * 40  # the cells were run with another ppo policy file
+    stamp_path.write_text(json.dumps(stamp))
+    with pytest.raises(ValueError, match="differs in the ppo policy"):
+        tracking.run_grid("original", tmp_path, **small)
+    stamp_path.write_text("{not json")
+    with pytest.raises(ValueError, match="is unreadable"):
+        tracking.run_grid("original", tmp_path, **small)
+
+
 def test_grid_refuses_cells_run_with_other_pid_gains(tmp_path, monkeypatch):
     import policies.pid
 
