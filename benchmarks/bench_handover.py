@@ -91,7 +91,7 @@ def open_loop(variants: dict) -> list[str]:
     return [
         f"Open loop, knee RMSE with detection on the validation trials ({len(trials)} x {ts.seconds:g} s, fault seed "
         f"{ts.fault_seed}) [deg]; *C:* the Consecutive trial's segments; last column: the largest cell minus the "
-        "2 s net's:",
+        "first row's:",
         "",
         "| estimator | " + " | ".join(n.replace("_", " ") for n in names) + " | worst cell |",
         "|---|" + "---|" * (len(names) + 1),

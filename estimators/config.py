@@ -58,6 +58,7 @@ OUTPUT_FIELDS = (
     "inverse_lead",
     "inverse_cap",
     "inverse_jump",
+    "backoff_jump",
     "inverse_cut_hz",
     "inverse_cut_db",
     "inverse_cut_q",
@@ -269,6 +270,14 @@ class EstimatorConfig:
     to step. The excess beyond this passes with unit gain instead: the filter's memory is shifted by it, as
     if the signal had always been that much higher (:func:`estimators.delay.shift_excess`). Steps without a
     switch, the leg's own motion and the world pushing it, are filtered as usual."""
+    backoff_jump: float = 0.0
+    """The same limit as ``inverse_jump``, on the steps where the detector backs off (``vote_cancelled``: the
+    peer test's consensus is no posture of the healthy leg, or meta-voting cancelled the removals), 0: none.
+    A fault's onset is such a step: its readings reach the TDFNN before the detector removes them, the
+    output steps up, and one or two steps later steps back at the removal; the inverse turns both steps into
+    a swing of up to ``inverse_cap``. While the detector cannot tell good readings from bad, a step of the
+    output is as likely the fault's as the leg's, and passes with unit gain beyond this. Where both limits
+    apply, the smaller one does."""
     inverse_cut_hz: float = 0.0
     """Centre [Hz] of a peaking cut after the inverse (:func:`estimators.delay.peaking_cut`): a trained
     net over-reads its delayed-angle target above the sensors' resonance (1.2x at 0.7-0.85 Hz on
@@ -392,6 +401,8 @@ class EstimatorConfig:
             raise ValueError(f"inverse_cap must be a finite number >= 0 (0: no cap), got {self.inverse_cap}")
         if not (float(self.inverse_jump) >= 0 and np.isfinite(float(self.inverse_jump))):
             raise ValueError(f"inverse_jump must be a finite number >= 0 (0: no limit), got {self.inverse_jump}")
+        if not (float(self.backoff_jump) >= 0 and np.isfinite(float(self.backoff_jump))):
+            raise ValueError(f"backoff_jump must be a finite number >= 0 (0: no limit), got {self.backoff_jump}")
         if not 0.0 <= self.inverse_cut_hz < 0.5 / self.sample_dt:
             raise ValueError(
                 f"inverse_cut_hz must lie in [0, {0.5 / self.sample_dt:g}) Hz (0: no cut), got {self.inverse_cut_hz}"

@@ -100,34 +100,39 @@ class IIRFilter:
         x = np.asarray(x, float)
         if self._x is None:
             self._x, self._y = self._rest(x)
-        return self._run(x[None], self._x, self._y, jump, None)[0]
+        return self._run(x[None], self._x, self._y, np.array([float(jump)]))[0]
 
-    def filter(self, x: np.ndarray, jump: float = 0.0, where: np.ndarray | None = None) -> np.ndarray:
+    def filter(self, x: np.ndarray, jump: float | np.ndarray = 0.0, where: np.ndarray | None = None) -> np.ndarray:
         """Filter a whole (T, J) signal from rest (the streaming state is untouched).
 
         With ``jump`` > 0, the part of a sample's step off the straight line through the two previous
         inputs beyond ``jump`` passes with the filter's DC gain, not its high-frequency gain
         (:func:`shift_excess`), at every sample or, with ``where`` ((T,) bool), at those marked; the rest
-        is filtered as usual.
+        is filtered as usual. ``jump`` may also be a (T,) array, one limit per sample (0: none there).
         """
         x = np.asarray(x, float)
         out = np.empty_like(x)
         marked = np.ones(len(x), bool) if where is None else np.asarray(where, bool)
         if marked.shape != (len(x),):
             raise ValueError(f"where must have shape ({len(x)},) (one flag per sample), got {marked.shape}")
+        limits = np.broadcast_to(np.asarray(jump, float), (len(x),)) if np.ndim(jump) == 0 else np.asarray(jump, float)
+        if limits.shape != (len(x),) or not np.all(np.isfinite(limits) & (limits >= 0)):
+            raise ValueError(
+                f"jump must be a number >= 0 or ({len(x)},) of them (one per sample), got {np.shape(jump)}"
+            )
         if len(x):
             px, py = self._rest(x[0])
-            out = self._run(x, px, py, jump, None if where is None else marked)
+            out = self._run(x, px, py, np.where(marked, limits, 0.0))
         return out
 
     def _rest(self, x0: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(order, J) input and output histories at rest at ``x0``."""
         return np.repeat(x0[None], self.order, axis=0), np.repeat(self.dc_gain * x0[None], self.order, axis=0)
 
-    def _run(self, x: np.ndarray, px: np.ndarray, py: np.ndarray, jump: float, marked: np.ndarray | None) -> np.ndarray:
+    def _run(self, x: np.ndarray, px: np.ndarray, py: np.ndarray, limits: np.ndarray) -> np.ndarray:
         """Outputs of (L, J) samples from the histories ``px``, ``py`` ((order, J), newest first), which
-        are moved on in place; ``jump`` > 0 applies :func:`shift_excess` before each sample (or each
-        ``marked`` one).
+        are moved on in place; :func:`shift_excess` applies before each sample whose ``limits`` ((L,) jump
+        limits) is > 0.
 
         The recursion runs in plain Python floats, one column at a time: numpy's cost per call, not the
         arithmetic, is what a sample costs (about 9 us per sample as numpy calls, 1 us so). It is the
@@ -135,18 +140,19 @@ class IIRFilter:
         order, so :class:`estimators.framework.EstimatorBatch`'s vectorised step gives the same numbers
         (``tests/estimators/test_delay.py``).
         """
-        if jump > 0 and self.order < 2:
+        lims = np.asarray(limits, float).tolist()
+        if any(v > 0 for v in lims) and self.order < 2:
             raise ValueError(f"shift_excess needs a filter of order >= 2, got order {self.order}")
         out = np.empty(x.shape)
         b0, bs, as_ = float(self.b[0]), self.b[1:].tolist(), self.a[1:].tolist()
         terms = list(zip(bs, as_, strict=True))
-        dc, lim = self.dc_gain, float(jump)
-        marks = [True] * len(x) if marked is None else np.asarray(marked, bool).tolist()
+        dc = self.dc_gain
         for j in range(x.shape[1]):
             hx, hy, col = px[:, j].tolist(), py[:, j].tolist(), x[:, j].tolist()
             res = [0.0] * len(col)
             for t, v in enumerate(col):
-                if lim > 0 and marks[t]:
+                lim = lims[t]
+                if lim > 0:
                     d2 = v - (2.0 * hx[0] - hx[1])
                     excess = d2 - min(max(d2, -lim), lim)
                     hx = [h + excess for h in hx]

@@ -397,6 +397,21 @@ class GracefulDegradationEstimator:
         )
         return processed, sigma
 
+    def _jump_limits(self, switched: np.ndarray | None, cancelled: Any) -> np.ndarray | float:
+        """The delay inverse's jump limit per step (or stream), 0 where none: ``inverse_jump`` where the removal
+        set ``switched``, ``backoff_jump`` where the detector backs off, the smaller where both."""
+        c = self.config
+        jump, backoff = float(c.inverse_jump), float(c.backoff_jump)
+        if jump <= 0 and backoff <= 0:
+            return 0.0
+        out = np.zeros(np.shape(cancelled))
+        if jump > 0 and switched is not None:
+            out[switched] = jump
+        if backoff > 0:
+            off = np.asarray(cancelled, bool)
+            out[off] = np.where(out[off] > 0, np.minimum(out[off], backoff), backoff)
+        return out
+
     def _capped(self, raw: np.ndarray, filtered: np.ndarray) -> np.ndarray:
         """The delay inverse's output, at most ``inverse_cap`` from the TDFNN's (float32, as both)."""
         if self.config.inverse_cap <= 0:
@@ -404,6 +419,21 @@ class GracefulDegradationEstimator:
         cap = np.float32(self.config.inverse_cap)
         gap = filtered - raw
         return np.where(np.abs(gap) <= cap, filtered, raw + np.clip(gap, -cap, cap))  # exact where it does not bind
+
+    def _sane(self, raw: np.ndarray) -> np.ndarray:
+        """A TDFNN's output bounded to one joint range beyond each stop (when the range is known), before the
+        delay inverse.
+
+        On any reading a healthy or faulty sensor can give, the output stays well inside that bound and passes
+        unchanged. Absurd readings the detector keeps (a back-off keeps all but the invalid ones: 1e30 is a
+        finite, positive reading) can drive it to 1e25 rad; the inverse's tail of such a step is then a
+        difference of huge numbers for tens of steps, whose sign depends on how the batch and the streaming
+        nets rounded the step, and the estimate would sit at either end of ``inverse_cap``."""
+        if self.angle_limits is None:
+            return raw
+        lo, hi = self.angle_limits[:, 0], self.angle_limits[:, 1]
+        span = hi - lo
+        return np.clip(raw, (lo - span).astype(raw.dtype), (hi + span).astype(raw.dtype))
 
     def _clip(self, angles: np.ndarray) -> np.ndarray:
         """Keep estimates inside the joints' range (when known): a stop is never passed."""
@@ -467,13 +497,13 @@ class GracefulDegradationEstimator:
                 feats = net.step_features(rows)
                 idx = torch.from_numpy(window_index(len(y), net.window))
                 chunks = [net.head(feats[idx[i : i + _CHUNK]].flatten(1)) for i in range(0, len(y), _CHUNK)]
-                outs.append(torch.cat(chunks).numpy())
+                outs.append(self._sane(torch.cat(chunks).numpy()))
         jump = float(self.config.inverse_jump) if self._inverse is not None else 0.0
         # Where the detector's removal set changed: read by the jump limit and the hand-over only.
         switched = _switches(p.zeroed) if jump > 0 or len(outs) > 1 else None
         if self._inverse is not None:
-            where = switched if jump > 0 else None
-            outs = [self._capped(a, self._inverse.filter(a, jump=jump, where=where).astype(a.dtype)) for a in outs]
+            limits = self._jump_limits(switched, p.cancelled)
+            outs = [self._capped(a, self._inverse.filter(a, jump=limits).astype(a.dtype)) for a in outs]
         angles, w = outs[0], np.ones(len(y))
         if len(outs) > 1:
             w = handover_weights(p.cancelled, switched, self.config)
@@ -736,12 +766,12 @@ class EstimatorBatch:
         return self._step(u, y, idx)
 
     def _filter(
-        self, x: np.ndarray, rows: np.ndarray, fresh: np.ndarray, switched: np.ndarray | None = None
+        self, x: np.ndarray, rows: np.ndarray, fresh: np.ndarray, limits: np.ndarray | float = 0.0
     ) -> np.ndarray:
         """The delay inverse on one step of the nets' outputs side by side for the streams ``rows`` (k, nets x J);
-        a fresh stream starts from rest at its first sample, and ``inverse_jump`` limits the step of the streams
-        whose removal set ``switched`` (None: none). The same arithmetic as :meth:`estimators.delay.IIRFilter.step`
-        (each column is its own filter)."""
+        a fresh stream starts from rest at its first sample, and ``limits`` ((k,), 0: none) limits the step of
+        each stream (:meth:`GracefulDegradationEstimator._jump_limits`). The same arithmetic as
+        :meth:`estimators.delay.IIRFilter.step` (each column is its own filter)."""
         f = self._inverse
         fx, fy = self._fx, self._fy
         x64 = x.astype(float)
@@ -749,12 +779,20 @@ class EstimatorBatch:
             fx[rows[fresh]] = x64[fresh][:, None, :]
             fy[rows[fresh]] = f.dc_gain * x64[fresh][:, None, :]
         px, py = fx[rows], fy[rows]
-        jump = float(self.estimator.config.inverse_jump)
-        if jump > 0 and switched is not None and switched.any():
-            sx, sy = px[switched], py[switched]
-            shift_excess(x64[switched], sx, sy, jump, f.dc_gain)
-            px[switched], py[switched] = sx, sy
-        out = f.b[0] * x64 + np.matmul(f.b[1:], px) - np.matmul(f.a[1:], py)
+        limited = np.asarray(limits) > 0
+        if limited.any():
+            sel = np.broadcast_to(limited, (len(rows),))
+            sx, sy = px[sel], py[sel]
+            jump = np.broadcast_to(np.asarray(limits, float), (len(rows),))[sel][:, None]
+            shift_excess(x64[sel], sx, sy, jump, f.dc_gain)
+            px[sel], py[sel] = sx, sy
+        # Term by term, in the order of IIRFilter's plain-float recursion, so that stream and batch round alike
+        # (a matmul may sum in another order, which matters after a jump limit shifted the memory by much).
+        bx, ay = np.zeros_like(x64), np.zeros_like(x64)
+        for i in range(f.order):
+            bx += f.b[i + 1] * px[:, i]
+            ay += f.a[i + 1] * py[:, i]
+        out = f.b[0] * x64 + bx - ay
         if f.order:  # newest first: shift the history by one and put this step in front
             fx[rows, 1:], fx[rows, 0] = px[:, :-1], x64
             fy[rows, 1:], fy[rows, 0] = py[:, :-1], out
@@ -797,7 +835,7 @@ class EstimatorBatch:
                 ring[r, j] = f
                 ring[r, j + w] = f
                 windows = ring[rows[:, None], i[:, None] + offsets]
-                outs.append(net.head(torch.from_numpy(windows.reshape(len(rows), -1))).numpy())
+                outs.append(est._sane(net.head(torch.from_numpy(windows.reshape(len(rows), -1))).numpy()))
         zeroed, flagged = p.zeroed[0], p.flagged[0]
         two = len(outs) > 1
         switched = None
@@ -805,9 +843,9 @@ class EstimatorBatch:
             switched = ~fresh & (zeroed != self._removed[rows]).any(axis=-1)
             self._removed[rows] = zeroed
         if self._inverse is not None:
-            limit = switched if est.config.inverse_jump > 0 else None
+            limits = est._jump_limits(switched, p.cancelled[0])
             raw = np.concatenate(outs, axis=1) if two else outs[0]
-            outs = np.split(est._capped(raw, self._filter(raw, rows, fresh, limit)), len(outs), axis=1)
+            outs = np.split(est._capped(raw, self._filter(raw, rows, fresh, limits)), len(outs), axis=1)
         angles, weight = outs[0], np.ones(len(rows))
         if two:
             weight, self._left[rows] = handover_step(

@@ -295,3 +295,48 @@ def test_plain_float_recursion_is_numpys_bit_for_bit(jump):
     np.testing.assert_array_equal(f.filter(x, jump=jump, where=marked), want)
     if jump > 0:  # and it is not trivially so: the marks moved the output
         assert not np.allclose(want, _numpy_direct_form(f, x, 0.0, marked), atol=1e-3)
+
+
+def test_per_sample_jump_limits_are_the_marked_form_and_bad_ones_are_named():
+    inv = DelayInverse(ZETA, WN, tau=0.08, lead=0.2).inverse()
+    rng = np.random.default_rng(5)
+    x = np.cumsum(rng.normal(size=(200, 2)), axis=0)
+    marked = rng.random(200) < 0.2
+    np.testing.assert_array_equal(
+        inv.filter(x, jump=np.where(marked, 0.05, 0.0)), inv.filter(x, jump=0.05, where=marked)
+    )
+    with pytest.raises(ValueError, match=r"jump must be a number >= 0 or \(200,\)"):
+        inv.filter(x, jump=np.full(7, 0.05))
+    with pytest.raises(ValueError, match="jump must be a number >= 0"):
+        inv.filter(x, jump=-1.0)
+
+
+def test_backoff_jump_acts_where_the_detector_backs_off_and_streams_like_batch(trained):
+    base, test = trained.estimator, trained.test
+    cfg = base.config.replace_fields(delay_inverse=True, inverse_tau=0.08, inverse_lead=0.2, meta_voting=True)
+    est = GracefulDegradationEstimator(base.lstm, base.tdfnn, base.normalizer, base.layout, cfg)
+    raw_est = GracefulDegradationEstimator(
+        base.lstm, base.tdfnn, base.normalizer, base.layout, cfg.replace_fields(delay_inverse=False)
+    )
+    y = test.y.copy()
+    h = len(y) // 2
+    y[h : h + 40, :30] *= 1.6  # most sensors off at once: meta-voting cancels the removals (a back-off)
+    free = est.estimate(test.u, y)
+    cancelled = np.asarray(free.vote_cancelled, bool)
+    assert cancelled[h : h + 40].any()
+    first, onset = int(np.argmax(cancelled)), h + int(np.argmax(cancelled[h : h + 40]))
+    limited = est.with_options(backoff_jump=0.01)
+    out = limited.estimate(test.u, y)
+    np.testing.assert_array_equal(out.angles[:first], free.angles[:first])  # nothing changes before a back-off
+    raw = raw_est.estimate(test.u, y).angles
+    swing = slice(onset, onset + 45)
+    assert np.abs(out.angles - raw)[swing].max() < np.abs(free.angles - raw)[swing].max()
+    limited.reset()
+    stream = np.stack([limited.step(test.u[t], y[t]).angles for t in range(len(y))])
+    np.testing.assert_allclose(stream, out.angles, rtol=1e-5, atol=1e-5)
+    # Where a step both switches and backs off, the smaller limit applies.
+    both = est.with_options(inverse_jump=0.05, backoff_jump=0.01)
+    got = both._jump_limits(np.array([True, False, True, False]), np.array([True, True, False, False]))
+    assert got.tolist() == [0.01, 0.01, 0.05, 0.0]
+    with pytest.raises(ValueError, match="backoff_jump must be a finite number >= 0"):
+        est.with_options(backoff_jump=-0.1)
