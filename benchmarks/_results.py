@@ -50,6 +50,13 @@ def update_section(name: str, body: str) -> None:
     atomic_write_text(RESULTS, text)
 
 
+def section(title: str, command: str, notes: list[str], blocks: list[list[str]]) -> str:
+    """A RESULTS.md section: its title, the date and machine, the command, more ``notes`` bullets, then the
+    ``blocks`` of lines (tables and their captions), one blank line between blocks."""
+    head = [f"## {title}", "", f"- Date: {today()}; machine: {machine()}", f"- Command: `{command}`", *notes, ""]
+    return "\n".join([*head, *sum(([*b, ""] for b in blocks), [])[:-1]])
+
+
 def scored_artifact(model: str, artifact: str | None, split: str | None) -> tuple[Path, str]:
     """The estimator a benchmark scores and on which split (``test`` or ``validation``).
 

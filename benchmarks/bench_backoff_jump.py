@@ -23,7 +23,7 @@ import argparse
 import torch
 from bench_handover import frequency, loop, open_loop, world
 
-from _results import machine, today, update_section
+from _results import section, update_section
 from policies.pid import GAINS_FILE
 from testbed.experiments.artifacts import load_estimator
 
@@ -62,17 +62,14 @@ def main() -> None:
     command = "python benchmarks/bench_backoff_jump.py" + (
         "" if args.values == parser.get_default("values") else f" --values {args.values}"
     )
-    text = "\n".join(
+    text = section(
+        "The inverse's jump limit where the detector backs off (`backoff_jump`, issues 11, 13): validation",
+        command,
         [
-            "## The inverse's jump limit where the detector backs off (`backoff_jump`, issues 11, 13): validation",
-            "",
-            f"- Date: {today()}; machine: {machine()}",
-            f"- Command: `{command}`",
             f"- The shipped `original` estimator (shipped `backoff_jump` {shipped.config.backoff_jump:g}) with each "
-            "`backoff_jump`; row 0 is the estimator before the option. Validation data only.",
-            "",
-            *sum(([*b, ""] for b in blocks), [])[:-1],
-        ]
+            "`backoff_jump`; row 0 is the estimator before the option. Validation data only."
+        ],
+        blocks,
     )
     print(text)
     if not args.no_write and parts == list(PARTS):

@@ -33,7 +33,7 @@ import numpy as np
 import torch
 from bench_world_loop import FAULTS, paired_table
 
-from _results import machine, today, update_section
+from _results import section, update_section
 from estimators import load_artifact, save_artifact
 from policies.pid import GAINS_FILE, PIDController, load_gains
 from testbed import DATA_DIR
@@ -238,20 +238,17 @@ def main() -> None:
     command += "".join(f" --gains {g}" for g in args.gains)
     if args.holds != "0,5,10,20":
         command += f" --holds {args.holds}"
-    text = "\n".join(
+    text = section(
+        "A short-window TDFNN handed over to the 2 s one (issue 11): validation",
+        command,
         [
-            "## A short-window TDFNN handed over to the 2 s one (issue 11): validation",
-            "",
-            f"- Date: {today()}; machine: {machine()}",
-            f"- Command: `{command}`",
             "- The shipped `original` estimator's 2 s TDFNN with "
             + ("its own short net" if args.short is None else f"the TDFNN of `{args.short}` as its short net")
             + f" (window {both.short_tdfnn.window}); `handover_tau` {both.config.handover_tau:g} s, "
             f"`handover_rise` {both.config.handover_rise:g} s, `handover_hold` {hold} steps unless named. "
-            "Validation data only.",
-            "",
-            *sum(([*b, ""] for b in blocks), [])[:-1],
-        ]
+            "Validation data only."
+        ],
+        blocks,
     )
     print(text)
     if not args.no_write and parts == list(PARTS):
