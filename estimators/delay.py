@@ -136,10 +136,9 @@ class IIRFilter:
 
         The recursion runs in plain Python floats, one column at a time: numpy's cost per call, not the
         arithmetic, is what a sample costs (about 9 us per sample as numpy calls, 1 us so). It is the
-        float64 arithmetic of :func:`shift_excess` and of ``b[0] x + b[1:] @ px - a[1:] @ py`` in numpy's
-        order, so :class:`estimators.framework.EstimatorBatch`'s vectorised step gives the same numbers
-        (``tests/estimators/test_delay.py``).
-        """
+        float64 arithmetic of :func:`shift_excess` and of ``b[0] x + sum_i b[i] px[i-1] - sum_i a[i] py[i-1]``
+        summed term by term, as :class:`estimators.framework.EstimatorBatch`'s vectorised step sums it, so both
+        give the same numbers (``tests/estimators/test_delay.py`` holds it against numpy's direct form)."""
         lims = np.asarray(limits, float).tolist()
         if any(v > 0 for v in lims) and self.order < 2:
             raise ValueError(f"shift_excess needs a filter of order >= 2, got order {self.order}")

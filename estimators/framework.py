@@ -233,6 +233,11 @@ class GracefulDegradationEstimator:
         self.angle_limits = None if angle_limits is None else np.asarray(angle_limits, dtype=np.float32).reshape(-1, 2)
         if self.angle_limits is not None and len(self.angle_limits) != tdfnn.n_outputs:
             raise ValueError(f"angle_limits must have one (low, high) row per joint ({tdfnn.n_outputs})")
+        # _sane's bounds: one joint range beyond each stop (float32, as the TDFNNs' outputs).
+        self._sane_bounds = None
+        if self.angle_limits is not None:
+            lo, hi = self.angle_limits[:, 0], self.angle_limits[:, 1]
+            self._sane_bounds = (lo - (hi - lo), hi + (hi - lo))
         self._n_inputs = lstm.n_inputs
         self._mu_scale = normalizer.y_scale
         # With delay_inverse the TDFNN outputs the delayed angle; this filter turns it into the angle
@@ -429,11 +434,7 @@ class GracefulDegradationEstimator:
         finite, positive reading) can drive it to 1e25 rad; the inverse's tail of such a step is then a
         difference of huge numbers for tens of steps, whose sign depends on how the batch and the streaming
         nets rounded the step, and the estimate would sit at either end of ``inverse_cap``."""
-        if self.angle_limits is None:
-            return raw
-        lo, hi = self.angle_limits[:, 0], self.angle_limits[:, 1]
-        span = hi - lo
-        return np.clip(raw, (lo - span).astype(raw.dtype), (hi + span).astype(raw.dtype))
+        return raw if self._sane_bounds is None else np.clip(raw, *self._sane_bounds)
 
     def _clip(self, angles: np.ndarray) -> np.ndarray:
         """Keep estimates inside the joints' range (when known): a stop is never passed."""
@@ -779,12 +780,9 @@ class EstimatorBatch:
             fx[rows[fresh]] = x64[fresh][:, None, :]
             fy[rows[fresh]] = f.dc_gain * x64[fresh][:, None, :]
         px, py = fx[rows], fy[rows]
-        limited = np.asarray(limits) > 0
-        if limited.any():
-            sel = np.broadcast_to(limited, (len(rows),))
+        if np.ndim(limits) and (sel := limits > 0).any():  # a scalar limit is 0: none
             sx, sy = px[sel], py[sel]
-            jump = np.broadcast_to(np.asarray(limits, float), (len(rows),))[sel][:, None]
-            shift_excess(x64[sel], sx, sy, jump, f.dc_gain)
+            shift_excess(x64[sel], sx, sy, limits[sel][:, None], f.dc_gain)
             px[sel], py[sel] = sx, sy
         # Term by term, in the order of IIRFilter's plain-float recursion, so that stream and batch round alike
         # (a matmul may sum in another order, which matters after a jump limit shifted the memory by much).
