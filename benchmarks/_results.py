@@ -57,6 +57,15 @@ def section(title: str, command: str, notes: list[str], blocks: list[list[str]])
     return "\n".join([*head, *sum(([*b, ""] for b in blocks), [])[:-1]])
 
 
+def chosen_parts(parser, spec: str, allowed: tuple[str, ...]) -> list[str]:
+    """The comma-separated ``--parts`` of a benchmark, each one of ``allowed`` (else the parser's error)."""
+    parts = [p for p in spec.split(",") if p]
+    bad = sorted(set(parts) - set(allowed))
+    if bad:
+        parser.error(f"unknown part(s) {bad}; choose from {allowed}")
+    return parts
+
+
 def scored_artifact(model: str, artifact: str | None, split: str | None) -> tuple[Path, str]:
     """The estimator a benchmark scores and on which split (``test`` or ``validation``).
 

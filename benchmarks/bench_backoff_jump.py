@@ -23,7 +23,7 @@ import argparse
 import torch
 from bench_handover import frequency, loop, open_loop, world
 
-from _results import section, update_section
+from _results import chosen_parts, section, update_section
 from policies.pid import GAINS_FILE
 from testbed.experiments.artifacts import load_estimator
 
@@ -36,10 +36,7 @@ def main() -> None:
     parser.add_argument("--parts", default=",".join(PARTS))
     parser.add_argument("--no-write", action="store_true")
     args = parser.parse_args()
-    parts = [p for p in args.parts.split(",") if p]
-    bad = sorted(set(parts) - set(PARTS))
-    if bad:
-        parser.error(f"unknown part(s) {bad}; choose from {PARTS}")
+    parts = chosen_parts(parser, args.parts, PARTS)
     try:
         values = [float(v) for v in args.values.split(",") if v]
     except ValueError:

@@ -33,7 +33,7 @@ import numpy as np
 import torch
 from bench_world_loop import FAULTS, paired_table
 
-from _results import section, update_section
+from _results import chosen_parts, section, update_section
 from estimators import load_artifact, save_artifact
 from policies.pid import GAINS_FILE, PIDController, load_gains
 from testbed import DATA_DIR
@@ -207,10 +207,7 @@ def main() -> None:
     parser.add_argument("--parts", default=",".join(PARTS))
     parser.add_argument("--no-write", action="store_true")
     args = parser.parse_args()
-    parts = [p for p in args.parts.split(",") if p]
-    bad = sorted(set(parts) - set(PARTS))
-    if bad:
-        parser.error(f"unknown part(s) {bad}; choose from {PARTS}")
+    parts = chosen_parts(parser, args.parts, PARTS)
     torch.set_num_threads(1)
     shipped, both = build(args.short)
     hold = both.config.handover_hold
