@@ -23,6 +23,7 @@ import json
 import multiprocessing as mp
 import os
 import signal
+import time
 from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 from typing import Any
@@ -73,7 +74,6 @@ class SerialExecutor(Executor):
 def _exit_with_parent(parent: int) -> None:
     """Pool-worker initializer: leave as soon as the parent is gone (killed), instead of lingering."""
     import threading
-    import time
 
     def watch() -> None:
         while os.getppid() == parent:
@@ -139,8 +139,16 @@ class ProcessExecutor(Executor):
         pool.shutdown(wait=False, cancel_futures=True)
         for proc in workers:
             proc.terminate()
+        # The pool's manager thread reaps the workers too: a join that loses that race returns before the
+        # exit code is recorded, so wait for the code itself (and kill a worker that outlives SIGTERM).
+        deadline = time.monotonic() + 10
         for proc in workers:
-            proc.join(timeout=10)
+            proc.join(timeout=max(0.0, deadline - time.monotonic()))
+            while proc.exitcode is None and time.monotonic() < deadline:
+                time.sleep(0.01)
+            if proc.exitcode is None:
+                proc.kill()
+                proc.join(timeout=5)
 
     def close(self) -> None:
         if self._pool is not None:
