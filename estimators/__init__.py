@@ -25,6 +25,7 @@ from estimators.framework import Estimate, EstimatorBatch, GracefulDegradationEs
 from estimators.layout import SensorLayout
 from estimators.lstm import StochasticLSTM, stochastic_nll
 from estimators.normalization import Normalizer
+from estimators.predictor import ExcitationModel, OutputPredictor, PredictedEstimator, PredictorParams
 from estimators.tdfnn import TDFNN, window_index
 from estimators.training import EpochReport, TrainResult, train_lstm, train_tdfnn
 
@@ -36,8 +37,12 @@ __all__ = [
     "Estimate",
     "EstimatorBatch",
     "EstimatorConfig",
+    "ExcitationModel",
     "GracefulDegradationEstimator",
     "Normalizer",
+    "OutputPredictor",
+    "PredictedEstimator",
+    "PredictorParams",
     "SensorLayout",
     "StochasticLSTM",
     "TrainResult",

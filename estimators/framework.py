@@ -276,6 +276,21 @@ class GracefulDegradationEstimator:
             raise ValueError(f"only detection options and the output filter's {RUNTIME_FIELDS} can change, not {bad}")
         return self._rebuilt(config=dataclasses.replace(self.config, **changes))
 
+    def delayed_output(self) -> GracefulDegradationEstimator:
+        """A new estimator sharing the trained networks whose ``angles`` are the nets' delayed-angle output
+        (the hand-over's blend of them, when there are two), before the delay inverse: the measurement
+        :class:`estimators.predictor.OutputPredictor` fuses.
+
+        Raises:
+            ValueError: If this estimator has no delay inverse (its nets output the angle itself).
+        """
+        if self._inverse is None:
+            raise ValueError("this estimator has no delay inverse: its nets output the angle itself")
+        out = self._rebuilt()
+        out._inverse = None
+        out.refresh()  # the streams read the inverse when they are built
+        return out
+
     def with_short_tdfnn(self, short_tdfnn: TDFNN | None) -> GracefulDegradationEstimator:
         """A new estimator sharing the networks and options, with another (or no) short TDFNN."""
         return self._rebuilt(short_tdfnn=short_tdfnn)
