@@ -279,7 +279,8 @@ class GracefulDegradationEstimator:
     def delayed_output(self) -> GracefulDegradationEstimator:
         """A new estimator sharing the trained networks whose ``angles`` are the nets' delayed-angle output
         (the hand-over's blend of them, when there are two), before the delay inverse: the measurement
-        :class:`estimators.predictor.OutputPredictor` fuses.
+        :class:`estimators.predictor.OutputPredictor` fuses. Its :meth:`with_options` builds an estimator
+        with the inverse again (the options are a configuration's; the missing inverse is not).
 
         Raises:
             ValueError: If this estimator has no delay inverse (its nets output the angle itself).
