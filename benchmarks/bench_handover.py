@@ -66,15 +66,15 @@ def build(short_path: str | None) -> tuple:
     return main, both
 
 
-def validation_trials():
+def validation_trials(model: str = "original"):
     ts = trial_set("validation")
-    cfg = DatasetConfig("original", seed=ts.data_seed, eval_trials=ts.trials, eval_seconds=ts.seconds)
-    data = build_datasets(cfg, Path("runs/data/original"), workers=1, progress=False, purposes=("evaluation",))
+    cfg = DatasetConfig(model, seed=ts.data_seed, eval_trials=ts.trials, eval_seconds=ts.seconds)
+    data = build_datasets(cfg, Path(f"runs/data/{model}"), workers=1, progress=False, purposes=("evaluation",))
     return ts, data.evaluation
 
 
-def open_loop(variants: dict) -> list[str]:
-    ts, trials = validation_trials()
+def open_loop(variants: dict, model: str = "original") -> list[str]:
+    ts, trials = validation_trials(model)
     scen = paper_scenarios() + [s for s in sweep_scenarios() if s.name.endswith(("_50", "_80", "_90"))]
     table, names = {}, None
     for name, est in variants.items():
@@ -99,7 +99,7 @@ def open_loop(variants: dict) -> list[str]:
     ]
 
 
-def frequency(variants: dict) -> list[str]:
+def frequency(variants: dict, model: str = "original") -> list[str]:
     lines = [
         "Frequency response of the healthy estimate (seed 199), gain / lag [deg] per frequency [Hz]:",
         "",
@@ -107,7 +107,7 @@ def frequency(variants: dict) -> list[str]:
         "|---|" + "---|" * (len(FREQS) + 1),
     ]
     for name, est in variants.items():
-        rows = frequency_table(LoopSetup(model="original"), est, FREQS, seed=199)
+        rows = frequency_table(LoopSetup(model=model), est, FREQS, seed=199)
         lo, hi, lag = frequency_goal(rows)
         cells = " | ".join(f"{r[2]:.2f} / {-r[3]:.0f}" for r in rows)
         lines.append(f"| {name} | {cells} | {lo:.2f}-{hi:.2f} / {lag:.0f} |")
@@ -115,7 +115,7 @@ def frequency(variants: dict) -> list[str]:
     return lines
 
 
-def world(variants: dict) -> list[str]:
+def world(variants: dict, model: str = "original") -> list[str]:
     ts = trial_set("validation")
     lines = [
         "The world acting on the leg (validation held and loaded trials), knee RMSE with detection [deg]:",
@@ -125,7 +125,7 @@ def world(variants: dict) -> list[str]:
     ]
     got: dict[str, list[str]] = {name: [] for name in variants}
     for kind in W.WORLD_KINDS:
-        recs = W.world_trials(W.WorldConfig("original", kind), ts, Path("runs/data/original"), progress=False)
+        recs = W.world_trials(W.WorldConfig(model, kind), ts, Path(f"runs/data/{model}"), progress=False)
         rows = W.world_rows(variants, recs, kind, progress=False)
         for name in variants:
             rs = [r for r in rows if r["variant"] == name]
@@ -137,18 +137,18 @@ def world(variants: dict) -> list[str]:
     return lines
 
 
-def loop(pairs: dict) -> list[str]:
+def loop(pairs: dict, model: str = "original") -> list[str]:
     """``pairs``: name -> (estimator, gains file)."""
     lines = []
     for label, seeds in EPISODES.items():
         check_validation_episodes(seeds, what="bench_handover")
         track, error, per_episode = {}, {}, {}
         for name, (est, gains) in pairs.items():
-            ctrl = PIDController("original", load_gains("original", "estimate", gains))
+            ctrl = PIDController(model, load_gains(model, "estimate", gains))
             for fault in FAULTS:
                 rows = {}
                 for s in seeds:
-                    cfg = T.TrackConfig("original", "pid", "fd", fault, 0.3, seed=s)
+                    cfg = T.TrackConfig(model, "pid", "fd", fault, 0.3, seed=s)
                     ep = T.run_episode(cfg, est, ctrl)
                     after = ep.time > cfg.onset
                     err = float(np.degrees(np.sqrt(np.mean((ep.estimate[after] - ep.true[after]) ** 2))))

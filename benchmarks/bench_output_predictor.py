@@ -1,11 +1,12 @@
 """An output predictor in the style of PX4's EKF2 in place of the delay inverse (issue 11): open loop, frequency,
-the world, the loop. Validation data only; the section ``output-predictor`` of RESULTS.md.
+the world, the loop. Validation data only; the section ``output-predictor`` (``output-predictor-rflb``) of
+RESULTS.md.
 
-    python benchmarks/bench_output_predictor.py [--params 3/1/0.3 ...] [--gains NAME=kp/ki/kd[/tau] ...]
-        [--parts open,freq,world,loop] [--no-write]
+    python benchmarks/bench_output_predictor.py [--model original|rflb] [--params 3/1/0.3 ...]
+        [--gains NAME=kp/ki/kd[/tau] ...] [--parts open,freq,world,loop] [--no-write]
 
-The shipped `original` estimator against :class:`estimators.PredictedEstimator`: the same detector and nets,
-whose delayed-angle output an extended Kalman filter turns into the angle with a forward model of the knee
+The model's shipped estimator against :class:`estimators.PredictedEstimator`: the same detector and nets, whose
+delayed-angle output an extended Kalman filter turns into the angle with a forward model of the knee
 driven by the excitations (:class:`estimators.ExcitationModel`). The model is fitted on training data only: 80
 excited PID loops of 30 s on training episode seeds 20100-20179 (``loop_data.excited_loop_episode``) and the
 shipped training set's four 400 s LSTM babbling runs. Each ``--params`` is ``process/measurement/bias`` in
@@ -17,7 +18,7 @@ degrees (:class:`estimators.PredictorParams`). Parts (``bench_handover.py``'s):
 - ``world``: the validation held and loaded trials, RMSE during and outside;
 - ``loop``: the PID loop on the estimate, healthy and each 30 % paper fault from 10 s, on the tuning seeds
   1000-1003 and validation episodes 100-109, paired against the shipped estimator; the shipped estimate gains,
-  and each ``--gains`` set (the ``[original.estimate]`` table with kp, ki, kd and the derivative filter
+  and each ``--gains`` set (the ``[<model>.estimate]`` table with kp, ki, kd and the derivative filter
   replaced) on every predictor.
 
 The section is written only when every part ran.
@@ -45,31 +46,31 @@ TRAIN_SEEDS = tuple(range(20100, 20180))
 OUT = Path("runs/output_predictor")
 
 
-def excitation_model() -> ExcitationModel:
+def excitation_model(model: str) -> ExcitationModel:
     """The knee's forward model, fitted on training data (see the module docstring)."""
     episodes = cached_episodes(
-        OUT / "excited_loops.npz", lambda: [excited_loop_episode("original", s, seconds=30.0) for s in TRAIN_SEEDS]
+        OUT / f"excited_loops_{model}.npz", lambda: [excited_loop_episode(model, s, seconds=30.0) for s in TRAIN_SEEDS]
     )
     data = build_datasets(
-        DatasetConfig("original"), Path("runs/data/original"), workers=1, progress=False, purposes=("lstm",)
+        DatasetConfig(model), Path(f"runs/data/{model}"), workers=1, progress=False, purposes=("lstm",)
     )
     pairs = [(e.angles, e.u) for e in episodes] + [(r.angles, r.u) for r in data.lstm]
     return ExcitationModel.fit(pairs)
 
 
-def gains_file(name: str, spec: str) -> tuple[str, Path]:
-    """A copy of the shipped gains file with ``[original.estimate]``'s kp, ki, kd (and derivative_tau) replaced."""
+def gains_file(model: str, name: str, spec: str) -> tuple[str, Path]:
+    """A copy of the shipped gains file with ``[<model>.estimate]``'s kp, ki, kd (and derivative_tau) replaced."""
     values = [float(v) for v in spec.split("/")]
     if len(values) not in (3, 4):
         raise SystemExit(f"--gains {name}={spec}: expected kp/ki/kd or kp/ki/kd/tau")
-    head, rest = GAINS_FILE.read_text().split("[original.estimate]", 1)
+    head, rest = GAINS_FILE.read_text().split(f"[{model}.estimate]", 1)
     for key, v in zip(("kp", "ki", "kd"), values, strict=False):
         rest = re.sub(rf"^{key} = \[.*\]$", f"{key} = [{v}]", rest, count=1, flags=re.M)
     if len(values) == 4:
         rest = re.sub(r"^derivative_tau = .*$", f"derivative_tau = {values[3]}", rest, count=1, flags=re.M)
-    path = OUT / f"gains_{name}.toml"
+    path = OUT / f"gains_{model}_{name}.toml"
     path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(head + "[original.estimate]" + rest)
+    path.write_text(head + f"[{model}.estimate]" + rest)
     return f"{name} ({spec})", path
 
 
@@ -77,35 +78,37 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--params", nargs="+", default=["3/1/0.3", "1/0.5/0.3"], help="process/measurement/bias [deg]")
     ap.add_argument("--gains", nargs="*", default=["kp3=3/0.1/0.4"], help="NAME=kp/ki/kd[/tau] estimate gains")
+    ap.add_argument("--model", default="original", choices=("original", "rflb"))
     ap.add_argument("--parts", default=",".join(PARTS))
     ap.add_argument("--no-write", action="store_true")
     args = ap.parse_args()
     parts = chosen_parts(ap, args.parts, PARTS)
     torch.set_num_threads(1)
-    model = excitation_model()
-    shipped = load_artifact(DATA_DIR / "estimator_original.pt")
+    model = excitation_model(args.model)
+    shipped = load_artifact(DATA_DIR / f"estimator_{args.model}.pt")
     variants: dict = {"shipped": shipped}
     for spec in args.params:
         p = PredictorParams(*(float(v) for v in spec.split("/")))
         variants[f"predictor {spec}"] = PredictedEstimator(shipped, model, p)
     blocks = []
     if "open" in parts:
-        blocks.append(open_loop(variants))
+        blocks.append(open_loop(variants, args.model))
     if "freq" in parts:
-        blocks.append(frequency(variants))
+        blocks.append(frequency(variants, args.model))
     if "world" in parts:
-        blocks.append(world(variants))
+        blocks.append(world(variants, args.model))
     if "loop" in parts:
         pairs = {name: (est, GAINS_FILE) for name, est in variants.items()}
         for g in args.gains:
             name, spec = g.split("=", 1)
-            label, path = gains_file(name, spec)
+            label, path = gains_file(args.model, name, spec)
             for vname, est in variants.items():
                 if vname != "shipped":
                     pairs[f"{vname}, gains {label}"] = (est, path)
-        blocks.append(loop(pairs))
+        blocks.append(loop(pairs, args.model))
     command = (
         "python benchmarks/bench_output_predictor.py"
+        + ("" if args.model == "original" else f" --model {args.model}")
         + ("" if args.params == ap.get_default("params") else f" --params {' '.join(args.params)}")
         + ("" if args.gains == ap.get_default("gains") else f" --gains {' '.join(args.gains)}")
     )
@@ -113,7 +116,7 @@ def main() -> None:
         "An output predictor in the style of PX4's EKF2 in place of the delay inverse (issue 11): validation",
         command,
         [
-            "- The shipped `original` estimator against `estimators.PredictedEstimator` on it: the same detector "
+            f"- The shipped `{args.model}` estimator against `estimators.PredictedEstimator` on it: the same detector "
             "and nets, an extended Kalman filter on their delayed-angle output with a forward model of the knee "
             "driven by the excitations (`estimators.ExcitationModel`: "
             f"{model.na} past angles, {model.nu} excitation lags, one-step residual "
@@ -125,7 +128,7 @@ def main() -> None:
     )
     print(text)
     if not args.no_write and parts == list(PARTS):
-        update_section("output-predictor", text)
+        update_section("output-predictor" + ("" if args.model == "original" else f"-{args.model}"), text)
 
 
 if __name__ == "__main__":
