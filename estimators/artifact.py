@@ -9,6 +9,7 @@ one, never half of one.
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import io
 import json
 import os
@@ -27,6 +28,7 @@ from estimators.framework import GracefulDegradationEstimator
 from estimators.layout import SensorLayout
 from estimators.lstm import StochasticLSTM
 from estimators.normalization import Normalizer
+from estimators.predictor import ExcitationModel, PredictedEstimator, PredictorParams
 from estimators.tdfnn import TDFNN
 
 FORMAT = "softleg-estimator"
@@ -98,13 +100,16 @@ def library_versions() -> dict[str, str]:
 
 
 def save_artifact(
-    path: str | os.PathLike, estimator: GracefulDegradationEstimator, metadata: dict[str, Any] | None = None
+    path: str | os.PathLike,
+    estimator: GracefulDegradationEstimator | PredictedEstimator,
+    metadata: dict[str, Any] | None = None,
 ) -> Path:
     """Write a trained estimator to one file, atomically.
 
     Args:
         path: Destination file (parent folders are created).
-        estimator: The estimator to save.
+        estimator: The estimator to save; a :class:`estimators.predictor.PredictedEstimator` is saved as its
+            estimator plus the excitation model and the filter's noise (:func:`load_artifact` rebuilds it).
         metadata: JSON-able provenance (data seeds, model name, ...); merged over ``estimator.metadata``.
 
     Returns:
@@ -113,6 +118,9 @@ def save_artifact(
     Raises:
         ValueError: If the metadata is not JSON-serialisable.
     """
+    predictor = None
+    if isinstance(estimator, PredictedEstimator):
+        predictor, estimator = estimator, estimator.base
     meta = {**estimator.metadata, **(metadata or {})}
     header = {
         "layout": estimator.layout.to_dict(),
@@ -125,6 +133,8 @@ def save_artifact(
         "metadata": meta,
         "versions": library_versions(),
     }
+    if predictor is not None:
+        header["predictor_params"] = dataclasses.asdict(predictor.params)
     try:
         header_json = json.dumps(header, allow_nan=False)
     except (TypeError, ValueError) as exc:
@@ -141,10 +151,14 @@ def save_artifact(
         payload["calibration"] = estimator.calibration.to_state()
     if estimator.short_tdfnn is not None:
         payload["short_tdfnn"] = {k: v.detach().clone() for k, v in estimator.short_tdfnn.state_dict().items()}
+    if predictor is not None:
+        payload["predictor"] = predictor.model.to_state()
     return atomic_write(path, lambda fh: torch.save(payload, fh))
 
 
-def load_artifact(path: str | os.PathLike, expected_layout: object | None = None) -> GracefulDegradationEstimator:
+def load_artifact(
+    path: str | os.PathLike, expected_layout: object | None = None
+) -> GracefulDegradationEstimator | PredictedEstimator:
     """Read an estimator written by :func:`save_artifact`.
 
     Args:
@@ -152,7 +166,8 @@ def load_artifact(path: str | os.PathLike, expected_layout: object | None = None
         expected_layout: If given, the layout the caller's sensors have; a different one is refused.
 
     Returns:
-        The estimator (reset, in eval mode), with ``metadata`` and ``versions`` attributes from the file.
+        The estimator (reset, in eval mode), with ``metadata`` and ``versions`` attributes from the file; a
+        :class:`estimators.predictor.PredictedEstimator` around it if the file holds an output predictor.
 
     Raises:
         ArtifactError: One line naming the file and the problem: missing, empty, truncated, corrupt or
@@ -220,4 +235,10 @@ def load_artifact(path: str | os.PathLike, expected_layout: object | None = None
     except (RuntimeError, TypeError, ValueError, KeyError) as exc:
         raise ArtifactError(f"{path}: estimator artifact contents do not fit together ({_one_line(exc)})") from None
     estimator.versions = dict(header.get("versions", {}))
-    return estimator
+    if "predictor" not in obj and "predictor_params" not in header:
+        return estimator
+    try:
+        model = ExcitationModel.from_state(obj["predictor"])
+        return PredictedEstimator(estimator, model, PredictorParams(**header["predictor_params"]))
+    except (KeyError, TypeError, ValueError) as exc:
+        raise ArtifactError(f"{path}: the artifact's output predictor does not fit ({_one_line(exc)})") from None

@@ -54,6 +54,9 @@ def model_features(q_hist: np.ndarray, u_hist: np.ndarray) -> np.ndarray:
     return np.stack(cols, 1)
 
 
+_ARRAYS = ("mean", "scale", "coef", "residual")  # ExcitationModel's arrays, as an artifact stores them
+
+
 @dataclass(frozen=True)
 class ExcitationModel:
     """A fitted one-step forward model of ``J`` joints from ``M`` excitations (see :func:`model_features`).
@@ -132,6 +135,33 @@ class ExcitationModel:
     @property
     def n_joints(self) -> int:
         return len(self.coef)
+
+    def to_state(self) -> dict[str, Any]:
+        """Plain numbers and tensors for an artifact (:func:`estimators.artifact.save_artifact`)."""
+        import torch
+
+        arrays = {k: torch.from_numpy(np.asarray(getattr(self, k), np.float64).copy()) for k in _ARRAYS}
+        return {"na": self.na, "nu": self.nu, "n_muscles": self.n_muscles, **arrays}
+
+    @staticmethod
+    def from_state(state: dict[str, Any]) -> ExcitationModel:
+        """The model :meth:`to_state` wrote.
+
+        Raises:
+            ValueError: On missing entries or arrays whose shapes do not fit together.
+        """
+        na, nu, m = int(state["na"]), int(state["nu"]), int(state["n_muscles"])
+        arrays = {k: np.asarray(state[k], np.float64) for k in _ARRAYS}
+        features = model_features(np.zeros((1, max(na, 2))), np.zeros((1, max(nu, 1), max(m, 1)))).shape[1]
+        joints = len(arrays["coef"])
+        for k in ("mean", "scale", "coef"):
+            if arrays[k].shape != (joints, features):
+                raise ValueError(f"excitation model {k} has shape {arrays[k].shape}, expected ({joints}, {features})")
+        if arrays["residual"].shape != (joints,) or na < 2 or nu < 1 or m < 1 or not joints:
+            raise ValueError(f"excitation model sizes do not fit: na {na}, nu {nu}, {m} excitations, {joints} joints")
+        if not all(np.isfinite(a).all() for a in arrays.values()):
+            raise ValueError("excitation model holds non-finite numbers")
+        return ExcitationModel(na, nu, m, **arrays)
 
     def predict(self, joint: int, q_hist: np.ndarray, u_hist: np.ndarray) -> np.ndarray:
         """One-step predictions of ``joint`` from (n, na) past angles and (n, nu, M) excitations."""
@@ -271,6 +301,21 @@ class PredictedEstimator:
 
     def with_options(self, **changes: Any) -> PredictedEstimator:
         return PredictedEstimator(self.base.with_options(**changes), self.model, self.params)
+
+    def with_short_tdfnn(self, short_tdfnn: Any) -> PredictedEstimator:
+        return PredictedEstimator(self.base.with_short_tdfnn(short_tdfnn), self.model, self.params)
+
+    def with_calibration(self, calibration: Any) -> PredictedEstimator:
+        return PredictedEstimator(self.base.with_calibration(calibration), self.model, self.params)
+
+    def calibrated(self, readings: Any, held_out: Any = None) -> PredictedEstimator:
+        return PredictedEstimator(self.base.calibrated(readings, held_out), self.model, self.params)
+
+    def refresh(self) -> None:
+        """Re-read the networks' weights (after changing them) and reset the streaming state."""
+        self.base.refresh()
+        self.delayed = self.base.delayed_output()
+        self.reset()
 
     def healthy_prediction(self, u: Any) -> tuple[np.ndarray, np.ndarray]:
         return self.delayed.healthy_prediction(u)

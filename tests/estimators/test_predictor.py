@@ -1,17 +1,21 @@
 """The output predictor (estimators.predictor): the excitation model's fit, the Kalman filter's analytic
-behaviour on a known system, the wrapped estimator's stream against its batch, and bad input."""
+behaviour on a known system, the wrapped estimator's stream against its batch, its artifact, and bad input."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
+import torch
 
 from estimators import (
+    ArtifactError,
     ExcitationModel,
     GracefulDegradationEstimator,
     OutputPredictor,
     PredictedEstimator,
     PredictorParams,
+    load_artifact,
+    save_artifact,
 )
 from estimators.delay import DelayInverse
 
@@ -97,3 +101,30 @@ def test_bad_input_is_named():
         ExcitationModel.fit([(np.zeros(10), np.zeros((10, 2))), (np.zeros(10), np.zeros((10, 3)))])
     with pytest.raises(ValueError, match="process_deg must be a positive number"):
         PredictorParams(process_deg=0.0)
+
+
+def test_an_artifact_keeps_the_predictor(trained, tmp_path):
+    base = trained.estimator
+    test = trained.test
+    cfg = base.config.replace_fields(delay_inverse=True, inverse_tau=0.08, inverse_lead=0.2)
+    est = GracefulDegradationEstimator(base.lstm, base.tdfnn, base.normalizer, base.layout, cfg)
+    pred = PredictedEstimator(est, ExcitationModel.fit([(test.angles, test.u)]), PredictorParams(2.0, 1.5, 0.2))
+    path = save_artifact(tmp_path / "predicted.pt", pred, {"note": "x"})
+    back = load_artifact(path)
+    assert isinstance(back, PredictedEstimator) and back.params == pred.params and back.metadata["note"] == "x"
+    np.testing.assert_array_equal(back.estimate(test.u, test.y).angles, pred.estimate(test.u, test.y).angles)
+    # what builds a new estimator from it keeps the predictor
+    assert isinstance(back.with_options(n_sigma=4.0), PredictedEstimator)
+    assert isinstance(back.with_calibration(None), PredictedEstimator)
+    # a plain estimator's artifact loads as one
+    assert not isinstance(load_artifact(save_artifact(tmp_path / "plain.pt", est)), PredictedEstimator)
+    # a damaged predictor entry is named
+    payload = torch.load(path, weights_only=True)
+    payload["predictor"]["coef"] = payload["predictor"]["coef"][:, :-1]
+    torch.save(payload, tmp_path / "bad.pt")
+    with pytest.raises(ArtifactError, match="output predictor does not fit.*coef has shape"):
+        load_artifact(tmp_path / "bad.pt")
+    del payload["predictor"]
+    torch.save(payload, tmp_path / "missing.pt")
+    with pytest.raises(ArtifactError, match="output predictor does not fit"):
+        load_artifact(tmp_path / "missing.pt")
