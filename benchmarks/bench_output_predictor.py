@@ -19,7 +19,9 @@ degrees (:class:`estimators.PredictorParams`). Parts (``bench_handover.py``'s):
 - ``loop``: the PID loop on the estimate, healthy and each 30 % paper fault from 10 s, on the tuning seeds
   1000-1003 and validation episodes 100-109, paired against the shipped estimator; the shipped estimate gains,
   and each ``--gains`` set (the ``[<model>.estimate]`` table with kp, ki, kd and the derivative filter
-  replaced) on every predictor.
+  replaced) on every predictor;
+- ``wide``: the first predictor against the shipped estimator on 30 more validation episodes (1010-1039),
+  healthy and Offset on 30 % from 10 s, paired; with the first ``--gains`` set (the shipped gains without one).
 
 The section is written only when every part ran.
 """
@@ -36,12 +38,16 @@ from bench_handover import frequency, loop, open_loop, world
 
 from _results import chosen_parts, section, update_section
 from estimators import ExcitationModel, PredictedEstimator, PredictorParams, load_artifact
-from policies.pid import GAINS_FILE
+from policies.pid import GAINS_FILE, PIDController, load_gains
 from testbed import DATA_DIR
 from testbed.datasets import DatasetConfig, build_datasets
+from testbed.experiments import tracking as T
 from testbed.experiments.loop_data import cached_episodes, excited_loop_episode
+from testbed.experiments.stats import Samples
+from testbed.splits import check_validation_episodes
 
-PARTS = ("open", "freq", "world", "loop")
+PARTS = ("open", "freq", "world", "loop", "wide")
+WIDE_SEEDS = tuple(range(1010, 1040))
 TRAIN_SEEDS = tuple(range(20100, 20180))
 OUT = Path("runs/output_predictor")
 
@@ -72,6 +78,34 @@ def gains_file(model: str, name: str, spec: str) -> tuple[str, Path]:
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(head + f"[{model}.estimate]" + rest)
     return f"{name} ({spec})", path
+
+
+def wide(model: str, shipped, predictor, name: str, gains: tuple[str, Path] | None) -> list[str]:
+    """Tracking after the onset on ``WIDE_SEEDS``, healthy and Offset, paired against the shipped estimator."""
+    check_validation_episodes(WIDE_SEEDS, what="bench_output_predictor")
+    label = gains[0] if gains else "shipped"
+    lines = [
+        f"PID loop on validation episodes {WIDE_SEEDS[0]}-{WIDE_SEEDS[-1]}, tracking after the onset [deg]: the "
+        f"shipped estimator with the shipped gains against {name} with gains {label}; paired difference, mean "
+        "[95 % t-interval]:",
+        "",
+        "| fault | shipped | predictor | predictor minus shipped |",
+        "|---|---|---|---|",
+    ]
+    ctrls = [
+        PIDController(model, load_gains(model, "estimate", p)) for p in (GAINS_FILE, gains[1] if gains else GAINS_FILE)
+    ]
+    for fault in ("none", "offset"):
+        runs = []
+        for est, ctrl in zip((shipped, predictor), ctrls, strict=True):
+            runs.append({
+                s: T.run_episode(T.TrackConfig(model, "pid", "fd", fault, 0.3, seed=s), est, ctrl).rmse_deg(10.0)[-1]
+                for s in WIDE_SEEDS
+            })  # fmt: skip
+        a, b = (Samples(r, n) for r, n in zip(runs, ("shipped", "predictor"), strict=True))
+        lines.append(f"| {fault} | {a.interval().mean:.2f} | {b.interval().mean:.2f} | {(b - a).interval().fmt()} |")
+        print(lines[-1], flush=True)
+    return lines
 
 
 def main() -> None:
@@ -106,6 +140,10 @@ def main() -> None:
                 if vname != "shipped":
                     pairs[f"{vname}, gains {label}"] = (est, path)
         blocks.append(loop(pairs, args.model))
+    if "wide" in parts:
+        first = next(k for k in variants if k != "shipped")
+        g = gains_file(args.model, *args.gains[0].split("=", 1)) if args.gains else None
+        blocks.append(wide(args.model, shipped, variants[first], first, g))
     command = (
         "python benchmarks/bench_output_predictor.py"
         + ("" if args.model == "original" else f" --model {args.model}")
