@@ -233,12 +233,13 @@ class OutputPredictor:
             return float(q0)
         x, na = self.x, self.model.na
         qh, uh = x[:na][None], u_hist[None]
-        pred = float(self.model.predict(self.joint, qh, uh)[0])
-        jac = np.empty(na)
-        for i in range(na):  # the model is smooth in the angles: a forward difference is enough
-            dq = qh.copy()
-            dq[0, i] += 1e-4
-            jac[i] = (float(self.model.predict(self.joint, dq, uh)[0]) - pred) / 1e-4
+        # The prediction and, in the same call, its forward differences in each past angle (the model is smooth
+        # in the angles): one feature matrix of na + 1 rows costs what one row does.
+        rows = np.repeat(qh, na + 1, axis=0)
+        rows[np.arange(1, na + 1), np.arange(na)] += 1e-4
+        preds = self.model.predict(self.joint, rows, np.repeat(uh, na + 1, axis=0))
+        pred = float(preds[0])
+        jac = (preds[1:] - preds[0]) / 1e-4
         f = np.zeros((self.n, self.n))
         f[0, :na], f[0, -1] = jac, 1.0
         f[np.arange(1, p), np.arange(p - 1)] = 1.0
