@@ -10,7 +10,8 @@ delayed-angle output an extended Kalman filter turns into the angle with a forwa
 driven by the excitations (:class:`estimators.ExcitationModel`). The model is fitted on training data only: 80
 excited PID loops of 30 s on training episode seeds 20100-20179 (``loop_data.excited_loop_episode``) and the
 shipped training set's four 400 s LSTM babbling runs. Each ``--params`` is ``process/measurement/bias`` in
-degrees (:class:`estimators.PredictorParams`). Parts (``bench_handover.py``'s):
+degrees, optionally ``/inverse`` to measure the estimator's own output (:class:`estimators.PredictorParams`).
+Parts (``bench_handover.py``'s):
 
 - ``open``: knee RMSE with detection on the validation trials (Table 2's cells, Consecutive and its segments,
   the Offset sweep at 50 / 80 / 90 %);
@@ -62,6 +63,17 @@ def excitation_model(model: str) -> ExcitationModel:
     )
     pairs = [(e.angles, e.u) for e in episodes] + [(r.angles, r.u) for r in data.lstm]
     return ExcitationModel.fit(pairs)
+
+
+def predictor_params(spec: str) -> PredictorParams:
+    """``process/measurement/bias`` noise [deg], optionally ``/inverse`` (:class:`estimators.PredictorParams`)."""
+    parts = spec.split("/")
+    if len(parts) not in (3, 4):
+        raise SystemExit(f"--params {spec}: expected process/measurement/bias[/delayed|inverse]")
+    try:
+        return PredictorParams(*(float(v) for v in parts[:3]), *parts[3:])
+    except ValueError as exc:
+        raise SystemExit(f"--params {spec}: {exc}") from None
 
 
 def gains_file(model: str, name: str, spec: str) -> tuple[str, Path]:
@@ -122,7 +134,7 @@ def main() -> None:
     shipped = load_artifact(DATA_DIR / f"estimator_{args.model}.pt")
     variants: dict = {"shipped": shipped}
     for spec in args.params:
-        p = PredictorParams(*(float(v) for v in spec.split("/")))
+        p = predictor_params(spec)
         variants[f"predictor {spec}"] = PredictedEstimator(shipped, model, p)
     blocks = []
     if "open" in parts:

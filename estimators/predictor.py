@@ -171,24 +171,33 @@ class ExcitationModel:
 
 @dataclass(frozen=True)
 class PredictorParams:
-    """The Kalman filter's noise model, in degrees (the filter runs in radians).
+    """The Kalman filter's noise model, in degrees (the filter runs in radians), and what it measures.
 
     Attributes:
         process_deg: Standard deviation of the model's one-step prediction error.
-        measurement_deg: Standard deviation of the nets' delayed-angle error (taken as white).
+        measurement_deg: Standard deviation of the measurement's error (taken as white).
         bias_deg: Step of the bias random walk per sample (how fast the filter accepts that the world holds
             or pushes the leg away from what the model predicts).
+        measurement: ``delayed``: the nets' delayed angle, through the nominal sensor delay H; ``inverse``: the
+            wrapped estimator's own output, through its delay inverse's low-pass (``F(H(q)) = L(q)``,
+            :meth:`estimators.delay.DelayInverse.lowpass`).
     """
 
     process_deg: float = 3.0
     measurement_deg: float = 1.0
     bias_deg: float = 0.3
+    measurement: str = "delayed"
 
     def __post_init__(self) -> None:
-        for f in dataclasses.fields(self):
-            v = getattr(self, f.name)
+        for name in ("process_deg", "measurement_deg", "bias_deg"):
+            v = getattr(self, name)
             if not (np.isfinite(v) and v > 0):
-                raise ValueError(f"{f.name} must be a positive number, got {v}")
+                raise ValueError(f"{name} must be a positive number, got {v}")
+        if self.measurement not in MEASUREMENTS:
+            raise ValueError(f"unknown measurement {self.measurement!r}; valid: {', '.join(MEASUREMENTS)}")
+
+
+MEASUREMENTS = ("delayed", "inverse")
 
 
 class OutputPredictor:
@@ -262,8 +271,9 @@ class OutputPredictor:
 
 class PredictedEstimator:
     """A graceful-degradation estimator whose nets' delayed-angle output is turned into the angle by
-    :class:`OutputPredictor` instead of the delay inverse (every other part, the detector included, is the
-    wrapped estimator's). Batch :meth:`estimate` and streaming :meth:`step` give the same numbers.
+    :class:`OutputPredictor` instead of the delay inverse, or (``measurement="inverse"``) whose own estimate the
+    predictor fuses with the model (every other part, the detector included, is the wrapped estimator's). Batch
+    :meth:`estimate` and streaming :meth:`step` agree to the nets' float32 rounding.
 
     Raises:
         ValueError: If ``estimator`` has no delay inverse (its nets would not output the delayed angle) or the
@@ -283,11 +293,19 @@ class PredictedEstimator:
         self.base = estimator
         self.model = model
         self.params = params or PredictorParams()
-        self.delayed = estimator.delayed_output()
-        filt = delay_model(estimator.config).delay()
-        self._filt = (filt.b, filt.a)
+        self._measured()
         self._limits = estimator.angle_limits
         self.reset()
+
+    def _measured(self) -> None:
+        """The estimator whose output the filter measures (``delayed``), and the filter's measurement model."""
+        if self.params.measurement == "delayed":
+            self.delayed = self.base.delayed_output()
+            filt = delay_model(self.base.config).delay()
+        else:  # the estimator's own output (a copy with its own streaming state)
+            self.delayed = self.base.with_options()
+            filt = delay_model(self.base.config).lowpass()
+        self._filt = (filt.b, filt.a)
 
     def __getattr__(self, name: str) -> Any:  # layout, joint_names, config, ...: the wrapped estimator's
         if name.startswith("__") or "base" not in self.__dict__:
@@ -315,7 +333,7 @@ class PredictedEstimator:
     def refresh(self) -> None:
         """Re-read the networks' weights (after changing them) and reset the streaming state."""
         self.base.refresh()
-        self.delayed = self.base.delayed_output()
+        self._measured()
         self.reset()
 
     def healthy_prediction(self, u: Any) -> tuple[np.ndarray, np.ndarray]:

@@ -20,6 +20,7 @@ from estimators import (
 from estimators.delay import DelayInverse
 
 DELAY = DelayInverse(0.3087, 3.587, 0.08, 0.2, 0.1, 3.0).delay()  # the shipped sensors' H
+LOWPASS = DelayInverse(0.3087, 3.587, 0.08, 0.2, 0.1, 3.0).lowpass()  # what the inverse makes of H: L
 
 
 def _known_system(n: int, seed: int, drift: float = 0.0, onset: int = 0) -> tuple[np.ndarray, np.ndarray]:
@@ -42,20 +43,21 @@ def test_the_excitation_model_recovers_a_known_system():
     assert model.residual[0] < 1e-8 and (model.n_joints, model.n_muscles) == (1, 1)
 
 
-def _run(model: ExcitationModel, q: np.ndarray, u: np.ndarray, params: PredictorParams) -> np.ndarray:
-    kf = OutputPredictor(model, 0, DELAY.b, DELAY.a, params)
-    z = DELAY.filter(q)[:, 0]  # the nets' delayed angle, exact
+def _run(model: ExcitationModel, q: np.ndarray, u: np.ndarray, params: PredictorParams, filt=DELAY) -> np.ndarray:
+    kf = OutputPredictor(model, 0, filt.b, filt.a, params)
+    z = filt.filter(q)[:, 0]  # the measurement, exact
     return np.array([kf.step(np.stack([u[max(k - j, 0)] for j in range(model.nu)]), z[k]) for k in range(len(q))])
 
 
-def test_with_a_right_model_the_predictor_undoes_the_sensor_delay():
+@pytest.mark.parametrize("filt", [DELAY, LOWPASS], ids=["delayed angle (H)", "inverse's output (L)"])
+def test_with_a_right_model_the_predictor_undoes_what_the_measurement_lags(filt):
     model = ExcitationModel.fit([_known_system(3000, 0)], ridge=1e-12)
     q, u = _known_system(600, 2)
-    est = _run(model, q, u, PredictorParams(0.01, 0.01, 0.01))
-    lagged = DELAY.filter(q)[:, 0]
+    est = _run(model, q, u, PredictorParams(0.01, 0.01, 0.01), filt)
+    lagged = filt.filter(q)[:, 0]
     late = slice(100, None)
     assert np.abs(est[late] - q[late, 0]).max() < 1e-3  # the angle itself, no lag left
-    assert np.abs(lagged[late] - q[late, 0]).max() > 0.05  # what the delayed angle alone reads
+    assert np.abs(lagged[late] - q[late, 0]).max() > 0.005  # what the measurement alone reads
 
 
 def test_the_bias_absorbs_what_the_model_does_not_know():
@@ -84,6 +86,12 @@ def test_a_wrapped_estimator_streams_what_it_estimates_in_batch(trained):
     # the detector's output is the wrapped estimator's
     np.testing.assert_array_equal(batch.zeroed, est.estimate(test.u, test.y).zeroed)
     assert not pred.with_options(fault_detection=False).base.config.fault_detection
+    # measuring the estimator's own output: its detector, its inverse, then the filter on L
+    on_inverse = PredictedEstimator(est, model, PredictorParams(measurement="inverse"))
+    assert on_inverse.delayed.config.delay_inverse and on_inverse.delayed is not est
+    out = on_inverse.estimate(test.u, test.y)
+    np.testing.assert_array_equal(out.zeroed, est.estimate(test.u, test.y).zeroed)
+    assert np.isfinite(out.angles).all() and not np.allclose(out.angles, batch.angles)
     with pytest.raises(ValueError, match="1 joints and 1 excitations"):
         PredictedEstimator(est, ExcitationModel.fit([_known_system(100, 0)]))
     with pytest.raises(ValueError, match="delayed angle"):
@@ -101,6 +109,8 @@ def test_bad_input_is_named():
         ExcitationModel.fit([(np.zeros(10), np.zeros((10, 2))), (np.zeros(10), np.zeros((10, 3)))])
     with pytest.raises(ValueError, match="process_deg must be a positive number"):
         PredictorParams(process_deg=0.0)
+    with pytest.raises(ValueError, match="unknown measurement 'raw'; valid: delayed, inverse"):
+        PredictorParams(measurement="raw")
 
 
 def test_an_artifact_keeps_the_predictor(trained, tmp_path):
@@ -108,7 +118,9 @@ def test_an_artifact_keeps_the_predictor(trained, tmp_path):
     test = trained.test
     cfg = base.config.replace_fields(delay_inverse=True, inverse_tau=0.08, inverse_lead=0.2)
     est = GracefulDegradationEstimator(base.lstm, base.tdfnn, base.normalizer, base.layout, cfg)
-    pred = PredictedEstimator(est, ExcitationModel.fit([(test.angles, test.u)]), PredictorParams(2.0, 1.5, 0.2))
+    pred = PredictedEstimator(
+        est, ExcitationModel.fit([(test.angles, test.u)]), PredictorParams(2.0, 1.5, 0.2, "inverse")
+    )
     path = save_artifact(tmp_path / "predicted.pt", pred, {"note": "x"})
     back = load_artifact(path)
     assert isinstance(back, PredictedEstimator) and back.params == pred.params and back.metadata["note"] == "x"
