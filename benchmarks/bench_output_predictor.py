@@ -132,6 +132,8 @@ def main() -> None:
     torch.set_num_threads(1)
     model = excitation_model(args.model)
     shipped = load_artifact(DATA_DIR / f"estimator_{args.model}.pt")
+    if isinstance(shipped, PredictedEstimator):  # weigh against the delay inverse it was chosen against
+        shipped = shipped.base
     variants: dict = {"shipped": shipped}
     for spec in args.params:
         p = predictor_params(spec)
