@@ -45,6 +45,7 @@ from testbed.datasets import DatasetConfig, build_datasets
 from testbed.experiments import tracking as T
 from testbed.experiments.loop_data import cached_episodes, excited_loop_episode
 from testbed.experiments.stats import Samples
+from testbed.io import atomic_write_text
 from testbed.splits import check_validation_episodes
 
 PARTS = ("open", "freq", "world", "loop", "wide")
@@ -87,8 +88,7 @@ def gains_file(model: str, name: str, spec: str) -> tuple[str, Path]:
     if len(values) == 4:
         rest = re.sub(r"^derivative_tau = .*$", f"derivative_tau = {values[3]}", rest, count=1, flags=re.M)
     path = OUT / f"gains_{model}_{name}.toml"
-    path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(head + f"[{model}.estimate]" + rest)
+    atomic_write_text(path, head + f"[{model}.estimate]" + rest)
     return f"{name} ({spec})", path
 
 

@@ -220,6 +220,15 @@ class OutputPredictor:
         self.h = np.zeros(self.n)
         self.h[: self.order + 1] = self.b
         self.h[self.p : self.p + self.order] = -self.a[1:]
+        # The transition's constant part: the angles and delay outputs shift, the new delay output is h @ x, the
+        # bias stays; only the first row's derivatives in the past angles change from step to step.
+        p, o = self.p, self.order
+        self._f = np.zeros((self.n, self.n))
+        self._f[0, -1] = 1.0
+        self._f[np.arange(1, p), np.arange(p - 1)] = 1.0
+        self._f[p] = self.h
+        self._f[np.arange(p + 1, p + o), np.arange(p, p + o - 1)] = 1.0
+        self._f[-1, -1] = 1.0
         self.q_noise = np.zeros((self.n, self.n))
         self.q_noise[0, 0] = np.radians(params.process_deg) ** 2
         self.q_noise[-1, -1] = np.radians(params.bias_deg) ** 2
@@ -249,12 +258,8 @@ class OutputPredictor:
         preds = self.model.predict(self.joint, rows, np.repeat(uh, na + 1, axis=0))
         pred = float(preds[0])
         jac = (preds[1:] - preds[0]) / 1e-4
-        f = np.zeros((self.n, self.n))
-        f[0, :na], f[0, -1] = jac, 1.0
-        f[np.arange(1, p), np.arange(p - 1)] = 1.0
-        f[p] = self.h
-        f[np.arange(p + 1, p + o), np.arange(p, p + o - 1)] = 1.0
-        f[-1, -1] = 1.0
+        f = self._f.copy()
+        f[0, :na] = jac
         xn = np.empty(self.n)
         xn[0] = pred + x[-1]
         xn[1:p] = x[: p - 1]
@@ -294,7 +299,6 @@ class PredictedEstimator:
         self.model = model
         self.params = params or PredictorParams()
         self._measured()
-        self._limits = estimator.angle_limits
         self.reset()
 
     def _measured(self) -> None:
@@ -315,20 +319,21 @@ class PredictedEstimator:
     def _filters(self) -> list[OutputPredictor]:
         return [OutputPredictor(self.model, j, *self._filt, self.params) for j in range(self.model.n_joints)]
 
-    def _clip(self, angles: np.ndarray) -> np.ndarray:
-        return angles if self._limits is None else angles.clip(self._limits[:, 0], self._limits[:, 1])
+    def _around(self, estimator: Any) -> PredictedEstimator:
+        """This predictor around another estimator (what a method that builds a new estimator returns)."""
+        return PredictedEstimator(estimator, self.model, self.params)
 
     def with_options(self, **changes: Any) -> PredictedEstimator:
-        return PredictedEstimator(self.base.with_options(**changes), self.model, self.params)
+        return self._around(self.base.with_options(**changes))
 
     def with_short_tdfnn(self, short_tdfnn: Any) -> PredictedEstimator:
-        return PredictedEstimator(self.base.with_short_tdfnn(short_tdfnn), self.model, self.params)
+        return self._around(self.base.with_short_tdfnn(short_tdfnn))
 
     def with_calibration(self, calibration: Any) -> PredictedEstimator:
-        return PredictedEstimator(self.base.with_calibration(calibration), self.model, self.params)
+        return self._around(self.base.with_calibration(calibration))
 
     def calibrated(self, readings: Any, held_out: Any = None) -> PredictedEstimator:
-        return PredictedEstimator(self.base.calibrated(readings, held_out), self.model, self.params)
+        return self._around(self.base.calibrated(readings, held_out))
 
     def refresh(self) -> None:
         """Re-read the networks' weights (after changing them) and reset the streaming state."""
@@ -339,19 +344,18 @@ class PredictedEstimator:
     def healthy_prediction(self, u: Any) -> tuple[np.ndarray, np.ndarray]:
         return self.delayed.healthy_prediction(u)
 
-    def _u_hist(self, u: np.ndarray, k: int) -> np.ndarray:
-        return np.stack([u[max(k - j, 0)] for j in range(self.model.nu)])
-
     def estimate(self, u: Any, y: Any, *, healthy: tuple[np.ndarray, np.ndarray] | None = None) -> Any:
         """A whole recording from a fresh state (as :meth:`GracefulDegradationEstimator.estimate`)."""
         out = self.delayed.estimate(u, y, healthy=healthy)
         u = np.asarray(u, float)
+        # (T, nu, M) excitations newest first at each step, the first one repeated before the start (as the stream)
+        steps = np.arange(len(u))
+        u_hist = np.stack([u[np.maximum(steps - j, 0)] for j in range(self.model.nu)], 1)
         filters = self._filters()
         angles = np.empty(out.angles.shape)
         for k in range(len(u)):
-            uh = self._u_hist(u, k)
-            angles[k] = [f.step(uh, float(z)) for f, z in zip(filters, out.angles[k], strict=True)]
-        return dataclasses.replace(out, angles=self._clip(angles.astype(out.angles.dtype)))
+            angles[k] = [f.step(u_hist[k], float(z)) for f, z in zip(filters, out.angles[k], strict=True)]
+        return dataclasses.replace(out, angles=self.base._clip(angles.astype(out.angles.dtype)))
 
     def reset(self) -> None:
         self.delayed.reset()
@@ -366,4 +370,4 @@ class PredictedEstimator:
             np.repeat(u_t[None], self.model.nu, 0) if self._u is None else np.concatenate([u_t[None], self._u[:-1]])
         )
         angles = np.array([f.step(self._u, float(z)) for f, z in zip(self._stream, out.angles, strict=True)])
-        return dataclasses.replace(out, angles=self._clip(angles.astype(out.angles.dtype)))
+        return dataclasses.replace(out, angles=self.base._clip(angles.astype(out.angles.dtype)))
