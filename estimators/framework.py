@@ -475,16 +475,36 @@ class GracefulDegradationEstimator:
         )
 
     # ----------------------------------------------------------------------------------------- batch
-    def healthy_prediction(self, u: Any) -> tuple[np.ndarray, np.ndarray]:
+    def healthy_prediction(self, u: Any, *, streamed: bool = False) -> tuple[np.ndarray, np.ndarray]:
         """The LSTM's (mu, ln sigma^2) of a whole recording's healthy readings (normalised units).
 
         It depends on the control inputs alone: pass it to :meth:`estimate` (``healthy=``) to judge
         several readings of the same inputs (fault scenarios, detection options) without rerunning it.
+
+        By default the whole sequence is one ``nn.LSTM`` call. It agrees with :meth:`step`'s cell to
+        float32 rounding (about 1e-5), not bit for bit, so a reading within that rounding of the
+        detector's n-sigma boundary may be judged differently by :meth:`estimate` and :meth:`step`
+        (and the estimates then differ, most where the delay inverse amplifies the switch).
+        ``streamed=True`` runs :meth:`step`'s own cell one step at a time instead: ``estimate`` with it
+        is what a fresh stream of one gives, to the rounding of the TDFNNs' batched products. It costs
+        about 40 us a step (0.25 s for a minute at 100 Hz) against 4 us.
         """
         u = self._check(u, np.zeros((np.shape(u)[0], self._layout.n_sensors)), single=False)[0]
         with torch.inference_mode():
-            mu_t, logvar_t, _ = self.lstm(torch.from_numpy(self.normalizer.normalize_u(u))[None])
-        return mu_t[0].numpy(), logvar_t[0].numpy()
+            x = torch.from_numpy(self.normalizer.normalize_u(u))
+            if not streamed:
+                mu_t, logvar_t, _ = self.lstm(x[None])
+                return mu_t[0].numpy(), logvar_t[0].numpy()
+            cell, mus, logvars = self._lstm_step, [], []
+            state = cell.zero_state()
+            for t in range(len(x)):
+                mu_t, logvar_t, state = cell.step(x[t : t + 1], state)
+                mus.append(mu_t)
+                logvars.append(logvar_t)
+            n_s = self._layout.n_sensors
+            if not mus:
+                return np.zeros((0, n_s), np.float32), np.zeros((0, n_s), np.float32)
+            return torch.cat(mus).numpy(), torch.cat(logvars).numpy()
 
     def estimate(self, u: Any, y: Any, *, healthy: tuple[np.ndarray, np.ndarray] | None = None) -> Estimate:
         """Estimate a whole recording, starting from a fresh state (the streaming state is untouched).

@@ -341,8 +341,8 @@ class PredictedEstimator:
         self._measured()
         self.reset()
 
-    def healthy_prediction(self, u: Any) -> tuple[np.ndarray, np.ndarray]:
-        return self.delayed.healthy_prediction(u)
+    def healthy_prediction(self, u: Any, *, streamed: bool = False) -> tuple[np.ndarray, np.ndarray]:
+        return self.delayed.healthy_prediction(u, streamed=streamed)
 
     def estimate(self, u: Any, y: Any, *, healthy: tuple[np.ndarray, np.ndarray] | None = None) -> Any:
         """A whole recording from a fresh state (as :meth:`GracefulDegradationEstimator.estimate`)."""
