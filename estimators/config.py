@@ -48,6 +48,8 @@ DETECTION_FIELDS = (
     "offset_prior",
     "offset_min_ref",
     "offset_jump",
+    "offset_ref_max",
+    "offset_warm",
     "peer_hysteresis",
 )
 # Fields of the output filter that inverts the sensors' delay: they act after the networks, so they may
@@ -186,6 +188,13 @@ class EstimatorConfig:
     offset_jump: float = 0.0
     """A sensor's difference from its reference this far (standardised units) from its running offset
     starts the offset afresh (a fault's onset, change or end); 0: never (artifacts store no inf)."""
+    offset_ref_max: float = 0.0
+    """The largest long-run residual against the LSTM (standardised units) of a reference group's voted
+    sensor: a muscle whose best candidate lies further from the LSTM has no reference and corrects none
+    of its sensors (all of them offset, the group the LSTM agrees with most is offset too, and the others
+    would be corrected to its zero); 0: no limit (artifacts store no inf)."""
+    offset_warm: int = 0
+    """Steps in a sensor's offset mean before it is corrected (0: half of ``offset_window``)."""
     peer_hysteresis: float = 0.0
     """Votes the peer test spares a candidate that was a member of its muscle's winning group at the step
     before (0: each step votes afresh). In a muscle whose sensors split into two groups (most of them
@@ -326,7 +335,7 @@ class EstimatorConfig:
         for name in positive:
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"config field {name} must be >= 1, got {getattr(self, name)}")
-        for name in ("backoff_hold", "rezero_window", "offset_window", "handover_hold"):
+        for name in ("backoff_hold", "rezero_window", "offset_window", "offset_warm", "handover_hold"):
             value = getattr(self, name)
             if not (float(value) == int(value) and value >= 0):
                 raise ValueError(f"config field {name} must be a whole number of steps >= 0, got {value}")
@@ -349,6 +358,14 @@ class EstimatorConfig:
             raise ValueError(f"config field peer_hysteresis must be a number >= 0 (0: off), got {self.peer_hysteresis}")
         if not (np.isfinite(self.offset_jump) and self.offset_jump >= 0):
             raise ValueError(f"config field offset_jump must be a number >= 0 (0: never), got {self.offset_jump}")
+        if self.offset_warm > self.offset_window > 0:
+            raise ValueError(
+                f"config field offset_warm ({self.offset_warm}) must not exceed offset_window ({self.offset_window})"
+            )
+        if not (np.isfinite(self.offset_ref_max) and self.offset_ref_max >= 0):
+            raise ValueError(
+                f"config field offset_ref_max must be a number >= 0 (0: no limit), got {self.offset_ref_max}"
+            )
         for name in ("offset_width", "offset_tau", "offset_kappa", "offset_prior"):
             if not (np.isfinite(getattr(self, name)) and getattr(self, name) > 0):
                 raise ValueError(f"config field {name} must be a positive number, got {getattr(self, name)}")

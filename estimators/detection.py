@@ -816,6 +816,8 @@ def keep_offsets(
     prior: float,
     min_ref: int = 1,
     jump: float = np.inf,
+    ref_max: float = np.inf,
+    warm: int = 0,
     state: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Each sensor's steady offset from its muscle's reference group, to take off instead of removing it.
@@ -834,7 +836,11 @@ def keep_offsets(
     corrected by ``offset`` once ``window / 2`` steps are in that mean, where ``|offset| > tau`` and its
     spread is at most ``kappa`` times the reference's (plus a small floor): a Lost or Stuck sensor does
     not keep the motion's shape. The world holding or loading the leg moves all of a muscle's sensors
-    alike and corrects none.
+    alike and corrects none. Where the winning candidate's own level is more than ``ref_max`` from 0, the
+    LSTM agrees with none of the muscle's sensors (all of them offset, or the world acts on the leg). If
+    another muscle of the stream has a reference within ``ref_max`` (the leg is free), the LSTM is this
+    muscle's reference: each sensor is corrected by its own running offset against the LSTM's prediction,
+    held to the spread of the muscle's median sensor; otherwise the muscle corrects none.
 
     Args:
         z: (T, ..., S) standardised readings (NaN where invalid).
@@ -848,6 +854,8 @@ def keep_offsets(
         min_ref: Fewest sensors of a reference group.
         jump: A difference this far from its running offset starts it afresh (standardised units; inf:
             never).
+        ref_max: The largest ``|level|`` of a reference group's winning candidate (inf: no limit).
+        warm: Steps in a sensor's offset mean before it is corrected (0: ``window // 2``).
         state: (..., S, 5) the state before the first step (None: a fresh start).
 
     Returns:
@@ -858,6 +866,8 @@ def keep_offsets(
         raise ValueError(f"keep_offsets needs a window of at least 1 step, got {window}")
     if not prior > 0:
         raise ValueError(f"keep_offsets needs a positive prior, got {prior}")
+    if not 0 <= warm <= window:
+        raise ValueError(f"keep_offsets needs 0 <= warm <= window ({window}) steps, got {warm}")
     z = np.asarray(z, np.float32)
     shape = z.shape[1:]
     full = (*shape, OFFSET_STATE)
@@ -871,6 +881,7 @@ def keep_offsets(
             np.ascontiguousarray(e_all), np.ascontiguousarray(z.reshape(e_all.shape)), st.reshape(-1, *full[-2:]),
             np.array([g.start for g in groups], np.int64), np.array([g.stop for g in groups], np.int64),
             _SPREAD_FLOOR, window=window, width=width, tau=tau, kappa=kappa, prior=prior, min_ref=min_ref, jump=jump,
+            ref_max=ref_max, warm=warm,
         )  # fmt: skip
         return shift.reshape(z.shape), corrected.reshape(z.shape), out.reshape(full)
     level, count, offset, spread, steps = (st[..., i].copy() for i in range(OFFSET_STATE))
@@ -885,26 +896,37 @@ def keep_offsets(
             count = np.where(ok, np.minimum(count + 1, window), count)
             k = np.maximum(count, 1)
             level = np.where(ok, level + (np.where(ok, e, 0) - level) / k, level)
-            for cols, g, n in blocks:
+            votes = []
+            for cols, g, n in blocks:  # each muscle's reference group, and whether the LSTM agrees with it
                 bshape = (*shape[:-1], g, n)
-                lv, okb, zb, kb, ob, sb = (
-                    a[..., cols].reshape(bshape) for a in (level, ok, z[t], steps, offset, spread)
-                )
+                lv, okb = level[..., cols].reshape(bshape), ok[..., cols].reshape(bshape)
                 both = okb[..., :, None] & okb[..., None, :]
                 support = (np.abs(lv[..., :, None] - lv[..., None, :]) < width) & both
                 score = np.where(okb, support.sum(axis=-1) - np.abs(lv) / np.float32(prior), -np.inf)
                 win = score.argmax(axis=-1)
                 ref = np.take_along_axis(support, win[..., None, None], axis=-2)[..., 0, :]
-                update = okb & (ref.sum(axis=-1) >= min_ref)[..., None]
-                r = zb - _masked_median(np.where(ref, zb, 0), ref, 1)[..., None]
+                near = np.abs(np.take_along_axis(lv, win[..., None], axis=-1)[..., 0]) <= ref_max
+                votes.append((ref, (ref.sum(axis=-1) >= min_ref) & near))
+            # The leg is free where some muscle's reference agrees with the LSTM: there the LSTM is the
+            # reference of a muscle the LSTM agrees with none of whose sensors (all of them offset).
+            free = np.any([has.any(axis=-1) for _, has in votes], axis=0) if np.isfinite(ref_max) else False
+            for (cols, g, n), (ref, has) in zip(blocks, votes, strict=True):
+                bshape = (*shape[:-1], g, n)
+                okb, zb, eb, kb, ob, sb = (a[..., cols].reshape(bshape) for a in (ok, z[t], e, steps, offset, spread))
+                lstm = ~has & np.asarray(free)[..., None] & okb.any(axis=-1)
+                ref = ref & ~lstm[..., None]
+                update = okb & (has | lstm)[..., None]
+                center = _masked_median(np.where(ref, zb, 0), ref, 1)[..., None]
+                r = np.where(lstm[..., None], eb, zb - center)
                 restart = update & ((kb == 0) | (np.abs(r - ob) > jump))
                 kb = np.where(update, np.where(restart, 1, np.minimum(kb + 1, window)), kb)
                 kd = np.maximum(kb, 1)  # where it is 0 no update reads it; the floor keeps 1/0 out
                 ob = np.where(restart, r, np.where(update, ob + (r - ob) / kd, ob))
                 sb = np.where(restart, 0, np.where(update, sb + ((r - ob) ** 2 - sb) / kd, sb))
                 sd = np.sqrt(sb)
-                steady = sd <= np.float32(kappa) * _masked_median(sd, ref, 1)[..., None] + _SPREAD_FLOOR
-                fix = update & ~ref & (kb >= window // 2) & (np.abs(ob) > tau) & steady
+                among = np.where(lstm[..., None], okb, ref)  # whose spread a corrected sensor's is held to
+                steady = sd <= np.float32(kappa) * _masked_median(sd, among, 1)[..., None] + _SPREAD_FLOOR
+                fix = update & ~ref & (kb >= (warm or window // 2)) & (np.abs(ob) > tau) & steady
                 for a, b in ((offset, ob), (spread, sb), (steps, kb)):
                     a[..., cols] = b.reshape(*shape[:-1], -1)
                 corrected[t][..., cols] = fix.reshape(*shape[:-1], -1)
@@ -962,6 +984,8 @@ def process_readings(
     offset_prior: float = 0.02,
     offset_min_ref: int = 1,
     offset_jump: float = np.inf,
+    offset_ref_max: float = np.inf,
+    offset_warm: int = 0,
     peer_hysteresis: float = 0.0,
     state: DetectorState | None = None,
 ) -> Processed:
@@ -1015,6 +1039,8 @@ def process_readings(
         offset_prior: :func:`keep_offsets`' ``prior``.
         offset_min_ref: :func:`keep_offsets`' ``min_ref``.
         offset_jump: :func:`keep_offsets`' ``jump``.
+        offset_ref_max: :func:`keep_offsets`' ``ref_max``.
+        offset_warm: :func:`keep_offsets`' ``warm``.
         peer_hysteresis: :func:`peer_test`'s ``hysteresis`` (0: each step votes afresh).
         state: The detector's state after the previous step (None: a fresh start).
 
@@ -1030,7 +1056,8 @@ def process_readings(
             z = calibration.standardize(np.where(invalid, np.nan, y))
         shift, kept, offsets = keep_offsets(
             z, calibration.standardize(mu), groups, window=offset_window, width=offset_width, tau=offset_tau,
-            kappa=offset_kappa, prior=offset_prior, min_ref=offset_min_ref, jump=offset_jump, state=state.offsets,
+            kappa=offset_kappa, prior=offset_prior, min_ref=offset_min_ref, jump=offset_jump,
+            ref_max=offset_ref_max, warm=offset_warm, state=state.offsets,
         )  # fmt: skip
         y = (y - shift * calibration.std).astype(np.float32)
     imputed, scale, prev_z, backoff = None, None, state.prev_z, np.zeros(y.shape[:-1], bool)

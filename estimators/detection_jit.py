@@ -209,7 +209,7 @@ def _peer_rows(
 
 def _keep_rows(
     e, z, level, count, offset, spread, steps, starts, stops,
-    window, width, tau, kappa, prior, min_ref, jump, floor, shift, corrected,
+    window, width, tau, kappa, prior, min_ref, jump, ref_max, warm, floor, shift, corrected,
 ):  # fmt: skip
     """``keep_offsets`` of (T, N, S) residuals ``e`` and readings ``z`` of N streams, in its order and dtypes.
 
@@ -219,13 +219,18 @@ def _keep_rows(
     n_groups = starts.shape[0]
     f_window, f_width, f_tau = np.float32(window), np.float32(width), np.float32(tau)
     f_kappa, f_prior, f_jump = np.float32(kappa), np.float32(prior), np.float32(jump)
-    half = np.float32(window // 2)
+    f_ref_max = np.float32(ref_max)
+    half = np.float32(warm if warm > 0 else window // 2)
     n_max = _largest_group(starts, stops)
     ok = np.empty(s_count, np.bool_)
     ref = np.empty(n_max, np.bool_)
     buf = np.empty(n_max, np.float32)
     r = np.empty(n_max, np.float32)
     sd = np.empty(n_max, np.float32)
+    winner = np.empty(n_groups, np.int64)
+    has = np.empty(n_groups, np.bool_)
+    alive = np.empty(n_groups, np.bool_)
+    use_lstm = math.isfinite(ref_max)
     for t in range(n_steps):
         for m in range(n_streams):
             for s in range(s_count):
@@ -236,7 +241,8 @@ def _keep_rows(
                     count[m, s] = min(count[m, s] + np.float32(1.0), f_window)
                     k = max(count[m, s], np.float32(1.0))
                     level[m, s] = level[m, s] + (e[t, m, s] - level[m, s]) / k
-            for g in range(n_groups):
+            free = False
+            for g in range(n_groups):  # each muscle's reference group, and whether the LSTM agrees with it
                 a, n = starts[g], stops[g] - starts[g]
                 best, best_score = 0, -np.inf
                 for i in range(n):  # the vote: support minus one vote per prior of the level's size
@@ -250,15 +256,33 @@ def _keep_rows(
                             best, best_score = i, score
                 size = 0
                 for j in range(n):
-                    ref[j] = ok[a + best] and ok[a + j] and abs(level[m, a + best] - level[m, a + j]) < f_width
+                    if ok[a + best] and ok[a + j] and abs(level[m, a + best] - level[m, a + j]) < f_width:
+                        size += 1
+                winner[g] = best
+                has[g] = size >= min_ref and abs(level[m, a + best]) <= f_ref_max
+                any_ok = False
+                for j in range(n):
+                    any_ok = any_ok or ok[a + j]
+                alive[g] = any_ok
+                free = free or has[g]
+            free = free and use_lstm
+            for g in range(n_groups):
+                a, n = starts[g], stops[g] - starts[g]
+                best = winner[g]
+                lstm = free and not has[g] and alive[g]
+                size = 0
+                for j in range(n):
+                    ref[j] = (
+                        not lstm and ok[a + best] and ok[a + j] and abs(level[m, a + best] - level[m, a + j]) < f_width
+                    )  # fmt: skip
                     if ref[j]:
                         buf[size] = z[t, m, a + j]
                         size += 1
                 center = _median(buf, size)
                 for j in range(n):
                     s = a + j
-                    update = ok[s] and size >= min_ref
-                    r[j] = z[t, m, s] - center
+                    update = ok[s] and (has[g] or lstm)
+                    r[j] = e[t, m, s] if lstm else z[t, m, s] - center
                     if update:
                         restart = steps[m, s] == 0 or abs(r[j] - offset[m, s]) > f_jump
                         if restart:
@@ -274,14 +298,14 @@ def _keep_rows(
                     sd[j] = np.float32(math.sqrt(spread[m, s]))
                 k = 0
                 for j in range(n):
-                    if ref[j]:
+                    if ok[a + j] if lstm else ref[j]:  # whose spread a corrected sensor's is held to
                         buf[k] = sd[j]
                         k += 1
                 bound = f_kappa * _median(buf, k) + floor
                 for j in range(n):
                     s = a + j
                     fix = (
-                        ok[s] and size >= min_ref and not ref[j] and steps[m, s] >= half
+                        ok[s] and (has[g] or lstm) and not ref[j] and steps[m, s] >= half
                         and abs(offset[m, s]) > f_tau and sd[j] <= bound
                     )  # fmt: skip
                     corrected[t, m, s] = fix
@@ -366,6 +390,7 @@ def keep_rows(
     _JIT["keep_rows"](
         e, z, level, count, offset, spread, steps, starts, stops,
         int(params["window"]), float(params["width"]), float(params["tau"]), float(params["kappa"]),
-        float(params["prior"]), int(params["min_ref"]), float(params["jump"]), np.float32(floor), shift, corrected,
+        float(params["prior"]), int(params["min_ref"]), float(params["jump"]),
+        float(params["ref_max"]), int(params["warm"]), np.float32(floor), shift, corrected,
     )  # fmt: skip
     return shift, corrected, np.stack([level, count, offset, spread, steps], axis=-1)

@@ -413,6 +413,8 @@ class GracefulDegradationEstimator:
             offset_prior=c.offset_prior,
             offset_min_ref=c.offset_min_ref,
             offset_jump=c.offset_jump if c.offset_jump > 0 else np.inf,
+            offset_ref_max=c.offset_ref_max if c.offset_ref_max > 0 else np.inf,
+            offset_warm=c.offset_warm,
             peer_hysteresis=c.peer_hysteresis,
             state=state,
         )

@@ -152,16 +152,18 @@ def test_without_numba_the_numpy_path_runs(monkeypatch):
 KEEP_OPTIONS = [
     dict(window=30, width=0.3, tau=0.3, kappa=3.0, prior=0.02, min_ref=1, jump=np.inf),
     dict(window=7, width=0.5, tau=0.1, kappa=1.5, prior=1.0, min_ref=2, jump=0.4),
+    dict(window=30, width=0.3, tau=0.3, kappa=3.0, prior=0.02, min_ref=1, jump=0.5, ref_max=0.3, warm=6),
 ]
 
 
 @pytest.mark.parametrize("groups", [GROUPS, UNEVEN], ids=["equal", "uneven"])
-@pytest.mark.parametrize("options", KEEP_OPTIONS, ids=["shipped-like", "short"])
+@pytest.mark.parametrize("options", KEEP_OPTIONS, ids=["shipped-like", "short", "lstm-anchored"])
 def test_compiled_keep_offsets_equals_the_numpy_path_streamed_and_whole(monkeypatch, groups, options):
     assert detection_jit.available()
     y, mu, _ = _streams(seed=len(groups) + options["window"], n_steps=150)
     y[60:, 2, 0:7] += 0.4  # another muscle mostly offset, later, on another stream
     y[100:, 1, 20:24] -= 0.3
+    y[40:, 0, 10:20] += np.linspace(0.6, 1.0, 10, dtype=np.float32)  # a whole muscle offset: the LSTM anchors it
     cal = _cal(groups)
     z, z_mu = cal.standardize(y), cal.standardize(mu)
     out = {}

@@ -86,7 +86,11 @@ def test_a_batch_step_equals_separate_streams(trained, options):
         assert vc[65:90, 1].any() and not vc[65:90, 0].any()
 
 
-@pytest.mark.parametrize("options", [{}, {"rezero_window": 15}, {"offset_window": 10}, {"peer_hysteresis": 2.0}])
+@pytest.mark.parametrize(
+    "options",
+    [{}, {"rezero_window": 15}, {"offset_window": 10}, {"offset_window": 10, "offset_ref_max": 0.3},
+     {"peer_hysteresis": 2.0}],
+)  # fmt: skip
 def test_a_batch_with_the_peer_test_and_cusum_equals_separate_streams(peer_estimator, options):
     peer_estimator = peer_estimator.with_options(**options)
     u, y = _streams()

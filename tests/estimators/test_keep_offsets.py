@@ -135,3 +135,55 @@ def test_a_jump_starts_the_offset_afresh_so_an_ended_fault_is_no_longer_correcte
     assert (state[0:8, 4] == T - 40).all()  # the offsets' mean started afresh at the end: its steps since
     assert np.abs(state[0:8, 2]).max() < 0.05  # and it holds no offset any more
     assert np.abs(held[0:8, 2]).min() > 0.3  # without restarts the old offset is still in the mean
+
+
+def test_a_muscle_offset_whole_is_read_less_its_offsets_against_the_lstm_where_another_muscle_anchors_it():
+    z, z_mu = _motion()
+    steps = np.float32(1.0) + np.float32(0.1) * np.arange(10, dtype=np.float32)
+    z[:, 0:10] += steps  # every sensor of muscle 0 offset, each by its own 1.0-1.9: no sensor agrees with the LSTM
+    _, plain, _ = keep_offsets(z, z_mu, GROUPS, **KEEP)
+    # Without the limit the group the LSTM agrees with most (the smallest offsets) is the reference: it is
+    # not corrected, and the others are corrected to its zero, so the whole muscle still reads 1.0-1.2 high.
+    assert plain[-1, 5:10].all() and not plain[-1, 0:3].any()
+    shift, corrected, _ = keep_offsets(z, z_mu, GROUPS, **KEEP, ref_max=0.3)
+    half = KEEP["window"] // 2
+    assert corrected[half - 1 :, 0:10].all() and not corrected[:, 10:].any()
+    # each sensor's offset is the running mean of its own residual against the LSTM
+    e = (z[:, 0:10] - z_mu[:, 0:10]).astype(np.float64)
+    mean = np.cumsum(e, axis=0) / np.arange(1, T + 1)[:, None]
+    for t in range(KEEP["window"], T):
+        mean[t] = mean[t - 1] + (e[t] - mean[t - 1]) / KEEP["window"]
+    np.testing.assert_allclose(shift[half - 1 :, 0:10], mean[half - 1 :], atol=1e-5)
+    np.testing.assert_allclose(shift[-1, 0:10], steps, atol=0.02)
+
+
+def test_with_the_limit_the_world_moving_every_muscle_still_corrects_nothing():
+    z, z_mu = _motion()
+    z += np.array([1.5, -0.8, 0.9, 1.2], np.float32).repeat(S // G)  # a hold: no muscle agrees with the LSTM
+    shift, corrected, _ = keep_offsets(z, z_mu, GROUPS, **KEEP, ref_max=0.3)
+    assert not corrected.any() and not shift.any()
+    # One muscle the LSTM still explains anchors the others: the limit reads a leg it explains as free.
+    z[:, 10:20] -= np.float32(-0.8)
+    _, anchored, _ = keep_offsets(z, z_mu, GROUPS, **KEEP, ref_max=0.3)
+    assert anchored[-1, 0:10].all() and not anchored[:, 10:20].any()
+
+
+def test_the_limit_is_checked():
+    with pytest.raises(ValueError, match="offset_ref_max"):
+        EstimatorConfig(offset_ref_max=-0.1)
+    with pytest.raises(ValueError, match="offset_ref_max"):
+        EstimatorConfig(offset_ref_max=float("inf"))
+    assert EstimatorConfig(offset_ref_max=0.3).offset_ref_max == 0.3
+
+
+def test_warm_sets_how_many_steps_of_the_mean_come_before_a_correction():
+    z, z_mu = _motion()
+    z[:, 0:8] += 1.0
+    _, corrected, _ = keep_offsets(z, z_mu, GROUPS, **KEEP, warm=4)
+    assert not corrected[:3].any() and corrected[3:, 0:8].all() and not corrected[:, 8:].any()
+    _, default, _ = keep_offsets(z, z_mu, GROUPS, **KEEP, warm=0)  # 0: half the window, as without it
+    np.testing.assert_array_equal(default, keep_offsets(z, z_mu, GROUPS, **KEEP)[1])
+    with pytest.raises(ValueError, match="warm <= window"):
+        keep_offsets(z, z_mu, GROUPS, **KEEP, warm=KEEP["window"] + 1)
+    with pytest.raises(ValueError, match="offset_warm"):
+        EstimatorConfig(offset_window=10, offset_warm=20)
