@@ -194,7 +194,9 @@ class EstimatorConfig:
     of its sensors (all of them offset, the group the LSTM agrees with most is offset too, and the others
     would be corrected to its zero); 0: no limit (artifacts store no inf)."""
     offset_warm: int = 0
-    """Steps in a sensor's offset mean before it is corrected (0: half of ``offset_window``)."""
+    """Steps in a sensor's offset mean before it is corrected where most of its muscle is offset (more than half
+    of its valid sensors ready to be corrected: removal would leave it a sensor or two); elsewhere, and with 0,
+    half of ``offset_window``."""
     peer_hysteresis: float = 0.0
     """Votes the peer test spares a candidate that was a member of its muscle's winning group at the step
     before (0: each step votes afresh). In a muscle whose sensors split into two groups (most of them

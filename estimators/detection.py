@@ -855,7 +855,9 @@ def keep_offsets(
         jump: A difference this far from its running offset starts it afresh (standardised units; inf:
             never).
         ref_max: The largest ``|level|`` of a reference group's winning candidate (inf: no limit).
-        warm: Steps in a sensor's offset mean before it is corrected (0: ``window // 2``).
+        warm: Steps in a sensor's offset mean before it is corrected where more than half of its muscle's
+            valid sensors are ready to be (most of the muscle offset); elsewhere ``window // 2`` (0: that
+            everywhere).
         state: (..., S, 5) the state before the first step (None: a fresh start).
 
     Returns:
@@ -926,7 +928,11 @@ def keep_offsets(
                 sd = np.sqrt(sb)
                 among = np.where(lstm[..., None], okb, ref)  # whose spread a corrected sensor's is held to
                 steady = sd <= np.float32(kappa) * _masked_median(sd, among, 1)[..., None] + _SPREAD_FLOOR
-                fix = update & ~ref & (kb >= (warm or window // 2)) & (np.abs(ob) > tau) & steady
+                cand = update & ~ref & (np.abs(ob) > tau) & steady
+                # Where most of the muscle is offset, removal leaves it a sensor or two: correct from ``warm`` on.
+                early = cand & (kb >= (warm or window // 2))
+                most = 2 * early.sum(axis=-1) > okb.sum(axis=-1)
+                fix = cand & ((kb >= window // 2) | (early & most[..., None]))
                 for a, b in ((offset, ob), (spread, sb), (steps, kb)):
                     a[..., cols] = b.reshape(*shape[:-1], -1)
                 corrected[t][..., cols] = fix.reshape(*shape[:-1], -1)

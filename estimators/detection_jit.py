@@ -220,13 +220,15 @@ def _keep_rows(
     f_window, f_width, f_tau = np.float32(window), np.float32(width), np.float32(tau)
     f_kappa, f_prior, f_jump = np.float32(kappa), np.float32(prior), np.float32(jump)
     f_ref_max = np.float32(ref_max)
-    half = np.float32(warm if warm > 0 else window // 2)
+    half = np.float32(window // 2)
+    early_steps = np.float32(warm if warm > 0 else window // 2)
     n_max = _largest_group(starts, stops)
     ok = np.empty(s_count, np.bool_)
     ref = np.empty(n_max, np.bool_)
     buf = np.empty(n_max, np.float32)
     r = np.empty(n_max, np.float32)
     sd = np.empty(n_max, np.float32)
+    cand = np.empty(n_max, np.bool_)
     winner = np.empty(n_groups, np.int64)
     has = np.empty(n_groups, np.bool_)
     alive = np.empty(n_groups, np.bool_)
@@ -302,12 +304,20 @@ def _keep_rows(
                         buf[k] = sd[j]
                         k += 1
                 bound = f_kappa * _median(buf, k) + floor
+                n_early, n_ok = 0, 0
                 for j in range(n):
                     s = a + j
-                    fix = (
-                        ok[s] and (has[g] or lstm) and not ref[j] and steps[m, s] >= half
-                        and abs(offset[m, s]) > f_tau and sd[j] <= bound
+                    cand[j] = (
+                        ok[s] and (has[g] or lstm) and not ref[j] and abs(offset[m, s]) > f_tau and sd[j] <= bound
                     )  # fmt: skip
+                    if ok[s]:
+                        n_ok += 1
+                    if cand[j] and steps[m, s] >= early_steps:
+                        n_early += 1
+                most = 2 * n_early > n_ok  # most of the muscle offset: correct from ``warm`` on
+                for j in range(n):
+                    s = a + j
+                    fix = cand[j] and (steps[m, s] >= half or (most and steps[m, s] >= early_steps))
                     corrected[t, m, s] = fix
                     if fix:
                         shift[t, m, s] = offset[m, s]

@@ -187,3 +187,11 @@ def test_warm_sets_how_many_steps_of_the_mean_come_before_a_correction():
         keep_offsets(z, z_mu, GROUPS, **KEEP, warm=KEEP["window"] + 1)
     with pytest.raises(ValueError, match="offset_warm"):
         EstimatorConfig(offset_window=10, offset_warm=20)
+
+
+def test_warm_applies_where_most_of_the_muscle_is_offset_only():
+    z, z_mu = _motion()
+    z[:, 0:3] += 1.0  # three of ten: removal leaves seven, so the offsets wait for half the window
+    _, corrected, _ = keep_offsets(z, z_mu, GROUPS, **KEEP, warm=4)
+    half = KEEP["window"] // 2
+    assert not corrected[: half - 1].any() and corrected[half - 1 :, 0:3].all()
