@@ -19,6 +19,7 @@ import argparse
 from pathlib import Path
 
 import numpy as np
+from bench_world import parse_options
 from tqdm import tqdm
 
 from _results import machine, today, update_section
@@ -33,14 +34,12 @@ EARLY_STEPS = 250  # the first 25 s at 10 Hz
 
 
 def variant(est, name: str):
-    """The shipped estimator, without detection, or with detection options ``a=1+b=2``."""
-    if name == "shipped":
-        return est
+    """The shipped estimator, without detection, or with detection options ``a=1+b=2``
+    (:func:`bench_world.parse_options`)."""
     if name == "without":
         return est.with_options(fault_detection=False)
     try:
-        opts = dict(kv.split("=", 1) for kv in name.split("+"))
-        return est.with_options(**{k: v if k == "replace" else float(v) for k, v in opts.items()})
+        return est.with_options(**parse_options(name))
     except ValueError as err:
         raise SystemExit(f"variant {name!r}: {err}") from None
 
@@ -58,14 +57,14 @@ def weigh(model: str, levels: list[int], fault_seeds: list[int], names: list[str
     if missing:
         raise SystemExit(f"no Offset sweep level {missing}; the sweep has {sorted(scenarios)}")
     out: dict = {(lv, n): [] for lv in levels for n in names}
+    healthy = [est.healthy_prediction(trial.u) for trial in trials]  # the inputs alone: once per trial
     bar = tqdm(total=len(levels) * len(fault_seeds) * len(trials), desc=model, unit="trial")
     for level in levels:
         for fs in fault_seeds:
             for k, trial in enumerate(trials):
-                healthy = est.healthy_prediction(trial.u)
                 faulty = apply_faults(trial, scenarios[level].schedule, seed=trial_fault_seed(fs, k))
                 for name, e in ests.items():
-                    angles = e.estimate(faulty.u, faulty.readings, healthy=healthy).angles
+                    angles = e.estimate(faulty.u, faulty.readings, healthy=healthy[k]).angles
                     err = np.degrees(angles - trial.angles)[:, -1]
                     spans = ((SKIP_STEPS, None), (SKIP_STEPS, EARLY_STEPS), (EARLY_STEPS, None))
                     rms = [np.sqrt(np.mean(err[a:b] ** 2)) for a, b in spans]

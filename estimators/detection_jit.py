@@ -256,15 +256,13 @@ def _keep_rows(
                         score = np.float64(support) - np.float64(abs(level[m, a + i]) / f_prior)
                         if score > best_score:
                             best, best_score = i, score
-                size = 0
+                size, any_ok = 0, False
                 for j in range(n):
+                    any_ok = any_ok or ok[a + j]
                     if ok[a + best] and ok[a + j] and abs(level[m, a + best] - level[m, a + j]) < f_width:
                         size += 1
                 winner[g] = best
                 has[g] = size >= min_ref and abs(level[m, a + best]) <= f_ref_max
-                any_ok = False
-                for j in range(n):
-                    any_ok = any_ok or ok[a + j]
                 alive[g] = any_ok
                 free = free or has[g]
             free = free and use_lstm

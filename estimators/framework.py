@@ -489,7 +489,7 @@ class GracefulDegradationEstimator:
         (and the estimates then differ, most where the delay inverse amplifies the switch).
         ``streamed=True`` runs :meth:`step`'s own cell one step at a time instead: ``estimate`` with it
         is what a fresh stream of one gives, to the rounding of the TDFNNs' batched products. It costs
-        about 40 us a step (0.25 s for a minute at 100 Hz) against 4 us.
+        about 40 us a step (0.24 s for 6,000 steps, ten minutes at 10 Hz) against 4 us.
         """
         u = self._check(u, np.zeros((np.shape(u)[0], self._layout.n_sensors)), single=False)[0]
         with torch.inference_mode():
@@ -497,16 +497,12 @@ class GracefulDegradationEstimator:
             if not streamed:
                 mu_t, logvar_t, _ = self.lstm(x[None])
                 return mu_t[0].numpy(), logvar_t[0].numpy()
-            cell, mus, logvars = self._lstm_step, [], []
-            state = cell.zero_state()
+            cell, state = self._lstm_step, self._lstm_step.zero_state()
+            mu, logvar = (np.empty((len(x), self._layout.n_sensors), np.float32) for _ in range(2))
             for t in range(len(x)):
                 mu_t, logvar_t, state = cell.step(x[t : t + 1], state)
-                mus.append(mu_t)
-                logvars.append(logvar_t)
-            n_s = self._layout.n_sensors
-            if not mus:
-                return np.zeros((0, n_s), np.float32), np.zeros((0, n_s), np.float32)
-            return torch.cat(mus).numpy(), torch.cat(logvars).numpy()
+                mu[t], logvar[t] = mu_t[0].numpy(), logvar_t[0].numpy()
+            return mu, logvar
 
     def estimate(self, u: Any, y: Any, *, healthy: tuple[np.ndarray, np.ndarray] | None = None) -> Estimate:
         """Estimate a whole recording, starting from a fresh state (the streaming state is untouched).
